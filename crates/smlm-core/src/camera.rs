@@ -1,0 +1,324 @@
+//! The sCMOS camera model of Lin et al. 2017 (§2–3).
+//!
+//! A [`Camera`] holds full-sensor maps: offset o (ADU), read-noise variance
+//! σ²_RN (e⁻²), local flat field f (dimensionless, mean 1), a blemish mask,
+//! and the average gain g (e⁻/ADU). [`Camera::for_roi`] precomputes the
+//! per-pixel terms for the region a movie covers, once per movie.
+
+use thiserror::Error;
+
+/// Variance given to a blemish pixel (e⁻²), so it carries no weight (paper §3).
+pub const BLEMISH_VARIANCE_E2: f32 = 1e8;
+
+#[derive(Debug, Error)]
+pub enum CameraError {
+    #[error("gain must be a positive number of e⁻ per ADU, got {0}")]
+    BadGain(f64),
+    #[error("{name} map is {got_w}×{got_h} px but the sensor is {w}×{h} px")]
+    MapSize {
+        name: &'static str,
+        got_w: usize,
+        got_h: usize,
+        w: usize,
+        h: usize,
+    },
+    #[error("{name} map has a non-finite value at pixel (row {row}, column {col})")]
+    NonFinite {
+        name: &'static str,
+        row: usize,
+        col: usize,
+    },
+    #[error("{name} map has a negative value {value} at pixel (row {row}, column {col})")]
+    Negative {
+        name: &'static str,
+        value: f32,
+        row: usize,
+        col: usize,
+    },
+    #[error(
+        "the movie ({w}×{h} px at origin column {x0}, row {y0}) is not covered by the camera maps ({sw}×{sh} px); give --roi-origin or maps of the full sensor"
+    )]
+    NotCovered {
+        x0: usize,
+        y0: usize,
+        w: usize,
+        h: usize,
+        sw: usize,
+        sh: usize,
+    },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// A camera: full-sensor maps plus the average gain. Row-major maps.
+#[derive(Debug, Clone)]
+pub struct Camera {
+    /// Sensor width (px).
+    pub width: usize,
+    /// Sensor height (px).
+    pub height: usize,
+    /// Average gain g_av (e⁻ per ADU), eq. 3.
+    pub gain_e_per_adu: f64,
+    /// Per-pixel offset o (ADU): the mean of a dark series.
+    pub offset_adu: Vec<f32>,
+    /// Per-pixel read-noise variance σ²_RN (e⁻²): dark temporal variance × g².
+    pub variance_e2: Vec<f32>,
+    /// Per-pixel local flat field f (multiplier, mean 1), eq. 1–2.
+    pub flat: Vec<f32>,
+    /// Blemish mask: true marks a bad pixel (variance 10⁸ e⁻² at use).
+    pub blemish: Vec<bool>,
+    /// True when the maps were uniform scalars (no map files).
+    pub uniform: bool,
+}
+
+impl Camera {
+    /// A uniform camera of scalar offset (ADU) and read noise (e⁻ rms): the
+    /// fallback when a camera directory has no map files.
+    pub fn uniform(
+        width: usize,
+        height: usize,
+        gain_e_per_adu: f64,
+        offset_adu: f32,
+        read_noise_e: f32,
+    ) -> Result<Self, CameraError> {
+        let n = width * height;
+        let cam = Camera {
+            width,
+            height,
+            gain_e_per_adu,
+            offset_adu: vec![offset_adu; n],
+            variance_e2: vec![read_noise_e * read_noise_e; n],
+            flat: vec![1.0; n],
+            blemish: vec![false; n],
+            uniform: true,
+        };
+        cam.validate()?;
+        Ok(cam)
+    }
+
+    /// Builds a camera from maps; checks sizes, finiteness and signs.
+    pub fn from_maps(
+        width: usize,
+        height: usize,
+        gain_e_per_adu: f64,
+        offset_adu: Vec<f32>,
+        variance_e2: Vec<f32>,
+        flat: Option<Vec<f32>>,
+        blemish: Option<Vec<bool>>,
+    ) -> Result<Self, CameraError> {
+        let n = width * height;
+        let cam = Camera {
+            width,
+            height,
+            gain_e_per_adu,
+            offset_adu,
+            variance_e2,
+            flat: flat.unwrap_or_else(|| vec![1.0; n]),
+            blemish: blemish.unwrap_or_else(|| vec![false; n]),
+            uniform: false,
+        };
+        cam.validate()?;
+        Ok(cam)
+    }
+
+    /// Checks the gain and every map.
+    pub fn validate(&self) -> Result<(), CameraError> {
+        if !(self.gain_e_per_adu.is_finite() && self.gain_e_per_adu > 0.0) {
+            return Err(CameraError::BadGain(self.gain_e_per_adu));
+        }
+        let n = self.width * self.height;
+        let (w, h) = (self.width, self.height);
+        let size = |name, len: usize| {
+            if len != n {
+                Err(CameraError::MapSize {
+                    name,
+                    got_w: len,
+                    got_h: 1,
+                    w,
+                    h,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        size("offset", self.offset_adu.len())?;
+        size("variance", self.variance_e2.len())?;
+        size("flatfield", self.flat.len())?;
+        size("blemish", self.blemish.len())?;
+        for (name, map, nonneg) in [
+            ("offset", &self.offset_adu, false),
+            ("variance", &self.variance_e2, true),
+            ("flatfield", &self.flat, true),
+        ] {
+            for (i, &v) in map.iter().enumerate() {
+                if !v.is_finite() {
+                    return Err(CameraError::NonFinite {
+                        name,
+                        row: i / w.max(1),
+                        col: i % w.max(1),
+                    });
+                }
+                if nonneg && v < 0.0 {
+                    return Err(CameraError::Negative {
+                        name,
+                        value: v,
+                        row: i / w.max(1),
+                        col: i % w.max(1),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The paper's fallback ("uncorrected localization", §3): a chip-uniform
+    /// offset and read noise equal to the medians of the maps, no flat field
+    /// and no blemish mask.
+    pub fn medians(&self) -> Camera {
+        let n = self.width * self.height;
+        let o = crate::stats::median_f32(&self.offset_adu);
+        let v = crate::stats::median_f32(&self.variance_e2);
+        Camera {
+            width: self.width,
+            height: self.height,
+            gain_e_per_adu: self.gain_e_per_adu,
+            offset_adu: vec![o; n],
+            variance_e2: vec![v; n],
+            flat: vec![1.0; n],
+            blemish: vec![false; n],
+            uniform: true,
+        }
+    }
+
+    /// The per-pixel terms for a movie of `w`×`h` px whose top-left pixel is
+    /// at sensor column `x0`, row `y0`. Maps that do not cover it are an error.
+    pub fn for_roi(&self, x0: usize, y0: usize, w: usize, h: usize) -> Result<CameraRoi, CameraError> {
+        if x0 + w > self.width || y0 + h > self.height {
+            return Err(CameraError::NotCovered {
+                x0,
+                y0,
+                w,
+                h,
+                sw: self.width,
+                sh: self.height,
+            });
+        }
+        let n = w * h;
+        let mut offset_adu = Vec::with_capacity(n);
+        let mut scale = Vec::with_capacity(n);
+        let mut var_e2 = Vec::with_capacity(n);
+        let mut blemish = Vec::with_capacity(n);
+        let g = self.gain_e_per_adu as f32;
+        for r in 0..h {
+            let row = (y0 + r) * self.width + x0;
+            for c in 0..w {
+                let i = row + c;
+                offset_adu.push(self.offset_adu[i]);
+                scale.push(g * self.flat[i]);
+                let b = self.blemish[i];
+                blemish.push(b);
+                var_e2.push(if b { BLEMISH_VARIANCE_E2 } else { self.variance_e2[i] });
+            }
+        }
+        let typical = crate::stats::median_f32(&var_e2);
+        Ok(CameraRoi {
+            width: w,
+            height: h,
+            offset_adu,
+            scale_e_per_adu: scale,
+            var_e2,
+            blemish,
+            median_var_e2: typical,
+        })
+    }
+}
+
+/// Per-pixel camera terms for one movie region, computed once per movie.
+#[derive(Debug, Clone)]
+pub struct CameraRoi {
+    pub width: usize,
+    pub height: usize,
+    /// Offset o (ADU).
+    pub offset_adu: Vec<f32>,
+    /// g·f (e⁻ per ADU), eq. 3.
+    pub scale_e_per_adu: Vec<f32>,
+    /// Read-noise variance σ²_RN (e⁻²); 10⁸ for blemish pixels.
+    pub var_e2: Vec<f32>,
+    /// Blemish mask.
+    pub blemish: Vec<bool>,
+    /// Median read-noise variance over the region (e⁻²), used where a
+    /// blemish pixel needs a stand-in value (detection).
+    pub median_var_e2: f32,
+}
+
+impl CameraRoi {
+    /// Eq. 3: d = g·f·(raw − o), photo-electrons, in place.
+    pub fn correct(&self, raw_adu: &[f32], out_e: &mut [f32]) {
+        for (((o, &r), &off), &s) in out_e
+            .iter_mut()
+            .zip(raw_adu)
+            .zip(&self.offset_adu)
+            .zip(&self.scale_e_per_adu)
+        {
+            *o = s * (r - off);
+        }
+    }
+
+    /// Eq. 9: ε² = σ²_RN + max(d, 0) + 1 (e⁻²).
+    pub fn noise(&self, d_e: &[f32], out_e2: &mut [f32]) {
+        for ((o, &d), &v) in out_e2.iter_mut().zip(d_e).zip(&self.var_e2) {
+            *o = v + d.max(0.0) + 1.0;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn correction_and_noise_follow_eq3_and_eq9() {
+        let cam = Camera::from_maps(
+            2,
+            1,
+            0.5,
+            vec![100.0, 110.0],
+            vec![4.0, 9.0],
+            Some(vec![1.0, 1.1]),
+            Some(vec![false, true]),
+        )
+        .unwrap();
+        let roi = cam.for_roi(0, 0, 2, 1).unwrap();
+        let mut d = [0.0; 2];
+        roi.correct(&[120.0, 100.0], &mut d);
+        assert!((d[0] - 10.0).abs() < 1e-5);
+        assert!((d[1] - 0.5 * 1.1 * -10.0).abs() < 1e-5);
+        let mut e = [0.0; 2];
+        roi.noise(&d, &mut e);
+        assert!((e[0] - (4.0 + 10.0 + 1.0)).abs() < 1e-4);
+        assert_eq!(e[1], BLEMISH_VARIANCE_E2 + 1.0);
+    }
+
+    #[test]
+    fn bad_gain_and_nan_maps_are_errors() {
+        assert!(matches!(Camera::uniform(2, 2, 0.0, 100.0, 1.0), Err(CameraError::BadGain(_))));
+        let e = Camera::from_maps(2, 1, 1.0, vec![1.0, f32::NAN], vec![1.0, 1.0], None, None);
+        assert!(matches!(e, Err(CameraError::NonFinite { name: "offset", col: 1, .. })));
+    }
+
+    #[test]
+    fn roi_outside_sensor_is_an_error() {
+        let cam = Camera::uniform(8, 8, 1.0, 100.0, 1.0).unwrap();
+        assert!(cam.for_roi(4, 0, 5, 8).is_err());
+        assert!(cam.for_roi(3, 0, 5, 8).is_ok());
+    }
+
+    #[test]
+    fn medians_drop_the_pixel_structure() {
+        let cam = Camera::from_maps(3, 1, 1.0, vec![1.0, 2.0, 50.0], vec![1.0, 1.0, 900.0], None, Some(vec![false, false, true])).unwrap();
+        let m = cam.medians();
+        assert_eq!(m.offset_adu, vec![2.0; 3]);
+        assert_eq!(m.variance_e2, vec![1.0; 3]);
+        assert!(m.blemish.iter().all(|b| !b));
+    }
+}

@@ -1,0 +1,61 @@
+//! Frame sources: anything that yields camera frames in ADU, one at a time.
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum FrameError {
+    #[error("frame {index} is out of range (the movie has {len} frames)")]
+    OutOfRange { index: usize, len: usize },
+    #[error("buffer of {got} values given for a {w}×{h} frame")]
+    BufferSize { got: usize, w: usize, h: usize },
+    #[error("{0}")]
+    Read(String),
+}
+
+/// A movie: `len()` frames of `width()`×`height()` px, read into a caller's
+/// buffer (row-major, ADU as f32), so that memory does not grow with the movie.
+pub trait FrameSource: Send {
+    fn len(&self) -> usize;
+    fn width(&self) -> usize;
+    fn height(&self) -> usize;
+    /// Reads frame `index` (0-based) into `out` (`width()*height()` values, ADU).
+    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError>;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Frames held in memory (tests, simulations, bindings).
+#[derive(Debug, Clone)]
+pub struct MemorySource {
+    pub width: usize,
+    pub height: usize,
+    pub frames: Vec<Vec<f32>>,
+}
+
+impl FrameSource for MemorySource {
+    fn len(&self) -> usize {
+        self.frames.len()
+    }
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn height(&self) -> usize {
+        self.height
+    }
+    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+        let f = self.frames.get(index).ok_or(FrameError::OutOfRange {
+            index,
+            len: self.frames.len(),
+        })?;
+        if out.len() != f.len() {
+            return Err(FrameError::BufferSize {
+                got: out.len(),
+                w: self.width,
+                h: self.height,
+            });
+        }
+        out.copy_from_slice(f);
+        Ok(())
+    }
+}
