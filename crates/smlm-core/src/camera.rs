@@ -192,7 +192,13 @@ impl Camera {
 
     /// The per-pixel terms for a movie of `w`×`h` px whose top-left pixel is
     /// at sensor column `x0`, row `y0`. Maps that do not cover it are an error.
-    pub fn for_roi(&self, x0: usize, y0: usize, w: usize, h: usize) -> Result<CameraRoi, CameraError> {
+    pub fn for_roi(
+        &self,
+        x0: usize,
+        y0: usize,
+        w: usize,
+        h: usize,
+    ) -> Result<CameraRoi, CameraError> {
         if x0 + w > self.width || y0 + h > self.height {
             return Err(CameraError::NotCovered {
                 x0,
@@ -217,7 +223,11 @@ impl Camera {
                 scale.push(g * self.flat[i]);
                 let b = self.blemish[i];
                 blemish.push(b);
-                var_e2.push(if b { BLEMISH_VARIANCE_E2 } else { self.variance_e2[i] });
+                var_e2.push(if b {
+                    BLEMISH_VARIANCE_E2
+                } else {
+                    self.variance_e2[i]
+                });
             }
         }
         let typical = crate::stats::median_f32(&var_e2);
@@ -301,9 +311,19 @@ mod tests {
 
     #[test]
     fn bad_gain_and_nan_maps_are_errors() {
-        assert!(matches!(Camera::uniform(2, 2, 0.0, 100.0, 1.0), Err(CameraError::BadGain(_))));
+        assert!(matches!(
+            Camera::uniform(2, 2, 0.0, 100.0, 1.0),
+            Err(CameraError::BadGain(_))
+        ));
         let e = Camera::from_maps(2, 1, 1.0, vec![1.0, f32::NAN], vec![1.0, 1.0], None, None);
-        assert!(matches!(e, Err(CameraError::NonFinite { name: "offset", col: 1, .. })));
+        assert!(matches!(
+            e,
+            Err(CameraError::NonFinite {
+                name: "offset",
+                col: 1,
+                ..
+            })
+        ));
     }
 
     #[test]
@@ -315,7 +335,16 @@ mod tests {
 
     #[test]
     fn medians_drop_the_pixel_structure() {
-        let cam = Camera::from_maps(3, 1, 1.0, vec![1.0, 2.0, 50.0], vec![1.0, 1.0, 900.0], None, Some(vec![false, false, true])).unwrap();
+        let cam = Camera::from_maps(
+            3,
+            1,
+            1.0,
+            vec![1.0, 2.0, 50.0],
+            vec![1.0, 1.0, 900.0],
+            None,
+            Some(vec![false, false, true]),
+        )
+        .unwrap();
         let m = cam.medians();
         assert_eq!(m.offset_adu, vec![2.0; 3]);
         assert_eq!(m.variance_e2, vec![1.0; 3]);

@@ -1,1 +1,20 @@
-//! placeholder
+//! Fitting of single-molecule images: PSF models, estimators and the
+//! Levenberg–Marquardt solver, written once over `PsfModel × Estimator`.
+//!
+//! - [`PsfModel`]: expected e⁻ per pixel and its Jacobian (analytic).
+//! - [`Estimator`]: how data and model become a cost: [`Wls`] (the paper's
+//!   weighted least squares, eq. 9–10) or [`Mle`] (the sCMOS MLE of Huang et
+//!   al. 2013, shifted Poisson).
+//! - [`fit`]: Levenberg–Marquardt with no heap allocation per fit.
+//! - [`fisher`]/[`crlb`]: Cramér–Rao bounds under Poisson + per-pixel read noise.
+
+pub mod estimator;
+pub mod gauss2d;
+pub mod linalg;
+pub mod lm;
+pub mod model;
+
+pub use estimator::{Estimator, EstimatorKind, Mle, Wls};
+pub use gauss2d::Gauss2d;
+pub use lm::{crlb, fisher, fit, FitOutput, FitStatus, LmConfig};
+pub use model::{PsfModel, Roi};

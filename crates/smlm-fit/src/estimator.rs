@@ -1,0 +1,100 @@
+//! Estimators: how one pixel's data d, model μ and noise become a cost, a
+//! curvature weight h and a residual weight r. The LM solver builds the
+//! normal equations Σ h·J·Jᵀ δ = Σ r·J from them.
+
+/// One pixel's contribution: `cost`, curvature `h` and residual `r`, or
+/// `None` where the model is invalid (MLE: μ + σ²_RN ≤ 0).
+pub trait Estimator {
+    /// Name for output ("wls", "mle").
+    const NAME: &'static str;
+    /// Whether the covariance at convergence is scaled by the reduced cost
+    /// (WLS, as PYME does: it absorbs a misestimated noise model).
+    const SCALE_BY_REDUCED_CHI2: bool;
+    fn pixel(d: f64, mu: f64, noise_e2: f64, rn_var_e2: f64) -> Option<(f64, f64, f64)>;
+}
+
+/// Weighted least squares, the paper's estimator: χ² = Σ wᵢ (dᵢ − μᵢ)² (eq. 10)
+/// with wᵢ = 1/εᵢ², εᵢ² = σ²_RN + max(dᵢ, 0) + 1 (eq. 9), fixed from the data.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Wls;
+
+impl Estimator for Wls {
+    const NAME: &'static str = "wls";
+    const SCALE_BY_REDUCED_CHI2: bool = true;
+    #[inline(always)]
+    fn pixel(d: f64, mu: f64, noise_e2: f64, _rn: f64) -> Option<(f64, f64, f64)> {
+        let w = 1.0 / noise_e2;
+        let res = d - mu;
+        Some((w * res * res, w, w * res))
+    }
+}
+
+/// The sCMOS maximum-likelihood estimator of Huang et al. 2013: Poisson
+/// noise plus Gaussian read noise approximated by a Poisson of mean μ + σ²_RN
+/// evaluated at d + σ²_RN. The cost is the Poisson deviance
+/// 2 Σ [(μ' − d') − d' ln(μ'/d')] with μ' = μ + σ²_RN, d' = max(d + σ²_RN, 0);
+/// the curvature is the expected (Fisher) one, 1/μ' (Fisher scoring).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Mle;
+
+impl Estimator for Mle {
+    const NAME: &'static str = "mle";
+    const SCALE_BY_REDUCED_CHI2: bool = false;
+    #[inline(always)]
+    fn pixel(d: f64, mu: f64, _noise: f64, rn: f64) -> Option<(f64, f64, f64)> {
+        let m = mu + rn;
+        if !(m > 0.0) {
+            return None;
+        }
+        let dd = (d + rn).max(0.0);
+        let cost = if dd > 0.0 {
+            2.0 * ((m - dd) - dd * (m / dd).ln())
+        } else {
+            2.0 * m
+        };
+        let inv = 1.0 / m;
+        Some((cost, inv, (dd - m) * inv))
+    }
+}
+
+/// Run-time choice of estimator (command line, config).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EstimatorKind {
+    #[default]
+    Wls,
+    Mle,
+}
+
+impl EstimatorKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            EstimatorKind::Wls => Wls::NAME,
+            EstimatorKind::Mle => Mle::NAME,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mle_residual_is_the_cost_gradient() {
+        // d cost / d mu = -2 r (r = residual weight); check numerically.
+        let (d, rn) = (7.0, 2.5);
+        for mu in [0.5, 3.0, 9.0, 20.0] {
+            let h = 1e-6;
+            let c1 = Mle::pixel(d, mu + h, 0.0, rn).unwrap().0;
+            let c0 = Mle::pixel(d, mu - h, 0.0, rn).unwrap().0;
+            let r = Mle::pixel(d, mu, 0.0, rn).unwrap().2;
+            assert!(((c1 - c0) / (2.0 * h) + 2.0 * r).abs() < 1e-6);
+        }
+        assert!(Mle::pixel(1.0, -3.0, 0.0, 2.0).is_none());
+    }
+
+    #[test]
+    fn wls_is_weighted_squares() {
+        let (c, h, r) = Wls::pixel(10.0, 7.0, 4.0, 0.0).unwrap();
+        assert_eq!((c, h, r), (9.0 / 4.0, 0.25, 0.75));
+    }
+}

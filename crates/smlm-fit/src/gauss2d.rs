@@ -1,0 +1,203 @@
+//! The pixel-integrated 2-D Gaussian PSF with a constant background:
+//! μ(r, c) = N·Eₓ(c)·E_y(r) + b, with Eₓ(c) = ½[erf((c+1−x)/(√2σ)) − erf((c−x)/(√2σ))].
+//! Separable: each evaluation costs 2(w+1) erf and exp, not w·h.
+
+use crate::model::{PsfModel, Roi};
+
+/// Largest ROI side (px) the model supports.
+pub const MAX_SIDE: usize = 64;
+
+const SQRT_2: f64 = std::f64::consts::SQRT_2;
+const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+
+/// Parameters: [x (px), y (px), N (e⁻), b (e⁻/px), σ (px)].
+#[derive(Debug, Clone)]
+pub struct Gauss2d {
+    /// Start value of σ (px), from the expected PSF.
+    pub sigma0_px: f64,
+    ex: Axis,
+    ey: Axis,
+}
+
+#[derive(Debug, Clone)]
+struct Axis {
+    /// Integrated profile, its x-derivative and σ-derivative per pixel.
+    e: [f64; MAX_SIDE],
+    de: [f64; MAX_SIDE],
+    ds: [f64; MAX_SIDE],
+}
+
+impl Axis {
+    fn new() -> Self {
+        Axis {
+            e: [0.0; MAX_SIDE],
+            de: [0.0; MAX_SIDE],
+            ds: [0.0; MAX_SIDE],
+        }
+    }
+
+    #[inline]
+    fn fill(&mut self, centre: f64, sigma: f64, n: usize) {
+        let k = 1.0 / (SQRT_2 * sigma);
+        let inv2s2 = 0.5 / (sigma * sigma);
+        let a = INV_SQRT_2PI / sigma;
+        let t0 = -centre;
+        let mut erf0 = libm::erf(t0 * k);
+        let mut g0 = (-t0 * t0 * inv2s2).exp();
+        let mut tg0 = t0 * g0;
+        for i in 0..n {
+            let t1 = (i + 1) as f64 - centre;
+            let erf1 = libm::erf(t1 * k);
+            let g1 = (-t1 * t1 * inv2s2).exp();
+            let tg1 = t1 * g1;
+            self.e[i] = 0.5 * (erf1 - erf0);
+            self.de[i] = a * (g0 - g1);
+            self.ds[i] = a / sigma * (tg0 - tg1);
+            erf0 = erf1;
+            g0 = g1;
+            tg0 = tg1;
+        }
+    }
+}
+
+impl Gauss2d {
+    pub fn new(sigma0_px: f64) -> Self {
+        Gauss2d {
+            sigma0_px,
+            ex: Axis::new(),
+            ey: Axis::new(),
+        }
+    }
+
+    /// Expected e⁻ in every pixel (row-major) for parameters `theta`.
+    pub fn render(&mut self, theta: &[f64; 5], w: usize, h: usize, out: &mut [f64]) {
+        self.eval(theta, w, h, |i, mu, _| out[i] = mu);
+    }
+}
+
+impl PsfModel<5> for Gauss2d {
+    const NAMES: [&'static str; 5] = [
+        "x [px]",
+        "y [px]",
+        "photons [e-]",
+        "background [e-/px]",
+        "sigma [px]",
+    ];
+    const X: usize = 0;
+    const Y: usize = 1;
+    const PHOTONS: usize = 2;
+
+    fn start(&self, roi: &Roi, x_px: f64, y_px: f64) -> [f64; 5] {
+        let (w, h) = (roi.width, roi.height);
+        // Background: median of the ROI's border pixels (robust to the spot).
+        let mut edge = [0.0f32; 4 * MAX_SIDE];
+        let mut n = 0;
+        for r in 0..h {
+            for c in 0..w {
+                if r == 0 || c == 0 || r + 1 == h || c + 1 == w {
+                    edge[n] = roi.data[r * w + c];
+                    n += 1;
+                }
+            }
+        }
+        let e = &mut edge[..n];
+        e.sort_unstable_by(|a, b| a.total_cmp(b));
+        let b0 = if n > 0 { e[n / 2] as f64 } else { 0.0 };
+        let sum: f64 = roi.data.iter().map(|&d| d as f64 - b0).sum();
+        let s = self.sigma0_px;
+        let peak = roi.data.iter().fold(f32::MIN, |m, &d| m.max(d)) as f64 - b0;
+        let n0 = sum.max(peak * 2.0 * std::f64::consts::PI * s * s).max(10.0);
+        [x_px, y_px, n0, b0, s]
+    }
+
+    fn constrain(&self, t: &mut [f64; 5], roi: &Roi) {
+        let (w, h) = (roi.width as f64, roi.height as f64);
+        t[0] = t[0].clamp(-1.0, w + 1.0);
+        t[1] = t[1].clamp(-1.0, h + 1.0);
+        t[2] = t[2].max(1.0);
+        t[4] = t[4].clamp(0.25, 0.5 * w.max(h));
+    }
+
+    #[inline]
+    fn eval<F: FnMut(usize, f64, &[f64; 5])>(
+        &mut self,
+        t: &[f64; 5],
+        w: usize,
+        h: usize,
+        mut visit: F,
+    ) {
+        let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
+        self.ex.fill(x, s, w);
+        self.ey.fill(y, s, h);
+        let mut jac = [0.0; 5];
+        jac[3] = 1.0;
+        for r in 0..h {
+            let (ey, dey, dsy) = (self.ey.e[r], self.ey.de[r], self.ey.ds[r]);
+            for c in 0..w {
+                let ex = self.ex.e[c];
+                let exy = ex * ey;
+                jac[0] = n * self.ex.de[c] * ey;
+                jac[1] = n * ex * dey;
+                jac[2] = exy;
+                jac[4] = n * (self.ex.ds[c] * ey + ex * dsy);
+                visit(r * w + c, n * exy + b, &jac);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn render(m: &mut Gauss2d, t: &[f64; 5], w: usize, h: usize) -> Vec<f64> {
+        let mut v = vec![0.0; w * h];
+        m.render(t, w, h, &mut v);
+        v
+    }
+
+    #[test]
+    fn integrates_to_n_on_a_large_roi() {
+        let mut m = Gauss2d::new(1.3);
+        let t = [20.3, 19.6, 1000.0, 0.0, 1.3];
+        let s: f64 = render(&mut m, &t, 40, 40).iter().sum();
+        assert!((s - 1000.0).abs() < 1e-6, "{s}");
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let mut m = Gauss2d::new(1.4);
+        let (w, h) = (11, 9);
+        let t = [5.2, 4.1, 1500.0, 12.0, 1.37];
+        let mut jac = vec![[0.0; 5]; w * h];
+        m.eval(&t, w, h, |i, _, j| jac[i] = *j);
+        for p in 0..5 {
+            let step = 1e-6 * t[p].abs().max(1.0);
+            let mut tp = t;
+            tp[p] += step;
+            let mut tm = t;
+            tm[p] -= step;
+            let up = render(&mut m, &tp, w, h);
+            let dn = render(&mut m, &tm, w, h);
+            for i in 0..w * h {
+                let fd = (up[i] - dn[i]) / (2.0 * step);
+                let tol = 1e-6 * (1.0 + fd.abs()) * if p == 2 { 1.0 } else { 100.0 };
+                assert!(
+                    (fd - jac[i][p]).abs() < tol,
+                    "param {p} pixel {i}: fd {fd} analytic {}",
+                    jac[i][p]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn pixel_centre_convention() {
+        // An emitter at (c + 0.5, r + 0.5) is symmetric about pixel (r, c).
+        let mut m = Gauss2d::new(1.2);
+        let v = render(&mut m, &[3.5, 2.5, 100.0, 0.0, 1.2], 7, 5);
+        assert!((v[2 * 7 + 2] - v[2 * 7 + 4]).abs() < 1e-12);
+        assert!((v[7 + 3] - v[3 * 7 + 3]).abs() < 1e-12);
+        assert!(v[2 * 7 + 3] > v[2 * 7 + 2]);
+    }
+}

@@ -1,0 +1,51 @@
+//! The PSF model trait and the region of interest a fit sees.
+
+/// The pixels of one fit: corrected data and its noise, row-major.
+#[derive(Debug, Clone, Copy)]
+pub struct Roi<'a> {
+    pub width: usize,
+    pub height: usize,
+    /// Corrected data d (e⁻), eq. 3.
+    pub data: &'a [f32],
+    /// Total noise variance ε² (e⁻²), eq. 9; WLS weights are 1/ε².
+    pub noise_e2: &'a [f32],
+    /// Read-noise variance σ²_RN (e⁻²): the MLE's shift and the CRLB's noise.
+    pub rn_var_e2: &'a [f32],
+}
+
+impl Roi<'_> {
+    pub fn len(&self) -> usize {
+        self.width * self.height
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// A PSF model with `P` parameters, in ROI pixel coordinates: pixel (r, c)
+/// covers [c, c+1) × [r, r+1). Implementations hold their own scratch space,
+/// so [`PsfModel::eval`] allocates nothing.
+pub trait PsfModel<const P: usize> {
+    /// Parameter names with units, e.g. `"x [px]"`.
+    const NAMES: [&'static str; P];
+    /// Indices of x and y (px) and photons (e⁻) in the parameter vector.
+    const X: usize;
+    const Y: usize;
+    const PHOTONS: usize;
+
+    /// Start values for a ROI, given a position guess (px, ROI coordinates).
+    fn start(&self, roi: &Roi, x_px: f64, y_px: f64) -> [f64; P];
+
+    /// Projects parameters onto their valid range.
+    fn constrain(&self, theta: &mut [f64; P], roi: &Roi);
+
+    /// Calls `visit(pixel, μ, ∂μ/∂θ)` for every pixel of a `w`×`h` ROI in
+    /// row-major order; μ is the expected signal (e⁻).
+    fn eval<F: FnMut(usize, f64, &[f64; P])>(
+        &mut self,
+        theta: &[f64; P],
+        w: usize,
+        h: usize,
+        visit: F,
+    );
+}
