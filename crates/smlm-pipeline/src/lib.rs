@@ -1,1 +1,15 @@
-//! placeholder
+//! The stages of smlm wired together. Stages know nothing about files or the
+//! command line: they take a [`smlm_core::FrameSource`] and push into a
+//! [`smlm_core::LocSink`].
+//!
+//! - [`localize`]: reader thread → workers (correct, detect, fit) → ordered sink.
+//! - [`calibrate`]: dark and flat series to camera maps (paper §2).
+//! - [`eval`]: matching to ground truth, precision, bias and CRLB.
+//! - [`demo`]: the paper's read-noise and hot-pixel cases on simulated data.
+
+pub mod calibrate;
+pub mod demo;
+pub mod eval;
+pub mod localize;
+
+pub use localize::{localize, FrameWorker, LocalizeConfig, PipelineError, Summary};

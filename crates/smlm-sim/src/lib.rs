@@ -1,1 +1,29 @@
-//! placeholder
+//! A seeded sCMOS simulator (paper §4).
+//!
+//! Camera: per-pixel offset (ADU), read noise with a long tail like the
+//! paper's Fig. 1b, sensitivity (flat field), and hot pixels whose dark
+//! current adds to the offset with noise variance equal to the dark signal.
+//! Frames: Poisson shot noise of sensitivity × (PSF + background) plus the
+//! dark signal, plus Gaussian read noise, converted to ADU by the gain and
+//! rounded to uint16. Every frame has its own random stream derived from
+//! (seed, frame), so any frame can be made on its own, in any order.
+
+pub mod camera;
+pub mod scene;
+
+pub use camera::{CameraSpec, SimCamera};
+pub use scene::{BadPixel, Layout, Psf, Scene, SceneSpec};
+
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+/// The random stream of one (seed, stream, index): independent of threads and order.
+pub fn stream(seed: u64, stream: u64, index: u64) -> Xoshiro256PlusPlus {
+    // SplitMix64-style mixing of the three numbers into one seed.
+    let mut z = seed
+        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    Xoshiro256PlusPlus::seed_from_u64(z ^ (z >> 31))
+}

@@ -1,0 +1,72 @@
+//! Calibration from image series (paper §2), one frame in memory at a time.
+
+use crate::PipelineError;
+use smlm_core::calibrate::{local_flat_field, BlemishRule, DarkCalibration, PixelStats};
+use smlm_core::FrameSource;
+
+/// Per-pixel offset (ADU) and variance (e⁻²) of a dark series.
+pub fn dark_series<S: FrameSource>(
+    src: &mut S,
+    gain_e_per_adu: f64,
+    rule: BlemishRule,
+    mut progress: impl FnMut(usize),
+) -> Result<DarkCalibration, PipelineError> {
+    if !(gain_e_per_adu > 0.0 && gain_e_per_adu.is_finite()) {
+        return Err(PipelineError::Config(format!(
+            "gain must be a positive number of e⁻ per ADU, got {gain_e_per_adu}"
+        )));
+    }
+    if src.len() < 2 {
+        return Err(PipelineError::Config(format!(
+            "a dark series needs at least 2 frames to measure a variance, got {}",
+            src.len()
+        )));
+    }
+    let (w, h) = (src.width(), src.height());
+    let mut stats = PixelStats::new(w, h);
+    let mut buf = vec![0.0f32; w * h];
+    for i in 0..src.len() {
+        src.read(i, &mut buf).map_err(|e| PipelineError::Frame {
+            index: i,
+            source: e,
+        })?;
+        stats.push(&buf);
+        progress(i + 1);
+    }
+    Ok(DarkCalibration::from_stats(&stats, gain_e_per_adu, rule))
+}
+
+/// The local flat field (eq. 1–2) of a smooth illumination series, given
+/// the offset map (ADU) of the same region. Returns f, the number of pixels
+/// without signal (set to 1), and the sensitivity variation (sd of f).
+pub fn flat_series<S: FrameSource>(
+    src: &mut S,
+    offset_adu: &[f32],
+    mut progress: impl FnMut(usize),
+) -> Result<(Vec<f32>, usize, f64), PipelineError> {
+    let (w, h) = (src.width(), src.height());
+    if src.is_empty() {
+        return Err(PipelineError::Config(
+            "the flat series has no frames".into(),
+        ));
+    }
+    if offset_adu.len() != w * h {
+        return Err(PipelineError::Config(
+            "offset map does not match the flat series".into(),
+        ));
+    }
+    let mut stats = PixelStats::new(w, h);
+    let mut buf = vec![0.0f32; w * h];
+    for i in 0..src.len() {
+        src.read(i, &mut buf).map_err(|e| PipelineError::Frame {
+            index: i,
+            source: e,
+        })?;
+        stats.push(&buf);
+        progress(i + 1);
+    }
+    let (f, bad) = local_flat_field(&stats.mean(), offset_adu, w, h);
+    let v: Vec<f64> = f.iter().map(|&x| x as f64).collect();
+    let (_, sd) = smlm_core::stats::mean_sd(&v);
+    Ok((f, bad, sd))
+}

@@ -1,0 +1,340 @@
+//! Streaming, parallel localization: one reader thread decodes frames into
+//! recycled buffers, `threads` workers correct (eq. 3), estimate noise
+//! (eq. 9), detect and fit, and the calling thread pushes results into the
+//! sink in frame order. Queues are bounded, so memory stays flat for any
+//! movie length.
+
+use std::collections::BTreeMap;
+
+use crossbeam_channel::bounded;
+use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, Localization};
+use smlm_detect::{Candidate, DetectConfig, Detector};
+use smlm_fit::{fit, Estimator, EstimatorKind, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    #[error("reading frame {}: {source}", index + 1)]
+    Frame { index: usize, source: FrameError },
+    #[error("writing localizations: {0}")]
+    Sink(String),
+    #[error(transparent)]
+    Camera(#[from] CameraError),
+    #[error("{0}")]
+    Config(String),
+}
+
+/// Localization settings (defaults: the paper's conditions).
+#[derive(Debug, Clone, Copy)]
+pub struct LocalizeConfig {
+    /// Camera pixel size in the sample (nm).
+    pub pixel_size_nm: f64,
+    /// Expected PSF σ (nm): detection filter and fit start value.
+    pub psf_sigma_nm: f64,
+    /// Fit ROI half size (px): ROIs are (2h+1)², clipped at the edges.
+    pub roi_half_size: usize,
+    /// Detection SNR threshold.
+    pub threshold_snr: f64,
+    /// Minimum separation of candidates (px).
+    pub min_distance_px: usize,
+    pub estimator: EstimatorKind,
+    pub lm: LmConfig,
+    /// Worker threads (≥ 1).
+    pub threads: usize,
+}
+
+impl Default for LocalizeConfig {
+    fn default() -> Self {
+        LocalizeConfig {
+            pixel_size_nm: 70.0,
+            psf_sigma_nm: 230.0 / 2.354_820_045,
+            roi_half_size: 5,
+            threshold_snr: 6.0,
+            min_distance_px: 3,
+            estimator: EstimatorKind::Wls,
+            lm: LmConfig::default(),
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+}
+
+impl LocalizeConfig {
+    pub fn validate(&self) -> Result<(), PipelineError> {
+        let bad = |m: String| Err(PipelineError::Config(m));
+        if !(self.pixel_size_nm > 0.0 && self.pixel_size_nm.is_finite()) {
+            return bad(format!(
+                "pixel size must be a positive number of nm, got {}",
+                self.pixel_size_nm
+            ));
+        }
+        if !(self.psf_sigma_nm > 0.0 && self.psf_sigma_nm.is_finite()) {
+            return bad(format!(
+                "PSF sigma must be a positive number of nm, got {}",
+                self.psf_sigma_nm
+            ));
+        }
+        let max = smlm_fit::gauss2d::MAX_SIDE / 2 - 1;
+        if self.roi_half_size < 1 || self.roi_half_size > max {
+            return bad(format!(
+                "ROI half size must be 1 to {max} px, got {}",
+                self.roi_half_size
+            ));
+        }
+        if !(self.threshold_snr > 0.0) {
+            return bad(format!(
+                "threshold must be a positive SNR, got {}",
+                self.threshold_snr
+            ));
+        }
+        if self.threads == 0 {
+            return bad("threads must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    pub fn psf_sigma_px(&self) -> f64 {
+        self.psf_sigma_nm / self.pixel_size_nm
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Summary {
+    pub frames: usize,
+    pub localizations: usize,
+    pub converged: usize,
+    pub seconds: f64,
+}
+
+/// Per-thread state: buffers, detector and model, reused for every frame.
+pub struct FrameWorker<'a> {
+    cam: &'a CameraRoi,
+    cfg: LocalizeConfig,
+    detector: Detector,
+    model: Gauss2d,
+    d: Vec<f32>,
+    noise: Vec<f32>,
+    cands: Vec<Candidate>,
+    roi_d: Vec<f32>,
+    roi_ne: Vec<f32>,
+    roi_rn: Vec<f32>,
+}
+
+impl<'a> FrameWorker<'a> {
+    pub fn new(cam: &'a CameraRoi, cfg: LocalizeConfig) -> Self {
+        let s = cfg.psf_sigma_px();
+        FrameWorker {
+            cam,
+            cfg,
+            detector: Detector::new(DetectConfig {
+                psf_sigma_px: s,
+                threshold_snr: cfg.threshold_snr,
+                min_distance_px: cfg.min_distance_px,
+                ..DetectConfig::default()
+            }),
+            model: Gauss2d::new(s),
+            d: Vec::new(),
+            noise: Vec::new(),
+            cands: Vec::new(),
+            roi_d: Vec::new(),
+            roi_ne: Vec::new(),
+            roi_rn: Vec::new(),
+        }
+    }
+
+    /// Localizes one raw frame (ADU) into `out`.
+    pub fn process(&mut self, frame: usize, raw_adu: &[f32], out: &mut Vec<Localization>) {
+        let (w, h) = (self.cam.width, self.cam.height);
+        self.d.resize(w * h, 0.0);
+        self.noise.resize(w * h, 0.0);
+        self.cam.correct(raw_adu, &mut self.d);
+        self.cam.noise(&self.d, &mut self.noise);
+        self.cands.clear();
+        self.detector.detect(
+            &self.d,
+            &self.noise,
+            &self.cam.blemish,
+            self.cam.median_var_e2,
+            w,
+            h,
+            &mut self.cands,
+        );
+        for k in 0..self.cands.len() {
+            let c = self.cands[k];
+            let loc = match self.cfg.estimator {
+                EstimatorKind::Wls => self.fit_candidate::<Wls>(frame, &c),
+                EstimatorKind::Mle => self.fit_candidate::<Mle>(frame, &c),
+            };
+            out.push(loc);
+        }
+    }
+
+    fn fit_candidate<E: Estimator>(&mut self, frame: usize, c: &Candidate) -> Localization {
+        let (w, h) = (self.cam.width, self.cam.height);
+        let hs = self.cfg.roi_half_size;
+        let c0 = c.col.saturating_sub(hs);
+        let r0 = c.row.saturating_sub(hs);
+        let c1 = (c.col + hs + 1).min(w);
+        let r1 = (c.row + hs + 1).min(h);
+        let (rw, rh) = (c1 - c0, r1 - r0);
+        self.roi_d.clear();
+        self.roi_ne.clear();
+        self.roi_rn.clear();
+        let mut rn_sum = 0.0f64;
+        let mut rn_n = 0usize;
+        for r in r0..r1 {
+            let row = r * w;
+            self.roi_d.extend_from_slice(&self.d[row + c0..row + c1]);
+            self.roi_ne
+                .extend_from_slice(&self.noise[row + c0..row + c1]);
+            self.roi_rn
+                .extend_from_slice(&self.cam.var_e2[row + c0..row + c1]);
+            for i in row + c0..row + c1 {
+                if !self.cam.blemish[i] {
+                    rn_sum += self.cam.var_e2[i] as f64;
+                    rn_n += 1;
+                }
+            }
+        }
+        let roi = Roi {
+            width: rw,
+            height: rh,
+            data: &self.roi_d,
+            noise_e2: &self.roi_ne,
+            rn_var_e2: &self.roi_rn,
+        };
+        let start = self
+            .model
+            .start(&roi, c.x_px - c0 as f64, c.y_px - r0 as f64);
+        let o = fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm);
+        let p = self.cfg.pixel_size_nm;
+        let t = o.theta;
+        let rn_mean = if rn_n > 0 { rn_sum / rn_n as f64 } else { 0.0 };
+        Localization {
+            frame,
+            x_nm: (c0 as f64 + t[0]) * p,
+            y_nm: (r0 as f64 + t[1]) * p,
+            sigma_nm: t[4] * p,
+            photons: t[2],
+            background: t[3],
+            bkgstd: (t[3].max(0.0) + rn_mean).sqrt(),
+            unc_x_nm: o.var[0].sqrt() * p,
+            unc_y_nm: o.var[1].sqrt() * p,
+            crlb_x_nm: o.crlb_var[0].sqrt() * p,
+            crlb_y_nm: o.crlb_var[1].sqrt() * p,
+            unc_photons: o.var[2].sqrt(),
+            chi2: o.cost,
+            dof: o.dof,
+            iterations: o.iterations,
+            converged: o.converged(),
+            snr: c.snr,
+        }
+    }
+}
+
+/// Localizes every frame of `source` with the camera terms `cam` (which
+/// must match the frame size) and pushes the results, in frame order, into
+/// `sink`. `progress(frames_done, localizations)` is called from this thread.
+pub fn localize<S, K>(
+    source: &mut S,
+    cam: &CameraRoi,
+    cfg: &LocalizeConfig,
+    sink: &mut K,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Summary, PipelineError>
+where
+    S: FrameSource,
+    K: LocSink,
+    K::Error: std::fmt::Display,
+{
+    cfg.validate()?;
+    let (w, h, n) = (source.width(), source.height(), source.len());
+    if cam.width != w || cam.height != h {
+        return Err(PipelineError::Config(format!(
+            "camera region is {}×{} px but the movie is {w}×{h} px",
+            cam.width, cam.height
+        )));
+    }
+    let t0 = std::time::Instant::now();
+    let workers = cfg.threads.max(1);
+    let depth = 2 * workers + 2;
+    let (free_tx, free_rx) = bounded::<Vec<f32>>(depth + workers);
+    let (frame_tx, frame_rx) = bounded::<(usize, Vec<f32>)>(depth);
+    let (res_tx, res_rx) = bounded::<(usize, Vec<Localization>)>(depth);
+    for _ in 0..depth + workers {
+        free_tx.send(vec![0.0f32; w * h]).ok();
+    }
+    let mut summary = Summary::default();
+    let mut first_error: Option<PipelineError> = None;
+    std::thread::scope(|scope| {
+        // Reader: the only thread that touches the source.
+        let reader = scope.spawn(move || -> Result<(), PipelineError> {
+            for i in 0..n {
+                let Ok(mut buf) = free_rx.recv() else {
+                    return Ok(());
+                };
+                source.read(i, &mut buf).map_err(|e| PipelineError::Frame {
+                    index: i,
+                    source: e,
+                })?;
+                if frame_tx.send((i, buf)).is_err() {
+                    return Ok(());
+                }
+            }
+            Ok(())
+        });
+        for _ in 0..workers {
+            let frame_rx = frame_rx.clone();
+            let res_tx = res_tx.clone();
+            let free_tx = free_tx.clone();
+            let cfg = *cfg;
+            scope.spawn(move || {
+                let mut worker = FrameWorker::new(cam, cfg);
+                while let Ok((i, buf)) = frame_rx.recv() {
+                    let mut out = Vec::new();
+                    worker.process(i, &buf, &mut out);
+                    free_tx.send(buf).ok();
+                    if res_tx.send((i, out)).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(res_tx);
+        drop(frame_rx);
+        // Ordered writer on this thread.
+        let mut pending: BTreeMap<usize, Vec<Localization>> = BTreeMap::new();
+        let mut next = 0usize;
+        for (i, locs) in res_rx.iter() {
+            pending.insert(i, locs);
+            while let Some(locs) = pending.remove(&next) {
+                for l in &locs {
+                    if first_error.is_none() {
+                        if let Err(e) = sink.push(l) {
+                            first_error = Some(PipelineError::Sink(e.to_string()));
+                        }
+                    }
+                    summary.converged += l.converged as usize;
+                }
+                summary.localizations += locs.len();
+                next += 1;
+                progress(next, summary.localizations);
+            }
+            if first_error.is_some() {
+                break;
+            }
+        }
+        drop(res_rx);
+        summary.frames = next;
+        if let Ok(Err(e)) = reader.join() {
+            first_error.get_or_insert(e);
+        }
+    });
+    if let Some(e) = first_error {
+        return Err(e);
+    }
+    sink.finish()
+        .map_err(|e| PipelineError::Sink(e.to_string()))?;
+    summary.seconds = t0.elapsed().as_secs_f64();
+    Ok(summary)
+}
