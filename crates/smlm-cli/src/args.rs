@@ -1,0 +1,346 @@
+//! Command-line definitions (clap). Validation of values lives in the stages.
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "smlm",
+    version,
+    about = "Single-molecule localization for sCMOS cameras (Lin et al., Opt. Express 2017)",
+    long_about = "Single-molecule localization for sCMOS cameras: per-pixel camera maps, \
+                  weighted least squares (or sCMOS MLE) fits of an integrated Gaussian PSF at the \
+                  Cramér–Rao bound, and a simulator that shows when correction matters."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Measure camera maps from dark or flat series.
+    #[command(subcommand)]
+    Calibrate(Calibrate),
+    /// Localize single molecules in a movie (TIFF/BigTIFF) and write a CSV table.
+    Localize(LocalizeArgs),
+    /// Simulate an sCMOS movie with ground truth and its camera directory.
+    Simulate(SimulateArgs),
+    /// Cramér–Rao bound of an integrated Gaussian under Poisson + read noise.
+    Crlb(CrlbArgs),
+    /// Run the whole method on simulated data and print what sCMOS correction does.
+    Demo(DemoArgs),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Calibrate {
+    /// Offset (ADU) and variance (e⁻²) maps from a dark series; writes offset.tif,
+    /// variance.tif, camera.toml (and blemish.tif if pixels are flagged).
+    Dark(DarkArgs),
+    /// Local flat field (eq. 1–2, Gaussian σ = 9 px) from a smooth illumination
+    /// series; writes flatfield.tif into the camera directory.
+    Flat(FlatArgs),
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct DarkArgs {
+    /// Dark series (multi-page TIFF), taken with the shutter closed.
+    pub dark: PathBuf,
+    /// Camera gain (e⁻ per ADU), from the camera's data sheet or a photon-transfer curve.
+    #[arg(long)]
+    pub gain: f64,
+    /// Camera directory to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Flag pixels whose offset exceeds the median by more than this many ADU as blemishes.
+    #[arg(long, value_name = "ADU")]
+    pub blemish_offset: Option<f64>,
+    /// Flag pixels whose read noise exceeds this many e⁻ rms as blemishes.
+    #[arg(long, value_name = "E")]
+    pub blemish_read_noise: Option<f64>,
+    /// Camera serial number to record in camera.toml.
+    #[arg(long)]
+    pub serial: Option<String>,
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct FlatArgs {
+    /// Smooth illumination series (multi-page TIFF), e.g. a strongly defocused fluorescent sample.
+    pub flat: PathBuf,
+    /// Camera directory (with offset.tif or an offset in camera.toml).
+    #[arg(long)]
+    pub camera: PathBuf,
+    /// Sensor position of the series' top-left pixel, column,row.
+    #[arg(long, value_name = "X,Y", value_parser = parse_origin, default_value = "0,0")]
+    pub roi_origin: (usize, usize),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum EstimatorArg {
+    /// Weighted least squares with the paper's eq. 9 weights.
+    Wls,
+    /// sCMOS maximum likelihood (Huang et al. 2013).
+    Mle,
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct LocalizeArgs {
+    /// Movie: multi-page TIFF or BigTIFF (uint8/uint16/uint32/float32 pages).
+    pub movie: PathBuf,
+    /// Camera directory (camera.toml and maps).
+    #[arg(long)]
+    pub camera: PathBuf,
+    /// Pixel size in the sample (nm).
+    #[arg(long, value_name = "NM")]
+    pub pixel_size: f64,
+    /// Output CSV (ThunderSTORM columns first).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Sensor position of the movie's top-left pixel, column,row.
+    #[arg(long, value_name = "X,Y", value_parser = parse_origin, default_value = "0,0")]
+    pub roi_origin: (usize, usize),
+    /// Fit with the median offset and read noise and no flat field (the paper's fallback).
+    #[arg(long)]
+    pub uncorrected: bool,
+    /// Detection threshold: SNR of the difference-of-Gaussians response.
+    #[arg(long, default_value_t = 6.0)]
+    pub threshold: f64,
+    /// Fit ROI half size (px): ROIs are (2·N+1)² pixels.
+    #[arg(long, default_value_t = 5)]
+    pub roi_half_size: usize,
+    /// Minimum distance between candidates (px).
+    #[arg(long, default_value_t = 3)]
+    pub min_distance: usize,
+    /// Expected PSF full width at half maximum (nm): detection filter and fit start.
+    #[arg(long, value_name = "NM", default_value_t = 230.0)]
+    pub psf_fwhm: f64,
+    /// Estimator.
+    #[arg(long, value_enum, default_value_t = EstimatorArg::Wls)]
+    pub estimator: EstimatorArg,
+    /// Iteration cap of the Levenberg–Marquardt solver.
+    #[arg(long, default_value_t = 100)]
+    pub max_iterations: u32,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum LayoutArg {
+    /// Fixed emitters on a grid that blink (for precision and bias per emitter).
+    Grid,
+    /// New random positions every frame.
+    Random,
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct SimulateArgs {
+    /// Output directory: movie.tif, camera/, truth.csv (and dark.tif, flat.tif if asked).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frame width and height (px), WxH.
+    #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "256x256")]
+    pub size: (usize, usize),
+    #[arg(long, default_value_t = 200)]
+    pub frames: usize,
+    /// Pixel size in the sample (nm).
+    #[arg(long, value_name = "NM", default_value_t = 70.0)]
+    pub pixel_size: f64,
+    /// PSF full width at half maximum (nm); the PSF is a pixel-integrated Gaussian.
+    #[arg(long, value_name = "NM", default_value_t = 230.0)]
+    pub psf_fwhm: f64,
+    /// Photons per emitter per frame (e⁻): N, or LO:HI for log-uniform.
+    #[arg(long, value_parser = parse_range, default_value = "1000")]
+    pub photons: (f64, f64),
+    /// Background (e⁻ per pixel): B, or LO:HI for uniform per frame.
+    #[arg(long, value_parser = parse_range, default_value = "20")]
+    pub background: (f64, f64),
+    #[arg(long, value_enum, default_value_t = LayoutArg::Grid)]
+    pub layout: LayoutArg,
+    /// Grid spacing (px).
+    #[arg(long, default_value_t = 16.0)]
+    pub spacing: f64,
+    /// Emitters per frame (random layout).
+    #[arg(long, default_value_t = 20.0)]
+    pub density: f64,
+    /// Minimum distance between random emitters (px).
+    #[arg(long, default_value_t = 8.0)]
+    pub min_distance: f64,
+    /// Probability that an emitter is on in a frame.
+    #[arg(long, default_value_t = 1.0)]
+    pub on_probability: f64,
+    /// Emitters stay this far from the edge (px).
+    #[arg(long, default_value_t = 8.0)]
+    pub margin: f64,
+    /// Camera gain (e⁻ per ADU).
+    #[arg(long, default_value_t = 0.5)]
+    pub gain: f64,
+    /// Median read noise (e⁻ rms).
+    #[arg(long, default_value_t = 1.5)]
+    pub read_noise: f64,
+    /// Fraction of pixels in the read-noise tail.
+    #[arg(long, default_value_t = 0.01)]
+    pub noisy_fraction: f64,
+    /// Sensitivity variation (sd of the flat field).
+    #[arg(long, default_value_t = 0.004)]
+    pub flat_sd: f64,
+    /// Fraction of hot pixels.
+    #[arg(long, default_value_t = 1e-4)]
+    pub hot_fraction: f64,
+    /// A uniform sensor (median properties everywhere).
+    #[arg(long)]
+    pub uniform: bool,
+    /// Read noise (e⁻ rms) of a pixel placed next to each grid emitter.
+    #[arg(long, value_name = "E")]
+    pub bad_pixel_read_noise: Option<f64>,
+    /// Excess offset (ADU) of a hot pixel placed next to each grid emitter.
+    #[arg(long, value_name = "ADU")]
+    pub bad_pixel_offset: Option<f64>,
+    /// Where that pixel is, relative to the emitter's pixel: dx,dy (px).
+    #[arg(long, value_name = "DX,DY", value_parser = parse_offset, default_value = "-2,0", allow_hyphen_values = true)]
+    pub bad_pixel_at: (i64, i64),
+    /// Also write a dark series of this many frames (dark.tif).
+    #[arg(long, default_value_t = 0)]
+    pub dark_frames: usize,
+    /// Also write a smooth illumination series of this many frames (flat.tif).
+    #[arg(long, default_value_t = 0)]
+    pub flat_frames: usize,
+    /// Signal of the flat series at its centre (e⁻ per pixel).
+    #[arg(long, default_value_t = 5000.0)]
+    pub flat_level: f64,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct CrlbArgs {
+    /// Emitter photons (e⁻).
+    #[arg(long)]
+    pub photons: f64,
+    /// Background (e⁻ per pixel).
+    #[arg(long)]
+    pub background: f64,
+    /// Pixel size (nm).
+    #[arg(long, value_name = "NM")]
+    pub pixel_size: f64,
+    /// PSF σ (nm).
+    #[arg(long, value_name = "NM")]
+    pub sigma: f64,
+    /// Read noise (e⁻ rms) of every pixel.
+    #[arg(long, value_name = "E", default_value_t = 0.0)]
+    pub read_noise: f64,
+    /// ROI half size (px).
+    #[arg(long, default_value_t = 5)]
+    pub roi_half_size: usize,
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct DemoArgs {
+    /// Frames per case.
+    #[arg(long, default_value_t = 200)]
+    pub frames: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+fn parse_origin(s: &str) -> Result<(usize, usize), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected X,Y (column,row), got '{s}'"))?;
+    let p = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("expected X,Y as whole pixel numbers, got '{s}'"))
+    };
+    Ok((p(a)?, p(b)?))
+}
+
+fn parse_offset(s: &str) -> Result<(i64, i64), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected DX,DY, got '{s}'"))?;
+    let p = |v: &str| {
+        v.trim()
+            .parse::<i64>()
+            .map_err(|_| format!("expected DX,DY as whole pixel numbers, got '{s}'"))
+    };
+    Ok((p(a)?, p(b)?))
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let (a, b) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WxH, got '{s}'"))?;
+    let p = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("expected WxH in pixels, got '{s}'"))
+    };
+    let (w, h) = (p(a)?, p(b)?);
+    if w == 0 || h == 0 || w > 16384 || h > 16384 {
+        return Err(format!(
+            "frame size must be 1 to 16384 px per side, got {w}x{h}"
+        ));
+    }
+    Ok((w, h))
+}
+
+fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let p = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| format!("expected a number or LO:HI, got '{s}'"))
+    };
+    match s.split_once(':') {
+        Some((a, b)) => Ok((p(a)?, p(b)?)),
+        None => {
+            let v = p(s)?;
+            Ok((v, v))
+        }
+    }
+}
+
+/// Parses the command line; usage errors become one line and exit code 2.
+pub fn parse() -> Result<Cli, ExitCode> {
+    match Cli::try_parse() {
+        Ok(c) => Ok(c),
+        Err(e) => {
+            use clap::error::ErrorKind::*;
+            match e.kind() {
+                DisplayHelp | DisplayVersion | DisplayHelpOnMissingArgumentOrSubcommand => {
+                    let _ = e.print();
+                    Err(if e.kind() == DisplayHelpOnMissingArgumentOrSubcommand {
+                        ExitCode::from(2)
+                    } else {
+                        ExitCode::SUCCESS
+                    })
+                }
+                _ => {
+                    let text = e.render().to_string();
+                    let msg: Vec<&str> = text
+                        .lines()
+                        .map(str::trim)
+                        .filter(|l| {
+                            !l.is_empty()
+                                && !l.starts_with("Usage:")
+                                && !l.starts_with("For more information")
+                        })
+                        .collect();
+                    let msg = msg.join(" ");
+                    let msg = msg.strip_prefix("error: ").unwrap_or(&msg);
+                    eprintln!("error: {msg} (see 'smlm --help')");
+                    Err(ExitCode::from(2))
+                }
+            }
+        }
+    }
+}

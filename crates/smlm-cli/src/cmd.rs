@@ -1,0 +1,385 @@
+//! One function per subcommand: open inputs, call the library, write outputs.
+
+use crate::args::*;
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use smlm_core::calibrate::BlemishRule;
+use smlm_core::{Camera, FrameSource};
+use smlm_fit::{EstimatorKind, Gauss2d, LmConfig, Roi};
+use smlm_io::{CameraToml, CsvLocWriter, StackWriter, TiffSource};
+use smlm_pipeline::demo::{demo_cases, format_table, run_arms, Arm};
+use smlm_pipeline::LocalizeConfig;
+use std::io::IsTerminal;
+use std::path::Path;
+
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Command::Calibrate(Calibrate::Dark(a)) => calibrate_dark(a),
+        Command::Calibrate(Calibrate::Flat(a)) => calibrate_flat(a),
+        Command::Localize(a) => localize(a),
+        Command::Simulate(a) => simulate(a),
+        Command::Crlb(a) => crlb(a),
+        Command::Demo(a) => demo(a),
+    }
+}
+
+/// A progress bar on stderr, drawn only when stderr is a terminal.
+fn bar(len: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::with_draw_target(
+        Some(len as u64),
+        if std::io::stderr().is_terminal() {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        },
+    );
+    pb.set_style(
+        ProgressStyle::with_template(&format!("{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} {{per_sec}} {{msg}} eta {{eta}}"))
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb
+}
+
+fn open_movie(path: &Path) -> Result<TiffSource> {
+    let src = TiffSource::open(path)?;
+    if src.is_empty() {
+        bail!("{} has no frames", path.display());
+    }
+    Ok(src)
+}
+
+fn calibrate_dark(a: DarkArgs) -> Result<()> {
+    if !(a.gain > 0.0 && a.gain.is_finite()) {
+        bail!(
+            "--gain must be a positive number of e⁻ per ADU, got {}",
+            a.gain
+        );
+    }
+    let mut src = open_movie(&a.dark)?;
+    let (w, h) = (src.width(), src.height());
+    let pb = bar(src.len(), "frames");
+    let rule = BlemishRule {
+        max_excess_offset_adu: a.blemish_offset,
+        max_read_noise_e: a.blemish_read_noise,
+    };
+    let cal = smlm_pipeline::calibrate::dark_series(&mut src, a.gain, rule, |i| {
+        pb.set_position(i as u64)
+    })?;
+    pb.finish_and_clear();
+    let cam = Camera::from_maps(
+        w,
+        h,
+        a.gain,
+        cal.offset_adu.clone(),
+        cal.variance_e2.clone(),
+        None,
+        Some(cal.blemish.clone()),
+    )?;
+    let meta = CameraToml {
+        gain: a.gain,
+        serial: a.serial,
+        notes: Some(format!(
+            "dark calibration from {} ({} frames)",
+            a.dark.display(),
+            cal.frames
+        )),
+        ..CameraToml::default()
+    };
+    smlm_io::write_camera(&a.out, &cam, &meta)?;
+    println!("{}", cal.summary());
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn calibrate_flat(a: FlatArgs) -> Result<()> {
+    let mut src = open_movie(&a.flat)?;
+    let (w, h) = (src.width(), src.height());
+    let (x0, y0) = a.roi_origin;
+    let cam = smlm_io::load_camera(&a.camera, Some((x0 + w, y0 + h)))?;
+    let roi = cam.for_roi(x0, y0, w, h)?;
+    let pb = bar(src.len(), "frames");
+    let (f_roi, bad, sd) = smlm_pipeline::calibrate::flat_series(&mut src, &roi.offset_adu, |i| {
+        pb.set_position(i as u64)
+    })?;
+    pb.finish_and_clear();
+    // Place the region's flat field into the full-sensor map (1 elsewhere).
+    let mut flat = if cam.uniform {
+        vec![1.0; cam.width * cam.height]
+    } else {
+        cam.flat.clone()
+    };
+    for r in 0..h {
+        for c in 0..w {
+            flat[(y0 + r) * cam.width + x0 + c] = f_roi[r * w + c];
+        }
+    }
+    smlm_io::write_map_f32(
+        &a.camera.join("flatfield.tif"),
+        cam.width,
+        cam.height,
+        &flat,
+    )?;
+    println!(
+        "local flat field from {} frames (Gaussian σ = 9 px): sensitivity variation (sd of f) {:.3} %{}",
+        src.len(),
+        100.0 * sd,
+        if bad > 0 { format!("; {bad} pixels without signal set to 1") } else { String::new() }
+    );
+    println!("wrote {}", a.camera.join("flatfield.tif").display());
+    Ok(())
+}
+
+fn localize(a: LocalizeArgs) -> Result<()> {
+    let cfg = LocalizeConfig {
+        pixel_size_nm: a.pixel_size,
+        psf_sigma_nm: a.psf_fwhm / 2.354_820_045,
+        roi_half_size: a.roi_half_size,
+        threshold_snr: a.threshold,
+        min_distance_px: a.min_distance,
+        estimator: match a.estimator {
+            EstimatorArg::Wls => EstimatorKind::Wls,
+            EstimatorArg::Mle => EstimatorKind::Mle,
+        },
+        lm: LmConfig {
+            max_iter: a.max_iterations.max(1),
+            ..LmConfig::default()
+        },
+        threads: a.threads.unwrap_or(LocalizeConfig::default().threads),
+    };
+    cfg.validate()?;
+    let mut src = open_movie(&a.movie)?;
+    let (w, h, n) = (src.width(), src.height(), src.len());
+    let (x0, y0) = a.roi_origin;
+    let mut cam = smlm_io::load_camera(&a.camera, Some((x0 + w, y0 + h)))?;
+    if a.uncorrected {
+        cam = cam.medians();
+    }
+    let roi = cam.for_roi(x0, y0, w, h)?;
+    // Create the output first: an unwritable path fails before any work.
+    let mut sink = CsvLocWriter::create(&a.out)?;
+    let pb = bar(n, "frames");
+    let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut sink, |f, l| {
+        pb.set_position(f as u64);
+        if f % 16 == 0 {
+            pb.set_message(format!("{l} locs"));
+        }
+    })?;
+    pb.finish_and_clear();
+    eprintln!(
+        "localized {} candidates in {} frames ({}, {} threads): {} converged, {} flagged; {:.1} s, {:.0} frames/s, {:.0} loc/s; wrote {}",
+        s.localizations,
+        s.frames,
+        if a.uncorrected { "uncorrected" } else if cam.uniform { "uniform camera" } else { "sCMOS maps" },
+        cfg.threads,
+        s.converged,
+        s.localizations - s.converged,
+        s.seconds,
+        s.frames as f64 / s.seconds.max(1e-9),
+        s.localizations as f64 / s.seconds.max(1e-9),
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn simulate(a: SimulateArgs) -> Result<()> {
+    use smlm_sim::{BadPixel, CameraSpec, Layout, Psf, Scene, SceneSpec, SimCamera};
+    if !(a.gain > 0.0 && a.gain.is_finite()) {
+        bail!(
+            "--gain must be a positive number of e⁻ per ADU, got {}",
+            a.gain
+        );
+    }
+    if !(a.psf_fwhm > 0.0) {
+        bail!("--psf-fwhm must be positive, got {}", a.psf_fwhm);
+    }
+    if !(0.0..=1.0).contains(&a.on_probability) {
+        bail!(
+            "--on-probability must be between 0 and 1, got {}",
+            a.on_probability
+        );
+    }
+    let (w, h) = a.size;
+    let cam_spec = CameraSpec {
+        width: w,
+        height: h,
+        gain_e_per_adu: a.gain,
+        read_noise_median_e: a.read_noise,
+        noisy_fraction: a.noisy_fraction,
+        flat_sd: a.flat_sd,
+        hot_fraction: a.hot_fraction,
+        uniform: a.uniform,
+        seed: a.seed,
+        ..CameraSpec::default()
+    };
+    let bad_pixel =
+        (a.bad_pixel_read_noise.is_some() || a.bad_pixel_offset.is_some()).then_some(BadPixel {
+            dx: a.bad_pixel_at.0,
+            dy: a.bad_pixel_at.1,
+            read_noise_e: a.bad_pixel_read_noise,
+            excess_offset_adu: a.bad_pixel_offset,
+        });
+    let spec = SceneSpec {
+        frames: a.frames,
+        pixel_size_nm: a.pixel_size,
+        layout: match a.layout {
+            LayoutArg::Grid => Layout::Grid {
+                spacing_px: a.spacing,
+            },
+            LayoutArg::Random => Layout::Random {
+                per_frame: a.density,
+                min_distance_px: a.min_distance,
+            },
+        },
+        psf: Psf::from_fwhm_nm(a.psf_fwhm),
+        photons: a.photons,
+        background: a.background,
+        on_probability: a.on_probability,
+        margin_px: a.margin,
+        bad_pixel,
+        seed: a.seed.wrapping_add(1),
+    };
+    let mut sensor = SimCamera::new(&cam_spec);
+    let scene = Scene::new(spec, &mut sensor).map_err(anyhow::Error::msg)?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let mut raw = vec![0u16; w * h];
+    let write_series = |name: &str, frames: usize, f: &dyn Fn(usize, &mut [u16])| -> Result<()> {
+        let path = a.out.join(name);
+        let mut wr = StackWriter::create(&path, w, h, frames)?;
+        let mut buf = vec![0u16; w * h];
+        for i in 0..frames {
+            f(i, &mut buf);
+            wr.push_u16(&buf)?;
+        }
+        wr.finish()?;
+        Ok(())
+    };
+    let pb = bar(a.frames, "frames");
+    let mut truth = Vec::new();
+    let mut scratch = scene.scratch();
+    let movie = a.out.join("movie.tif");
+    let mut wr = StackWriter::create(&movie, w, h, a.frames)?;
+    for i in 0..a.frames {
+        scene.render(&sensor, i, &mut scratch, &mut raw, &mut truth);
+        wr.push_u16(&raw)?;
+        pb.set_position(i as u64 + 1);
+    }
+    wr.finish()?;
+    pb.finish_and_clear();
+    smlm_io::write_truth_csv(&a.out.join("truth.csv"), &truth)?;
+    let measured = sensor.measured();
+    let meta = CameraToml {
+        gain: a.gain,
+        serial: Some(format!("smlm-sim-{}", a.seed)),
+        notes: Some(
+            "simulated sCMOS sensor: the maps a long dark series and a perfect flat would give"
+                .into(),
+        ),
+        ..CameraToml::default()
+    };
+    smlm_io::write_camera(&a.out.join("camera"), &measured, &meta)?;
+    if a.dark_frames > 0 {
+        write_series("dark.tif", a.dark_frames, &|i, b| {
+            sensor.dark_frame(a.seed, i, b)
+        })?;
+    }
+    if a.flat_frames > 0 {
+        write_series("flat.tif", a.flat_frames, &|i, b| {
+            sensor.flat_frame(a.seed, i, a.flat_level, b)
+        })?;
+    }
+    println!(
+        "simulated {} frames of {}×{} px, {} emitters on, {} nm pixels; wrote {} (movie.tif, truth.csv, camera/{}{})",
+        a.frames,
+        w,
+        h,
+        truth.len(),
+        a.pixel_size,
+        a.out.display(),
+        if a.dark_frames > 0 { ", dark.tif" } else { "" },
+        if a.flat_frames > 0 { ", flat.tif" } else { "" }
+    );
+    Ok(())
+}
+
+fn crlb(a: CrlbArgs) -> Result<()> {
+    for (name, v, min) in [
+        ("--photons", a.photons, f64::MIN_POSITIVE),
+        ("--pixel-size", a.pixel_size, f64::MIN_POSITIVE),
+        ("--sigma", a.sigma, f64::MIN_POSITIVE),
+        ("--background", a.background, 0.0),
+        ("--read-noise", a.read_noise, 0.0),
+    ] {
+        if !(v.is_finite() && v >= min) {
+            bail!(
+                "{name} must be a {} number, got {v}",
+                if min > 0.0 {
+                    "positive"
+                } else {
+                    "non-negative"
+                }
+            );
+        }
+    }
+    let max = smlm_fit::gauss2d::MAX_SIDE / 2 - 1;
+    if a.roi_half_size < 1 || a.roi_half_size > max {
+        bail!(
+            "--roi-half-size must be 1 to {max} px, got {}",
+            a.roi_half_size
+        );
+    }
+    let side = 2 * a.roi_half_size + 1;
+    let s_px = a.sigma / a.pixel_size;
+    let rn = vec![(a.read_noise * a.read_noise).max(1e-12) as f32; side * side];
+    let z = vec![0.0f32; side * side];
+    let roi = Roi {
+        width: side,
+        height: side,
+        data: &z,
+        noise_e2: &z,
+        rn_var_e2: &rn,
+    };
+    let c = a.roi_half_size as f64 + 0.5;
+    let theta = [c, c, a.photons, a.background, s_px];
+    let v = smlm_fit::crlb(&mut Gauss2d::new(s_px), &roi, &theta);
+    let p = a.pixel_size;
+    println!(
+        "CRLB of the pixel-integrated Gaussian (x, y, photons, background, σ free; {side}×{side} px ROI, emitter at the centre of the central pixel; Poisson + {} e⁻ read noise):",
+        a.read_noise
+    );
+    println!("  x, y:        {:.3} nm", v[0].sqrt() * p);
+    println!("  photons:     {:.2} e⁻", v[2].sqrt());
+    println!("  background:  {:.3} e⁻/px", v[3].sqrt());
+    println!("  σ:           {:.3} nm", v[4].sqrt() * p);
+    Ok(())
+}
+
+fn demo(a: DemoArgs) -> Result<()> {
+    if a.frames < 10 {
+        bail!("--frames must be at least 10, got {}", a.frames);
+    }
+    let t0 = std::time::Instant::now();
+    let cfg = LocalizeConfig::default();
+    println!(
+        "smlm demo: simulated sCMOS movies (128×128 px, 70 nm pixels, PSF FWHM 230 nm, 49 emitters × {} frames per case),\n\
+         localized by weighted least squares on the sCMOS maps (corrected) and with the median camera values (uncorrected).\n\
+         σ = precision (sd of each emitter's localizations), bias = mean error, CRLB = Cramér–Rao bound of x.\n",
+        a.frames
+    );
+    for (i, (title, cam, scene)) in demo_cases(a.frames, a.seed).into_iter().enumerate() {
+        let arms: &[Arm] = if i == 0 {
+            &[Arm::Corrected]
+        } else {
+            &[Arm::Uniform, Arm::Corrected, Arm::Uncorrected]
+        };
+        let r = run_arms(&cam, &scene, &cfg, arms).map_err(anyhow::Error::msg)?;
+        println!("{}", format_table(&title, &r));
+    }
+    println!(
+        "What to read: with the maps, precision and bias match the uniform sensor and the CRLB. Without them, a noisy pixel\n\
+         broadens the localizations along x (σx/σy > 1) at low background, and a hot pixel pulls them towards it by tens of nm.\n\
+         ({:.1} s)",
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

@@ -1,0 +1,473 @@
+//! Tests that drive the real `smlm` binary, as a user would.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn smlm(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_smlm"))
+        .args(args)
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .expect("run smlm")
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = smlm(args);
+    assert!(
+        o.status.success(),
+        "smlm {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr)
+}
+
+/// Asserts a clean failure: non-zero exit, exactly one stderr line `error: …`.
+fn fails(args: &[&str], expect: &str) {
+    let o = smlm(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "smlm {args:?} should fail");
+    assert_eq!(err.lines().count(), 1, "not one line: {err}");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace"),
+        "{err}"
+    );
+    assert!(
+        err.to_lowercase().contains(&expect.to_lowercase()),
+        "expected '{expect}' in: {err}"
+    );
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+fn read_map(path: &Path) -> Vec<f32> {
+    smlm_io::read_map(path).unwrap().2
+}
+
+fn simulate(dir: &Path, extra: &[&str]) {
+    let mut args = vec!["simulate", "--out", p(dir)];
+    args.extend_from_slice(extra);
+    ok(&args);
+}
+
+#[test]
+fn dark_calibration_recovers_offset_and_variance_to_their_statistical_limits() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    // 1000 dark frames at 1.5 e⁻ / 0.5 e⁻/ADU = 3 ADU read noise.
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "64x48",
+            "--frames",
+            "1",
+            "--dark-frames",
+            "1000",
+            "--seed",
+            "5",
+        ],
+    );
+    let cam = t.path().join("cam");
+    let out = ok(&[
+        "calibrate",
+        "dark",
+        p(&sim.join("dark.tif")),
+        "--gain",
+        "0.5",
+        "--out",
+        p(&cam),
+    ]);
+    assert!(out.contains("read noise"), "{out}");
+    let (o_true, o_meas) = (
+        read_map(&sim.join("camera/offset.tif")),
+        read_map(&cam.join("offset.tif")),
+    );
+    let (v_true, v_meas) = (
+        read_map(&sim.join("camera/variance.tif")),
+        read_map(&cam.join("variance.tif")),
+    );
+    let n = o_true.len() as f64;
+    let mae: f64 = o_true
+        .iter()
+        .zip(&o_meas)
+        .map(|(a, b)| (a - b).abs() as f64)
+        .sum::<f64>()
+        / n;
+    // E|mean error| = √(2/π)·√(σ²/1000) per pixel with σ² in ADU² (+1/12 for rounding).
+    let expect: f64 = v_true
+        .iter()
+        .map(|v| {
+            (2.0 / std::f64::consts::PI).sqrt() * ((*v as f64 / 0.25 + 1.0 / 12.0) / 1000.0).sqrt()
+        })
+        .sum::<f64>()
+        / n;
+    assert!(
+        (mae / expect - 1.0).abs() < 0.1,
+        "offset MAE {mae:.4} ADU, expected {expect:.4}"
+    );
+    assert!(mae < 0.1, "offset MAE {mae}");
+    // Variance: the sd of a 1000-frame variance estimate is √(2/999) ≈ 4.5 %.
+    let within = v_true
+        .iter()
+        .zip(&v_meas)
+        .filter(|(a, b)| ((*b / *a) - 1.0).abs() < 0.10)
+        .count();
+    assert!(
+        within as f64 / n > 0.95,
+        "only {within} of {n} variances within 10 %"
+    );
+    let toml = std::fs::read_to_string(cam.join("camera.toml")).unwrap();
+    assert!(toml.contains("gain = 0.5"), "{toml}");
+}
+
+#[test]
+fn flat_calibration_recovers_a_2_percent_flat_field() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "96x96",
+            "--frames",
+            "1",
+            "--flat-sd",
+            "0.02",
+            "--dark-frames",
+            "200",
+            "--flat-frames",
+            "100",
+            "--seed",
+            "9",
+        ],
+    );
+    let cam = t.path().join("cam");
+    ok(&[
+        "calibrate",
+        "dark",
+        p(&sim.join("dark.tif")),
+        "--gain",
+        "0.5",
+        "--out",
+        p(&cam),
+    ]);
+    let out = ok(&[
+        "calibrate",
+        "flat",
+        p(&sim.join("flat.tif")),
+        "--camera",
+        p(&cam),
+    ]);
+    assert!(out.contains("sensitivity variation"), "{out}");
+    let truth = read_map(&sim.join("camera/flatfield.tif"));
+    let meas = read_map(&cam.join("flatfield.tif"));
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for r in 10..86 {
+        for c in 10..86 {
+            a.push(truth[r * 96 + c] as f64);
+            b.push(meas[r * 96 + c] as f64);
+        }
+    }
+    let corr = smlm_core::stats::correlation(&a, &b);
+    assert!(corr > 0.9, "correlation {corr}");
+}
+
+#[test]
+fn localize_writes_thunderstorm_csv_with_the_pixel_centre_convention() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "64x64",
+            "--frames",
+            "20",
+            "--photons",
+            "3000",
+            "--background",
+            "10",
+            "--seed",
+            "3",
+        ],
+    );
+    let csv = t.path().join("locs.csv");
+    let out = ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--pixel-size",
+        "70",
+        "--out",
+        p(&csv),
+    ]);
+    assert!(
+        out.contains("localized") && out.contains("converged"),
+        "{out}"
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let header = text.lines().next().unwrap();
+    assert!(header.starts_with(
+        r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]""#
+    ));
+    let locs = smlm_io::read_locs_csv(&csv).unwrap();
+    let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
+    assert_eq!(locs.len(), truth.len());
+    // First data row is frame 1 (1-based in the file, 0-based in memory).
+    assert!(text.lines().nth(1).unwrap().starts_with("1,1,"));
+    let (pairs, score) = smlm_pipeline::eval::match_locs(&truth, &locs, 70.0);
+    assert_eq!(score.matched, truth.len());
+    // Positions agree with the truth to a few nm: no half-pixel shift.
+    let e = smlm_pipeline::eval::error_stats(&truth, &locs, &pairs, None);
+    assert!(e.bias_x_nm.abs() < 1.0 && e.bias_y_nm.abs() < 1.0, "{e:?}");
+    assert!(e.rmse_x_nm < 5.0, "{e:?}");
+    // No temporary file is left behind.
+    let names: Vec<String> = std::fs::read_dir(t.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.contains("tmp")), "{names:?}");
+}
+
+#[test]
+fn uncorrected_fallback_and_scalar_camera_run() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "48x48", "--frames", "5", "--seed", "4"]);
+    let csv = t.path().join("u.csv");
+    let out = ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--pixel-size",
+        "70",
+        "--out",
+        p(&csv),
+        "--uncorrected",
+    ]);
+    assert!(out.contains("uncorrected"), "{out}");
+    // A camera directory with scalars only.
+    let scal = t.path().join("scalar");
+    std::fs::create_dir(&scal).unwrap();
+    std::fs::write(
+        scal.join("camera.toml"),
+        "gain = 0.5\noffset = 100.0\nread_noise = 1.5\n",
+    )
+    .unwrap();
+    let out = ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&scal),
+        "--pixel-size",
+        "70",
+        "--out",
+        p(&csv),
+        "--estimator",
+        "mle",
+    ]);
+    assert!(out.contains("uniform camera"), "{out}");
+    let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
+    let locs = smlm_io::read_locs_csv(&csv).unwrap();
+    let (_, score) = smlm_pipeline::eval::match_locs(&truth, &locs, 70.0);
+    assert_eq!(score.matched, truth.len());
+}
+
+#[test]
+fn roi_origin_selects_the_maps_of_a_sub_region() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "48x40", "--frames", "2", "--seed", "6"]);
+    let csv = t.path().join("r.csv");
+    // The 48×40 movie inside a 48×40 sensor fits only at 0,0.
+    fails(
+        &[
+            "localize",
+            p(&sim.join("movie.tif")),
+            "--camera",
+            p(&sim.join("camera")),
+            "--pixel-size",
+            "70",
+            "--out",
+            p(&csv),
+            "--roi-origin",
+            "1,0",
+        ],
+        "not covered",
+    );
+    assert!(!csv.exists());
+}
+
+#[test]
+fn bad_input_gives_one_line_errors_and_no_output() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "32x32", "--frames", "2", "--seed", "8"]);
+    let movie = sim.join("movie.tif");
+    let camdir = sim.join("camera");
+    let out = t.path().join("o.csv");
+    let loc = |m: &Path, c: &Path, o: &Path| -> Vec<String> {
+        [
+            "localize",
+            p(m),
+            "--camera",
+            p(c),
+            "--pixel-size",
+            "70",
+            "--out",
+            p(o),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let run = |v: Vec<String>, expect: &str| {
+        let r: Vec<&str> = v.iter().map(|s| s.as_str()).collect();
+        fails(&r, expect);
+    };
+    // Missing movie.
+    run(loc(&t.path().join("nope.tif"), &camdir, &out), "nope.tif");
+    // Not a TIFF.
+    let junk = t.path().join("junk.tif");
+    std::fs::write(&junk, b"this is not a tiff file at all").unwrap();
+    run(loc(&junk, &camdir, &out), "tiff");
+    // Truncated TIFF.
+    let bytes = std::fs::read(&movie).unwrap();
+    let trunc = t.path().join("trunc.tif");
+    std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
+    run(loc(&trunc, &camdir, &out), "trunc");
+    // Empty file.
+    let empty = t.path().join("empty.tif");
+    std::fs::write(&empty, b"").unwrap();
+    run(loc(&empty, &camdir, &out), "empty.tif");
+    // A TIFF header with no pages (first IFD offset 0): zero frames.
+    let zero = t.path().join("zero.tif");
+    std::fs::write(&zero, [0x49, 0x49, 42, 0, 0, 0, 0, 0]).unwrap();
+    run(loc(&zero, &camdir, &out), "zero.tif");
+    // Maps of the wrong size.
+    let small = t.path().join("small");
+    std::fs::create_dir(&small).unwrap();
+    std::fs::write(small.join("camera.toml"), "gain = 0.5\n").unwrap();
+    smlm_io::write_map_f32(&small.join("offset.tif"), 16, 16, &[100.0; 256]).unwrap();
+    smlm_io::write_map_f32(&small.join("variance.tif"), 16, 16, &[2.0; 256]).unwrap();
+    run(loc(&movie, &small, &out), "not covered");
+    // Maps of different sizes.
+    smlm_io::write_map_f32(&small.join("variance.tif"), 8, 8, &[2.0; 64]).unwrap();
+    run(loc(&movie, &small, &out), "variance");
+    // NaN in a map.
+    let nan = t.path().join("nan");
+    std::fs::create_dir(&nan).unwrap();
+    std::fs::write(nan.join("camera.toml"), "gain = 0.5\n").unwrap();
+    let mut off = vec![100.0f32; 32 * 32];
+    off[40] = f32::NAN;
+    smlm_io::write_map_f32(&nan.join("offset.tif"), 32, 32, &off).unwrap();
+    smlm_io::write_map_f32(&nan.join("variance.tif"), 32, 32, &[2.0; 1024]).unwrap();
+    run(loc(&movie, &nan, &out), "non-finite");
+    // Gain ≤ 0.
+    let g0 = t.path().join("g0");
+    std::fs::create_dir(&g0).unwrap();
+    std::fs::write(
+        g0.join("camera.toml"),
+        "gain = -1\noffset = 100\nread_noise = 1\n",
+    )
+    .unwrap();
+    run(loc(&movie, &g0, &out), "gain");
+    fails(
+        &[
+            "calibrate",
+            "dark",
+            p(&movie),
+            "--gain",
+            "0",
+            "--out",
+            p(&t.path().join("c")),
+        ],
+        "gain",
+    );
+    // Missing camera directory.
+    run(loc(&movie, &t.path().join("nocam"), &out), "nocam");
+    // Unwritable output path.
+    run(
+        loc(&movie, &camdir, &t.path().join("no/such/dir/o.csv")),
+        "o.csv",
+    );
+    // Bad option values.
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&camdir),
+            "--pixel-size",
+            "-70",
+            "--out",
+            p(&out),
+        ],
+        "pixel size",
+    );
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&camdir),
+            "--pixel-size",
+            "70",
+        ],
+        "--out",
+    );
+    fails(
+        &[
+            "crlb",
+            "--photons",
+            "0",
+            "--background",
+            "1",
+            "--pixel-size",
+            "70",
+            "--sigma",
+            "100",
+        ],
+        "photons",
+    );
+    assert!(!out.exists(), "no output after failures");
+}
+
+#[test]
+fn crlb_command_prints_the_bound() {
+    let out = ok(&[
+        "crlb",
+        "--photons",
+        "1000",
+        "--background",
+        "20",
+        "--pixel-size",
+        "70",
+        "--sigma",
+        "97.7",
+        "--read-noise",
+        "1.5",
+    ]);
+    let line = out.lines().find(|l| l.contains("x, y:")).unwrap();
+    let v: f64 = line.split_whitespace().nth(2).unwrap().parse().unwrap();
+    // The library's bound for the same conditions, centred emitter: ~5 nm.
+    assert!(v > 3.0 && v < 7.0, "{line}");
+}
+
+#[test]
+fn demo_runs_and_shows_the_three_arms() {
+    let out = ok(&["demo", "--frames", "20"]);
+    for s in [
+        "uniform sensor",
+        "sCMOS, corrected",
+        "sCMOS, uncorrected",
+        "CRLB",
+    ] {
+        assert!(out.contains(s), "{out}");
+    }
+}

@@ -1,0 +1,862 @@
+//! Multi-page TIFF / BigTIFF movies as a [`FrameSource`].
+//!
+//! At open, every IFD is walked once (tags only) and each page's size,
+//! sample type, compression and strip offsets are recorded. Uncompressed
+//! pages are then read by slicing a memory map of the file (O(1) random
+//! access, no decoder); compressed or tiled pages go through the `tiff`
+//! crate's decoder, which is fast when frames are read in order.
+
+use std::fs::File;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+
+use memmap2::Mmap;
+use smlm_core::{FrameError, FrameSource};
+use tiff::decoder::{Decoder, Limits};
+
+use crate::tiff_parse::{self, tag, Bytes, Ifd, Order, ParseError, Walker};
+use crate::IoError;
+
+/// Largest frame accepted (px).
+pub const MAX_FRAME_PIXELS: u64 = 1 << 28;
+
+/// How many bytes of page 0's ImageDescription are looked at (ImageJ header).
+const DESCRIPTION_PREFIX: u64 = 4096;
+
+/// The sample type of a page (one grayscale sample per pixel).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Sample {
+    U8,
+    I8,
+    U16,
+    I16,
+    U32,
+    I32,
+    F32,
+    F64,
+}
+
+impl Sample {
+    pub(crate) fn bytes(self) -> usize {
+        match self {
+            Sample::U8 | Sample::I8 => 1,
+            Sample::U16 | Sample::I16 => 2,
+            Sample::U32 | Sample::I32 | Sample::F32 => 4,
+            Sample::F64 => 8,
+        }
+    }
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Sample::U8 => "uint8",
+            Sample::I8 => "int8",
+            Sample::U16 => "uint16",
+            Sample::I16 => "int16",
+            Sample::U32 => "uint32",
+            Sample::I32 => "int32",
+            Sample::F32 => "float32",
+            Sample::F64 => "float64",
+        }
+    }
+}
+
+/// Where the pixels of one page are.
+#[derive(Debug)]
+enum PageData {
+    /// Uncompressed, one run of `width·height·bytes` bytes from this offset.
+    Contiguous(u64),
+    /// Uncompressed strips of `rows_per_strip` rows that are not back to back.
+    Strips {
+        rows_per_strip: u64,
+        offsets: Box<[u64]>,
+    },
+    /// Compressed, tiled or predicted: decoded by the `tiff` crate.
+    Coded { compression: u16 },
+}
+
+#[derive(Debug)]
+struct Page {
+    /// Index of the page's IFD in the file's chain (thumbnails are skipped).
+    ifd: usize,
+    data: PageData,
+}
+
+/// Positioned reads or a memory map, for uncompressed pages.
+enum Raw {
+    Mapped(Mmap),
+    File { file: File, buf: Vec<u8> },
+}
+
+/// The `tiff` decoder, for compressed pages, and its reused byte buffer.
+struct Coded {
+    dec: Decoder<BufReader<File>>,
+    /// IFD index currently loaded in `dec`.
+    current: Option<usize>,
+    buf: Vec<u8>,
+}
+
+/// A TIFF or BigTIFF movie of grayscale pages (u8/i8/u16/i16/u32/i32/f32/f64),
+/// in either byte order. Frames come out as ADU in f32.
+pub struct TiffSource {
+    path: PathBuf,
+    width: usize,
+    height: usize,
+    sample: Sample,
+    order: Order,
+    big: bool,
+    imagej_big: bool,
+    pages: Vec<Page>,
+    raw: Option<Raw>,
+    coded: Option<Coded>,
+}
+
+impl std::fmt::Debug for TiffSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TiffSource")
+            .field("path", &self.path)
+            .field("describe", &self.describe())
+            .finish()
+    }
+}
+
+/// The decoder limits: enough for the largest accepted frame in f64.
+fn limits() -> Limits {
+    let mut l = Limits::default();
+    l.decoding_buffer_size = (MAX_FRAME_PIXELS * 8) as usize;
+    l.intermediate_buffer_size = 256 << 20;
+    l.ifd_value_size = 64 << 20;
+    l
+}
+
+/// Memory-maps `file` read-only. The only `unsafe` of this crate.
+///
+/// Safety: a map is unsound if the file is modified or truncated while
+/// mapped (another process could change the bytes under a `&[u8]`, and a
+/// truncation raises SIGBUS on access). Like ripgrep, we accept this for
+/// files opened for reading: we never write through the map, every slice
+/// is bounds-checked against the map's length, and the bytes are only
+/// ever copied out as plain integers (any bit pattern is valid). Use
+/// [`TiffSource::open_buffered`] for files that may change while open.
+#[allow(unsafe_code)]
+fn map_file(file: &File) -> std::io::Result<Mmap> {
+    // SAFETY: see above.
+    unsafe { Mmap::map(file) }
+}
+
+/// How the walker's page is described in errors: "512×512 px uint16".
+fn format_name(w: u64, h: u64, s: Sample) -> String {
+    format!("{w}×{h} px {}", s.name())
+}
+
+fn compression_name(c: u16) -> &'static str {
+    match c {
+        1 => "none",
+        2 => "CCITT RLE",
+        3 | 4 => "CCITT fax",
+        5 => "LZW",
+        6 | 7 => "JPEG",
+        8 | 32946 => "deflate",
+        32773 => "PackBits",
+        34887 => "LERC",
+        34925 => "LZMA",
+        50000 => "zstd",
+        _ => "unknown",
+    }
+}
+
+/// Compression methods the `tiff` crate decodes with this crate's features.
+fn decodable(c: u16) -> bool {
+    matches!(c, 1 | 5 | 8 | 32946 | 32773)
+}
+
+/// Reused buffers of the open-time walk.
+#[derive(Default)]
+struct Scratch {
+    ifd: Ifd,
+    offsets: Vec<u64>,
+    counts: Vec<u64>,
+}
+
+/// Page 0's properties that all other pages must share.
+#[derive(Clone, Copy, PartialEq)]
+struct Format {
+    width: u64,
+    height: u64,
+    sample: Sample,
+}
+
+impl TiffSource {
+    /// Opens a movie, reading uncompressed pages through a memory map.
+    pub fn open(path: &Path) -> Result<TiffSource, IoError> {
+        Self::open_as(path, "movie", true)
+    }
+
+    /// Opens a movie without memory-mapping it: uncompressed frames are read
+    /// with positioned reads into a reused buffer. Safer for files that may
+    /// change while open (network shares, files still being written).
+    pub fn open_buffered(path: &Path) -> Result<TiffSource, IoError> {
+        Self::open_as(path, "movie", false)
+    }
+
+    /// `what` names the file in open errors ("movie", "map").
+    pub(crate) fn open_as(
+        path: &Path,
+        what: &'static str,
+        mmap: bool,
+    ) -> Result<TiffSource, IoError> {
+        let p = || path.to_path_buf();
+        let file = File::open(path).map_err(|err| IoError::Open {
+            what,
+            path: p(),
+            err,
+        })?;
+        let meta = file
+            .metadata()
+            .map_err(|err| IoError::Read { path: p(), err })?;
+        if meta.is_dir() {
+            return Err(IoError::Open {
+                what,
+                path: p(),
+                err: std::io::Error::other("it is a directory"),
+            });
+        }
+        let len = meta.len();
+        if len == 0 {
+            return Err(IoError::Empty { path: p() });
+        }
+        let map = if mmap { map_file(&file).ok() } else { None };
+        let bytes = match &map {
+            Some(m) => Bytes::Slice(m),
+            None => Bytes::File(&file),
+        };
+        let conv = |e: ParseError| match e {
+            ParseError::NotTiff => IoError::NotTiff { path: p() },
+            ParseError::Truncated(detail) => IoError::Truncated { path: p(), detail },
+            ParseError::Corrupt(detail) => IoError::Corrupt { path: p(), detail },
+            ParseError::Unsupported(detail) => IoError::Unsupported { path: p(), detail },
+            ParseError::TooLarge { width, height } => IoError::TooLarge {
+                path: p(),
+                width,
+                height,
+            },
+            ParseError::Io(err) => IoError::Read { path: p(), err },
+        };
+        let mut walker = Walker::new(bytes, len).map_err(conv)?;
+        let (order, big) = (walker.order, walker.big);
+
+        let mut s = Scratch::default();
+        let mut pages: Vec<Page> = Vec::new();
+        let mut format: Option<Format> = None;
+        let mut description: Vec<u8> = Vec::new();
+        let mut ifd_index = 0usize;
+        let mut ifd0_at = 0u64;
+        while let Some(at) = walker.next_ifd(&mut s.ifd).map_err(conv)? {
+            let this = ifd_index;
+            if this == 0 {
+                ifd0_at = at;
+            }
+            ifd_index += 1;
+            if this == 0 {
+                if let Some(e) = s.ifd.get(tag::IMAGE_DESCRIPTION).copied() {
+                    // A broken description does not make the pixels unreadable.
+                    description = walker
+                        .ascii_prefix(&e, DESCRIPTION_PREFIX)
+                        .unwrap_or_default();
+                }
+            }
+            let Some((f, data)) =
+                parse_page(&mut walker, &mut s, pages.len(), len).map_err(conv)?
+            else {
+                continue; // reduced-resolution page (thumbnail)
+            };
+            match format {
+                None => format = Some(f),
+                Some(first) if first != f => {
+                    return Err(IoError::MixedPages {
+                        path: p(),
+                        page: pages.len(),
+                        got: format_name(f.width, f.height, f.sample),
+                        first: format_name(first.width, first.height, first.sample),
+                    })
+                }
+                Some(_) => {}
+            }
+            pages.push(Page { ifd: this, data });
+        }
+        let Some(format) = format else {
+            return Err(IoError::NoPages { path: p() });
+        };
+        let frame_bytes = format.width * format.height * format.sample.bytes() as u64;
+
+        // ImageJ ">4 GB" stacks: one IFD, `images=N` in the description,
+        // frames back to back after the first.
+        let mut imagej_big = false;
+        if let (
+            1,
+            Some(Page {
+                data: PageData::Contiguous(first),
+                ..
+            }),
+        ) = (ifd_index, pages.first())
+        {
+            let first = *first;
+            if let Some(n) = imagej_images(&description).filter(|&n| n > 1) {
+                let end = (n as u128) * (frame_bytes as u128) + first as u128;
+                if end > len as u128 {
+                    return Err(IoError::Truncated {
+                        path: p(),
+                        detail: format!(
+                            "its ImageJ header announces {n} frames, which need bytes up to {end} but the file has {len}"
+                        ),
+                    });
+                }
+                let data = (first + frame_bytes) as u128..end;
+                if data.contains(&(ifd0_at as u128)) {
+                    return Err(IoError::Corrupt {
+                        path: p(),
+                        detail: format!(
+                            "its ImageJ header announces {n} frames from byte {first}, but its directory at byte {ifd0_at} lies among them"
+                        ),
+                    });
+                }
+                pages = (0..n)
+                    .map(|i| Page {
+                        ifd: 0,
+                        data: PageData::Contiguous(first + i * frame_bytes),
+                    })
+                    .collect();
+                imagej_big = true;
+            }
+        }
+
+        let any_raw = pages
+            .iter()
+            .any(|pg| !matches!(pg.data, PageData::Coded { .. }));
+        let first_coded = pages
+            .iter()
+            .find(|pg| matches!(pg.data, PageData::Coded { .. }));
+        let coded = match first_coded {
+            None => None,
+            Some(pg) => Some(open_decoder(path, pg.ifd, format)?),
+        };
+        let raw = if !any_raw {
+            None
+        } else {
+            match map {
+                Some(m) => Some(Raw::Mapped(m)),
+                None => Some(Raw::File {
+                    file,
+                    buf: Vec::new(),
+                }),
+            }
+        };
+        Ok(TiffSource {
+            path: p(),
+            width: format.width as usize,
+            height: format.height as usize,
+            sample: format.sample,
+            order,
+            big,
+            imagej_big,
+            pages,
+            raw,
+            coded,
+        })
+    }
+
+    /// The file this source reads.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// A one-line summary, e.g.
+    /// "1000 frames of 512×512 px, uint16, BigTIFF, memory-mapped".
+    pub fn describe(&self) -> String {
+        let n = self.pages.len();
+        let mut s = format!(
+            "{n} frame{} of {}×{} px, {}, {}",
+            if n == 1 { "" } else { "s" },
+            self.width,
+            self.height,
+            self.sample.name(),
+            if self.big { "BigTIFF" } else { "classic TIFF" },
+        );
+        if self.order == Order::Big {
+            s.push_str(", big-endian");
+        }
+        if self.imagej_big {
+            s.push_str(", ImageJ >4 GB layout");
+        }
+        let coded = self
+            .pages
+            .iter()
+            .filter_map(|p| match p.data {
+                PageData::Coded { compression } => Some(compression),
+                _ => None,
+            })
+            .collect::<Vec<_>>();
+        let raw = match &self.raw {
+            Some(Raw::Mapped(_)) => "memory-mapped",
+            Some(Raw::File { .. }) => "read with positioned reads",
+            None => "",
+        };
+        if coded.is_empty() {
+            s.push_str(", ");
+            s.push_str(raw);
+        } else {
+            let mut names: Vec<&str> = coded.iter().map(|&c| compression_name(c)).collect();
+            names.sort_unstable();
+            names.dedup();
+            let what = format!("{}-compressed, decoded by the tiff crate", names.join("/"));
+            if coded.len() == n {
+                s.push_str(", ");
+                s.push_str(&what);
+            } else {
+                s.push_str(&format!(
+                    ", {} frames {what}, the others {raw}",
+                    coded.len()
+                ));
+            }
+        }
+        s
+    }
+
+    /// The typed error behind [`FrameSource::read`] (out-of-range indices
+    /// and wrong buffer sizes are reported as `FrameError`s by `read`).
+    pub(crate) fn read_page(&mut self, index: usize, out: &mut [f32]) -> Result<(), IoError> {
+        let Some(page) = self.pages.get(index) else {
+            return Err(self.decode_err(index, "no such frame".into()));
+        };
+        let row_bytes = self.width * self.sample.bytes();
+        let frame_bytes = row_bytes * self.height;
+        let (sample, order) = (self.sample, self.order);
+        match (&page.data, &mut self.raw, &mut self.coded) {
+            (PageData::Contiguous(off), Some(raw), _) => {
+                let src = raw_bytes(raw, *off, frame_bytes).map_err(|e| IoError::Read {
+                    path: self.path.clone(),
+                    err: e,
+                })?;
+                convert(sample, order, src, out);
+                Ok(())
+            }
+            (
+                PageData::Strips {
+                    rows_per_strip,
+                    offsets,
+                },
+                Some(raw),
+                _,
+            ) => {
+                let rows = (*rows_per_strip as usize).max(1);
+                for (&off, dst) in offsets.iter().zip(out.chunks_mut(rows * self.width)) {
+                    let src = raw_bytes(raw, off, dst.len() * sample.bytes()).map_err(|e| {
+                        IoError::Read {
+                            path: self.path.clone(),
+                            err: e,
+                        }
+                    })?;
+                    convert(sample, order, src, dst);
+                }
+                Ok(())
+            }
+            (PageData::Coded { .. }, _, Some(c)) => {
+                let ifd = page.ifd;
+                let res = decode_into(c, ifd, frame_bytes, sample, out);
+                res.map_err(|detail| IoError::Decode {
+                    path: self.path.clone(),
+                    frame: index,
+                    detail,
+                })
+            }
+            _ => Err(self.decode_err(index, "no reader for this page".into())),
+        }
+    }
+
+    fn decode_err(&self, frame: usize, detail: String) -> IoError {
+        IoError::Decode {
+            path: self.path.clone(),
+            frame,
+            detail,
+        }
+    }
+}
+
+impl FrameSource for TiffSource {
+    fn len(&self) -> usize {
+        self.pages.len()
+    }
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn height(&self) -> usize {
+        self.height
+    }
+    /// Reads frame `index` (0-based) as ADU.
+    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+        if index >= self.pages.len() {
+            return Err(FrameError::OutOfRange {
+                index,
+                len: self.pages.len(),
+            });
+        }
+        if out.len() != self.width * self.height {
+            return Err(FrameError::BufferSize {
+                got: out.len(),
+                w: self.width,
+                h: self.height,
+            });
+        }
+        self.read_page(index, out)
+            .map_err(|e| FrameError::Read(e.to_string()))
+    }
+}
+
+/// `images=N` from an ImageJ ImageDescription ("ImageJ=1.x\nimages=N\n…").
+fn imagej_images(desc: &[u8]) -> Option<u64> {
+    let text = std::str::from_utf8(desc.split(|&b| b == 0).next()?).ok()?;
+    if !text.starts_with("ImageJ=") {
+        return None;
+    }
+    text.lines()
+        .find_map(|l| l.trim().strip_prefix("images="))
+        .and_then(|v| v.trim().parse().ok())
+}
+
+/// The bytes `[off, off+n)` of an uncompressed page.
+fn raw_bytes(raw: &mut Raw, off: u64, n: usize) -> std::io::Result<&[u8]> {
+    let bad = || {
+        std::io::Error::new(
+            std::io::ErrorKind::UnexpectedEof,
+            "strip lies past the end of the file",
+        )
+    };
+    match raw {
+        Raw::Mapped(m) => {
+            let start = usize::try_from(off).map_err(|_| bad())?;
+            m.get(start..start.checked_add(n).ok_or_else(bad)?)
+                .ok_or_else(bad)
+        }
+        Raw::File { file, buf } => {
+            buf.resize(n, 0);
+            tiff_parse::read_exact_at(file, buf, off)?;
+            Ok(buf)
+        }
+    }
+}
+
+fn unsupported(detail: String) -> ParseError {
+    ParseError::Unsupported(detail)
+}
+
+/// Reads one IFD's image tags; `None` for a reduced-resolution page.
+/// `page` is the index the page will get (for messages), `len` the file size.
+fn parse_page(
+    w: &mut Walker<'_>,
+    s: &mut Scratch,
+    page: usize,
+    len: u64,
+) -> Result<Option<(Format, PageData)>, ParseError> {
+    let ifd = &s.ifd;
+    let get = |t: u16| ifd.get(t).copied();
+    let (e_w, e_h) = (get(tag::IMAGE_WIDTH), get(tag::IMAGE_LENGTH));
+    let e_sub = get(tag::NEW_SUBFILE_TYPE);
+    let e_bps = get(tag::BITS_PER_SAMPLE);
+    let e_fmt = get(tag::SAMPLE_FORMAT);
+    let e_spp = get(tag::SAMPLES_PER_PIXEL);
+    let e_comp = get(tag::COMPRESSION);
+    let e_photo = get(tag::PHOTOMETRIC);
+    let e_pred = get(tag::PREDICTOR);
+    let e_rps = get(tag::ROWS_PER_STRIP);
+    let tiled = get(tag::TILE_WIDTH).is_some() || get(tag::TILE_OFFSETS).is_some();
+    let (e_off, e_cnt) = if tiled {
+        (get(tag::TILE_OFFSETS), get(tag::TILE_BYTE_COUNTS))
+    } else {
+        (get(tag::STRIP_OFFSETS), get(tag::STRIP_BYTE_COUNTS))
+    };
+
+    if let Some(e) = e_sub {
+        if w.uint(&e)? & 1 == 1 {
+            return Ok(None);
+        }
+    }
+    let (Some(e_w), Some(e_h)) = (e_w, e_h) else {
+        return Err(ParseError::Corrupt(format!(
+            "page {page} has no ImageWidth/ImageLength tag"
+        )));
+    };
+    let (width, height) = (w.uint(&e_w)?, w.uint(&e_h)?);
+    if width == 0 || height == 0 {
+        return Err(ParseError::Corrupt(format!(
+            "page {page} is {width}×{height} px"
+        )));
+    }
+    if width.saturating_mul(height) > MAX_FRAME_PIXELS {
+        return Err(ParseError::TooLarge { width, height });
+    }
+    let spp = match e_spp {
+        Some(e) => w.uint(&e)?,
+        None => 1,
+    };
+    if spp != 1 {
+        return Err(unsupported(format!(
+            "page {page} has {spp} samples per pixel (RGB or multi-channel); only grayscale pages are read"
+        )));
+    }
+    let bits = match e_bps {
+        Some(e) => w.uint(&e)?,
+        None => 1,
+    };
+    let fmt = match e_fmt {
+        Some(e) => w.uint(&e)?,
+        None => 1,
+    };
+    let photometric = match e_photo {
+        Some(e) => Some(w.uint(&e)?),
+        None => None,
+    };
+    match photometric {
+        None | Some(1) => {}
+        Some(0) => {
+            return Err(unsupported(format!(
+                "page {page} is WhiteIsZero (inverted grayscale)"
+            )))
+        }
+        Some(2) => return Err(unsupported(format!("page {page} is RGB"))),
+        Some(3) => {
+            return Err(unsupported(format!(
+                "page {page} is a palette (indexed colour) image"
+            )))
+        }
+        Some(4) => return Err(unsupported(format!("page {page} is a transparency mask"))),
+        Some(v) => {
+            return Err(unsupported(format!(
+                "page {page} has photometric interpretation {v}"
+            )))
+        }
+    }
+    let sample = match (fmt, bits) {
+        (1 | 4, 8) => Sample::U8,
+        (1 | 4, 16) => Sample::U16,
+        (1 | 4, 32) => Sample::U32,
+        (2, 8) => Sample::I8,
+        (2, 16) => Sample::I16,
+        (2, 32) => Sample::I32,
+        (3, 32) => Sample::F32,
+        (3, 64) => Sample::F64,
+        (5 | 6, _) => return Err(unsupported(format!("page {page} has complex samples"))),
+        (1..=4, b) => {
+            let kind = match fmt {
+                2 => "signed integer",
+                3 => "floating-point",
+                _ => "unsigned integer",
+            };
+            return Err(unsupported(format!(
+                "page {page} has {b}-bit {kind} samples (need 8/16/32-bit integers or 32/64-bit floats)"
+            )));
+        }
+        (f, _) => return Err(unsupported(format!("page {page} has sample format {f}"))),
+    };
+    let compression = match e_comp {
+        Some(e) => u16::try_from(w.uint(&e)?).unwrap_or(u16::MAX),
+        None => 1,
+    };
+    if !decodable(compression) {
+        return Err(unsupported(format!(
+            "page {page} uses {} compression (method {compression}); only none, LZW, deflate and PackBits are read",
+            compression_name(compression)
+        )));
+    }
+    let predictor = match e_pred {
+        Some(e) => w.uint(&e)?,
+        None => 1,
+    };
+    let format = Format {
+        width,
+        height,
+        sample,
+    };
+
+    let Some(e_off) = e_off else {
+        return Err(ParseError::Corrupt(format!(
+            "page {page} has no strip or tile offsets"
+        )));
+    };
+    w.uints(&e_off, &mut s.offsets)?;
+    match e_cnt {
+        Some(e) => w.uints(&e, &mut s.counts)?,
+        None => s.counts.clear(),
+    }
+    let row_bytes = width * sample.bytes() as u64;
+    let frame_bytes = row_bytes * height;
+
+    let raw = compression == 1 && !tiled && predictor == 1;
+    if !raw {
+        // The decoder reads `counts[k]` bytes at `offsets[k]`: check they exist.
+        if s.counts.len() != s.offsets.len() {
+            return Err(ParseError::Corrupt(format!(
+                "page {page} has {} chunk offsets but {} byte counts",
+                s.offsets.len(),
+                s.counts.len()
+            )));
+        }
+        for (&o, &c) in s.offsets.iter().zip(&s.counts) {
+            let end = o.saturating_add(c);
+            if end > len {
+                return Err(truncated(page, end, len));
+            }
+        }
+        return Ok(Some((format, PageData::Coded { compression })));
+    }
+
+    let rps = match e_rps {
+        Some(e) => w.uint(&e)?.clamp(1, height),
+        None => height,
+    };
+    let n_strips = height.div_ceil(rps);
+    if s.offsets.len() as u64 != n_strips {
+        return Err(ParseError::Corrupt(format!(
+            "page {page} has {} strip offsets but {height} rows in strips of {rps} need {n_strips}",
+            s.offsets.len()
+        )));
+    }
+    let mut contiguous = true;
+    let mut expect_next = s.offsets.first().copied().unwrap_or(0);
+    for (k, &off) in s.offsets.iter().enumerate() {
+        let rows = rps.min(height - k as u64 * rps);
+        let need = rows * row_bytes;
+        if let Some(&c) = s.counts.get(k) {
+            if c < need {
+                return Err(ParseError::Corrupt(format!(
+                    "strip {k} of page {page} has {c} bytes but its {rows} rows need {need}"
+                )));
+            }
+        }
+        let end = off.saturating_add(need);
+        if end > len {
+            return Err(truncated(page, end, len));
+        }
+        contiguous &= off == expect_next;
+        expect_next = end;
+    }
+    let data = match s.offsets.first() {
+        Some(&first) if contiguous => {
+            debug_assert_eq!(expect_next - first, frame_bytes);
+            PageData::Contiguous(first)
+        }
+        _ => PageData::Strips {
+            rows_per_strip: rps,
+            offsets: s.offsets.clone().into_boxed_slice(),
+        },
+    };
+    Ok(Some((format, data)))
+}
+
+fn truncated(page: usize, end: u64, len: u64) -> ParseError {
+    ParseError::Truncated(format!(
+        "frame {page} needs bytes up to {end} but the file has {len}"
+    ))
+}
+
+/// Opens the `tiff` decoder at open time and checks it agrees with the walk.
+fn open_decoder(path: &Path, first_ifd: usize, f: Format) -> Result<Coded, IoError> {
+    let p = || path.to_path_buf();
+    let file = File::open(path).map_err(|err| IoError::Open {
+        what: "movie",
+        path: p(),
+        err,
+    })?;
+    let derr = |e: tiff::TiffError| IoError::Unsupported {
+        path: p(),
+        detail: format!("the tiff decoder cannot read it: {e}"),
+    };
+    let mut dec = Decoder::new(BufReader::new(file))
+        .map_err(derr)?
+        .with_limits(limits());
+    dec.seek_to_image(first_ifd).map_err(derr)?;
+    let (w, h) = dec.dimensions().map_err(derr)?;
+    if (u64::from(w), u64::from(h)) != (f.width, f.height) {
+        return Err(IoError::Corrupt {
+            path: p(),
+            detail: format!(
+                "the decoder sees page {first_ifd} as {w}×{h} px, the directory says {}×{} px",
+                f.width, f.height
+            ),
+        });
+    }
+    Ok(Coded {
+        dec,
+        current: Some(first_ifd),
+        buf: Vec::new(),
+    })
+}
+
+/// Decodes the page at IFD index `ifd` into `out` (ADU as f32).
+fn decode_into(
+    c: &mut Coded,
+    ifd: usize,
+    frame_bytes: usize,
+    sample: Sample,
+    out: &mut [f32],
+) -> Result<(), String> {
+    if c.current != Some(ifd) {
+        let step = c.current.is_some_and(|cur| cur + 1 == ifd) && c.dec.more_images();
+        let r = if step {
+            c.dec.next_image()
+        } else {
+            c.dec.seek_to_image(ifd)
+        };
+        c.current = None;
+        r.map_err(|e| e.to_string())?;
+        c.current = Some(ifd);
+    }
+    let layout = c.dec.image_buffer_layout().map_err(|e| e.to_string())?;
+    if layout.len != frame_bytes {
+        return Err(format!(
+            "the decoder wants {} bytes for a frame of {frame_bytes} bytes",
+            layout.len
+        ));
+    }
+    c.buf.resize(frame_bytes, 0);
+    c.dec
+        .read_image_bytes(&mut c.buf)
+        .map_err(|e| e.to_string())?;
+    // The decoder hands out samples in the host byte order.
+    convert(sample, Order::native(), &c.buf, out);
+    Ok(())
+}
+
+/// Converts `src` samples of type `s` in byte order `o` to f32 into `dst`
+/// (as many as both hold).
+pub(crate) fn convert(s: Sample, o: Order, src: &[u8], dst: &mut [f32]) {
+    fn run<const N: usize>(src: &[u8], dst: &mut [f32], f: impl Fn([u8; N]) -> f32) {
+        for (d, c) in dst.iter_mut().zip(src.chunks_exact(N)) {
+            let mut b = [0u8; N];
+            b.copy_from_slice(c);
+            *d = f(b);
+        }
+    }
+    let le = o == Order::Little;
+    match s {
+        Sample::U8 => {
+            for (d, &b) in dst.iter_mut().zip(src) {
+                *d = f32::from(b);
+            }
+        }
+        Sample::I8 => {
+            for (d, &b) in dst.iter_mut().zip(src) {
+                *d = f32::from(b as i8);
+            }
+        }
+        Sample::U16 if le => run(src, dst, |b| f32::from(u16::from_le_bytes(b))),
+        Sample::U16 => run(src, dst, |b| f32::from(u16::from_be_bytes(b))),
+        Sample::I16 if le => run(src, dst, |b| f32::from(i16::from_le_bytes(b))),
+        Sample::I16 => run(src, dst, |b| f32::from(i16::from_be_bytes(b))),
+        Sample::U32 if le => run(src, dst, |b| u32::from_le_bytes(b) as f32),
+        Sample::U32 => run(src, dst, |b| u32::from_be_bytes(b) as f32),
+        Sample::I32 if le => run(src, dst, |b| i32::from_le_bytes(b) as f32),
+        Sample::I32 => run(src, dst, |b| i32::from_be_bytes(b) as f32),
+        Sample::F32 if le => run(src, dst, f32::from_le_bytes),
+        Sample::F32 => run(src, dst, f32::from_be_bytes),
+        Sample::F64 if le => run(src, dst, |b| f64::from_le_bytes(b) as f32),
+        Sample::F64 => run(src, dst, |b| f64::from_be_bytes(b) as f32),
+    }
+}
