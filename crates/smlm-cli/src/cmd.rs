@@ -336,7 +336,7 @@ fn crlb(a: CrlbArgs) -> Result<()> {
         width: side,
         height: side,
         data: &z,
-        noise_e2: &z,
+        weight: &z,
         rn_var_e2: &rn,
     };
     let c = a.roi_half_size as f64 + 0.5;

@@ -40,7 +40,7 @@ fn spots() -> Set {
                 (v + (v + 2.25).sqrt() * z) as f32
             })
             .collect();
-        noise.push(d.iter().map(|&x| 2.25 + x.max(0.0) + 1.0).collect());
+        noise.push(d.iter().map(|&x| 1.0 / (2.25 + x.max(0.0) + 1.0)).collect());
         data.push(d);
     }
     Set { data, noise, rn }
@@ -59,7 +59,7 @@ fn fit_11x11(bencher: divan::Bencher, est: &str) {
             width: 11,
             height: 11,
             data: &set.data[i],
-            noise_e2: &set.noise[i],
+            weight: &set.noise[i],
             rn_var_e2: &set.rn,
         };
         let start = m.start(&roi, 5.5, 5.5);

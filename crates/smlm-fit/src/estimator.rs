@@ -2,7 +2,8 @@
 //! curvature weight h and a residual weight r. The LM solver builds the
 //! normal equations Σ h·J·Jᵀ δ = Σ r·J from them.
 
-/// One pixel's contribution: `cost`, curvature `h` and residual `r`, or
+/// One pixel's contribution, given data d (e⁻), model μ (e⁻), WLS weight
+/// w = 1/ε² and read-noise variance σ²_RN (e⁻²): `cost`, curvature `h` and residual `r`, or
 /// `None` where the model is invalid (MLE: μ + σ²_RN ≤ 0).
 pub trait Estimator {
     /// Name for output ("wls", "mle").
@@ -10,7 +11,7 @@ pub trait Estimator {
     /// Whether the covariance at convergence is scaled by the reduced cost
     /// (WLS, as PYME does: it absorbs a misestimated noise model).
     const SCALE_BY_REDUCED_CHI2: bool;
-    fn pixel(d: f64, mu: f64, noise_e2: f64, rn_var_e2: f64) -> Option<(f64, f64, f64)>;
+    fn pixel(d: f64, mu: f64, weight: f64, rn_var_e2: f64) -> Option<(f64, f64, f64)>;
 }
 
 /// Weighted least squares, the paper's estimator: χ² = Σ wᵢ (dᵢ − μᵢ)² (eq. 10)
@@ -22,8 +23,7 @@ impl Estimator for Wls {
     const NAME: &'static str = "wls";
     const SCALE_BY_REDUCED_CHI2: bool = true;
     #[inline(always)]
-    fn pixel(d: f64, mu: f64, noise_e2: f64, _rn: f64) -> Option<(f64, f64, f64)> {
-        let w = 1.0 / noise_e2;
+    fn pixel(d: f64, mu: f64, w: f64, _rn: f64) -> Option<(f64, f64, f64)> {
         let res = d - mu;
         Some((w * res * res, w, w * res))
     }
@@ -41,7 +41,7 @@ impl Estimator for Mle {
     const NAME: &'static str = "mle";
     const SCALE_BY_REDUCED_CHI2: bool = false;
     #[inline(always)]
-    fn pixel(d: f64, mu: f64, _noise: f64, rn: f64) -> Option<(f64, f64, f64)> {
+    fn pixel(d: f64, mu: f64, _w: f64, rn: f64) -> Option<(f64, f64, f64)> {
         let m = mu + rn;
         if !(m > 0.0) {
             return None;
@@ -94,7 +94,7 @@ mod tests {
 
     #[test]
     fn wls_is_weighted_squares() {
-        let (c, h, r) = Wls::pixel(10.0, 7.0, 4.0, 0.0).unwrap();
+        let (c, h, r) = Wls::pixel(10.0, 7.0, 0.25, 0.0).unwrap();
         assert_eq!((c, h, r), (9.0 / 4.0, 0.25, 0.75));
     }
 }

@@ -10,11 +10,32 @@ pub const MAX_SIDE: usize = 64;
 const SQRT_2: f64 = std::f64::consts::SQRT_2;
 const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
+/// erf(u) given g = exp(−u²): Abramowitz & Stegun 7.1.26, |error| ≤ 1.5·10⁻⁷.
+/// The fit's pixel values are then exact to 1.5·10⁻⁷ of N, far below shot
+/// noise, and erf costs a division and a polynomial instead of two exps.
+#[inline(always)]
+pub fn erf_with_exp(u: f64, g: f64) -> f64 {
+    const P: f64 = 0.327_591_1;
+    const A: [f64; 5] = [
+        0.254_829_592,
+        -0.284_496_736,
+        1.421_413_741,
+        -1.453_152_027,
+        1.061_405_429,
+    ];
+    let t = 1.0 / (1.0 + P * u.abs());
+    let poly = t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4]))));
+    (1.0 - poly * g).copysign(u)
+}
+
 /// Parameters: [x (px), y (px), N (e⁻), b (e⁻/px), σ (px)].
 #[derive(Debug, Clone)]
 pub struct Gauss2d {
     /// Start value of σ (px), from the expected PSF.
     pub sigma0_px: f64,
+    /// Use libm's erf (≈1 ulp) instead of the 1.5·10⁻⁷ approximation:
+    /// for the simulator's ground truth.
+    pub exact: bool,
     ex: Axis,
     ey: Axis,
 }
@@ -37,18 +58,26 @@ impl Axis {
     }
 
     #[inline]
-    fn fill(&mut self, centre: f64, sigma: f64, n: usize) {
+    fn fill(&mut self, centre: f64, sigma: f64, n: usize, exact: bool) {
         let k = 1.0 / (SQRT_2 * sigma);
-        let inv2s2 = 0.5 / (sigma * sigma);
         let a = INV_SQRT_2PI / sigma;
+        // erf shares exp(−u²) with the Gaussian: one exp per pixel edge.
+        let erf = |u: f64, g: f64| {
+            if exact {
+                libm::erf(u)
+            } else {
+                erf_with_exp(u, g)
+            }
+        };
         let t0 = -centre;
-        let mut erf0 = libm::erf(t0 * k);
-        let mut g0 = (-t0 * t0 * inv2s2).exp();
+        let mut g0 = (-(t0 * k) * (t0 * k)).exp();
+        let mut erf0 = erf(t0 * k, g0);
         let mut tg0 = t0 * g0;
         for i in 0..n {
             let t1 = (i + 1) as f64 - centre;
-            let erf1 = libm::erf(t1 * k);
-            let g1 = (-t1 * t1 * inv2s2).exp();
+            let u1 = t1 * k;
+            let g1 = (-u1 * u1).exp();
+            let erf1 = erf(u1, g1);
             let tg1 = t1 * g1;
             self.e[i] = 0.5 * (erf1 - erf0);
             self.de[i] = a * (g0 - g1);
@@ -64,8 +93,17 @@ impl Gauss2d {
     pub fn new(sigma0_px: f64) -> Self {
         Gauss2d {
             sigma0_px,
+            exact: false,
             ex: Axis::new(),
             ey: Axis::new(),
+        }
+    }
+
+    /// The model with libm's erf (simulation ground truth).
+    pub fn exact(sigma0_px: f64) -> Self {
+        Gauss2d {
+            exact: true,
+            ..Self::new(sigma0_px)
         }
     }
 
@@ -127,8 +165,8 @@ impl PsfModel<5> for Gauss2d {
         mut visit: F,
     ) {
         let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
-        self.ex.fill(x, s, w);
-        self.ey.fill(y, s, h);
+        self.ex.fill(x, s, w, self.exact);
+        self.ey.fill(y, s, h, self.exact);
         let mut jac = [0.0; 5];
         jac[3] = 1.0;
         for r in 0..h {
@@ -189,6 +227,23 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn fast_erf_is_within_its_bound() {
+        let mut worst = 0.0f64;
+        for i in -6000..=6000 {
+            let u = i as f64 * 1e-3;
+            worst = worst.max((erf_with_exp(u, (-u * u).exp()) - libm::erf(u)).abs());
+        }
+        assert!(worst < 1.5e-7, "{worst}");
+        let (mut a, mut b) = (Gauss2d::new(1.3), Gauss2d::exact(1.3));
+        let t = [5.3, 4.7, 5000.0, 10.0, 1.3];
+        let (ra, rb) = (render(&mut a, &t, 11, 11), render(&mut b, &t, 11, 11));
+        assert!(ra
+            .iter()
+            .zip(&rb)
+            .all(|(x, y)| (x - y).abs() < 5000.0 * 3e-7));
     }
 
     #[test]

@@ -80,9 +80,9 @@ where
     let mut g = [0.0; P];
     let mut cost = 0.0;
     let mut ok = true;
-    let (d, ne, rn) = (roi.data, roi.noise_e2, roi.rn_var_e2);
+    let (d, wt, rn) = (roi.data, roi.weight, roi.rn_var_e2);
     model.eval(theta, roi.width, roi.height, |i, mu, jac| {
-        match E::pixel(d[i] as f64, mu, ne[i] as f64, rn[i] as f64) {
+        match E::pixel(d[i] as f64, mu, wt[i] as f64, rn[i] as f64) {
             Some((c, h, r)) => {
                 cost += c;
                 for p in 0..P {

@@ -7,8 +7,8 @@ pub struct Roi<'a> {
     pub height: usize,
     /// Corrected data d (e⁻), eq. 3.
     pub data: &'a [f32],
-    /// Total noise variance ε² (e⁻²), eq. 9; WLS weights are 1/ε².
-    pub noise_e2: &'a [f32],
+    /// WLS weights w = 1/ε² (e⁻⁻²), with ε² the total noise of eq. 9.
+    pub weight: &'a [f32],
     /// Read-noise variance σ²_RN (e⁻²): the MLE's shift and the CRLB's noise.
     pub rn_var_e2: &'a [f32],
 }

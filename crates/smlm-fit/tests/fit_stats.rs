@@ -57,13 +57,13 @@ fn run<E: Estimator>(
         m.render(&t, w, h, &mut mu);
         for i in 0..w * h {
             d[i] = (rng.poisson(mu[i]) + rn_e * rng.normal()) as f32;
-            ne[i] = rn[i] + d[i].max(0.0) + 1.0;
+            ne[i] = 1.0 / (rn[i] + d[i].max(0.0) + 1.0);
         }
         let roi = Roi {
             width: w,
             height: h,
             data: &d,
-            noise_e2: &ne,
+            weight: &ne,
             rn_var_e2: &rn,
         };
         let start = m.start(&roi, 5.5, 5.5);
@@ -132,7 +132,7 @@ fn crlb_matches_the_mortensen_limit_for_no_background() {
         width: w,
         height: h,
         data: &z,
-        noise_e2: &z,
+        weight: &z,
         rn_var_e2: &rn,
     };
     // σ free and b free (b ≈ 0 is at the boundary of information): use b tiny.

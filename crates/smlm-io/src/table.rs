@@ -40,10 +40,11 @@ const POW10: [u64; 10] = [
 fn put_uint(buf: &mut Vec<u8>, mut v: u64) {
     let mut digits = [0u8; 20];
     let mut i = digits.len();
-    loop {
-        i -= 1;
-        digits[i] = b'0' + (v % 10) as u8;
+    // u64::MAX has 20 digits, so the slots never run out.
+    for slot in digits.iter_mut().rev() {
+        *slot = b'0' + (v % 10) as u8;
         v /= 10;
+        i -= 1;
         if v == 0 {
             break;
         }
@@ -64,7 +65,7 @@ fn put_fixed(buf: &mut Vec<u8>, v: f64, decimals: usize) {
     }
     let d = decimals.min(POW10.len() - 1);
     let p = POW10.get(d).copied().unwrap_or(1);
-    let scaled = (v.abs() * p as f64).round();
+    let scaled = (v.abs() * p as f64).round_ties_even();
     if scaled >= 9.0e15 {
         // Beyond exact integer arithmetic: let std do it (rare, slow path).
         let _ = write!(buf, "{v:.d$}");
@@ -79,8 +80,8 @@ fn put_fixed(buf: &mut Vec<u8>, v: f64, decimals: usize) {
         buf.push(b'.');
         let mut frac = s % p;
         let mut digits = [b'0'; 9];
-        for k in (0..d).rev() {
-            digits[k] = b'0' + (frac % 10) as u8;
+        for slot in digits.iter_mut().take(d).rev() {
+            *slot = b'0' + (frac % 10) as u8;
             frac /= 10;
         }
         buf.extend_from_slice(digits.get(..d).unwrap_or_default());

@@ -41,6 +41,16 @@ impl Order {
     }
 }
 
+/// `N` bytes of `s` from `at`, or zeros where `s` is too short (callers
+/// only ask for in-range bytes; this keeps the parser free of panics).
+fn arr<const N: usize>(s: &[u8], at: usize) -> [u8; N] {
+    let mut b = [0u8; N];
+    if let Some(src) = at.checked_add(N).and_then(|end| s.get(at..end)) {
+        b.copy_from_slice(src);
+    }
+    b
+}
+
 /// Why a directory walk failed; the caller adds the path.
 #[derive(Debug)]
 pub(crate) enum ParseError {
@@ -278,20 +288,17 @@ impl<'a> Walker<'a> {
         ifd.entries.clear();
         let order = self.order;
         for raw in self.scratch.chunks_exact(entry_len as usize) {
-            let tag = order.u16([raw[0], raw[1]]);
+            let tag = order.u16(arr(raw, 0));
             if !tag::WANTED.contains(&tag) {
                 continue;
             }
-            let typ = order.u16([raw[2], raw[3]]);
-            let mut field = [0u8; 8];
-            let count = if self.big {
-                let mut c = [0u8; 8];
-                c.copy_from_slice(&raw[4..12]);
-                field.copy_from_slice(&raw[12..20]);
-                order.u64(c)
+            let typ = order.u16(arr(raw, 2));
+            let (count, field) = if self.big {
+                (order.u64(arr(raw, 4)), arr::<8>(raw, 12))
             } else {
-                field[..4].copy_from_slice(&raw[8..12]);
-                u64::from(order.u32([raw[4], raw[5], raw[6], raw[7]]))
+                let f4: [u8; 4] = arr(raw, 8);
+                let field = [f4[0], f4[1], f4[2], f4[3], 0, 0, 0, 0];
+                (u64::from(order.u32(arr(raw, 4))), field)
             };
             ifd.entries.push(Entry {
                 tag,
@@ -300,13 +307,11 @@ impl<'a> Walker<'a> {
                 field,
             });
         }
-        let tail = &self.scratch[body - next_len as usize..];
+        let tail_at = body - next_len as usize;
         self.next = if self.big {
-            let mut b = [0u8; 8];
-            b.copy_from_slice(tail);
-            order.u64(b)
+            order.u64(arr(&self.scratch, tail_at))
         } else {
-            u64::from(order.u32([tail[0], tail[1], tail[2], tail[3]]))
+            u64::from(order.u32(arr(&self.scratch, tail_at)))
         };
         self.index += 1;
         Ok(Some(at))
@@ -315,10 +320,10 @@ impl<'a> Walker<'a> {
     /// Size in bytes of one value of TIFF field type `typ`, for integer types.
     fn int_size(typ: u16) -> Option<u64> {
         match typ {
-            1 | 6 | 7 => Some(1),    // BYTE, SBYTE, UNDEFINED
-            3 | 8 => Some(2),        // SHORT, SSHORT
-            4 | 9 | 13 => Some(4),   // LONG, SLONG, IFD
-            16 | 17 | 18 => Some(8), // LONG8, SLONG8, IFD8
+            1 | 6 | 7 => Some(1),  // BYTE, SBYTE, UNDEFINED
+            3 | 8 => Some(2),      // SHORT, SSHORT
+            4 | 9 | 13 => Some(4), // LONG, SLONG, IFD
+            16..=18 => Some(8),    // LONG8, SLONG8, IFD8
             _ => None,
         }
     }
@@ -326,7 +331,7 @@ impl<'a> Walker<'a> {
     /// Reads the raw value bytes of `e` (at most `max` values) into `scratch`.
     fn value_bytes(&mut self, e: &Entry, size: u64, max: u64) -> PResult<()> {
         let n = e.count.min(max);
-        let total = n.checked_mul(size).unwrap_or(u64::MAX);
+        let total = n.saturating_mul(size);
         let inline = if self.big { 8 } else { 4 };
         self.scratch.clear();
         if e.count.saturating_mul(size) <= inline {
@@ -376,18 +381,14 @@ impl<'a> Walker<'a> {
             2 => out.extend(
                 self.scratch
                     .chunks_exact(2)
-                    .map(|c| u64::from(order.u16([c[0], c[1]]))),
+                    .map(|c| u64::from(order.u16(arr(c, 0)))),
             ),
             4 => out.extend(
                 self.scratch
                     .chunks_exact(4)
-                    .map(|c| u64::from(order.u32([c[0], c[1], c[2], c[3]]))),
+                    .map(|c| u64::from(order.u32(arr(c, 0)))),
             ),
-            _ => out.extend(self.scratch.chunks_exact(8).map(|c| {
-                let mut b = [0u8; 8];
-                b.copy_from_slice(c);
-                order.u64(b)
-            })),
+            _ => out.extend(self.scratch.chunks_exact(8).map(|c| order.u64(arr(c, 0)))),
         }
         Ok(())
     }

@@ -251,11 +251,9 @@ impl TiffSource {
         let mut ifd0_at = 0u64;
         while let Some(at) = walker.next_ifd(&mut s.ifd).map_err(conv)? {
             let this = ifd_index;
-            if this == 0 {
-                ifd0_at = at;
-            }
             ifd_index += 1;
             if this == 0 {
+                ifd0_at = at;
                 if let Some(e) = s.ifd.get(tag::IMAGE_DESCRIPTION).copied() {
                     // A broken description does not make the pixels unreadable.
                     description = walker
@@ -403,10 +401,16 @@ impl TiffSource {
             s.push_str(", ");
             s.push_str(raw);
         } else {
-            let mut names: Vec<&str> = coded.iter().map(|&c| compression_name(c)).collect();
+            let mut names: Vec<String> = coded
+                .iter()
+                .map(|&c| match c {
+                    1 => "tiled or predicted".to_string(),
+                    c => format!("{}-compressed", compression_name(c)),
+                })
+                .collect();
             names.sort_unstable();
             names.dedup();
-            let what = format!("{}-compressed, decoded by the tiff crate", names.join("/"));
+            let what = format!("{}, decoded by the tiff crate", names.join("/"));
             if coded.len() == n {
                 s.push_str(", ");
                 s.push_str(&what);

@@ -92,6 +92,11 @@ fn camera_toml_round_trip_skips_none() {
     };
     write_camera_toml(d.path(), &t).unwrap();
     let text = fs::read_to_string(d.path().join("camera.toml")).unwrap();
+    let text: String = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .collect::<Vec<_>>()
+        .join("\n");
     assert!(!text.contains("read_noise"), "{text}");
     assert!(!text.contains("serial"), "{text}");
     assert_eq!(read_camera_toml(d.path()).unwrap(), t);

@@ -1,7 +1,6 @@
 mod common;
 
 use common::*;
-use smlm_core::FrameSource;
 use smlm_io::{read_map, write_map_f32, IoError, StackWriter, TiffSource};
 use tiff::decoder::{Decoder, DecodingResult};
 

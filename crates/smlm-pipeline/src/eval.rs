@@ -195,7 +195,7 @@ pub fn truth_crlb(
                 width: c1 - c0,
                 height: r1 - r0,
                 data: &zero,
-                noise_e2: &zero,
+                weight: &zero,
                 rn_var_e2: &rn,
             };
             let th = [

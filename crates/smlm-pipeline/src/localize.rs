@@ -116,7 +116,7 @@ pub struct FrameWorker<'a> {
     noise: Vec<f32>,
     cands: Vec<Candidate>,
     roi_d: Vec<f32>,
-    roi_ne: Vec<f32>,
+    roi_w: Vec<f32>,
     roi_rn: Vec<f32>,
 }
 
@@ -137,7 +137,7 @@ impl<'a> FrameWorker<'a> {
             noise: Vec::new(),
             cands: Vec::new(),
             roi_d: Vec::new(),
-            roi_ne: Vec::new(),
+            roi_w: Vec::new(),
             roi_rn: Vec::new(),
         }
     }
@@ -178,15 +178,15 @@ impl<'a> FrameWorker<'a> {
         let r1 = (c.row + hs + 1).min(h);
         let (rw, rh) = (c1 - c0, r1 - r0);
         self.roi_d.clear();
-        self.roi_ne.clear();
+        self.roi_w.clear();
         self.roi_rn.clear();
         let mut rn_sum = 0.0f64;
         let mut rn_n = 0usize;
         for r in r0..r1 {
             let row = r * w;
             self.roi_d.extend_from_slice(&self.d[row + c0..row + c1]);
-            self.roi_ne
-                .extend_from_slice(&self.noise[row + c0..row + c1]);
+            self.roi_w
+                .extend(self.noise[row + c0..row + c1].iter().map(|&e| 1.0 / e));
             self.roi_rn
                 .extend_from_slice(&self.cam.var_e2[row + c0..row + c1]);
             for i in row + c0..row + c1 {
@@ -200,7 +200,7 @@ impl<'a> FrameWorker<'a> {
             width: rw,
             height: rh,
             data: &self.roi_d,
-            noise_e2: &self.roi_ne,
+            weight: &self.roi_w,
             rn_var_e2: &self.roi_rn,
         };
         let start = self

@@ -179,7 +179,7 @@ impl Scene {
         Scratch {
             mu: Vec::new(),
             win: Vec::new(),
-            model: Gauss2d::new(1.0),
+            model: Gauss2d::exact(1.0),
         }
     }
 

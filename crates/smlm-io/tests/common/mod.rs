@@ -272,11 +272,12 @@ pub fn encode<C: colortype::ColorType>(
     [C::Inner]: tiff::encoder::TiffValue,
 {
     let mut buf = Cursor::new(Vec::new());
-    let mut enc = TiffEncoder::new(&mut buf).unwrap().with_compression(comp);
-    for fr in frames {
-        enc.write_image::<C>(w, h, fr).unwrap();
+    {
+        let mut enc = TiffEncoder::new(&mut buf).unwrap().with_compression(comp);
+        for fr in frames {
+            enc.write_image::<C>(w, h, fr).unwrap();
+        }
     }
-    drop(enc);
     std::fs::write(path, buf.into_inner()).unwrap();
 }
 
