@@ -1,6 +1,9 @@
 //! `smlm`: a thin binary. It parses arguments, wires library stages
 //! together, shows progress and turns every error into one line.
 
+// `!(a > b)` comparisons deliberately reject NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 mod args;
 mod cmd;
 

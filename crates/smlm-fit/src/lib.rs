@@ -8,6 +8,9 @@
 //! - [`fit`]: Levenberg–Marquardt with no heap allocation per fit.
 //! - [`fisher`]/[`crlb`]: Cramér–Rao bounds under Poisson + per-pixel read noise.
 
+// Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod estimator;
 pub mod gauss2d;
 pub mod linalg;

@@ -7,6 +7,9 @@
 //! - [`eval`]: matching to ground truth, precision, bias and CRLB.
 //! - [`demo`]: the paper's read-noise and hot-pixel cases on simulated data.
 
+// `!(a > b)` comparisons deliberately reject NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod calibrate;
 pub mod demo;
 pub mod eval;

@@ -81,5 +81,11 @@ fn hot_pixel_biases_only_uncorrected_fits() {
     eprintln!("{}", format_table(&title, &r));
     let (c, x) = (&r[1].errors, &r[2].errors);
     assert!(c.bias_x_nm.abs() < 1.0, "corrected bias {}", c.bias_x_nm);
-    assert!(x.bias_x_nm.abs() > 9.0, "uncorrected bias {}", x.bias_x_nm);
+    // The paper reports ~18 nm towards the hot pixel (Fig. 5c); the SE of the
+    // mean here is ~0.1 nm, so ±5 nm allows for the camera-model details.
+    assert!(
+        x.bias_x_nm < -13.0 && x.bias_x_nm > -23.0,
+        "uncorrected bias {}",
+        x.bias_x_nm
+    );
 }

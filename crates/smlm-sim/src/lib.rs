@@ -8,6 +8,13 @@
 //! rounded to uint16. Every frame has its own random stream derived from
 //! (seed, frame), so any frame can be made on its own, in any order.
 
+// Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
+#![allow(
+    clippy::needless_range_loop,
+    clippy::neg_cmp_op_on_partial_ord,
+    clippy::nonminimal_bool
+)]
+
 pub mod camera;
 pub mod scene;
 
