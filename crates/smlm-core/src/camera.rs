@@ -231,6 +231,13 @@ impl Camera {
             }
         }
         let typical = crate::stats::median_f32(&var_e2);
+        let blemish_idx = blemish
+            .iter()
+            .enumerate()
+            .filter(|(_, &b)| b)
+            .map(|(i, _)| i)
+            .collect();
+        let min_var_e2 = var_e2.iter().copied().fold(f32::INFINITY, f32::min);
         Ok(CameraRoi {
             width: w,
             height: h,
@@ -238,7 +245,9 @@ impl Camera {
             scale_e_per_adu: scale,
             var_e2,
             blemish,
+            blemish_idx,
             median_var_e2: typical,
+            min_var_e2,
         })
     }
 }
@@ -254,11 +263,14 @@ pub struct CameraRoi {
     pub scale_e_per_adu: Vec<f32>,
     /// Read-noise variance σ²_RN (e⁻²); 10⁸ for blemish pixels.
     pub var_e2: Vec<f32>,
-    /// Blemish mask.
+    /// Blemish mask, and the indices of its set pixels.
     pub blemish: Vec<bool>,
+    pub blemish_idx: Vec<usize>,
     /// Median read-noise variance over the region (e⁻²), used where a
     /// blemish pixel needs a stand-in value (detection).
     pub median_var_e2: f32,
+    /// Smallest read-noise variance over the region (e⁻²): ε² ≥ this + 1.
+    pub min_var_e2: f32,
 }
 
 impl CameraRoi {

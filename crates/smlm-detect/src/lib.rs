@@ -9,7 +9,10 @@
 //! replaced by the mean of their good neighbours (with median noise) for
 //! detection only, so a dead or hot pixel next to an emitter does not hide it.
 
-use smlm_core::filter::{reflect, SeparableFilter};
+use smlm_core::filter::reflect;
+
+pub mod dog;
+use dog::DogFilter;
 
 /// Detector settings.
 #[derive(Debug, Clone, Copy)]
@@ -34,6 +37,24 @@ impl Default for DetectConfig {
     }
 }
 
+/// One corrected frame and its noise, as the detector sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct DetectInput<'a> {
+    pub width: usize,
+    pub height: usize,
+    /// Corrected data d (e⁻), eq. 3.
+    pub d_e: &'a [f32],
+    /// Per-pixel noise ε² (e⁻²), eq. 9.
+    pub noise_e2: &'a [f32],
+    /// Blemish pixels (row-major indices) and the full mask.
+    pub blemish_idx: &'a [usize],
+    pub blemish: &'a [bool],
+    /// Read-noise variance that blemish pixels get for detection (e⁻²).
+    pub fill_var_e2: f32,
+    /// A lower bound of ε² over the frame (e⁻²), e.g. min σ²_RN + 1.
+    pub min_noise_e2: f32,
+}
+
 /// A detected candidate, in frame pixel coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Candidate {
@@ -47,31 +68,36 @@ pub struct Candidate {
     pub snr: f64,
 }
 
+/// Kernels are truncated at 3σ; the variance uses the truncated kernels, so
+/// the SNR stays exact for the filter actually applied.
+const KERNEL_TRUNCATE: f64 = 3.0;
+
 /// A reusable detector: filters and buffers are allocated once per size.
 #[derive(Debug, Clone)]
 pub struct Detector {
     cfg: DetectConfig,
-    g1: SeparableFilter,
-    g2: SeparableFilter,
-    /// The 2-D DoG kernel (offsets within ±radius) and its squared weights.
-    k: Vec<f64>,
+    dog: DogFilter,
+    /// Squared DoG weights of the 3×3 centre: a cheap lower bound of the variance.
+    k2_centre: [f32; 9],
+    /// The 1-D kernels zero-padded to ±radius, and the 2-D DoG kernel's squared weights.
+    k1p: Vec<f64>,
+    k2p: Vec<f64>,
     k2: Vec<f32>,
-    /// Scratch for the variance of border pixels.
-    local: Vec<(usize, f64)>,
+    /// Scratch for the variance of border pixels (folded x and y weights).
+    local: (Vec<(usize, f64, f64)>, Vec<(usize, f64, f64)>),
     radius: usize,
     sum_k2: f64,
     work: Vec<f32>,
     noise: Vec<f32>,
     f1: Vec<f32>,
-    f2: Vec<f32>,
 }
 
 impl Detector {
     pub fn new(cfg: DetectConfig) -> Self {
         let s1 = cfg.psf_sigma_px.max(0.3);
         let s2 = s1 * cfg.outer_ratio.max(1.1);
-        let k1 = smlm_core::filter::gaussian_kernel(s1, 4.0);
-        let k2 = smlm_core::filter::gaussian_kernel(s2, 4.0);
+        let k1 = smlm_core::filter::gaussian_kernel(s1, KERNEL_TRUNCATE);
+        let k2 = smlm_core::filter::gaussian_kernel(s2, KERNEL_TRUNCATE);
         let r1 = k1.len() / 2;
         let r2 = k2.len() / 2;
         let radius = r2.max(r1);
@@ -85,29 +111,37 @@ impl Detector {
             }
         };
         let mut kk = Vec::with_capacity(side * side);
-        let mut ks = Vec::with_capacity(side * side);
         let mut sum_k2 = 0.0;
         for dy in -(radius as isize)..=radius as isize {
             for dx in -(radius as isize)..=radius as isize {
                 let k = at(&k1, r1, dx) * at(&k1, r1, dy) - at(&k2, r2, dx) * at(&k2, r2, dy);
                 sum_k2 += k * k;
-                ks.push(k);
                 kk.push((k * k) as f32);
+            }
+        }
+        let mut k2_centre = [0.0f32; 9];
+        for dy in 0..3 {
+            for dx in 0..3 {
+                k2_centre[dy * 3 + dx] = kk[(radius + dy - 1) * side + radius + dx - 1];
             }
         }
         Detector {
             cfg,
-            g1: SeparableFilter::new(k1),
-            g2: SeparableFilter::new(k2),
-            k: ks,
+            dog: DogFilter::new(k1.clone(), k2.clone()),
+            k2_centre,
+            k1p: (-(radius as isize)..=radius as isize)
+                .map(|i| at(&k1, r1, i))
+                .collect(),
+            k2p: (-(radius as isize)..=radius as isize)
+                .map(|i| at(&k2, r2, i))
+                .collect(),
             k2: kk,
-            local: Vec::new(),
+            local: (Vec::new(), Vec::new()),
             radius,
             sum_k2,
             work: Vec::new(),
             noise: Vec::new(),
             f1: Vec::new(),
-            f2: Vec::new(),
         }
     }
 
@@ -115,112 +149,172 @@ impl Detector {
         &self.cfg
     }
 
-    /// Finds candidates in a corrected frame `d_e` (e⁻) with per-pixel noise
-    /// `noise_e2` (ε², eq. 9) and a blemish mask; `fill_var_e2` is the read-noise
-    /// variance used for blemish pixels. Appends to `out` in raster order.
-    #[allow(clippy::too_many_arguments)]
-    pub fn detect(
-        &mut self,
-        d_e: &[f32],
-        noise_e2: &[f32],
-        blemish: &[bool],
-        fill_var_e2: f32,
-        w: usize,
-        h: usize,
-        out: &mut Vec<Candidate>,
-    ) {
+    /// Finds candidates in one corrected frame; appends to `out` in raster order.
+    pub fn detect(&mut self, f: &DetectInput, out: &mut Vec<Candidate>) {
+        let (w, h) = (f.width, f.height);
         let n = w * h;
-        self.work.clear();
-        self.work.extend_from_slice(&d_e[..n]);
-        self.noise.clear();
-        self.noise.extend_from_slice(&noise_e2[..n]);
-        if blemish.iter().any(|&b| b) {
-            fill_blemishes(&mut self.work, &mut self.noise, blemish, fill_var_e2, w, h);
-        }
+        let (d, noise): (&[f32], &[f32]) = if f.blemish_idx.is_empty() {
+            (&f.d_e[..n], &f.noise_e2[..n])
+        } else {
+            self.work.clear();
+            self.work.extend_from_slice(&f.d_e[..n]);
+            self.noise.clear();
+            self.noise.extend_from_slice(&f.noise_e2[..n]);
+            fill_blemishes(
+                &mut self.work,
+                &mut self.noise,
+                f.blemish_idx,
+                f.blemish,
+                f.fill_var_e2,
+                w,
+                h,
+            );
+            (&self.work, &self.noise)
+        };
         self.f1.resize(n, 0.0);
-        self.f2.resize(n, 0.0);
-        self.g1.apply(&self.work, w, h, &mut self.f1);
-        self.g2.apply(&self.work, w, h, &mut self.f2);
-        for (a, b) in self.f1.iter_mut().zip(&self.f2) {
-            *a -= b;
-        }
-        let min_noise = self
-            .noise
-            .iter()
-            .fold(f32::INFINITY, |m, &v| m.min(v))
-            .max(1e-6) as f64;
-        let floor = (self.cfg.threshold_snr * (self.sum_k2 * min_noise).sqrt()) as f32;
+        self.dog.apply(d, w, h, &mut self.f1);
+        let dog = &self.f1;
+        let t2 = (self.cfg.threshold_snr * self.cfg.threshold_snr) as f32;
+        let floor = (self.cfg.threshold_snr
+            * (self.sum_k2 * f.min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
         let r = self.cfg.min_distance_px as isize;
         for y in 0..h {
-            for x in 0..w {
-                let v = self.f1[y * w + x];
-                if v < floor || v <= 0.0 {
+            let row = &dog[y * w..(y + 1) * w];
+            for (cx, chunk) in row.chunks(16).enumerate() {
+                // Most blocks have no value above the floor: skip them with one vector compare.
+                if chunk.iter().map(|&v| (v > floor) as u32).sum::<u32>() == 0 {
                     continue;
                 }
-                if !is_window_max(&self.f1, w, h, x, y, r) {
-                    continue;
-                }
-                let var = self.dog_variance(w, h, x, y);
-                let snr = self.f1[y * w + x] as f64 / var.sqrt();
-                if snr < self.cfg.threshold_snr {
-                    continue;
-                }
-                let (cx, cy) = centroid3(&self.f1, w, h, x, y);
-                out.push(Candidate {
-                    row: y,
-                    col: x,
-                    x_px: cx,
-                    y_px: cy,
-                    snr,
-                });
-            }
-        }
-    }
-
-    /// Var D(p) = Σ k²·ε², with the same reflecting border as the filters.
-    fn dog_variance(&mut self, w: usize, h: usize, x: usize, y: usize) -> f64 {
-        let r = self.radius as isize;
-        let side = 2 * self.radius + 1;
-        let inside = x as isize >= r
-            && y as isize >= r
-            && x as isize + r < w as isize
-            && y as isize + r < h as isize;
-        let mut acc = 0.0f64;
-        if inside {
-            for j in 0..side {
-                let row = (y + j - self.radius) * w + x - self.radius;
-                let nz = &self.noise[row..row + side];
-                let kz = &self.k2[j * side..(j + 1) * side];
-                let mut s = 0.0f32;
-                for (a, b) in nz.iter().zip(kz) {
-                    s += a * b;
-                }
-                acc += s as f64;
-            }
-            acc
-        } else {
-            // Near the border several kernel taps read the same pixel, so the
-            // exact variance needs their weights summed first.
-            let local = &mut self.local;
-            local.clear();
-            for (j, dy) in (-r..=r).enumerate() {
-                let sy = reflect(y as isize + dy, h);
-                for (i, dx) in (-r..=r).enumerate() {
-                    let sx = reflect(x as isize + dx, w);
-                    let idx = sy * w + sx;
-                    let kv = self.k[j * side + i];
-                    match local.iter_mut().find(|(p, _)| *p == idx) {
-                        Some(e) => e.1 += kv,
-                        None => local.push((idx, kv)),
+                for (i, &v) in chunk.iter().enumerate() {
+                    let x = cx * 16 + i;
+                    if v <= floor || v <= 0.0 || !is_max3(dog, w, h, x, y) {
+                        continue;
                     }
+                    // Var D ≥ Σ over the 3×3 centre of k²ε²: reject what cannot reach the threshold.
+                    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+                        let mut lb = 0.0f32;
+                        for dy in 0..3 {
+                            for dx in 0..3 {
+                                lb += self.k2_centre[dy * 3 + dx]
+                                    * noise[(y + dy - 1) * w + x + dx - 1];
+                            }
+                        }
+                        if v * v < t2 * lb {
+                            continue;
+                        }
+                    }
+                    if !is_window_max(dog, w, h, x, y, r) {
+                        continue;
+                    }
+                    let var = dog_variance(
+                        &self.k1p,
+                        &self.k2,
+                        &self.k2p,
+                        self.radius,
+                        &mut self.local,
+                        noise,
+                        w,
+                        h,
+                        x,
+                        y,
+                    );
+                    let snr = v as f64 / var.sqrt();
+                    if snr < self.cfg.threshold_snr {
+                        continue;
+                    }
+                    let (cx, cy) = centroid3(dog, w, h, x, y);
+                    out.push(Candidate {
+                        row: y,
+                        col: x,
+                        x_px: cx,
+                        y_px: cy,
+                        snr,
+                    });
                 }
             }
-            local
-                .iter()
-                .map(|&(p, kv)| kv * kv * self.noise[p] as f64)
-                .sum()
         }
     }
+}
+
+/// Var D(p) = Σ k²·ε², with the same reflecting border as the filters.
+#[allow(clippy::too_many_arguments)]
+fn dog_variance(
+    k1: &[f64],
+    k2d: &[f32],
+    k2: &[f64],
+    radius: usize,
+    local: &mut (Vec<(usize, f64, f64)>, Vec<(usize, f64, f64)>),
+    noise: &[f32],
+    w: usize,
+    h: usize,
+    x: usize,
+    y: usize,
+) -> f64 {
+    let r = radius as isize;
+    let side = 2 * radius + 1;
+    let inside = x as isize >= r
+        && y as isize >= r
+        && x as isize + r < w as isize
+        && y as isize + r < h as isize;
+    if inside {
+        let mut acc = 0.0f64;
+        for j in 0..side {
+            let row = (y + j - radius) * w + x - radius;
+            let nz = &noise[row..row + side];
+            let kz = &k2d[j * side..(j + 1) * side];
+            let mut s = 0.0f32;
+            for (a, b) in nz.iter().zip(kz) {
+                s += a * b;
+            }
+            acc += s as f64;
+        }
+        acc
+    } else {
+        // Near the border several taps read the same pixel, so their weights
+        // add before squaring. Reflection acts on each axis separately, so
+        // fold the 1-D kernels per axis: k_eff(sx, sy) = a₁(sx)b₁(sy) − a₂(sx)b₂(sy).
+        fold(k1, k2, radius, x, w, &mut local.0);
+        fold(k1, k2, radius, y, h, &mut local.1);
+        let mut acc = 0.0;
+        for &(sy, b1, b2) in &local.1 {
+            for &(sx, a1, a2) in &local.0 {
+                let kv = a1 * b1 - a2 * b2;
+                acc += kv * kv * noise[sy * w + sx] as f64;
+            }
+        }
+        acc
+    }
+}
+
+/// Folds the two centred 1-D kernels (radius `r`, zero-padded) onto the
+/// reflected pixel indices around `c` on an axis of length `n`.
+fn fold(k1: &[f64], k2: &[f64], r: usize, c: usize, n: usize, out: &mut Vec<(usize, f64, f64)>) {
+    out.clear();
+    for (j, (&a, &b)) in k1.iter().zip(k2).enumerate() {
+        let s = reflect(c as isize + j as isize - r as isize, n);
+        match out.iter_mut().find(|e| e.0 == s) {
+            Some(e) => {
+                e.1 += a;
+                e.2 += b;
+            }
+            None => out.push((s, a, b)),
+        }
+    }
+}
+
+/// True if `dog[y][x]` is ≥ its 8 neighbours (cheap first test).
+#[inline(always)]
+fn is_max3(dog: &[f32], w: usize, h: usize, x: usize, y: usize) -> bool {
+    let v = dog[y * w + x];
+    let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
+    for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+        for u in &dog[yy * w + x0..=yy * w + x1] {
+            if *u > v {
+                return false;
+            }
+        }
+    }
+    true
 }
 
 /// True if `dog[y][x]` is the maximum of its (2r+1)² window; ties go to the
@@ -264,17 +358,15 @@ fn centroid3(dog: &[f32], w: usize, h: usize, x: usize, y: usize) -> (f64, f64) 
 fn fill_blemishes(
     d: &mut [f32],
     noise: &mut [f32],
+    idx: &[usize],
     blemish: &[bool],
     fill_var: f32,
     w: usize,
     h: usize,
 ) {
-    for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            if !blemish[i] {
-                continue;
-            }
+    for &i in idx {
+        let (x, y) = (i % w, i / w);
+        {
             let (mut s, mut n) = (0.0f32, 0);
             for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
                 for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
@@ -295,6 +387,29 @@ fn fill_blemishes(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[allow(clippy::too_many_arguments)]
+    fn input<'a>(
+        d: &'a [f32],
+        noise: &'a [f32],
+        idx: &'a [usize],
+        bl: &'a [bool],
+        fill: f32,
+        w: usize,
+        h: usize,
+    ) -> DetectInput<'a> {
+        let min_noise_e2 = noise.iter().copied().fold(f32::INFINITY, f32::min);
+        DetectInput {
+            width: w,
+            height: h,
+            d_e: d,
+            noise_e2: noise,
+            blemish_idx: idx,
+            blemish: bl,
+            fill_var_e2: fill,
+            min_noise_e2,
+        }
+    }
 
     fn spot(w: usize, h: usize, cx: f64, cy: f64, n: f64, s: f64, bg: f32) -> Vec<f32> {
         let mut v = vec![bg; w * h];
@@ -317,7 +432,10 @@ mod tests {
         let noise: Vec<f32> = d.iter().map(|v| 1.0 + v + 1.0).collect();
         let mut det = Detector::new(DetectConfig::default());
         let mut c = Vec::new();
-        det.detect(&d, &noise, &vec![false; w * h], 1.0, w, h, &mut c);
+        det.detect(
+            &input(&d, &noise, &[], &vec![false; w * h], 1.0, w, h),
+            &mut c,
+        );
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!((c[0].col, c[0].row), (12, 9));
         assert!((c[0].x_px - 12.3).abs() < 0.3 && (c[0].y_px - 9.8).abs() < 0.3);
@@ -333,11 +451,17 @@ mod tests {
         noise[16 * w + 16] = 900.0 + 95.0 + 1.0;
         let mut det = Detector::new(DetectConfig::default());
         let mut c = Vec::new();
-        det.detect(&d, &noise, &vec![false; w * h], 1.0, w, h, &mut c);
+        det.detect(
+            &input(&d, &noise, &[], &vec![false; w * h], 1.0, w, h),
+            &mut c,
+        );
         assert!(c.is_empty(), "{c:?}");
         // With its noise ignored (uniform ε²) the same pixel is a false detection.
         let flat: Vec<f32> = vec![7.0; w * h];
-        det.detect(&d, &flat, &vec![false; w * h], 1.0, w, h, &mut c);
+        det.detect(
+            &input(&d, &flat, &[], &vec![false; w * h], 1.0, w, h),
+            &mut c,
+        );
         assert_eq!(c.len(), 1);
     }
 
@@ -353,9 +477,42 @@ mod tests {
         bl[i] = true;
         let mut det = Detector::new(DetectConfig::default());
         let mut c = Vec::new();
-        det.detect(&d, &noise, &bl, 2.0, w, h, &mut c);
+        det.detect(&input(&d, &noise, &[16 * w + 14], &bl, 2.0, w, h), &mut c);
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!((c[0].col, c[0].row), (16, 16));
+    }
+
+    #[test]
+    fn dog_variance_is_exact_at_borders_and_inside() {
+        // Brute force: the weight of pixel q in D(p) is the DoG of an impulse at q, read at p.
+        let (w, h) = (26, 24);
+        let mut det = Detector::new(DetectConfig::default());
+        let noise: Vec<f32> = (0..w * h).map(|i| 1.0 + (i % 7) as f32 * 3.0).collect();
+        for (x, y) in [(0, 0), (2, 13), (25, 23), (12, 12), (5, 1)] {
+            let mut brute = 0.0f64;
+            let mut imp = vec![0.0f32; w * h];
+            let mut out = vec![0.0f32; w * h];
+            for q in 0..w * h {
+                imp.iter_mut().for_each(|v| *v = 0.0);
+                imp[q] = 1.0;
+                det.dog.apply(&imp, w, h, &mut out);
+                let k = out[y * w + x] as f64;
+                brute += k * k * noise[q] as f64;
+            }
+            let v = dog_variance(
+                &det.k1p,
+                &det.k2,
+                &det.k2p,
+                det.radius,
+                &mut det.local,
+                &noise,
+                w,
+                h,
+                x,
+                y,
+            );
+            assert!((v / brute - 1.0).abs() < 1e-4, "({x},{y}): {v} vs {brute}");
+        }
     }
 
     #[test]
@@ -365,7 +522,10 @@ mod tests {
         let noise: Vec<f32> = d.iter().map(|v| 2.0 + v + 1.0).collect();
         let mut det = Detector::new(DetectConfig::default());
         let mut c = Vec::new();
-        det.detect(&d, &noise, &vec![false; w * h], 2.0, w, h, &mut c);
+        det.detect(
+            &input(&d, &noise, &[], &vec![false; w * h], 2.0, w, h),
+            &mut c,
+        );
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!((c[0].col, c[0].row), (0, 0));
     }

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 
 use crossbeam_channel::bounded;
 use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, Localization};
-use smlm_detect::{Candidate, DetectConfig, Detector};
+use smlm_detect::{Candidate, DetectConfig, DetectInput, Detector};
 use smlm_fit::{fit, Estimator, EstimatorKind, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
 use thiserror::Error;
 
@@ -150,15 +150,17 @@ impl<'a> FrameWorker<'a> {
         self.cam.correct(raw_adu, &mut self.d);
         self.cam.noise(&self.d, &mut self.noise);
         self.cands.clear();
-        self.detector.detect(
-            &self.d,
-            &self.noise,
-            &self.cam.blemish,
-            self.cam.median_var_e2,
-            w,
-            h,
-            &mut self.cands,
-        );
+        let input = DetectInput {
+            width: w,
+            height: h,
+            d_e: &self.d,
+            noise_e2: &self.noise,
+            blemish_idx: &self.cam.blemish_idx,
+            blemish: &self.cam.blemish,
+            fill_var_e2: self.cam.median_var_e2,
+            min_noise_e2: self.cam.min_var_e2 + 1.0,
+        };
+        self.detector.detect(&input, &mut self.cands);
         for k in 0..self.cands.len() {
             let c = self.cands[k];
             let loc = match self.cfg.estimator {
