@@ -1,13 +1,14 @@
 //! The difference-of-Gaussians filter, fused: both Gaussians share one
 //! padded copy of each row, and the vertical pass writes D = G₁∗d − G₂∗d
 //! directly. On x86-64 with AVX2 + FMA (checked at run time) the inner loops
-//! use 256-bit intrinsics with four independent accumulators; elsewhere a
+//! use 256-bit intrinsics with eight independent accumulators; elsewhere a
 //! portable version computes the same sums.
 
 use smlm_core::filter::reflect;
 
-/// Pixels per block: four 8-lane registers.
-const L: usize = 32;
+/// Pixels per block: eight 8-lane registers, enough independent FMA chains
+/// to cover the FMA latency on two ports.
+const L: usize = 64;
 
 /// Reusable buffers of the fused DoG.
 #[derive(Debug, Clone, Default)]
@@ -40,7 +41,7 @@ unsafe fn block_portable(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut
     }
 }
 
-/// AVX2 + FMA block: four accumulators stay in registers over all taps.
+/// AVX2 + FMA block: eight accumulators stay in registers over all taps.
 ///
 /// # Safety
 /// As [`block_portable`], and the CPU must support AVX2 and FMA.
@@ -49,24 +50,20 @@ unsafe fn block_portable(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut
 unsafe fn block_avx2(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut [f32; L]) {
     use std::arch::x86_64::*;
     let a = acc.as_mut_ptr();
-    let (mut a0, mut a1, mut a2, mut a3) = (
-        _mm256_loadu_ps(a),
-        _mm256_loadu_ps(a.add(8)),
-        _mm256_loadu_ps(a.add(16)),
-        _mm256_loadu_ps(a.add(24)),
-    );
+    let mut r = [_mm256_setzero_ps(); 8];
+    for (i, v) in r.iter_mut().enumerate() {
+        *v = _mm256_loadu_ps(a.add(8 * i));
+    }
     for (&k, &o) in ks.iter().zip(offs) {
         let kv = _mm256_set1_ps(k);
         let p = base.add(o);
-        a0 = _mm256_fmadd_ps(kv, _mm256_loadu_ps(p), a0);
-        a1 = _mm256_fmadd_ps(kv, _mm256_loadu_ps(p.add(8)), a1);
-        a2 = _mm256_fmadd_ps(kv, _mm256_loadu_ps(p.add(16)), a2);
-        a3 = _mm256_fmadd_ps(kv, _mm256_loadu_ps(p.add(24)), a3);
+        for (i, v) in r.iter_mut().enumerate() {
+            *v = _mm256_fmadd_ps(kv, _mm256_loadu_ps(p.add(8 * i)), *v);
+        }
     }
-    _mm256_storeu_ps(a, a0);
-    _mm256_storeu_ps(a.add(8), a1);
-    _mm256_storeu_ps(a.add(16), a2);
-    _mm256_storeu_ps(a.add(24), a3);
+    for (i, v) in r.iter().enumerate() {
+        _mm256_storeu_ps(a.add(8 * i), *v);
+    }
 }
 
 impl DogFilter {
@@ -112,7 +109,9 @@ impl DogFilter {
         self.taps.extend(0..self.k1.len().max(self.k2.len()));
         for y in 0..h {
             let row = &src[y * w..(y + 1) * w];
-            for i in 0..w + 2 * r {
+            // Only the 2r border values need the (slow, modulo) reflection.
+            self.padded[r..r + w].copy_from_slice(row);
+            for i in (0..r).chain(r + w..w + 2 * r) {
                 self.padded[i] = row[reflect(i as isize - r as isize, w)];
             }
             for (k, rk, out) in [(&self.k1, r1, &mut self.h1), (&self.k2, r2, &mut self.h2)] {

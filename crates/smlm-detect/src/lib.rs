@@ -90,6 +90,8 @@ pub struct Detector {
     work: Vec<f32>,
     noise: Vec<f32>,
     f1: Vec<f32>,
+    flags: Vec<u8>,
+    lbrow: Vec<f32>,
 }
 
 impl Detector {
@@ -142,6 +144,8 @@ impl Detector {
             work: Vec::new(),
             noise: Vec::new(),
             f1: Vec::new(),
+            flags: Vec::new(),
+            lbrow: Vec::new(),
         }
     }
 
@@ -178,31 +182,34 @@ impl Detector {
         let floor = (self.cfg.threshold_snr
             * (self.sum_k2 * f.min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
         let r = self.cfg.min_distance_px as isize;
+        self.flags.resize(w, 0);
+        self.lbrow.resize(w, 0.0);
         for y in 0..h {
             let row = &dog[y * w..(y + 1) * w];
-            for (cx, chunk) in row.chunks(16).enumerate() {
-                // Most blocks have no value above the floor: skip them with one vector compare.
-                if chunk.iter().map(|&v| (v > floor) as u32).sum::<u32>() == 0 {
+            // Flag pixels that pass the floor and, away from the edge, the
+            // 3×3 lower bound Var D ≥ Σ k²ε² of the centre (vectorized).
+            prefilter_row(
+                row,
+                noise,
+                y,
+                w,
+                h,
+                &self.k2_centre,
+                floor,
+                t2,
+                &mut self.lbrow,
+                &mut self.flags,
+            );
+            for (cx, chunk) in self.flags.chunks(32).enumerate() {
+                if chunk.iter().map(|&f| f as u32).sum::<u32>() == 0 {
                     continue;
                 }
-                for (i, &v) in chunk.iter().enumerate() {
-                    let x = cx * 16 + i;
-                    if v <= floor || v <= 0.0 || !is_max3(dog, w, h, x, y) {
+                for (i, &f) in chunk.iter().enumerate() {
+                    let x = cx * 32 + i;
+                    if f == 0 || !is_max3(dog, w, h, x, y) {
                         continue;
                     }
-                    // Var D ≥ Σ over the 3×3 centre of k²ε²: reject what cannot reach the threshold.
-                    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
-                        let mut lb = 0.0f32;
-                        for dy in 0..3 {
-                            for dx in 0..3 {
-                                lb += self.k2_centre[dy * 3 + dx]
-                                    * noise[(y + dy - 1) * w + x + dx - 1];
-                            }
-                        }
-                        if v * v < t2 * lb {
-                            continue;
-                        }
-                    }
+                    let v = row[x];
                     if !is_window_max(dog, w, h, x, y, r) {
                         continue;
                     }
@@ -233,6 +240,91 @@ impl Detector {
                 }
             }
         }
+    }
+}
+
+/// Flags (1/0) the pixels of DoG row `y` worth a closer look: D > floor,
+/// D > 0 and, where the 3×3 neighbourhood exists, D² ≥ T²·Σ₃ₓ₃ k²ε².
+#[allow(clippy::too_many_arguments)]
+fn prefilter_row(
+    row: &[f32],
+    noise: &[f32],
+    y: usize,
+    w: usize,
+    h: usize,
+    kc: &[f32; 9],
+    floor: f32,
+    t2: f32,
+    lb: &mut [f32],
+    flags: &mut [u8],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: AVX2 and FMA are available (checked above).
+            unsafe { prefilter_row_avx2(row, noise, y, w, h, kc, floor, t2, lb, flags) };
+            return;
+        }
+    }
+    prefilter_row_impl(row, noise, y, w, h, kc, floor, t2, lb, flags);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn prefilter_row_avx2(
+    row: &[f32],
+    noise: &[f32],
+    y: usize,
+    w: usize,
+    h: usize,
+    kc: &[f32; 9],
+    floor: f32,
+    t2: f32,
+    lb: &mut [f32],
+    flags: &mut [u8],
+) {
+    prefilter_row_impl(row, noise, y, w, h, kc, floor, t2, lb, flags);
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn prefilter_row_impl(
+    row: &[f32],
+    noise: &[f32],
+    y: usize,
+    w: usize,
+    h: usize,
+    kc: &[f32; 9],
+    floor: f32,
+    t2: f32,
+    lb: &mut [f32],
+    flags: &mut [u8],
+) {
+    for (f, &v) in flags.iter_mut().zip(row) {
+        *f = (v > floor && v > 0.0) as u8;
+    }
+    if y == 0 || y + 1 >= h || w < 3 {
+        return;
+    }
+    let n = w - 2;
+    let lb = &mut lb[..n];
+    lb.iter_mut().for_each(|v| *v = 0.0);
+    for dy in 0..3 {
+        let nrow = &noise[(y + dy - 1) * w..(y + dy) * w];
+        for dx in 0..3 {
+            let k = kc[dy * 3 + dx];
+            for (a, &e) in lb.iter_mut().zip(&nrow[dx..dx + n]) {
+                *a += k * e;
+            }
+        }
+    }
+    for ((f, &v), &b) in flags[1..w - 1]
+        .iter_mut()
+        .zip(&row[1..w - 1])
+        .zip(lb.iter())
+    {
+        *f &= (v * v >= t2 * b) as u8;
     }
 }
 
