@@ -84,7 +84,7 @@ pub struct Detector {
     k2p: Vec<f64>,
     k2: Vec<f32>,
     /// Scratch for the variance of border pixels (folded x and y weights).
-    local: (Vec<(usize, f64, f64)>, Vec<(usize, f64, f64)>),
+    local: (Folded, Folded),
     radius: usize,
     sum_k2: f64,
     work: Vec<f32>,
@@ -335,7 +335,7 @@ fn dog_variance(
     k2d: &[f32],
     k2: &[f64],
     radius: usize,
-    local: &mut (Vec<(usize, f64, f64)>, Vec<(usize, f64, f64)>),
+    local: &mut (Folded, Folded),
     noise: &[f32],
     w: usize,
     h: usize,
@@ -378,9 +378,12 @@ fn dog_variance(
     }
 }
 
+/// Folded 1-D weights: (pixel index, inner weight, outer weight).
+type Folded = Vec<(usize, f64, f64)>;
+
 /// Folds the two centred 1-D kernels (radius `r`, zero-padded) onto the
 /// reflected pixel indices around `c` on an axis of length `n`.
-fn fold(k1: &[f64], k2: &[f64], r: usize, c: usize, n: usize, out: &mut Vec<(usize, f64, f64)>) {
+fn fold(k1: &[f64], k2: &[f64], r: usize, c: usize, n: usize, out: &mut Folded) {
     out.clear();
     for (j, (&a, &b)) in k1.iter().zip(k2).enumerate() {
         let s = reflect(c as isize + j as isize - r as isize, n);
