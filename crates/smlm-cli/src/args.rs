@@ -31,6 +31,46 @@ pub enum Command {
     Crlb(CrlbArgs),
     /// Run the whole method on simulated data and print what sCMOS correction does.
     Demo(DemoArgs),
+    /// Run the paper's simulation studies (Figs 2–6): CSV tables, PNG plots, index.md.
+    Validate(ValidateArgs),
+    /// Predict what uncorrected fitting would cost on your camera at your photon levels.
+    Advise(AdviseArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ValidateArgs {
+    /// Output directory for index.md, the CSV tables and the PNG plots.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Smaller grids and fewer frames: about a minute on 2 cores.
+    #[arg(long)]
+    pub quick: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct AdviseArgs {
+    /// Camera directory (camera.toml and maps).
+    #[arg(long)]
+    pub camera: PathBuf,
+    /// Photons per emitter (e⁻).
+    #[arg(long)]
+    pub photons: f64,
+    /// Background (e⁻ per pixel).
+    #[arg(long)]
+    pub background: f64,
+    /// Pixel size in the sample (nm).
+    #[arg(long, value_name = "NM")]
+    pub pixel_size: f64,
+    /// PSF σ (nm).
+    #[arg(long, value_name = "NM", default_value_t = 230.0 / 2.354_820_045)]
+    pub sigma: f64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 #[derive(Debug, Subcommand)]

@@ -20,6 +20,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Simulate(a) => simulate(a),
         Command::Crlb(a) => crlb(a),
         Command::Demo(a) => demo(a),
+        Command::Validate(a) => validate(a),
+        Command::Advise(a) => advise(a),
     }
 }
 
@@ -381,5 +383,89 @@ fn demo(a: DemoArgs) -> Result<()> {
          ({:.1} s)",
         t0.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+fn threads(t: Option<usize>) -> Result<usize> {
+    match t {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) => Ok(n),
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
+}
+
+fn validate(a: ValidateArgs) -> Result<()> {
+    use smlm_validate::Scale;
+    let t0 = std::time::Instant::now();
+    let scale = if a.quick { Scale::Quick } else { Scale::Full };
+    let th = threads(a.threads)?;
+    // Fail early on an unwritable output.
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let figs = smlm_validate::run_all(scale, th, &mut |m| eprintln!("{m}"));
+    let secs = t0.elapsed().as_secs_f64();
+    let header = format!(
+        "Run: `smlm validate{} --out {}` ({} threads), {:.0} s on this machine. Single emitters in small simulated ROIs, \
+         70 nm pixels and a pixel-integrated Gaussian PSF of FWHM 230 nm unless stated; fitted where the emitter is, so the \
+         estimator (not the detector) is measured. Precision = sd of x errors; CRLB at the true parameters; 3 SE margins \
+         from the number of fits.",
+        if a.quick { " --quick" } else { "" },
+        a.out.display(),
+        th,
+        secs
+    );
+    smlm_validate::report::write(&a.out, &figs, &header)?;
+    let mut failed = 0;
+    for f in &figs {
+        for c in &f.checks {
+            if c.failed() {
+                failed += 1;
+            }
+            let r = match (c.informational, c.passed) {
+                (false, true) => "ok",
+                (false, false) => "FAIL",
+                (true, true) => "info",
+                (true, false) => "info: not reproduced;",
+            };
+            println!("{} {r} {} — {}", f.id, c.name, c.detail);
+        }
+    }
+    println!("wrote {} ({:.0} s)", a.out.join("index.md").display(), secs);
+    if failed > 0 {
+        bail!(
+            "{failed} validation checks failed (see {})",
+            a.out.join("index.md").display()
+        );
+    }
+    Ok(())
+}
+
+fn advise(a: AdviseArgs) -> Result<()> {
+    for (name, v, min) in [
+        ("--photons", a.photons, f64::MIN_POSITIVE),
+        ("--pixel-size", a.pixel_size, f64::MIN_POSITIVE),
+        ("--sigma", a.sigma, f64::MIN_POSITIVE),
+        ("--background", a.background, 0.0),
+    ] {
+        if !(v.is_finite() && v >= min) {
+            bail!(
+                "{name} must be a {} number, got {v}",
+                if min > 0.0 {
+                    "positive"
+                } else {
+                    "non-negative"
+                }
+            );
+        }
+    }
+    let cam = smlm_io::load_camera(&a.camera, None)?;
+    let cond = smlm_validate::advise::Conditions {
+        photons: a.photons,
+        background: a.background,
+        pixel_size_nm: a.pixel_size,
+        psf_sigma_nm: a.sigma,
+    };
+    let advice = smlm_validate::advise::advise(&cam, cond, threads(a.threads)?);
+    println!("{advice}");
     Ok(())
 }

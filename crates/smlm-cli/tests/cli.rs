@@ -471,3 +471,62 @@ fn demo_runs_and_shows_the_three_arms() {
         assert!(out.contains(s), "{out}");
     }
 }
+
+#[test]
+fn advise_reads_a_camera_directory_and_recommends() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "64x64",
+            "--frames",
+            "1",
+            "--noisy-fraction",
+            "0.05",
+            "--seed",
+            "12",
+        ],
+    );
+    let out = ok(&[
+        "advise",
+        "--camera",
+        p(&sim.join("camera")),
+        "--photons",
+        "1000",
+        "--background",
+        "5",
+        "--pixel-size",
+        "70",
+    ]);
+    assert!(
+        out.contains("Recommendation") && out.contains("Read-noise correction"),
+        "{out}"
+    );
+    fails(
+        &[
+            "advise",
+            "--camera",
+            p(&sim.join("camera")),
+            "--photons",
+            "-1",
+            "--background",
+            "5",
+            "--pixel-size",
+            "70",
+        ],
+        "photons",
+    );
+}
+
+#[test]
+fn validate_rejects_an_unwritable_output() {
+    let t = tempfile::tempdir().unwrap();
+    let file = t.path().join("f");
+    std::fs::write(&file, b"x").unwrap();
+    fails(
+        &["validate", "--quick", "--out", p(&file.join("sub"))],
+        "cannot create",
+    );
+}

@@ -46,6 +46,9 @@ impl Estimator for Mle {
         if !(m > 0.0) {
             return None;
         }
+        // Far tails of a PSF on zero background and zero read noise: keep
+        // the curvature finite.
+        let m = m.max(1e-6);
         let dd = (d + rn).max(0.0);
         let cost = if dd > 0.0 {
             2.0 * ((m - dd) - dd * (m / dd).ln())

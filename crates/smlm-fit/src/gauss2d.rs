@@ -10,11 +10,12 @@ pub const MAX_SIDE: usize = 64;
 const SQRT_2: f64 = std::f64::consts::SQRT_2;
 const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
-/// erf(u) given g = exp(−u²): Abramowitz & Stegun 7.1.26, |error| ≤ 1.5·10⁻⁷.
-/// The fit's pixel values are then exact to 1.5·10⁻⁷ of N, far below shot
-/// noise, and erf costs a division and a polynomial instead of two exps.
+/// erfc(|u|) given g = exp(−u²). For |u| < 2 (the PSF core) Abramowitz &
+/// Stegun 7.1.26, |error| ≤ 1.5·10⁻⁷, which reuses g and costs a division and
+/// a polynomial instead of two exps; in the tails libm's erfc, so that tail
+/// pixels keep their relative accuracy (the MLE divides by them).
 #[inline(always)]
-pub fn erf_with_exp(u: f64, g: f64) -> f64 {
+pub fn erfc_abs_with_exp(u: f64, g: f64) -> f64 {
     const P: f64 = 0.327_591_1;
     const A: [f64; 5] = [
         0.254_829_592,
@@ -23,9 +24,18 @@ pub fn erf_with_exp(u: f64, g: f64) -> f64 {
         -1.453_152_027,
         1.061_405_429,
     ];
-    let t = 1.0 / (1.0 + P * u.abs());
-    let poly = t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4]))));
-    (1.0 - poly * g).copysign(u)
+    let x = u.abs();
+    if x >= 2.0 {
+        return libm::erfc(x);
+    }
+    let t = 1.0 / (1.0 + P * x);
+    t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4])))) * g
+}
+
+/// erf(u) from [`erfc_abs_with_exp`].
+#[inline(always)]
+pub fn erf_with_exp(u: f64, g: f64) -> f64 {
+    (1.0 - erfc_abs_with_exp(u, g)).copysign(u)
 }
 
 /// Parameters: [x (px), y (px), N (e⁻), b (e⁻/px), σ (px)].
@@ -61,25 +71,33 @@ impl Axis {
     fn fill(&mut self, centre: f64, sigma: f64, n: usize, exact: bool) {
         let k = 1.0 / (SQRT_2 * sigma);
         let a = INV_SQRT_2PI / sigma;
-        // erf shares exp(−u²) with the Gaussian: one exp per pixel edge.
-        let erf = |u: f64, g: f64| {
+        // Each edge keeps erfc(|u|) (accurate in the tails) and the sign of u,
+        // so a pixel value is a difference of small numbers where both edges
+        // lie on one side: tail pixels stay positive and relatively accurate.
+        let q = |u: f64, g: f64| {
             if exact {
-                libm::erf(u)
+                libm::erfc(u.abs())
             } else {
-                erf_with_exp(u, g)
+                erfc_abs_with_exp(u, g)
             }
         };
         let t0 = -centre;
         let mut g0 = (-(t0 * k) * (t0 * k)).exp();
-        let mut erf0 = erf(t0 * k, g0);
+        let mut erf0 = (t0, q(t0 * k, g0));
         let mut tg0 = t0 * g0;
         for i in 0..n {
             let t1 = (i + 1) as f64 - centre;
             let u1 = t1 * k;
             let g1 = (-u1 * u1).exp();
-            let erf1 = erf(u1, g1);
+            let erf1 = (t1, q(u1, g1));
             let tg1 = t1 * g1;
-            self.e[i] = 0.5 * (erf1 - erf0);
+            self.e[i] = if erf0.0 >= 0.0 {
+                0.5 * (erf0.1 - erf1.1)
+            } else if erf1.0 <= 0.0 {
+                0.5 * (erf1.1 - erf0.1)
+            } else {
+                1.0 - 0.5 * (erf0.1 + erf1.1)
+            };
             self.de[i] = a * (g0 - g1);
             self.ds[i] = a / sigma * (tg0 - tg1);
             erf0 = erf1;
@@ -153,6 +171,8 @@ impl PsfModel<5> for Gauss2d {
         t[0] = t[0].clamp(-1.0, w + 1.0);
         t[1] = t[1].clamp(-1.0, h + 1.0);
         t[2] = t[2].max(1.0);
+        // A background is a photon flux: b ≥ 0 (the paper fits b², eq. 10).
+        t[3] = t[3].max(0.0);
         t[4] = t[4].clamp(0.25, 0.5 * w.max(h));
     }
 
@@ -244,6 +264,20 @@ mod tests {
             .iter()
             .zip(&rb)
             .all(|(x, y)| (x - y).abs() < 5000.0 * 3e-7));
+    }
+
+    #[test]
+    fn tail_pixels_stay_positive_and_accurate() {
+        let (mut a, mut b) = (Gauss2d::new(1.0), Gauss2d::exact(1.0));
+        let t = [0.5, 0.5, 1.0, 0.0, 1.0];
+        let (ra, rb) = (render(&mut a, &t, 12, 1), render(&mut b, &t, 12, 1));
+        for (i, (x, y)) in ra.iter().zip(&rb).enumerate() {
+            assert!(*x > 0.0, "pixel {i}: {x}");
+            // Relative accuracy of the approximation where the value matters (> 1e-12).
+            if *y > 1e-12 {
+                assert!((x / y - 1.0).abs() < 2e-3, "pixel {i}: {x} vs {y}");
+            }
+        }
     }
 
     #[test]

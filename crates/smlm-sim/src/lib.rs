@@ -16,9 +16,11 @@
 )]
 
 pub mod camera;
+pub mod scalar;
 pub mod scene;
 
 pub use camera::{CameraSpec, SimCamera};
+pub use scalar::ScalarPsf;
 pub use scene::{BadPixel, Layout, Psf, Scene, SceneSpec};
 
 use rand::SeedableRng;
