@@ -15,4 +15,4 @@ pub mod demo;
 pub mod eval;
 pub mod localize;
 
-pub use localize::{localize, FrameWorker, LocalizeConfig, PipelineError, Summary};
+pub use localize::{localize, FrameWorker, LocalizeConfig, PipelineError, StageTimes, Summary};

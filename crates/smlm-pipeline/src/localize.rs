@@ -97,13 +97,38 @@ impl LocalizeConfig {
     }
 }
 
+/// CPU seconds per stage, summed over threads.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StageTimes {
+    /// Decoding frames (reader thread).
+    pub read: f64,
+    /// Correction (eq. 3) and noise (eq. 9).
+    pub correct: f64,
+    pub detect: f64,
+    pub fit: f64,
+    /// Pushing into the sink (writer, on the calling thread).
+    pub write: f64,
+}
+
+impl StageTimes {
+    fn add(&mut self, o: &StageTimes) {
+        self.read += o.read;
+        self.correct += o.correct;
+        self.detect += o.detect;
+        self.fit += o.fit;
+        self.write += o.write;
+    }
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Summary {
     pub frames: usize,
     pub localizations: usize,
     pub converged: usize,
+    /// Wall-clock seconds.
     pub seconds: f64,
+    pub stages: StageTimes,
 }
 
 /// Per-thread state: buffers, detector and model, reused for every frame.
@@ -118,6 +143,8 @@ pub struct FrameWorker<'a> {
     roi_d: Vec<f32>,
     roi_w: Vec<f32>,
     roi_rn: Vec<f32>,
+    /// Time spent per stage by this worker.
+    pub times: StageTimes,
 }
 
 impl<'a> FrameWorker<'a> {
@@ -139,17 +166,20 @@ impl<'a> FrameWorker<'a> {
             roi_d: Vec::new(),
             roi_w: Vec::new(),
             roi_rn: Vec::new(),
+            times: StageTimes::default(),
         }
     }
 
     /// Localizes one raw frame (ADU) into `out`.
     pub fn process(&mut self, frame: usize, raw_adu: &[f32], out: &mut Vec<Localization>) {
         let (w, h) = (self.cam.width, self.cam.height);
+        let t0 = std::time::Instant::now();
         self.d.resize(w * h, 0.0);
         self.noise.resize(w * h, 0.0);
         self.cam.correct(raw_adu, &mut self.d);
         self.cam.noise(&self.d, &mut self.noise);
         self.cands.clear();
+        let t1 = std::time::Instant::now();
         let input = DetectInput {
             width: w,
             height: h,
@@ -161,6 +191,7 @@ impl<'a> FrameWorker<'a> {
             min_noise_e2: self.cam.min_var_e2 + 1.0,
         };
         self.detector.detect(&input, &mut self.cands);
+        let t2 = std::time::Instant::now();
         for k in 0..self.cands.len() {
             let c = self.cands[k];
             let loc = match self.cfg.estimator {
@@ -169,6 +200,10 @@ impl<'a> FrameWorker<'a> {
             };
             out.push(loc);
         }
+        let t3 = std::time::Instant::now();
+        self.times.correct += (t1 - t0).as_secs_f64();
+        self.times.detect += (t2 - t1).as_secs_f64();
+        self.times.fit += (t3 - t2).as_secs_f64();
     }
 
     fn fit_candidate<E: Estimator>(&mut self, frame: usize, c: &Candidate) -> Localization {
@@ -270,46 +305,54 @@ where
     let mut first_error: Option<PipelineError> = None;
     std::thread::scope(|scope| {
         // Reader: the only thread that touches the source.
-        let reader = scope.spawn(move || -> Result<(), PipelineError> {
+        let reader = scope.spawn(move || -> Result<f64, PipelineError> {
+            let mut busy = 0.0;
             for i in 0..n {
                 let Ok(mut buf) = free_rx.recv() else {
-                    return Ok(());
+                    return Ok(busy);
                 };
+                let t = std::time::Instant::now();
                 source.read(i, &mut buf).map_err(|e| PipelineError::Frame {
                     index: i,
                     source: e,
                 })?;
+                busy += t.elapsed().as_secs_f64();
                 if frame_tx.send((i, buf)).is_err() {
-                    return Ok(());
+                    return Ok(busy);
                 }
             }
-            Ok(())
+            Ok(busy)
         });
+        let mut handles = Vec::new();
         for _ in 0..workers {
             let frame_rx = frame_rx.clone();
             let res_tx = res_tx.clone();
             let free_tx = free_tx.clone();
             let cfg = *cfg;
-            scope.spawn(move || {
+            handles.push(scope.spawn(move || {
                 let mut worker = FrameWorker::new(cam, cfg);
                 while let Ok((i, buf)) = frame_rx.recv() {
                     let mut out = Vec::new();
                     worker.process(i, &buf, &mut out);
                     free_tx.send(buf).ok();
                     if res_tx.send((i, out)).is_err() {
-                        return;
+                        break;
                     }
                 }
-            });
+                worker.times
+            }));
         }
+        // Only workers hold these now: when they stop, the reader stops too.
         drop(res_tx);
         drop(frame_rx);
+        drop(free_tx);
         // Ordered writer on this thread.
         let mut pending: BTreeMap<usize, Vec<Localization>> = BTreeMap::new();
         let mut next = 0usize;
         for (i, locs) in res_rx.iter() {
             pending.insert(i, locs);
             while let Some(locs) = pending.remove(&next) {
+                let tw = std::time::Instant::now();
                 for l in &locs {
                     if first_error.is_none() {
                         if let Err(e) = sink.push(l) {
@@ -319,6 +362,7 @@ where
                     summary.converged += l.converged as usize;
                 }
                 summary.localizations += locs.len();
+                summary.stages.write += tw.elapsed().as_secs_f64();
                 next += 1;
                 progress(next, summary.localizations);
             }
@@ -328,8 +372,21 @@ where
         }
         drop(res_rx);
         summary.frames = next;
-        if let Ok(Err(e)) = reader.join() {
-            first_error.get_or_insert(e);
+        for h in handles {
+            if let Ok(t) = h.join() {
+                summary.stages.add(&t);
+            }
+        }
+        match reader.join() {
+            Ok(Ok(t)) => summary.stages.read += t,
+            Ok(Err(e)) => {
+                first_error.get_or_insert(e);
+            }
+            Err(_) => {
+                first_error.get_or_insert(PipelineError::Config(
+                    "the frame reader stopped unexpectedly".into(),
+                ));
+            }
         }
     });
     if let Some(e) = first_error {

@@ -89,3 +89,28 @@ fn hot_pixel_biases_only_uncorrected_fits() {
         x.bias_x_nm
     );
 }
+
+/// A sink that fails after a few rows: the pipeline must stop with the
+/// error, not hang or drop it.
+#[test]
+fn a_failing_sink_stops_the_run_with_its_error() {
+    use smlm_core::{LocSink, Localization};
+    struct Failing(usize);
+    impl LocSink for Failing {
+        type Error = String;
+        fn push(&mut self, _: &Localization) -> Result<(), String> {
+            self.0 += 1;
+            if self.0 > 5 {
+                Err("disk full".into())
+            } else {
+                Ok(())
+            }
+        }
+    }
+    let (_, cam, scene) = demo_cases(40, 3).remove(0);
+    let mut movie = smlm_pipeline::demo::simulate(&cam, &scene).unwrap();
+    let c = movie.sensor.measured().for_roi(0, 0, 128, 128).unwrap();
+    let e = smlm_pipeline::localize(&mut movie.source, &c, &cfg(), &mut Failing(0), |_, _| {})
+        .unwrap_err();
+    assert!(e.to_string().contains("disk full"), "{e}");
+}
