@@ -35,6 +35,28 @@ pub enum Command {
     Validate(ValidateArgs),
     /// Predict what uncorrected fitting would cost on your camera at your photon levels.
     Advise(AdviseArgs),
+    /// Benchmark: simulate a realistic movie and time the whole pipeline on it.
+    Bench(BenchArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Working directory for the movie, maps, truth and results (kept).
+    #[arg(long, default_value = "bench/data/bench")]
+    pub dir: PathBuf,
+    #[arg(long, default_value_t = 2000)]
+    pub frames: usize,
+    /// Frame size, WxH (px).
+    #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "512x512")]
+    pub size: (usize, usize),
+    /// Emitters per frame.
+    #[arg(long, default_value_t = 50.0)]
+    pub density: f64,
+    /// Threads of the parallel run (a 1-thread run is always made too).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Args)]

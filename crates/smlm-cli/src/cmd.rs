@@ -22,6 +22,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => demo(a),
         Command::Validate(a) => validate(a),
         Command::Advise(a) => advise(a),
+        Command::Bench(a) => bench(a),
     }
 }
 
@@ -467,5 +468,24 @@ fn advise(a: AdviseArgs) -> Result<()> {
     };
     let advice = smlm_validate::advise::advise(&cam, cond, threads(a.threads)?);
     println!("{advice}");
+    Ok(())
+}
+
+fn bench(a: BenchArgs) -> Result<()> {
+    if a.frames == 0 || !(a.density > 0.0) {
+        bail!("--frames and --density must be positive");
+    }
+    let spec = smlm_validate::bench::BenchSpec {
+        dir: a.dir,
+        frames: a.frames,
+        width: a.size.0,
+        height: a.size.1,
+        per_frame: a.density,
+        threads: threads(a.threads)?,
+        seed: a.seed,
+    };
+    let report = smlm_validate::bench::run_bench(&spec, &mut |m| eprintln!("{m}"))
+        .map_err(anyhow::Error::msg)?;
+    println!("{report}");
     Ok(())
 }

@@ -10,26 +10,24 @@ pub const MAX_SIDE: usize = 64;
 const SQRT_2: f64 = std::f64::consts::SQRT_2;
 const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
-/// erfc(|u|) given g = exp(−u²). For |u| < 2 (the PSF core) Abramowitz &
-/// Stegun 7.1.26, |error| ≤ 1.5·10⁻⁷, which reuses g and costs a division and
-/// a polynomial instead of two exps; in the tails libm's erfc, so that tail
-/// pixels keep their relative accuracy (the MLE divides by them).
+/// erfc(|u|) given g = exp(−u²), with a fractional error below 1.2·10⁻⁷
+/// everywhere (the Chebyshev fit of Numerical Recipes' `erfcc`):
+/// erfc(x) = t·exp(−x² + P(t)), t = 1/(1 + x/2). Relative accuracy in the
+/// tails keeps far pixels positive and accurate (the MLE divides by them),
+/// and it costs one exp beyond the g the Jacobian needs anyway.
 #[inline(always)]
 pub fn erfc_abs_with_exp(u: f64, g: f64) -> f64 {
-    const P: f64 = 0.327_591_1;
-    const A: [f64; 5] = [
-        0.254_829_592,
-        -0.284_496_736,
-        1.421_413_741,
-        -1.453_152_027,
-        1.061_405_429,
-    ];
     let x = u.abs();
-    if x >= 2.0 {
-        return libm::erfc(x);
-    }
-    let t = 1.0 / (1.0 + P * x);
-    t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4])))) * g
+    let t = 1.0 / (1.0 + 0.5 * x);
+    let p = -1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    t * g * p.exp()
 }
 
 /// erf(u) from [`erfc_abs_with_exp`].
@@ -257,6 +255,13 @@ mod tests {
             worst = worst.max((erf_with_exp(u, (-u * u).exp()) - libm::erf(u)).abs());
         }
         assert!(worst < 1.5e-7, "{worst}");
+        // Fractional accuracy of erfc out to the far tails.
+        let mut rel = 0.0f64;
+        for i in 0..=1000 {
+            let u = i as f64 * 0.01;
+            rel = rel.max((erfc_abs_with_exp(u, (-u * u).exp()) / libm::erfc(u) - 1.0).abs());
+        }
+        assert!(rel < 1.3e-7, "{rel}");
         let (mut a, mut b) = (Gauss2d::new(1.3), Gauss2d::exact(1.3));
         let t = [5.3, 4.7, 5000.0, 10.0, 1.3];
         let (ra, rb) = (render(&mut a, &t, 11, 11), render(&mut b, &t, 11, 11));
@@ -275,7 +280,7 @@ mod tests {
             assert!(*x > 0.0, "pixel {i}: {x}");
             // Relative accuracy of the approximation where the value matters (> 1e-12).
             if *y > 1e-12 {
-                assert!((x / y - 1.0).abs() < 2e-3, "pixel {i}: {x} vs {y}");
+                assert!((x / y - 1.0).abs() < 1e-4, "pixel {i}: {x} vs {y}");
             }
         }
     }

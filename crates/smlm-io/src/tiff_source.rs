@@ -139,7 +139,33 @@ fn limits() -> Limits {
 #[allow(unsafe_code)]
 fn map_file(file: &File) -> std::io::Result<Mmap> {
     // SAFETY: see above.
-    unsafe { Mmap::map(file) }
+    let m = unsafe { Mmap::map(file) }?;
+    // Movies are streamed front to back: ask for read-ahead.
+    let _ = m.advise(memmap2::Advice::Sequential);
+    Ok(m)
+}
+
+/// Drops the pages of `[off, off+len)` from this process's mapping once a
+/// frame has been copied out, so resident memory stays flat however long
+/// the movie (the data stays in the page cache; a later access re-reads it).
+///
+/// Safety of MADV_DONTNEED here: the map is read-only and file-backed
+/// (shared), so discarding pages loses nothing; a later access faults them
+/// back in from the file. No reference into the range outlives this call
+/// (the caller has finished converting the bytes).
+#[allow(unsafe_code)]
+fn release(m: &Mmap, off: u64, len: usize) {
+    let page = 4096usize;
+    let Ok(start) = usize::try_from(off) else {
+        return;
+    };
+    // Whole pages inside the range only, so neighbouring frames are untouched.
+    let a = start.div_ceil(page) * page;
+    let b = (start + len) / page * page;
+    if b > a && b <= m.len() {
+        // SAFETY: see above.
+        let _ = unsafe { m.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, a, b - a) };
+    }
 }
 
 /// How the walker's page is described in errors: "512×512 px uint16".
@@ -440,6 +466,9 @@ impl TiffSource {
                     err: e,
                 })?;
                 convert(sample, order, src, out);
+                if let Raw::Mapped(m) = raw {
+                    release(m, *off, frame_bytes);
+                }
                 Ok(())
             }
             (
@@ -459,6 +488,9 @@ impl TiffSource {
                         }
                     })?;
                     convert(sample, order, src, dst);
+                    if let Raw::Mapped(m) = raw {
+                        release(m, off, dst.len() * sample.bytes());
+                    }
                 }
                 Ok(())
             }

@@ -10,6 +10,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod advise;
+pub mod bench;
 pub mod experiment;
 pub mod figures;
 pub mod report;

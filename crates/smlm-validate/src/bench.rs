@@ -1,0 +1,211 @@
+//! `smlm bench`: a realistic movie, localized end to end with 1 and N
+//! threads, reporting speed per stage, peak memory, detection and
+//! RMSE/CRLB, so that speed never hides a loss of precision.
+
+use smlm_core::{FrameSource, LocSink};
+use smlm_io::{CameraToml, CsvLocWriter, StackWriter, TiffSource};
+use smlm_pipeline::eval::{error_stats, match_locs, truth_crlb, DetectionScore};
+use smlm_pipeline::{localize, LocalizeConfig, Summary};
+use smlm_sim::{CameraSpec, Layout, Psf, Scene, SceneSpec, SimCamera};
+use std::fmt;
+use std::path::PathBuf;
+
+/// What to simulate and run.
+#[derive(Debug, Clone)]
+pub struct BenchSpec {
+    pub dir: PathBuf,
+    pub frames: usize,
+    pub width: usize,
+    pub height: usize,
+    /// Emitters per frame (random positions, ≥ 8 px apart).
+    pub per_frame: f64,
+    pub threads: usize,
+    pub seed: u64,
+}
+
+/// One timed localization run.
+#[derive(Debug, Clone, Copy)]
+pub struct BenchRun {
+    pub threads: usize,
+    pub summary: Summary,
+}
+
+/// The benchmark's results.
+#[derive(Debug, Clone)]
+pub struct BenchReport {
+    pub spec: BenchSpec,
+    pub sim_seconds: f64,
+    pub movie_bytes: u64,
+    pub runs: Vec<BenchRun>,
+    pub detection: DetectionScore,
+    pub rmse_x_nm: f64,
+    pub crlb_x_nm: f64,
+    pub peak_rss_mb: Option<f64>,
+}
+
+/// Peak resident memory of this process (MB), from /proc/self/status.
+pub fn peak_rss_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Simulates the movie into `spec.dir` and runs the localizer on it.
+pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<BenchReport, String> {
+    let t0 = std::time::Instant::now();
+    let cam_spec = CameraSpec {
+        width: spec.width,
+        height: spec.height,
+        seed: spec.seed,
+        ..CameraSpec::default()
+    };
+    let mut sensor = SimCamera::new(&cam_spec);
+    let scene_spec = SceneSpec {
+        frames: spec.frames,
+        pixel_size_nm: 70.0,
+        layout: Layout::Random {
+            per_frame: spec.per_frame,
+            min_distance_px: 8.0,
+        },
+        psf: Psf::from_fwhm_nm(230.0),
+        photons: (500.0, 5000.0),
+        background: (10.0, 100.0),
+        on_probability: 1.0,
+        margin_px: 6.0,
+        bad_pixel: None,
+        seed: spec.seed + 1,
+    };
+    let scene = Scene::new(scene_spec, &mut sensor)?;
+    std::fs::create_dir_all(&spec.dir)
+        .map_err(|e| format!("cannot create {}: {e}", spec.dir.display()))?;
+    let movie = spec.dir.join("movie.tif");
+    let (w, h) = (spec.width, spec.height);
+    let mut writer = StackWriter::create(&movie, w, h, spec.frames).map_err(|e| e.to_string())?;
+    let mut truth = Vec::new();
+    // Frames are independent: render batches in parallel, write in order.
+    let batch = 32 * spec.threads.max(1);
+    let mut start = 0;
+    while start < spec.frames {
+        let idx: Vec<usize> = (start..(start + batch).min(spec.frames)).collect();
+        let rendered = crate::experiment::par_map(&idx, spec.threads, |&i| {
+            let mut s = scene.scratch();
+            let mut raw = vec![0u16; w * h];
+            let mut t = Vec::new();
+            scene.render(&sensor, i, &mut s, &mut raw, &mut t);
+            (raw, t)
+        });
+        for (raw, t) in rendered {
+            writer.push_u16(&raw).map_err(|e| e.to_string())?;
+            truth.extend(t);
+        }
+        start += batch;
+        progress(&format!("simulated {start}/{} frames", spec.frames));
+    }
+    writer.finish().map_err(|e| e.to_string())?;
+    let measured = sensor.measured();
+    smlm_io::write_camera(
+        &spec.dir.join("camera"),
+        &measured,
+        &CameraToml {
+            gain: cam_spec.gain_e_per_adu,
+            ..CameraToml::default()
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    smlm_io::write_truth_csv(&spec.dir.join("truth.csv"), &truth).map_err(|e| e.to_string())?;
+    let sim_seconds = t0.elapsed().as_secs_f64();
+    let movie_bytes = std::fs::metadata(&movie).map(|m| m.len()).unwrap_or(0);
+    let roi = measured.for_roi(0, 0, w, h).map_err(|e| e.to_string())?;
+    let mut threads: Vec<usize> = vec![1, spec.threads.max(1)];
+    threads.dedup();
+    let mut runs = Vec::new();
+    let out = spec.dir.join("locs.csv");
+    for &t in &threads {
+        let cfg = LocalizeConfig {
+            threads: t,
+            ..LocalizeConfig::default()
+        };
+        let mut src = TiffSource::open(&movie).map_err(|e| e.to_string())?;
+        let mut sink = CsvLocWriter::create(&out).map_err(|e| e.to_string())?;
+        let s = localize(&mut src, &roi, &cfg, &mut sink, |_, _| {}).map_err(|e| e.to_string())?;
+        progress(&format!(
+            "localized with {t} thread(s): {:.0} loc/s",
+            s.localizations as f64 / s.seconds
+        ));
+        runs.push(BenchRun {
+            threads: t,
+            summary: s,
+        });
+        let _ = src.len();
+        let _ = sink.finish();
+    }
+    let locs = smlm_io::read_locs_csv(&out).map_err(|e| e.to_string())?;
+    let cfg = LocalizeConfig::default();
+    let (pairs, detection) = match_locs(&truth, &locs, cfg.pixel_size_nm);
+    let crlb = truth_crlb(
+        &truth,
+        &roi,
+        cfg.pixel_size_nm,
+        cfg.psf_sigma_px(),
+        cfg.roi_half_size,
+    );
+    let e = error_stats(&truth, &locs, &pairs, Some(&crlb));
+    Ok(BenchReport {
+        spec: spec.clone(),
+        sim_seconds,
+        movie_bytes,
+        runs,
+        detection,
+        rmse_x_nm: e.rmse_x_nm,
+        crlb_x_nm: e.crlb_x_nm,
+        peak_rss_mb: peak_rss_mb(),
+    })
+}
+
+impl fmt::Display for BenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let s = &self.spec;
+        writeln!(f, "movie: {} frames of {}×{} px ({:.2} GB), ~{} emitters per frame, 500–5000 photons, background 10–100 e⁻, sCMOS maps with hot and noisy pixels; simulated in {:.1} s", s.frames, s.width, s.height, self.movie_bytes as f64 / 1e9, s.per_frame, self.sim_seconds)?;
+        writeln!(f, "| threads | wall s | frames/s | loc/s | read s | correct s | detect s | fit s | write s |")?;
+        writeln!(f, "|---|---|---|---|---|---|---|---|---|")?;
+        for r in &self.runs {
+            let m = &r.summary;
+            let st = &m.stages;
+            writeln!(
+                f,
+                "| {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                r.threads,
+                m.seconds,
+                m.frames as f64 / m.seconds,
+                m.localizations as f64 / m.seconds,
+                st.read,
+                st.correct,
+                st.detect,
+                st.fit,
+                st.write
+            )?;
+        }
+        if self.runs.len() == 2 {
+            writeln!(
+                f,
+                "speed-up 1 → {} threads: {:.2}×",
+                self.runs[1].threads,
+                self.runs[0].summary.seconds / self.runs[1].summary.seconds
+            )?;
+        }
+        writeln!(f, "(stage times are CPU seconds summed over threads)")?;
+        writeln!(f, "detection: recall {:.4}, precision {:.4} ({} true emitters, {} localizations, match radius 1 px)", self.detection.recall(), self.detection.precision(), self.detection.truths, self.detection.locs)?;
+        writeln!(
+            f,
+            "accuracy: RMSE x {:.2} nm, CRLB x {:.2} nm, RMSE/CRLB {:.3}",
+            self.rmse_x_nm,
+            self.crlb_x_nm,
+            self.rmse_x_nm / self.crlb_x_nm
+        )?;
+        match self.peak_rss_mb {
+            Some(m) => write!(f, "peak RSS of this process: {m:.0} MB"),
+            None => write!(f, "peak RSS: not available on this system"),
+        }
+    }
+}
