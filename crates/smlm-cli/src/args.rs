@@ -325,9 +325,7 @@ fn parse_origin(s: &str) -> Result<(usize, usize), String> {
 }
 
 fn parse_offset(s: &str) -> Result<(i64, i64), String> {
-    let (a, b) = s
-        .split_once(',')
-        .ok_or_else(|| format!("expected DX,DY, got '{s}'"))?;
+    let (a, b) = s.split_once(',').ok_or_else(|| format!("expected DX,DY, got '{s}'"))?;
     let p = |v: &str| {
         v.trim()
             .parse::<i64>()
@@ -347,9 +345,7 @@ fn parse_size(s: &str) -> Result<(usize, usize), String> {
     };
     let (w, h) = (p(a)?, p(b)?);
     if w == 0 || h == 0 || w > 16384 || h > 16384 {
-        return Err(format!(
-            "frame size must be 1 to 16384 px per side, got {w}x{h}"
-        ));
+        return Err(format!("frame size must be 1 to 16384 px per side, got {w}x{h}"));
     }
     Ok((w, h))
 }
@@ -391,11 +387,7 @@ pub fn parse() -> Result<Cli, ExitCode> {
                     let msg: Vec<&str> = text
                         .lines()
                         .map(str::trim)
-                        .filter(|l| {
-                            !l.is_empty()
-                                && !l.starts_with("Usage:")
-                                && !l.starts_with("For more information")
-                        })
+                        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information"))
                         .collect();
                     let msg = msg.join(" ");
                     let msg = msg.strip_prefix("error: ").unwrap_or(&msg);

@@ -37,8 +37,10 @@ fn bar(len: usize, what: &str) -> ProgressBar {
         },
     );
     pb.set_style(
-        ProgressStyle::with_template(&format!("{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} {{per_sec}} {{msg}} eta {{eta}}"))
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} {{per_sec}} {{msg}} eta {{eta}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     pb
 }
@@ -53,10 +55,7 @@ fn open_movie(path: &Path) -> Result<TiffSource> {
 
 fn calibrate_dark(a: DarkArgs) -> Result<()> {
     if !(a.gain > 0.0 && a.gain.is_finite()) {
-        bail!(
-            "--gain must be a positive number of e⁻ per ADU, got {}",
-            a.gain
-        );
+        bail!("--gain must be a positive number of e⁻ per ADU, got {}", a.gain);
     }
     let mut src = open_movie(&a.dark)?;
     let (w, h) = (src.width(), src.height());
@@ -65,9 +64,7 @@ fn calibrate_dark(a: DarkArgs) -> Result<()> {
         max_excess_offset_adu: a.blemish_offset,
         max_read_noise_e: a.blemish_read_noise,
     };
-    let cal = smlm_pipeline::calibrate::dark_series(&mut src, a.gain, rule, |i| {
-        pb.set_position(i as u64)
-    })?;
+    let cal = smlm_pipeline::calibrate::dark_series(&mut src, a.gain, rule, |i| pb.set_position(i as u64))?;
     pb.finish_and_clear();
     let cam = Camera::from_maps(
         w,
@@ -101,9 +98,8 @@ fn calibrate_flat(a: FlatArgs) -> Result<()> {
     let cam = smlm_io::load_camera(&a.camera, Some((x0 + w, y0 + h)))?;
     let roi = cam.for_roi(x0, y0, w, h)?;
     let pb = bar(src.len(), "frames");
-    let (f_roi, bad, sd) = smlm_pipeline::calibrate::flat_series(&mut src, &roi.offset_adu, |i| {
-        pb.set_position(i as u64)
-    })?;
+    let (f_roi, bad, sd) =
+        smlm_pipeline::calibrate::flat_series(&mut src, &roi.offset_adu, |i| pb.set_position(i as u64))?;
     pb.finish_and_clear();
     // Place the region's flat field into the full-sensor map (1 elsewhere).
     let mut flat = if cam.uniform {
@@ -116,17 +112,16 @@ fn calibrate_flat(a: FlatArgs) -> Result<()> {
             flat[(y0 + r) * cam.width + x0 + c] = f_roi[r * w + c];
         }
     }
-    smlm_io::write_map_f32(
-        &a.camera.join("flatfield.tif"),
-        cam.width,
-        cam.height,
-        &flat,
-    )?;
+    smlm_io::write_map_f32(&a.camera.join("flatfield.tif"), cam.width, cam.height, &flat)?;
     println!(
         "local flat field from {} frames (Gaussian σ = 9 px): sensitivity variation (sd of f) {:.3} %{}",
         src.len(),
         100.0 * sd,
-        if bad > 0 { format!("; {bad} pixels without signal set to 1") } else { String::new() }
+        if bad > 0 {
+            format!("; {bad} pixels without signal set to 1")
+        } else {
+            String::new()
+        }
     );
     println!("wrote {}", a.camera.join("flatfield.tif").display());
     Ok(())
@@ -187,19 +182,13 @@ fn localize(a: LocalizeArgs) -> Result<()> {
 fn simulate(a: SimulateArgs) -> Result<()> {
     use smlm_sim::{BadPixel, CameraSpec, Layout, Psf, Scene, SceneSpec, SimCamera};
     if !(a.gain > 0.0 && a.gain.is_finite()) {
-        bail!(
-            "--gain must be a positive number of e⁻ per ADU, got {}",
-            a.gain
-        );
+        bail!("--gain must be a positive number of e⁻ per ADU, got {}", a.gain);
     }
     if !(a.psf_fwhm > 0.0) {
         bail!("--psf-fwhm must be positive, got {}", a.psf_fwhm);
     }
     if !(0.0..=1.0).contains(&a.on_probability) {
-        bail!(
-            "--on-probability must be between 0 and 1, got {}",
-            a.on_probability
-        );
+        bail!("--on-probability must be between 0 and 1, got {}", a.on_probability);
     }
     let (w, h) = a.size;
     let cam_spec = CameraSpec {
@@ -214,20 +203,17 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         seed: a.seed,
         ..CameraSpec::default()
     };
-    let bad_pixel =
-        (a.bad_pixel_read_noise.is_some() || a.bad_pixel_offset.is_some()).then_some(BadPixel {
-            dx: a.bad_pixel_at.0,
-            dy: a.bad_pixel_at.1,
-            read_noise_e: a.bad_pixel_read_noise,
-            excess_offset_adu: a.bad_pixel_offset,
-        });
+    let bad_pixel = (a.bad_pixel_read_noise.is_some() || a.bad_pixel_offset.is_some()).then_some(BadPixel {
+        dx: a.bad_pixel_at.0,
+        dy: a.bad_pixel_at.1,
+        read_noise_e: a.bad_pixel_read_noise,
+        excess_offset_adu: a.bad_pixel_offset,
+    });
     let spec = SceneSpec {
         frames: a.frames,
         pixel_size_nm: a.pixel_size,
         layout: match a.layout {
-            LayoutArg::Grid => Layout::Grid {
-                spacing_px: a.spacing,
-            },
+            LayoutArg::Grid => Layout::Grid { spacing_px: a.spacing },
             LayoutArg::Random => Layout::Random {
                 per_frame: a.density,
                 min_distance_px: a.min_distance,
@@ -243,8 +229,7 @@ fn simulate(a: SimulateArgs) -> Result<()> {
     };
     let mut sensor = SimCamera::new(&cam_spec);
     let scene = Scene::new(spec, &mut sensor).map_err(anyhow::Error::msg)?;
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let mut raw = vec![0u16; w * h];
     let write_series = |name: &str, frames: usize, f: &dyn Fn(usize, &mut [u16])| -> Result<()> {
         let path = a.out.join(name);
@@ -274,17 +259,12 @@ fn simulate(a: SimulateArgs) -> Result<()> {
     let meta = CameraToml {
         gain: a.gain,
         serial: Some(format!("smlm-sim-{}", a.seed)),
-        notes: Some(
-            "simulated sCMOS sensor: the maps a long dark series and a perfect flat would give"
-                .into(),
-        ),
+        notes: Some("simulated sCMOS sensor: the maps a long dark series and a perfect flat would give".into()),
         ..CameraToml::default()
     };
     smlm_io::write_camera(&a.out.join("camera"), &measured, &meta)?;
     if a.dark_frames > 0 {
-        write_series("dark.tif", a.dark_frames, &|i, b| {
-            sensor.dark_frame(a.seed, i, b)
-        })?;
+        write_series("dark.tif", a.dark_frames, &|i, b| sensor.dark_frame(a.seed, i, b))?;
     }
     if a.flat_frames > 0 {
         write_series("flat.tif", a.flat_frames, &|i, b| {
@@ -316,20 +296,13 @@ fn crlb(a: CrlbArgs) -> Result<()> {
         if !(v.is_finite() && v >= min) {
             bail!(
                 "{name} must be a {} number, got {v}",
-                if min > 0.0 {
-                    "positive"
-                } else {
-                    "non-negative"
-                }
+                if min > 0.0 { "positive" } else { "non-negative" }
             );
         }
     }
     let max = smlm_fit::gauss2d::MAX_SIDE / 2 - 1;
     if a.roi_half_size < 1 || a.roi_half_size > max {
-        bail!(
-            "--roi-half-size must be 1 to {max} px, got {}",
-            a.roi_half_size
-        );
+        bail!("--roi-half-size must be 1 to {max} px, got {}", a.roi_half_size);
     }
     let side = 2 * a.roi_half_size + 1;
     let s_px = a.sigma / a.pixel_size;
@@ -401,8 +374,7 @@ fn validate(a: ValidateArgs) -> Result<()> {
     let scale = if a.quick { Scale::Quick } else { Scale::Full };
     let th = threads(a.threads)?;
     // Fail early on an unwritable output.
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
     let figs = smlm_validate::run_all(scale, th, &mut |m| eprintln!("{m}"));
     let secs = t0.elapsed().as_secs_f64();
     let header = format!(
@@ -451,11 +423,7 @@ fn advise(a: AdviseArgs) -> Result<()> {
         if !(v.is_finite() && v >= min) {
             bail!(
                 "{name} must be a {} number, got {v}",
-                if min > 0.0 {
-                    "positive"
-                } else {
-                    "non-negative"
-                }
+                if min > 0.0 { "positive" } else { "non-negative" }
             );
         }
     }
@@ -484,8 +452,7 @@ fn bench(a: BenchArgs) -> Result<()> {
         threads: threads(a.threads)?,
         seed: a.seed,
     };
-    let report = smlm_validate::bench::run_bench(&spec, &mut |m| eprintln!("{m}"))
-        .map_err(anyhow::Error::msg)?;
+    let report = smlm_validate::bench::run_bench(&spec, &mut |m| eprintln!("{m}")).map_err(anyhow::Error::msg)?;
     println!("{report}");
     Ok(())
 }

@@ -28,10 +28,7 @@ fn fails(args: &[&str], expect: &str) {
     assert!(!o.status.success(), "smlm {args:?} should fail");
     assert_eq!(err.lines().count(), 1, "not one line: {err}");
     assert!(err.starts_with("error: "), "{err}");
-    assert!(
-        !err.contains("panicked") && !err.contains("backtrace"),
-        "{err}"
-    );
+    assert!(!err.contains("panicked") && !err.contains("backtrace"), "{err}");
     assert!(
         err.to_lowercase().contains(&expect.to_lowercase()),
         "expected '{expect}' in: {err}"
@@ -99,9 +96,7 @@ fn dark_calibration_recovers_offset_and_variance_to_their_statistical_limits() {
     // E|mean error| = √(2/π)·√(σ²/1000) per pixel with σ² in ADU² (+1/12 for rounding).
     let expect: f64 = v_true
         .iter()
-        .map(|v| {
-            (2.0 / std::f64::consts::PI).sqrt() * ((*v as f64 / 0.25 + 1.0 / 12.0) / 1000.0).sqrt()
-        })
+        .map(|v| (2.0 / std::f64::consts::PI).sqrt() * ((*v as f64 / 0.25 + 1.0 / 12.0) / 1000.0).sqrt())
         .sum::<f64>()
         / n;
     assert!(
@@ -115,10 +110,7 @@ fn dark_calibration_recovers_offset_and_variance_to_their_statistical_limits() {
         .zip(&v_meas)
         .filter(|(a, b)| ((*b / *a) - 1.0).abs() < 0.10)
         .count();
-    assert!(
-        within as f64 / n > 0.95,
-        "only {within} of {n} variances within 10 %"
-    );
+    assert!(within as f64 / n > 0.95, "only {within} of {n} variances within 10 %");
     let toml = std::fs::read_to_string(cam.join("camera.toml")).unwrap();
     assert!(toml.contains("gain = 0.5"), "{toml}");
 }
@@ -154,13 +146,7 @@ fn flat_calibration_recovers_a_2_percent_flat_field() {
         "--out",
         p(&cam),
     ]);
-    let out = ok(&[
-        "calibrate",
-        "flat",
-        p(&sim.join("flat.tif")),
-        "--camera",
-        p(&cam),
-    ]);
+    let out = ok(&["calibrate", "flat", p(&sim.join("flat.tif")), "--camera", p(&cam)]);
     assert!(out.contains("sensitivity variation"), "{out}");
     let truth = read_map(&sim.join("camera/flatfield.tif"));
     let meas = read_map(&cam.join("flatfield.tif"));
@@ -205,10 +191,7 @@ fn localize_writes_thunderstorm_csv_with_the_pixel_centre_convention() {
         "--out",
         p(&csv),
     ]);
-    assert!(
-        out.contains("localized") && out.contains("converged"),
-        "{out}"
-    );
+    assert!(out.contains("localized") && out.contains("converged"), "{out}");
     let text = std::fs::read_to_string(&csv).unwrap();
     let header = text.lines().next().unwrap();
     assert!(header.starts_with(
@@ -312,19 +295,10 @@ fn bad_input_gives_one_line_errors_and_no_output() {
     let camdir = sim.join("camera");
     let out = t.path().join("o.csv");
     let loc = |m: &Path, c: &Path, o: &Path| -> Vec<String> {
-        [
-            "localize",
-            p(m),
-            "--camera",
-            p(c),
-            "--pixel-size",
-            "70",
-            "--out",
-            p(o),
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+        ["localize", p(m), "--camera", p(c), "--pixel-size", "70", "--out", p(o)]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
     };
     let run = |v: Vec<String>, expect: &str| {
         let r: Vec<&str> = v.iter().map(|s| s.as_str()).collect();
@@ -371,11 +345,7 @@ fn bad_input_gives_one_line_errors_and_no_output() {
     // Gain ≤ 0.
     let g0 = t.path().join("g0");
     std::fs::create_dir(&g0).unwrap();
-    std::fs::write(
-        g0.join("camera.toml"),
-        "gain = -1\noffset = 100\nread_noise = 1\n",
-    )
-    .unwrap();
+    std::fs::write(g0.join("camera.toml"), "gain = -1\noffset = 100\nread_noise = 1\n").unwrap();
     run(loc(&movie, &g0, &out), "gain");
     fails(
         &[
@@ -392,10 +362,7 @@ fn bad_input_gives_one_line_errors_and_no_output() {
     // Missing camera directory.
     run(loc(&movie, &t.path().join("nocam"), &out), "nocam");
     // Unwritable output path.
-    run(
-        loc(&movie, &camdir, &t.path().join("no/such/dir/o.csv")),
-        "o.csv",
-    );
+    run(loc(&movie, &camdir, &t.path().join("no/such/dir/o.csv")), "o.csv");
     // Bad option values.
     fails(
         &[
@@ -411,14 +378,7 @@ fn bad_input_gives_one_line_errors_and_no_output() {
         "pixel size",
     );
     fails(
-        &[
-            "localize",
-            p(&movie),
-            "--camera",
-            p(&camdir),
-            "--pixel-size",
-            "70",
-        ],
+        &["localize", p(&movie), "--camera", p(&camdir), "--pixel-size", "70"],
         "--out",
     );
     fails(
@@ -462,12 +422,7 @@ fn crlb_command_prints_the_bound() {
 #[test]
 fn demo_runs_and_shows_the_three_arms() {
     let out = ok(&["demo", "--frames", "20"]);
-    for s in [
-        "uniform sensor",
-        "sCMOS, corrected",
-        "sCMOS, uncorrected",
-        "CRLB",
-    ] {
+    for s in ["uniform sensor", "sCMOS, corrected", "sCMOS, uncorrected", "CRLB"] {
         assert!(out.contains(s), "{out}");
     }
 }
@@ -525,8 +480,5 @@ fn validate_rejects_an_unwritable_output() {
     let t = tempfile::tempdir().unwrap();
     let file = t.path().join("f");
     std::fs::write(&file, b"x").unwrap();
-    fails(
-        &["validate", "--quick", "--out", p(&file.join("sub"))],
-        "cannot create",
-    );
+    fails(&["validate", "--quick", "--out", p(&file.join("sub"))], "cannot create");
 }

@@ -85,8 +85,7 @@ impl DarkCalibration {
             .iter()
             .zip(&variance_e2)
             .map(|(&o, &v)| {
-                rule.max_excess_offset_adu
-                    .is_some_and(|t| o as f64 - med_off > t)
+                rule.max_excess_offset_adu.is_some_and(|t| o as f64 - med_off > t)
                     || rule.max_read_noise_e.is_some_and(|t| (v as f64).sqrt() > t)
             })
             .collect();
@@ -135,17 +134,8 @@ pub const FLAT_FILTER_SIGMA_PX: f64 = 9.0;
 
 /// Eq. 1–2: I_raw = mean − o; f = gaussian_filter(I_raw, σ = 9 px) / I_raw.
 /// Pixels where I_raw ≤ 0 (no signal) get f = 1; their count is returned.
-pub fn local_flat_field(
-    mean_adu: &[f32],
-    offset_adu: &[f32],
-    w: usize,
-    h: usize,
-) -> (Vec<f32>, usize) {
-    let raw: Vec<f32> = mean_adu
-        .iter()
-        .zip(offset_adu)
-        .map(|(m, o)| m - o)
-        .collect();
+pub fn local_flat_field(mean_adu: &[f32], offset_adu: &[f32], w: usize, h: usize) -> (Vec<f32>, usize) {
+    let raw: Vec<f32> = mean_adu.iter().zip(offset_adu).map(|(m, o)| m - o).collect();
     let mut filtered = vec![0.0; w * h];
     SeparableFilter::gaussian(FLAT_FILTER_SIGMA_PX).apply(&raw, w, h, &mut filtered);
     let mut bad = 0;

@@ -23,11 +23,7 @@ pub enum CameraError {
         h: usize,
     },
     #[error("{name} map has a non-finite value at pixel (row {row}, column {col})")]
-    NonFinite {
-        name: &'static str,
-        row: usize,
-        col: usize,
-    },
+    NonFinite { name: &'static str, row: usize, col: usize },
     #[error("{name} map has a negative value {value} at pixel (row {row}, column {col})")]
     Negative {
         name: &'static str,
@@ -192,13 +188,7 @@ impl Camera {
 
     /// The per-pixel terms for a movie of `w`×`h` px whose top-left pixel is
     /// at sensor column `x0`, row `y0`. Maps that do not cover it are an error.
-    pub fn for_roi(
-        &self,
-        x0: usize,
-        y0: usize,
-        w: usize,
-        h: usize,
-    ) -> Result<CameraRoi, CameraError> {
+    pub fn for_roi(&self, x0: usize, y0: usize, w: usize, h: usize) -> Result<CameraRoi, CameraError> {
         if x0 + w > self.width || y0 + h > self.height {
             return Err(CameraError::NotCovered {
                 x0,
@@ -223,20 +213,11 @@ impl Camera {
                 scale.push(g * self.flat[i]);
                 let b = self.blemish[i];
                 blemish.push(b);
-                var_e2.push(if b {
-                    BLEMISH_VARIANCE_E2
-                } else {
-                    self.variance_e2[i]
-                });
+                var_e2.push(if b { BLEMISH_VARIANCE_E2 } else { self.variance_e2[i] });
             }
         }
         let typical = crate::stats::median_f32(&var_e2);
-        let blemish_idx = blemish
-            .iter()
-            .enumerate()
-            .filter(|(_, &b)| b)
-            .map(|(i, _)| i)
-            .collect();
+        let blemish_idx = blemish.iter().enumerate().filter(|(_, &b)| b).map(|(i, _)| i).collect();
         let min_var_e2 = var_e2.iter().copied().fold(f32::INFINITY, f32::min);
         Ok(CameraRoi {
             width: w,

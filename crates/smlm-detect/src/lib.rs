@@ -131,12 +131,8 @@ impl Detector {
             cfg,
             dog: DogFilter::new(k1.clone(), k2.clone()),
             k2_centre,
-            k1p: (-(radius as isize)..=radius as isize)
-                .map(|i| at(&k1, r1, i))
-                .collect(),
-            k2p: (-(radius as isize)..=radius as isize)
-                .map(|i| at(&k2, r2, i))
-                .collect(),
+            k1p: (-(radius as isize)..=radius as isize).map(|i| at(&k1, r1, i)).collect(),
+            k2p: (-(radius as isize)..=radius as isize).map(|i| at(&k2, r2, i)).collect(),
             k2: kk,
             local: (Vec::new(), Vec::new()),
             radius,
@@ -179,8 +175,7 @@ impl Detector {
         self.dog.apply(d, w, h, &mut self.f1);
         let dog = &self.f1;
         let t2 = (self.cfg.threshold_snr * self.cfg.threshold_snr) as f32;
-        let floor = (self.cfg.threshold_snr
-            * (self.sum_k2 * f.min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
+        let floor = (self.cfg.threshold_snr * (self.sum_k2 * f.min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
         let r = self.cfg.min_distance_px as isize;
         self.flags.resize(w, 0);
         self.lbrow.resize(w, 0.0);
@@ -319,11 +314,7 @@ fn prefilter_row_impl(
             }
         }
     }
-    for ((f, &v), &b) in flags[1..w - 1]
-        .iter_mut()
-        .zip(&row[1..w - 1])
-        .zip(lb.iter())
-    {
+    for ((f, &v), &b) in flags[1..w - 1].iter_mut().zip(&row[1..w - 1]).zip(lb.iter()) {
         *f &= (v * v >= t2 * b) as u8;
     }
 }
@@ -344,10 +335,7 @@ fn dog_variance(
 ) -> f64 {
     let r = radius as isize;
     let side = 2 * radius + 1;
-    let inside = x as isize >= r
-        && y as isize >= r
-        && x as isize + r < w as isize
-        && y as isize + r < h as isize;
+    let inside = x as isize >= r && y as isize >= r && x as isize + r < w as isize && y as isize + r < h as isize;
     if inside {
         let mut acc = 0.0f64;
         for j in 0..side {
@@ -512,9 +500,8 @@ mod tests {
             for x in 0..w {
                 let dx = x as f64 + 0.5 - cx;
                 let dy = y as f64 + 0.5 - cy;
-                v[y * w + x] += (n / (2.0 * std::f64::consts::PI * s * s)
-                    * (-(dx * dx + dy * dy) / (2.0 * s * s)).exp())
-                    as f32;
+                v[y * w + x] +=
+                    (n / (2.0 * std::f64::consts::PI * s * s) * (-(dx * dx + dy * dy) / (2.0 * s * s)).exp()) as f32;
             }
         }
         v
@@ -527,10 +514,7 @@ mod tests {
         let noise: Vec<f32> = d.iter().map(|v| 1.0 + v + 1.0).collect();
         let mut det = Detector::new(DetectConfig::default());
         let mut c = Vec::new();
-        det.detect(
-            &input(&d, &noise, &[], &vec![false; w * h], 1.0, w, h),
-            &mut c,
-        );
+        det.detect(&input(&d, &noise, &[], &vec![false; w * h], 1.0, w, h), &mut c);
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!((c[0].col, c[0].row), (12, 9));
         assert!((c[0].x_px - 12.3).abs() < 0.3 && (c[0].y_px - 9.8).abs() < 0.3);
@@ -546,17 +530,11 @@ mod tests {
         noise[16 * w + 16] = 900.0 + 95.0 + 1.0;
         let mut det = Detector::new(DetectConfig::default());
         let mut c = Vec::new();
-        det.detect(
-            &input(&d, &noise, &[], &vec![false; w * h], 1.0, w, h),
-            &mut c,
-        );
+        det.detect(&input(&d, &noise, &[], &vec![false; w * h], 1.0, w, h), &mut c);
         assert!(c.is_empty(), "{c:?}");
         // With its noise ignored (uniform ε²) the same pixel is a false detection.
         let flat: Vec<f32> = vec![7.0; w * h];
-        det.detect(
-            &input(&d, &flat, &[], &vec![false; w * h], 1.0, w, h),
-            &mut c,
-        );
+        det.detect(&input(&d, &flat, &[], &vec![false; w * h], 1.0, w, h), &mut c);
         assert_eq!(c.len(), 1);
     }
 
@@ -617,10 +595,7 @@ mod tests {
         let noise: Vec<f32> = d.iter().map(|v| 2.0 + v + 1.0).collect();
         let mut det = Detector::new(DetectConfig::default());
         let mut c = Vec::new();
-        det.detect(
-            &input(&d, &noise, &[], &vec![false; w * h], 2.0, w, h),
-            &mut c,
-        );
+        det.detect(&input(&d, &noise, &[], &vec![false; w * h], 2.0, w, h), &mut c);
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!((c[0].col, c[0].row), (0, 0));
     }

@@ -24,13 +24,7 @@ fn spots() -> Set {
     let rn = vec![2.25f32; w * h];
     let (mut data, mut noise) = (Vec::new(), Vec::new());
     for _ in 0..256 {
-        let t = [
-            5.0 + u(),
-            5.0 + u(),
-            1000.0 + 4000.0 * u(),
-            10.0 + 90.0 * u(),
-            1.4,
-        ];
+        let t = [5.0 + u(), 5.0 + u(), 1000.0 + 4000.0 * u(), 10.0 + 90.0 * u(), 1.4];
         m.render(&t, w, h, &mut mu);
         let d: Vec<f32> = mu
             .iter()

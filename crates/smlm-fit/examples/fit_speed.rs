@@ -19,13 +19,7 @@ fn main() {
     let n = 20000;
     let (mut data, mut noise, mut truth) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..n {
-        let t = [
-            5.0 + u(),
-            5.0 + u(),
-            1000.0 + 4000.0 * u(),
-            10.0 + 90.0 * u(),
-            1.4,
-        ];
+        let t = [5.0 + u(), 5.0 + u(), 1000.0 + 4000.0 * u(), 10.0 + 90.0 * u(), 1.4];
         m.render(&t, w, h, &mut mu);
         let d: Vec<f32> = mu
             .iter()
@@ -34,11 +28,7 @@ fn main() {
                 (v + (v + 2.25).sqrt() * z) as f32
             })
             .collect();
-        noise.push(
-            d.iter()
-                .map(|&x| 1.0 / (2.25 + x.max(0.0) + 1.0))
-                .collect::<Vec<f32>>(),
-        );
+        noise.push(d.iter().map(|&x| 1.0 / (2.25 + x.max(0.0) + 1.0)).collect::<Vec<f32>>());
         data.push(d);
         truth.push(t);
     }

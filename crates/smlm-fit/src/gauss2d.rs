@@ -2,7 +2,8 @@
 //! μ(r, c) = N·Eₓ(c)·E_y(r) + b, with Eₓ(c) = ½[erf((c+1−x)/(√2σ)) − erf((c−x)/(√2σ))].
 //! Separable: each evaluation costs 2(w+1) erf and exp, not w·h.
 
-use crate::model::{PsfModel, Roi};
+use crate::model::{NormalEq, PsfModel, Roi};
+use crate::Estimator;
 
 /// Largest ROI side (px) the model supports.
 pub const MAX_SIDE: usize = 64;
@@ -25,8 +26,7 @@ pub fn erfc_abs_with_exp(u: f64, g: f64) -> f64 {
                 + t * (0.096_784_18
                     + t * (-0.186_288_06
                         + t * (0.278_868_07
-                            + t * (-1.135_203_98
-                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+                            + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
     t * g * p.exp()
 }
 
@@ -130,13 +130,82 @@ impl Gauss2d {
 }
 
 impl PsfModel<5> for Gauss2d {
-    const NAMES: [&'static str; 5] = [
-        "x [px]",
-        "y [px]",
-        "photons [e-]",
-        "background [e-/px]",
-        "sigma [px]",
-    ];
+    /// Separable normal equations: every Jacobian column is a sum of
+    /// (x-factor)·(y-factor) products, so each row needs 10 weighted sums of
+    /// x-factor pairs and 4 residual sums, combined with the row's y-factors
+    /// (15 multiply-adds per pixel instead of 21 plus the Jacobian).
+    #[inline]
+    fn normal_equations<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
+        let (w, h) = (roi.width, roi.height);
+        let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
+        self.ex.fill(x, s, w, self.exact);
+        self.ey.fill(y, s, h, self.exact);
+        let (d, wt, rn) = (roi.data, roi.weight, roi.rn_var_e2);
+        let mut a = [[0.0; 5]; 5];
+        let mut g = [0.0; 5];
+        let mut cost = 0.0;
+        for r in 0..h {
+            let (ey, dey, dsy) = (self.ey.e[r], self.ey.de[r], self.ey.ds[r]);
+            let (ney, ndey, ndsy) = (n * ey, n * dey, n * dsy);
+            let [mut dd, mut de, mut ds, mut d1, mut ee, mut es, mut e1, mut ss, mut s1, mut one] = [0.0f64; 10];
+            let [mut rd, mut re, mut rs, mut r1] = [0.0f64; 4];
+            let row = r * w;
+            for c in 0..w {
+                let (ex, dex, dsx) = (self.ex.e[c], self.ex.de[c], self.ex.ds[c]);
+                let i = row + c;
+                let (cc, hh, rr) = E::pixel(d[i] as f64, ney * ex + b, wt[i] as f64, rn[i] as f64)?;
+                cost += cc;
+                let (hd, he, hs) = (hh * dex, hh * ex, hh * dsx);
+                dd += hd * dex;
+                de += hd * ex;
+                ds += hd * dsx;
+                d1 += hd;
+                ee += he * ex;
+                es += he * dsx;
+                e1 += he;
+                ss += hs * dsx;
+                s1 += hs;
+                one += hh;
+                rd += rr * dex;
+                re += rr * ex;
+                rs += rr * dsx;
+                r1 += rr;
+            }
+            // J0 = ney·dex, J1 = ndey·ex, J2 = ey·ex, J3 = 1, J4 = ney·dsx + ndsy·ex.
+            let j4e = ney * es + ndsy * ee;
+            a[0][0] += ney * ney * dd;
+            a[1][0] += ney * ndey * de;
+            a[2][0] += ney * ey * de;
+            a[3][0] += ney * d1;
+            a[4][0] += ney * (ney * ds + ndsy * de);
+            a[1][1] += ndey * ndey * ee;
+            a[2][1] += ndey * ey * ee;
+            a[3][1] += ndey * e1;
+            a[4][1] += ndey * j4e;
+            a[2][2] += ey * ey * ee;
+            a[3][2] += ey * e1;
+            a[4][2] += ey * j4e;
+            a[3][3] += one;
+            a[4][3] += ney * s1 + ndsy * e1;
+            a[4][4] += ney * ney * ss + 2.0 * ney * ndsy * es + ndsy * ndsy * ee;
+            g[0] += ney * rd;
+            g[1] += ndey * re;
+            g[2] += ey * re;
+            g[3] += r1;
+            g[4] += ney * rs + ndsy * re;
+        }
+        if !cost.is_finite() {
+            return None;
+        }
+        for p in 0..5 {
+            for q in p + 1..5 {
+                a[p][q] = a[q][p];
+            }
+        }
+        Some((cost, a, g))
+    }
+
+    const NAMES: [&'static str; 5] = ["x [px]", "y [px]", "photons [e-]", "background [e-/px]", "sigma [px]"];
     const X: usize = 0;
     const Y: usize = 1;
     const PHOTONS: usize = 2;
@@ -175,13 +244,7 @@ impl PsfModel<5> for Gauss2d {
     }
 
     #[inline]
-    fn eval<F: FnMut(usize, f64, &[f64; 5])>(
-        &mut self,
-        t: &[f64; 5],
-        w: usize,
-        h: usize,
-        mut visit: F,
-    ) {
+    fn eval<F: FnMut(usize, f64, &[f64; 5])>(&mut self, t: &[f64; 5], w: usize, h: usize, mut visit: F) {
         let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
         self.ex.fill(x, s, w, self.exact);
         self.ey.fill(y, s, h, self.exact);
@@ -265,10 +328,7 @@ mod tests {
         let (mut a, mut b) = (Gauss2d::new(1.3), Gauss2d::exact(1.3));
         let t = [5.3, 4.7, 5000.0, 10.0, 1.3];
         let (ra, rb) = (render(&mut a, &t, 11, 11), render(&mut b, &t, 11, 11));
-        assert!(ra
-            .iter()
-            .zip(&rb)
-            .all(|(x, y)| (x - y).abs() < 5000.0 * 3e-7));
+        assert!(ra.iter().zip(&rb).all(|(x, y)| (x - y).abs() < 5000.0 * 3e-7));
     }
 
     #[test]
@@ -281,6 +341,50 @@ mod tests {
             // Relative accuracy of the approximation where the value matters (> 1e-12).
             if *y > 1e-12 {
                 assert!((x / y - 1.0).abs() < 1e-4, "pixel {i}: {x} vs {y}");
+            }
+        }
+    }
+
+    #[test]
+    fn separable_normal_equations_match_the_generic_sums() {
+        use crate::lm::normal_equations_generic;
+        let (w, h) = (11, 9);
+        let mut m = Gauss2d::new(1.3);
+        let d: Vec<f32> = (0..w * h).map(|i| 10.0 + ((i * 37) % 23) as f32).collect();
+        let wt: Vec<f32> = d.iter().map(|v| 1.0 / (2.0 + v + 1.0)).collect();
+        let rn = vec![2.0f32; w * h];
+        let roi = Roi {
+            width: w,
+            height: h,
+            data: &d,
+            weight: &wt,
+            rn_var_e2: &rn,
+        };
+        for t in [
+            [5.2, 4.1, 900.0, 12.0, 1.37],
+            [0.3, 8.7, 50.0, 0.5, 0.8],
+            [10.9, 0.1, 5000.0, 100.0, 2.5],
+        ] {
+            let pairs = [
+                (
+                    m.normal_equations::<crate::Wls>(&t, &roi),
+                    normal_equations_generic::<_, crate::Wls, 5>(&mut m, &roi, &t),
+                ),
+                (
+                    m.normal_equations::<crate::Mle>(&t, &roi),
+                    normal_equations_generic::<_, crate::Mle, 5>(&mut m, &roi, &t),
+                ),
+            ];
+            for (fast, slow) in pairs {
+                let (fast, slow) = (fast.unwrap(), slow.unwrap());
+                assert!((fast.0 - slow.0).abs() < 1e-9 * slow.0.abs().max(1.0));
+                for p in 0..5 {
+                    assert!((fast.2[p] - slow.2[p]).abs() < 1e-9 * slow.2[p].abs().max(1e-6), "g{p}");
+                    for q in 0..5 {
+                        let (u, v) = (fast.1[p][q], slow.1[p][q]);
+                        assert!((u - v).abs() < 1e-9 * v.abs().max(1e-6), "A{p}{q}: {u} vs {v}");
+                    }
+                }
             }
         }
     }

@@ -20,4 +20,4 @@ pub mod model;
 pub use estimator::{Estimator, EstimatorKind, Mle, Wls};
 pub use gauss2d::Gauss2d;
 pub use lm::{crlb, fisher, fit, FitOutput, FitStatus, LmConfig};
-pub use model::{PsfModel, Roi};
+pub use model::{NormalEq, PsfModel, Roi};

@@ -65,9 +65,10 @@ impl<const P: usize> FitOutput<P> {
     }
 }
 
-/// Cost, curvature matrix and gradient vector at θ; None if invalid.
+/// Cost, curvature matrix and gradient vector at θ through
+/// [`PsfModel::eval`], for any model; None if invalid.
 #[inline]
-fn normal_equations<M, E, const P: usize>(
+pub fn normal_equations_generic<M, E, const P: usize>(
     model: &mut M,
     roi: &Roi,
     theta: &[f64; P],
@@ -109,35 +110,27 @@ where
 
 /// Fisher information of the model at θ under Poisson noise plus per-pixel
 /// Gaussian read noise: I = Σᵢ ∂μᵢ ∂μᵢᵀ / (μᵢ + σ²_RN,i) (Huang et al. 2013).
-pub fn fisher<M: PsfModel<P>, const P: usize>(
-    model: &mut M,
-    roi: &Roi,
-    theta: &[f64; P],
-) -> [[f64; P]; P] {
-    let mut f = [[0.0; P]; P];
-    let rn = roi.rn_var_e2;
-    model.eval(theta, roi.width, roi.height, |i, mu, jac| {
-        let w = 1.0 / (mu.max(0.0) + rn[i] as f64).max(1e-12);
-        for p in 0..P {
-            for q in 0..=p {
-                f[p][q] += w * jac[p] * jac[q];
-            }
-        }
-    });
-    for p in 0..P {
-        for q in p + 1..P {
-            f[p][q] = f[q][p];
-        }
+pub fn fisher<M: PsfModel<P>, const P: usize>(model: &mut M, roi: &Roi, theta: &[f64; P]) -> [[f64; P]; P] {
+    match model.normal_equations::<FisherWeights>(theta, roi) {
+        Some((_, f, _)) => f,
+        None => [[f64::NAN; P]; P],
     }
-    f
+}
+
+/// The Fisher information as normal equations: h = 1/(μ + σ²_RN).
+struct FisherWeights;
+
+impl Estimator for FisherWeights {
+    const NAME: &'static str = "fisher";
+    const SCALE_BY_REDUCED_CHI2: bool = false;
+    #[inline(always)]
+    fn pixel(_d: f64, mu: f64, _w: f64, rn: f64) -> Option<(f64, f64, f64)> {
+        Some((0.0, 1.0 / (mu.max(0.0) + rn).max(1e-12), 0.0))
+    }
 }
 
 /// Cramér–Rao variances (diagonal of I⁻¹); NaN where I is singular.
-pub fn crlb<M: PsfModel<P>, const P: usize>(
-    model: &mut M,
-    roi: &Roi,
-    theta: &[f64; P],
-) -> [f64; P] {
+pub fn crlb<M: PsfModel<P>, const P: usize>(model: &mut M, roi: &Roi, theta: &[f64; P]) -> [f64; P] {
     diag_of_inverse(&fisher(model, roi, theta), 1.0)
 }
 
@@ -150,12 +143,7 @@ fn diag_of_inverse<const P: usize>(a: &[[f64; P]; P], scale: f64) -> [f64; P] {
 
 /// Fits `model` to `roi` from `start` by Levenberg–Marquardt with
 /// Marquardt's diagonal scaling.
-pub fn fit<M, E, const P: usize>(
-    model: &mut M,
-    roi: &Roi,
-    start: [f64; P],
-    cfg: &LmConfig,
-) -> FitOutput<P>
+pub fn fit<M, E, const P: usize>(model: &mut M, roi: &Roi, start: [f64; P], cfg: &LmConfig) -> FitOutput<P>
 where
     M: PsfModel<P>,
     E: Estimator,
@@ -173,7 +161,7 @@ where
         iterations: 0,
         status,
     };
-    let Some((mut cost, mut a, mut g)) = normal_equations::<M, E, P>(model, roi, &theta) else {
+    let Some((mut cost, mut a, mut g)) = model.normal_equations::<E>(&theta, roi) else {
         return fail(theta, FitStatus::BadStart);
     };
     let mut lambda = cfg.lambda0;
@@ -199,10 +187,8 @@ where
             trial[p] += delta[p];
         }
         model.constrain(&mut trial, roi);
-        let step_xy = (trial[M::X] - theta[M::X])
-            .abs()
-            .max((trial[M::Y] - theta[M::Y]).abs());
-        match normal_equations::<M, E, P>(model, roi, &trial) {
+        let step_xy = (trial[M::X] - theta[M::X]).abs().max((trial[M::Y] - theta[M::Y]).abs());
+        match model.normal_equations::<E>(&trial, roi) {
             Some((c, a1, g1)) if c <= cost => {
                 let rel = (cost - c) / c.max(1e-300);
                 theta = trial;

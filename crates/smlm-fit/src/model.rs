@@ -22,6 +22,9 @@ impl Roi<'_> {
     }
 }
 
+/// Cost, normal matrix Σ h·J·Jᵀ and vector Σ r·J of one evaluation.
+pub type NormalEq<const P: usize> = (f64, [[f64; P]; P], [f64; P]);
+
 /// A PSF model with `P` parameters, in ROI pixel coordinates: pixel (r, c)
 /// covers [c, c+1) × [r, r+1). Implementations hold their own scratch space,
 /// so [`PsfModel::eval`] allocates nothing.
@@ -41,11 +44,16 @@ pub trait PsfModel<const P: usize> {
 
     /// Calls `visit(pixel, μ, ∂μ/∂θ)` for every pixel of a `w`×`h` ROI in
     /// row-major order; μ is the expected signal (e⁻).
-    fn eval<F: FnMut(usize, f64, &[f64; P])>(
-        &mut self,
-        theta: &[f64; P],
-        w: usize,
-        h: usize,
-        visit: F,
-    );
+    fn eval<F: FnMut(usize, f64, &[f64; P])>(&mut self, theta: &[f64; P], w: usize, h: usize, visit: F);
+
+    /// The LM's normal equations at θ under estimator `E` (None where the
+    /// estimator rejects the model). The default goes through [`PsfModel::eval`];
+    /// a model may override it with a structure-aware version that gives the
+    /// same sums faster (the separable Gaussian does).
+    fn normal_equations<E: crate::Estimator>(&mut self, theta: &[f64; P], roi: &Roi) -> Option<NormalEq<P>>
+    where
+        Self: Sized,
+    {
+        crate::lm::normal_equations_generic::<Self, E, P>(self, roi, theta)
+    }
 }

@@ -35,13 +35,7 @@ impl Rng {
     }
 }
 
-fn run<E: Estimator>(
-    photons: f64,
-    bg: f64,
-    rn_e: f64,
-    n: usize,
-    seed: u64,
-) -> (f64, f64, f64, f64, usize) {
+fn run<E: Estimator>(photons: f64, bg: f64, rn_e: f64, n: usize, seed: u64) -> (f64, f64, f64, f64, usize) {
     let (w, h, s) = (11usize, 11usize, 1.4);
     let mut rng = Rng(seed);
     let mut m = Gauss2d::new(s);
@@ -96,16 +90,10 @@ fn wls_reaches_the_crlb_at_1000_photons() {
     // 3 standard errors of the RMSE (1/√(2n) relative) above a 5 % loss.
     let se = 1.0 / (2.0 * n as f64).sqrt();
     assert!(rmse / crlb < 1.05 + 3.0 * se, "rmse {rmse} crlb {crlb}");
-    assert!(
-        rmse / crlb > 1.0 - 3.0 * se,
-        "rmse {rmse} below crlb {crlb}"
-    );
+    assert!(rmse / crlb > 1.0 - 3.0 * se, "rmse {rmse} below crlb {crlb}");
     assert!(bias.abs() < 3.0 * rmse / (n as f64).sqrt(), "bias {bias}");
     // The covariance at convergence predicts the error (within 5 %).
-    assert!(
-        (unc / rmse - 1.0).abs() < 0.05 + 3.0 * se,
-        "unc {unc} rmse {rmse}"
-    );
+    assert!((unc / rmse - 1.0).abs() < 0.05 + 3.0 * se, "unc {unc} rmse {rmse}");
 }
 
 #[test]

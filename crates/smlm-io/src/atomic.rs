@@ -55,12 +55,7 @@ impl AtomicFile {
             _ => Path::new("."),
         };
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let tmp_name = format!(
-            ".{}.tmp-{}-{}",
-            name.to_string_lossy(),
-            std::process::id(),
-            n
-        );
+        let tmp_name = format!(".{}.tmp-{}-{}", name.to_string_lossy(), std::process::id(), n);
         let tmp = dir.join(tmp_name);
         let file = OpenOptions::new()
             .write(true)
@@ -98,11 +93,7 @@ impl AtomicFile {
     /// Flushes, syncs and renames the temporary file onto the final path.
     /// On error the temporary file is deleted and `path` is left untouched.
     pub fn commit(self) -> Result<(), IoError> {
-        let AtomicFile {
-            file,
-            mut guard,
-            dest,
-        } = self;
+        let AtomicFile { file, mut guard, dest } = self;
         let werr = |err| IoError::Write {
             path: dest.clone(),
             err,

@@ -94,9 +94,7 @@ fn toml_message(e: &toml::de::Error, text: &str) -> String {
 
 fn check_size(w: usize, h: usize) -> Result<(), String> {
     if w == 0 || h == 0 || (w as u64).saturating_mul(h as u64) > MAX_FRAME_PIXELS {
-        return Err(format!(
-            "a sensor of {w}×{h} px is not plausible (need 1 to 2^28 px)"
-        ));
+        return Err(format!("a sensor of {w}×{h} px is not plausible (need 1 to 2^28 px)"));
     }
     Ok(())
 }
@@ -104,18 +102,13 @@ fn check_size(w: usize, h: usize) -> Result<(), String> {
 /// Value checks beyond the toml syntax.
 fn validate(t: &CameraToml) -> Result<(), String> {
     if !(t.gain.is_finite() && t.gain > 0.0) {
-        return Err(format!(
-            "gain must be a positive number of e⁻ per ADU, got {}",
-            t.gain
-        ));
+        return Err(format!("gain must be a positive number of e⁻ per ADU, got {}", t.gain));
     }
     if let Some(o) = t.offset.filter(|o| !o.is_finite()) {
         return Err(format!("offset must be a finite number of ADU, got {o}"));
     }
     if let Some(r) = t.read_noise.filter(|r| !(r.is_finite() && *r >= 0.0)) {
-        return Err(format!(
-            "read_noise must be a non-negative number of e⁻ rms, got {r}"
-        ));
+        return Err(format!("read_noise must be a non-negative number of e⁻ rms, got {r}"));
     }
     match (t.width, t.height) {
         (Some(w), Some(h)) => check_size(w, h)?,
@@ -204,15 +197,9 @@ pub fn load_camera(dir: &Path, sensor_hint: Option<(usize, usize)>) -> Result<Ca
     let flat = read_optional(dir, FLATFIELD_TIF)?;
     let blemish = read_optional(dir, BLEMISH_TIF)?;
 
-    let maps: Vec<&Map> = [&offset, &variance, &flat, &blemish]
-        .into_iter()
-        .flatten()
-        .collect();
+    let maps: Vec<&Map> = [&offset, &variance, &flat, &blemish].into_iter().flatten().collect();
     if let Some(first) = maps.first() {
-        if let Some(m) = maps
-            .iter()
-            .find(|m| (m.width, m.height) != (first.width, first.height))
-        {
+        if let Some(m) = maps.iter().find(|m| (m.width, m.height) != (first.width, first.height)) {
             return Err(dir_err(
                 dir,
                 format!(
@@ -240,8 +227,7 @@ pub fn load_camera(dir: &Path, sensor_hint: Option<(usize, usize)>) -> Result<Ca
         err,
     };
     let flat_vec = |m: Option<Map>| m.map(|m| m.data);
-    let blemish_vec =
-        |m: Option<Map>| m.map(|m| m.data.iter().map(|&v| v != 0.0).collect::<Vec<bool>>());
+    let blemish_vec = |m: Option<Map>| m.map(|m| m.data.iter().map(|&v| v != 0.0).collect::<Vec<bool>>());
 
     match (offset, variance) {
         (Some(o), Some(v)) => Camera::from_maps(
@@ -256,11 +242,13 @@ pub fn load_camera(dir: &Path, sensor_hint: Option<(usize, usize)>) -> Result<Ca
         .map_err(cam_err),
         (Some(_), None) => Err(dir_err(
             dir,
-            "has offset.tif but no variance.tif; give both maps, or neither and `offset`/`read_noise` in camera.toml".into(),
+            "has offset.tif but no variance.tif; give both maps, or neither and `offset`/`read_noise` in camera.toml"
+                .into(),
         )),
         (None, Some(_)) => Err(dir_err(
             dir,
-            "has variance.tif but no offset.tif; give both maps, or neither and `offset`/`read_noise` in camera.toml".into(),
+            "has variance.tif but no offset.tif; give both maps, or neither and `offset`/`read_noise` in camera.toml"
+                .into(),
         )),
         (None, None) => {
             let (Some(o), Some(rn)) = (t.offset, t.read_noise) else {
@@ -274,8 +262,7 @@ pub fn load_camera(dir: &Path, sensor_hint: Option<(usize, usize)>) -> Result<Ca
                     format!("has no offset.tif/variance.tif maps, so camera.toml must give {missing}"),
                 ));
             };
-            let size = map_size.or(t.width.zip(t.height))
-                .or(sensor_hint);
+            let size = map_size.or(t.width.zip(t.height)).or(sensor_hint);
             let Some((w, h)) = size else {
                 return Err(dir_err(
                     dir,

@@ -55,11 +55,7 @@ pub enum IoError {
     },
     /// Frame dimensions beyond 2^28 px.
     #[error("{} has absurd frame dimensions {width}×{height} px (the limit is 2^28 px per frame)", .path.display())]
-    TooLarge {
-        path: PathBuf,
-        width: u64,
-        height: u64,
-    },
+    TooLarge { path: PathBuf, width: u64, height: u64 },
     /// A compressed frame failed to decode.
     #[error("cannot decode frame {frame} of {}: {detail}", .path.display())]
     Decode {
@@ -81,11 +77,7 @@ pub enum IoError {
     Camera { path: PathBuf, err: CameraError },
     /// A malformed table row or header.
     #[error("{}, line {line}: {detail}", .path.display())]
-    Csv {
-        path: PathBuf,
-        line: usize,
-        detail: String,
-    },
+    Csv { path: PathBuf, line: usize, detail: String },
 }
 
 impl IoError {

@@ -330,10 +330,7 @@ impl CsvReader {
     }
 
     fn field(&self, i: usize) -> &str {
-        self.fields
-            .get(i)
-            .and_then(|&(a, b)| self.line.get(a..b))
-            .unwrap_or("")
+        self.fields.get(i).and_then(|&(a, b)| self.line.get(a..b)).unwrap_or("")
     }
 
     /// Reads the header; returns the column names.
@@ -358,9 +355,7 @@ struct Columns<'a> {
 
 impl Columns<'_> {
     fn find(&self, names: &[&str]) -> Option<usize> {
-        names
-            .iter()
-            .find_map(|n| self.names.iter().position(|h| h == n))
+        names.iter().find_map(|n| self.names.iter().position(|h| h == n))
     }
 }
 
@@ -376,11 +371,8 @@ fn parse_f64(r: &CsvReader, col: Option<usize>, name: &str) -> Result<f64, IoErr
             r.fields.len()
         )));
     }
-    s.parse::<f64>().map_err(|_| {
-        r.err(format!(
-            "column \"{name}\": cannot read \"{s}\" as a number"
-        ))
-    })
+    s.parse::<f64>()
+        .map_err(|_| r.err(format!("column \"{name}\": cannot read \"{s}\" as a number")))
 }
 
 /// Parses a whole number ≥ `min` (written as "12" or "12.0").
@@ -471,18 +463,13 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
         }
         if let Some(i) = iterations {
             let n = parse_count(&r, i, "iterations", 0.0)?;
-            loc.iterations = u32::try_from(n)
-                .map_err(|_| r.err(format!("column \"iterations\": {n} is too large")))?;
+            loc.iterations = u32::try_from(n).map_err(|_| r.err(format!("column \"iterations\": {n} is too large")))?;
         }
         if let Some(i) = converged {
             loc.converged = match r.field(i).trim() {
                 "1" | "1.0" | "true" | "True" | "TRUE" => true,
                 "0" | "0.0" | "false" | "False" | "FALSE" => false,
-                s => {
-                    return Err(r.err(format!(
-                        "column \"converged\": expected 1 or 0, got \"{s}\""
-                    )))
-                }
+                s => return Err(r.err(format!("column \"converged\": expected 1 or 0, got \"{s}\""))),
             };
         }
         locs.push(loc);
@@ -527,15 +514,13 @@ mod tests {
     #[test]
     fn fixed_point_formatting_matches_std() {
         for &v in &[
-            0.0, 1.0, -1.0, 0.5, 123.4567, -0.0004, -0.0006, 1e-9, 98765.4321, 1e12, 3.0e17,
-            -2.5e16,
+            0.0, 1.0, -1.0, 0.5, 123.4567, -0.0004, -0.0006, 1e-9, 98765.4321, 1e12, 3.0e17, -2.5e16,
         ] {
             for d in [0, 3, 4] {
                 let ours: f64 = fixed(v, d).parse().unwrap_or(f64::NAN);
                 let std: f64 = format!("{v:.d$}").parse().unwrap_or(f64::NAN);
                 assert!(
-                    (ours - std).abs()
-                        <= 0.5 * 10f64.powi(-(d as i32)) * 1.0001 + std.abs() * 1e-15,
+                    (ours - std).abs() <= 0.5 * 10f64.powi(-(d as i32)) * 1.0001 + std.abs() * 1e-15,
                     "{v} {d}: {ours} vs {std}"
                 );
             }

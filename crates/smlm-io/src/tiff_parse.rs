@@ -204,27 +204,18 @@ impl<'a> Walker<'a> {
         let short = || ParseError::Truncated("the file ends inside the TIFF header".into());
         let (big, first) = match magic {
             42 => {
-                let b: [u8; 4] = head
-                    .get(4..8)
-                    .and_then(|s| s.try_into().ok())
-                    .ok_or_else(short)?;
+                let b: [u8; 4] = head.get(4..8).and_then(|s| s.try_into().ok()).ok_or_else(short)?;
                 (false, u64::from(order.u32(b)))
             }
             43 => {
-                let b: [u8; 4] = head
-                    .get(4..8)
-                    .and_then(|s| s.try_into().ok())
-                    .ok_or_else(short)?;
+                let b: [u8; 4] = head.get(4..8).and_then(|s| s.try_into().ok()).ok_or_else(short)?;
                 let (bytesize, zero) = (order.u16([b[0], b[1]]), order.u16([b[2], b[3]]));
                 if bytesize != 8 || zero != 0 {
                     return Err(ParseError::Corrupt(format!(
                         "BigTIFF header gives offset size {bytesize}, expected 8"
                     )));
                 }
-                let b: [u8; 8] = head
-                    .get(8..16)
-                    .and_then(|s| s.try_into().ok())
-                    .ok_or_else(short)?;
+                let b: [u8; 8] = head.get(8..16).and_then(|s| s.try_into().ok()).ok_or_else(short)?;
                 (true, order.u64(b))
             }
             _ => return Err(ParseError::NotTiff),
@@ -300,12 +291,7 @@ impl<'a> Walker<'a> {
                 let field = [f4[0], f4[1], f4[2], f4[3], 0, 0, 0, 0];
                 (u64::from(order.u32(arr(raw, 4))), field)
             };
-            ifd.entries.push(Entry {
-                tag,
-                typ,
-                count,
-                field,
-            });
+            ifd.entries.push(Entry { tag, typ, count, field });
         }
         let tail_at = body - next_len as usize;
         self.next = if self.big {
@@ -342,10 +328,7 @@ impl<'a> Walker<'a> {
         let off = if self.big {
             self.order.u64(e.field)
         } else {
-            u64::from(
-                self.order
-                    .u32([e.field[0], e.field[1], e.field[2], e.field[3]]),
-            )
+            u64::from(self.order.u32([e.field[0], e.field[1], e.field[2], e.field[3]]))
         };
         let end = off.saturating_add(total);
         if end > self.len {
@@ -378,16 +361,8 @@ impl<'a> Walker<'a> {
         let order = self.order;
         match size {
             1 => out.extend(self.scratch.iter().map(|&b| u64::from(b))),
-            2 => out.extend(
-                self.scratch
-                    .chunks_exact(2)
-                    .map(|c| u64::from(order.u16(arr(c, 0)))),
-            ),
-            4 => out.extend(
-                self.scratch
-                    .chunks_exact(4)
-                    .map(|c| u64::from(order.u32(arr(c, 0)))),
-            ),
+            2 => out.extend(self.scratch.chunks_exact(2).map(|c| u64::from(order.u16(arr(c, 0))))),
+            4 => out.extend(self.scratch.chunks_exact(4).map(|c| u64::from(order.u32(arr(c, 0))))),
             _ => out.extend(self.scratch.chunks_exact(8).map(|c| order.u64(arr(c, 0)))),
         }
         Ok(())

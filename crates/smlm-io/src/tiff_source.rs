@@ -65,10 +65,7 @@ enum PageData {
     /// Uncompressed, one run of `width·height·bytes` bytes from this offset.
     Contiguous(u64),
     /// Uncompressed strips of `rows_per_strip` rows that are not back to back.
-    Strips {
-        rows_per_strip: u64,
-        offsets: Box<[u64]>,
-    },
+    Strips { rows_per_strip: u64, offsets: Box<[u64]> },
     /// Compressed, tiled or predicted: decoded by the `tiff` crate.
     Coded { compression: u16 },
 }
@@ -224,20 +221,10 @@ impl TiffSource {
     }
 
     /// `what` names the file in open errors ("movie", "map").
-    pub(crate) fn open_as(
-        path: &Path,
-        what: &'static str,
-        mmap: bool,
-    ) -> Result<TiffSource, IoError> {
+    pub(crate) fn open_as(path: &Path, what: &'static str, mmap: bool) -> Result<TiffSource, IoError> {
         let p = || path.to_path_buf();
-        let file = File::open(path).map_err(|err| IoError::Open {
-            what,
-            path: p(),
-            err,
-        })?;
-        let meta = file
-            .metadata()
-            .map_err(|err| IoError::Read { path: p(), err })?;
+        let file = File::open(path).map_err(|err| IoError::Open { what, path: p(), err })?;
+        let meta = file.metadata().map_err(|err| IoError::Read { path: p(), err })?;
         if meta.is_dir() {
             return Err(IoError::Open {
                 what,
@@ -282,14 +269,10 @@ impl TiffSource {
                 ifd0_at = at;
                 if let Some(e) = s.ifd.get(tag::IMAGE_DESCRIPTION).copied() {
                     // A broken description does not make the pixels unreadable.
-                    description = walker
-                        .ascii_prefix(&e, DESCRIPTION_PREFIX)
-                        .unwrap_or_default();
+                    description = walker.ascii_prefix(&e, DESCRIPTION_PREFIX).unwrap_or_default();
                 }
             }
-            let Some((f, data)) =
-                parse_page(&mut walker, &mut s, pages.len(), len).map_err(conv)?
-            else {
+            let Some((f, data)) = parse_page(&mut walker, &mut s, pages.len(), len).map_err(conv)? else {
                 continue; // reduced-resolution page (thumbnail)
             };
             match format {
@@ -352,12 +335,8 @@ impl TiffSource {
             }
         }
 
-        let any_raw = pages
-            .iter()
-            .any(|pg| !matches!(pg.data, PageData::Coded { .. }));
-        let first_coded = pages
-            .iter()
-            .find(|pg| matches!(pg.data, PageData::Coded { .. }));
+        let any_raw = pages.iter().any(|pg| !matches!(pg.data, PageData::Coded { .. }));
+        let first_coded = pages.iter().find(|pg| matches!(pg.data, PageData::Coded { .. }));
         let coded = match first_coded {
             None => None,
             Some(pg) => Some(open_decoder(path, pg.ifd, format)?),
@@ -367,10 +346,7 @@ impl TiffSource {
         } else {
             match map {
                 Some(m) => Some(Raw::Mapped(m)),
-                None => Some(Raw::File {
-                    file,
-                    buf: Vec::new(),
-                }),
+                None => Some(Raw::File { file, buf: Vec::new() }),
             }
         };
         Ok(TiffSource {
@@ -441,10 +417,7 @@ impl TiffSource {
                 s.push_str(", ");
                 s.push_str(&what);
             } else {
-                s.push_str(&format!(
-                    ", {} frames {what}, the others {raw}",
-                    coded.len()
-                ));
+                s.push_str(&format!(", {} frames {what}, the others {raw}", coded.len()));
             }
         }
         s
@@ -481,11 +454,9 @@ impl TiffSource {
             ) => {
                 let rows = (*rows_per_strip as usize).max(1);
                 for (&off, dst) in offsets.iter().zip(out.chunks_mut(rows * self.width)) {
-                    let src = raw_bytes(raw, off, dst.len() * sample.bytes()).map_err(|e| {
-                        IoError::Read {
-                            path: self.path.clone(),
-                            err: e,
-                        }
+                    let src = raw_bytes(raw, off, dst.len() * sample.bytes()).map_err(|e| IoError::Read {
+                        path: self.path.clone(),
+                        err: e,
                     })?;
                     convert(sample, order, src, dst);
                     if let Raw::Mapped(m) = raw {
@@ -541,8 +512,7 @@ impl FrameSource for TiffSource {
                 h: self.height,
             });
         }
-        self.read_page(index, out)
-            .map_err(|e| FrameError::Read(e.to_string()))
+        self.read_page(index, out).map_err(|e| FrameError::Read(e.to_string()))
     }
 }
 
@@ -559,17 +529,11 @@ fn imagej_images(desc: &[u8]) -> Option<u64> {
 
 /// The bytes `[off, off+n)` of an uncompressed page.
 fn raw_bytes(raw: &mut Raw, off: u64, n: usize) -> std::io::Result<&[u8]> {
-    let bad = || {
-        std::io::Error::new(
-            std::io::ErrorKind::UnexpectedEof,
-            "strip lies past the end of the file",
-        )
-    };
+    let bad = || std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "strip lies past the end of the file");
     match raw {
         Raw::Mapped(m) => {
             let start = usize::try_from(off).map_err(|_| bad())?;
-            m.get(start..start.checked_add(n).ok_or_else(bad)?)
-                .ok_or_else(bad)
+            m.get(start..start.checked_add(n).ok_or_else(bad)?).ok_or_else(bad)
         }
         Raw::File { file, buf } => {
             buf.resize(n, 0);
@@ -621,9 +585,7 @@ fn parse_page(
     };
     let (width, height) = (w.uint(&e_w)?, w.uint(&e_h)?);
     if width == 0 || height == 0 {
-        return Err(ParseError::Corrupt(format!(
-            "page {page} is {width}×{height} px"
-        )));
+        return Err(ParseError::Corrupt(format!("page {page} is {width}×{height} px")));
     }
     if width.saturating_mul(height) > MAX_FRAME_PIXELS {
         return Err(ParseError::TooLarge { width, height });
@@ -651,23 +613,11 @@ fn parse_page(
     };
     match photometric {
         None | Some(1) => {}
-        Some(0) => {
-            return Err(unsupported(format!(
-                "page {page} is WhiteIsZero (inverted grayscale)"
-            )))
-        }
+        Some(0) => return Err(unsupported(format!("page {page} is WhiteIsZero (inverted grayscale)"))),
         Some(2) => return Err(unsupported(format!("page {page} is RGB"))),
-        Some(3) => {
-            return Err(unsupported(format!(
-                "page {page} is a palette (indexed colour) image"
-            )))
-        }
+        Some(3) => return Err(unsupported(format!("page {page} is a palette (indexed colour) image"))),
         Some(4) => return Err(unsupported(format!("page {page} is a transparency mask"))),
-        Some(v) => {
-            return Err(unsupported(format!(
-                "page {page} has photometric interpretation {v}"
-            )))
-        }
+        Some(v) => return Err(unsupported(format!("page {page} has photometric interpretation {v}"))),
     }
     let sample = match (fmt, bits) {
         (1 | 4, 8) => Sample::U8,
@@ -705,16 +655,10 @@ fn parse_page(
         Some(e) => w.uint(&e)?,
         None => 1,
     };
-    let format = Format {
-        width,
-        height,
-        sample,
-    };
+    let format = Format { width, height, sample };
 
     let Some(e_off) = e_off else {
-        return Err(ParseError::Corrupt(format!(
-            "page {page} has no strip or tile offsets"
-        )));
+        return Err(ParseError::Corrupt(format!("page {page} has no strip or tile offsets")));
     };
     w.uints(&e_off, &mut s.offsets)?;
     match e_cnt {
@@ -787,9 +731,7 @@ fn parse_page(
 }
 
 fn truncated(page: usize, end: u64, len: u64) -> ParseError {
-    ParseError::Truncated(format!(
-        "frame {page} needs bytes up to {end} but the file has {len}"
-    ))
+    ParseError::Truncated(format!("frame {page} needs bytes up to {end} but the file has {len}"))
 }
 
 /// Opens the `tiff` decoder at open time and checks it agrees with the walk.
@@ -804,9 +746,7 @@ fn open_decoder(path: &Path, first_ifd: usize, f: Format) -> Result<Coded, IoErr
         path: p(),
         detail: format!("the tiff decoder cannot read it: {e}"),
     };
-    let mut dec = Decoder::new(BufReader::new(file))
-        .map_err(derr)?
-        .with_limits(limits());
+    let mut dec = Decoder::new(BufReader::new(file)).map_err(derr)?.with_limits(limits());
     dec.seek_to_image(first_ifd).map_err(derr)?;
     let (w, h) = dec.dimensions().map_err(derr)?;
     if (u64::from(w), u64::from(h)) != (f.width, f.height) {
@@ -826,13 +766,7 @@ fn open_decoder(path: &Path, first_ifd: usize, f: Format) -> Result<Coded, IoErr
 }
 
 /// Decodes the page at IFD index `ifd` into `out` (ADU as f32).
-fn decode_into(
-    c: &mut Coded,
-    ifd: usize,
-    frame_bytes: usize,
-    sample: Sample,
-    out: &mut [f32],
-) -> Result<(), String> {
+fn decode_into(c: &mut Coded, ifd: usize, frame_bytes: usize, sample: Sample, out: &mut [f32]) -> Result<(), String> {
     if c.current != Some(ifd) {
         let step = c.current.is_some_and(|cur| cur + 1 == ifd) && c.dec.more_images();
         let r = if step {
@@ -852,9 +786,7 @@ fn decode_into(
         ));
     }
     c.buf.resize(frame_bytes, 0);
-    c.dec
-        .read_image_bytes(&mut c.buf)
-        .map_err(|e| e.to_string())?;
+    c.dec.read_image_bytes(&mut c.buf).map_err(|e| e.to_string())?;
     // The decoder hands out samples in the host byte order.
     convert(sample, Order::native(), &c.buf, out);
     Ok(())

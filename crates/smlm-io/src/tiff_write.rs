@@ -112,18 +112,9 @@ impl StackWriter {
     /// decides between classic TIFF and BigTIFF (width·height·bytes·frames
     /// above ~3.9 GB gives BigTIFF); pushing more frames than that into a
     /// classic file fails once it reaches 4 GiB.
-    pub fn create(
-        path: &Path,
-        width: usize,
-        height: usize,
-        expected_frames: usize,
-    ) -> Result<Self, IoError> {
+    pub fn create(path: &Path, width: usize, height: usize, expected_frames: usize) -> Result<Self, IoError> {
         let px = (width as u64).saturating_mul(height as u64);
-        if width == 0
-            || height == 0
-            || px > MAX_FRAME_PIXELS
-            || width > u32::MAX as usize
-            || height > u32::MAX as usize
+        if width == 0 || height == 0 || px > MAX_FRAME_PIXELS || width > u32::MAX as usize || height > u32::MAX as usize
         {
             return Err(IoError::BadInput {
                 path: path.to_path_buf(),
@@ -243,9 +234,7 @@ impl StackWriter {
                     head.extend_from_slice(&42u16.to_le_bytes());
                     head.extend_from_slice(&8u32.to_le_bytes());
                 }
-                self.out
-                    .write_all(&head)
-                    .map_err(|e| self.out.write_err(e))?;
+                self.out.write_all(&head).map_err(|e| self.out.write_err(e))?;
                 self.pos = l.header_len();
                 self.layout = Some(l);
                 l
@@ -325,24 +314,14 @@ fn push_entry(b: &mut Vec<u8>, big: bool, tag: u16, typ: u16, value: u64) {
 }
 
 /// Writes a single-page float32 TIFF of `width`×`height` px (a camera map).
-pub fn write_map_f32(
-    path: &Path,
-    width: usize,
-    height: usize,
-    data: &[f32],
-) -> Result<(), IoError> {
+pub fn write_map_f32(path: &Path, width: usize, height: usize, data: &[f32]) -> Result<(), IoError> {
     let mut w = StackWriter::create(path, width, height, 1)?;
     w.push_f32(data)?;
     w.finish()
 }
 
 /// Writes a single-page uint8 TIFF (a mask).
-pub(crate) fn write_map_u8(
-    path: &Path,
-    width: usize,
-    height: usize,
-    data: &[u8],
-) -> Result<(), IoError> {
+pub(crate) fn write_map_u8(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<(), IoError> {
     let mut w = StackWriter::create(path, width, height, 1)?;
     w.push_u8(data)?;
     w.finish()

@@ -42,10 +42,7 @@ fn create_fails_at_once_in_a_missing_directory() {
     let e = AtomicFile::create(&p).unwrap_err();
     assert!(matches!(e, IoError::Create { .. }), "{e}");
     let msg = e.to_string();
-    assert!(
-        msg.starts_with(&format!("cannot create {}: ", p.display())),
-        "{msg}"
-    );
+    assert!(msg.starts_with(&format!("cannot create {}: ", p.display())), "{msg}");
     assert!(msg.contains("os error 2"), "{msg}");
 }
 

@@ -2,10 +2,7 @@ use std::fs;
 use std::path::Path;
 
 use smlm_core::{Camera, CameraError};
-use smlm_io::{
-    load_camera, read_camera_toml, write_camera, write_camera_toml, write_map_f32, CameraToml,
-    IoError,
-};
+use smlm_io::{load_camera, read_camera_toml, write_camera, write_camera_toml, write_map_f32, CameraToml, IoError};
 
 fn tmp() -> tempfile::TempDir {
     tempfile::tempdir().unwrap()
@@ -135,16 +132,10 @@ fn uniform_camera_needs_offset_and_read_noise() {
     let e = load_camera(d.path(), Some((8, 8))).unwrap_err();
     assert!(matches!(e, IoError::CameraDir { .. }), "{e}");
     let msg = e.to_string();
-    assert!(
-        msg.contains("camera.toml must give `read_noise = <e⁻ rms>`"),
-        "{msg}"
-    );
+    assert!(msg.contains("camera.toml must give `read_noise = <e⁻ rms>`"), "{msg}");
     toml(d.path(), "gain = 0.25\n");
     let msg = load_camera(d.path(), Some((8, 8))).unwrap_err().to_string();
-    assert!(
-        msg.contains("`offset = <ADU>` and `read_noise = <e⁻ rms>`"),
-        "{msg}"
-    );
+    assert!(msg.contains("`offset = <ADU>` and `read_noise = <e⁻ rms>`"), "{msg}");
 }
 
 #[test]
@@ -190,10 +181,7 @@ fn bad_gain_is_an_error() {
             &format!("gain = {g}\noffset = 1\nread_noise = 1\nwidth = 4\nheight = 4\n"),
         );
         let e = load_camera(d.path(), None).unwrap_err();
-        assert!(
-            e.to_string().contains("gain must be a positive number"),
-            "{g}: {e}"
-        );
+        assert!(e.to_string().contains("gain must be a positive number"), "{g}: {e}");
     }
 }
 
@@ -203,17 +191,11 @@ fn offset_without_variance_and_vice_versa() {
     toml(d.path(), "gain = 1\n");
     write_map_f32(&d.path().join("offset.tif"), 2, 2, &[1.0; 4]).unwrap();
     let e = load_camera(d.path(), None).unwrap_err();
-    assert!(
-        e.to_string().contains("has offset.tif but no variance.tif"),
-        "{e}"
-    );
+    assert!(e.to_string().contains("has offset.tif but no variance.tif"), "{e}");
     fs::remove_file(d.path().join("offset.tif")).unwrap();
     write_map_f32(&d.path().join("variance.tif"), 2, 2, &[1.0; 4]).unwrap();
     let e = load_camera(d.path(), None).unwrap_err();
-    assert!(
-        e.to_string().contains("has variance.tif but no offset.tif"),
-        "{e}"
-    );
+    assert!(e.to_string().contains("has variance.tif but no offset.tif"), "{e}");
 }
 
 #[test]
@@ -275,13 +257,7 @@ fn nan_maps_are_camera_errors() {
 fn uniform_scalars_with_a_flat_field() {
     let d = tmp();
     toml(d.path(), "gain = 2\noffset = 10\nread_noise = 2\n");
-    write_map_f32(
-        &d.path().join("flatfield.tif"),
-        3,
-        2,
-        &[1.0, 1.1, 0.9, 1.0, 1.0, 1.0],
-    )
-    .unwrap();
+    write_map_f32(&d.path().join("flatfield.tif"), 3, 2, &[1.0, 1.1, 0.9, 1.0, 1.0, 1.0]).unwrap();
     let cam = load_camera(d.path(), Some((100, 100))).unwrap();
     assert_eq!((cam.width, cam.height), (3, 2));
     assert_eq!(cam.flat[1], 1.1);

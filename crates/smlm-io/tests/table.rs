@@ -84,10 +84,7 @@ fn locs_round_trip() {
             assert!((x - y).abs() <= 5e-4, "{x} vs {y}");
         }
         assert!((a.snr - b.snr).abs() <= 5e-5 || (a.snr.is_nan() && b.snr.is_nan()));
-        assert_eq!(
-            (a.dof, a.iterations, a.converged),
-            (b.dof, b.iterations, b.converged)
-        );
+        assert_eq!((a.dof, a.iterations, a.converged), (b.dof, b.iterations, b.converged));
     }
 }
 
@@ -150,10 +147,7 @@ fn table_errors_name_the_line() {
     assert!(matches!(e, IoError::Csv { line: 2, .. }), "{e}");
 
     fs::write(&p, "").unwrap();
-    assert!(matches!(
-        read_locs_csv(&p),
-        Err(IoError::Csv { line: 1, .. })
-    ));
+    assert!(matches!(read_locs_csv(&p), Err(IoError::Csv { line: 1, .. })));
     assert!(matches!(
         read_locs_csv(&d.path().join("none.csv")),
         Err(IoError::Open { .. })
@@ -179,10 +173,7 @@ fn truth_round_trip() {
         text.lines().next(),
         Some(r#""frame","x [nm]","y [nm]","photons","background""#)
     );
-    assert_eq!(
-        text.lines().nth(1),
-        Some("1,100.000,5000.000,2000.000,10.000")
-    );
+    assert_eq!(text.lines().nth(1), Some("1,100.000,5000.000,2000.000,10.000"));
     assert_eq!(read_truth_csv(&p).unwrap(), rows);
 }
 

@@ -11,9 +11,7 @@ fn tmp() -> tempfile::TempDir {
 
 /// Frames of `n` frames of w×h as f32 expected values, via `f`.
 fn expected(n: usize, w: usize, h: usize, f: impl Fn(usize, usize) -> f64) -> Vec<Vec<f32>> {
-    (0..n)
-        .map(|k| (0..w * h).map(|i| f(k, i) as f32).collect())
-        .collect()
+    (0..n).map(|k| (0..w * h).map(|i| f(k, i) as f32).collect()).collect()
 }
 
 /// Opens with both raw back ends and checks they give `want`.
@@ -33,10 +31,7 @@ fn uint16_classic_stack_is_memory_mapped_and_exact() {
     encode_u16(&p, 33, 21, &frames, false, Compression::Uncompressed);
     let want = expected(12, 33, 21, value);
     let desc = check_both(&p, &want);
-    assert_eq!(
-        desc,
-        "12 frames of 33×21 px, uint16, classic TIFF, memory-mapped"
-    );
+    assert_eq!(desc, "12 frames of 33×21 px, uint16, classic TIFF, memory-mapped");
     let src = TiffSource::open(&p).unwrap();
     assert_eq!((src.len(), src.width(), src.height()), (12, 33, 21));
 }
@@ -72,21 +67,10 @@ fn bigtiff_is_read_through_both_paths() {
     let desc = check_both(&p, &want);
     assert_eq!(desc, "7 frames of 20×10 px, uint16, BigTIFF, memory-mapped");
     let p = d.path().join("bigz.tif");
-    encode_u16(
-        &p,
-        20,
-        10,
-        &frames,
-        true,
-        Compression::Deflate(DeflateLevel::Balanced),
-    );
+    encode_u16(&p, 20, 10, &frames, true, Compression::Deflate(DeflateLevel::Balanced));
     let mut s = TiffSource::open(&p).unwrap();
     assert_eq!(read_all(&mut s), want);
-    assert!(
-        s.describe().contains("BigTIFF, deflate-compressed"),
-        "{}",
-        s.describe()
-    );
+    assert!(s.describe().contains("BigTIFF, deflate-compressed"), "{}", s.describe());
 }
 
 #[test]
@@ -98,14 +82,7 @@ fn compressed_and_uncompressed_stacks_agree() {
     let raw = d.path().join("raw.tif");
     let lzw = d.path().join("lzw.tif");
     let z = d.path().join("z.tif");
-    encode_u16(
-        &raw,
-        w as u32,
-        h as u32,
-        &frames,
-        false,
-        Compression::Uncompressed,
-    );
+    encode_u16(&raw, w as u32, h as u32, &frames, false, Compression::Uncompressed);
     encode_u16(&lzw, w as u32, h as u32, &frames, false, Compression::Lzw);
     encode_u16(
         &z,
@@ -133,9 +110,7 @@ fn every_sample_type_round_trips() {
     let np = w * h;
     let gen = |k: usize, i: usize| (k * 37 + i * 3) as f64;
     let p = d.path().join("u8.tif");
-    let fr: Vec<Vec<u8>> = (0..n)
-        .map(|k| (0..np).map(|i| gen(k, i) as u8).collect())
-        .collect();
+    let fr: Vec<Vec<u8>> = (0..n).map(|k| (0..np).map(|i| gen(k, i) as u8).collect()).collect();
     encode::<colortype::Gray8>(&p, w as u32, h as u32, &fr, Compression::Uncompressed);
     check_both(&p, &expected(n, w, h, |k, i| gen(k, i) as u8 as f64));
 
@@ -144,10 +119,7 @@ fn every_sample_type_round_trips() {
         .map(|k| (0..np).map(|i| (gen(k, i) as i64 - 60) as i8).collect())
         .collect();
     encode::<colortype::GrayI8>(&p, w as u32, h as u32, &fr, Compression::Uncompressed);
-    check_both(
-        &p,
-        &expected(n, w, h, |k, i| (gen(k, i) as i64 - 60) as i8 as f64),
-    );
+    check_both(&p, &expected(n, w, h, |k, i| (gen(k, i) as i64 - 60) as i8 as f64));
 
     let p = d.path().join("i16.tif");
     let fr: Vec<Vec<i16>> = (0..n)
@@ -188,13 +160,7 @@ fn every_sample_type_round_trips() {
 
     // The same through the decoder path (compressed).
     let p = d.path().join("f32z.tif");
-    encode::<colortype::Gray32Float>(
-        &p,
-        w as u32,
-        h as u32,
-        &fr,
-        Compression::Deflate(DeflateLevel::Fast),
-    );
+    encode::<colortype::Gray32Float>(&p, w as u32, h as u32, &fr, Compression::Deflate(DeflateLevel::Fast));
     let mut s = TiffSource::open(&p).unwrap();
     assert_eq!(read_all(&mut s), fr);
     let p = d.path().join("i16z.tif");
@@ -203,10 +169,7 @@ fn every_sample_type_round_trips() {
         .collect();
     encode::<colortype::GrayI16>(&p, w as u32, h as u32, &fr, Compression::Lzw);
     let mut s = TiffSource::open(&p).unwrap();
-    assert_eq!(
-        read_all(&mut s),
-        expected(n, w, h, |k, i| gen(k, i) - 100.0)
-    );
+    assert_eq!(read_all(&mut s), expected(n, w, h, |k, i| gen(k, i) - 100.0));
 }
 
 #[test]
@@ -267,10 +230,7 @@ fn imagej_big_stack_with_one_ifd_is_read_via_mmap() {
     let frames = u16_frames(5, w as usize, h as usize);
     let mut first = Page::gray(w, h, 16, 1, u16_bytes(&frames[0], true));
     first.description = Some("ImageJ=1.54f\nimages=5\nslices=5\nloop=false\n".into());
-    first.after_data = frames[1..]
-        .iter()
-        .flat_map(|f| u16_bytes(f, true))
-        .collect();
+    first.after_data = frames[1..].iter().flat_map(|f| u16_bytes(f, true)).collect();
     let p = d.path().join("ij.tif");
     std::fs::write(&p, build(true, false, &[first.clone()])).unwrap();
     let desc = check_both(&p, &expected(5, w as usize, h as usize, value));
@@ -357,10 +317,7 @@ fn truncated_file_is_detected_at_open() {
     let e = TiffSource::open(&p).unwrap_err();
     assert!(matches!(e, IoError::Truncated { .. }), "{e}");
     let msg = e.to_string();
-    assert!(
-        msg.contains("is truncated: frame 3 needs bytes up to"),
-        "{msg}"
-    );
+    assert!(msg.contains("is truncated: frame 3 needs bytes up to"), "{msg}");
     assert!(msg.contains(&format!("but the file has {len}")), "{msg}");
 
     // A file cut short by the writer dying: the chain points past the end.
@@ -379,10 +336,7 @@ fn truncated_file_is_detected_at_open() {
     let len = bytes.len() as u32;
     patch_tag_le(&mut bytes, last_ifd, 273, len - 3);
     std::fs::write(&p, &bytes).unwrap();
-    assert!(matches!(
-        TiffSource::open(&p),
-        Err(IoError::Truncated { .. })
-    ));
+    assert!(matches!(TiffSource::open(&p), Err(IoError::Truncated { .. })));
 }
 
 /// Offset of the last IFD of a little-endian classic TIFF.
@@ -390,8 +344,7 @@ fn find_last_ifd_le(b: &[u8]) -> usize {
     let mut at = u32::from_le_bytes(b[4..8].try_into().unwrap()) as usize;
     loop {
         let n = u16::from_le_bytes([b[at], b[at + 1]]) as usize;
-        let next =
-            u32::from_le_bytes(b[at + 2 + n * 12..at + 6 + n * 12].try_into().unwrap()) as usize;
+        let next = u32::from_le_bytes(b[at + 2 + n * 12..at + 6 + n * 12].try_into().unwrap()) as usize;
         if next == 0 {
             return at;
         }
@@ -424,10 +377,7 @@ fn tiff_without_pages_is_reported() {
     std::fs::write(&p, b"II\x2a\x00\x00\x00\x00\x00").unwrap();
     let e = TiffSource::open(&p).unwrap_err();
     assert!(matches!(e, IoError::NoPages { .. }), "{e}");
-    assert_eq!(
-        e.to_string(),
-        format!("{} contains no image pages", p.display())
-    );
+    assert_eq!(e.to_string(), format!("{} contains no image pages", p.display()));
     // Only thumbnails: no usable pages either.
     let mut thumb = Page::gray(2, 2, 8, 1, vec![1, 2, 3, 4]);
     thumb.subfile = Some(1);
@@ -449,10 +399,7 @@ fn unsupported_sample_types_are_reported() {
     one_bit.photometric = Some(1);
     std::fs::write(&p, build(false, false, &[one_bit])).unwrap();
     let e = TiffSource::open(&p).unwrap_err();
-    assert!(
-        e.to_string().contains("1-bit unsigned integer samples"),
-        "{e}"
-    );
+    assert!(e.to_string().contains("1-bit unsigned integer samples"), "{e}");
 
     let complex = Page::gray(2, 2, 64, 6, vec![0; 32]);
     std::fs::write(&p, build(false, false, &[complex])).unwrap();
@@ -470,10 +417,7 @@ fn unsupported_sample_types_are_reported() {
 
     let twelve = Page::gray(2, 2, 12, 1, vec![0; 6]);
     std::fs::write(&p, build(false, false, &[twelve])).unwrap();
-    assert!(matches!(
-        TiffSource::open(&p),
-        Err(IoError::Unsupported { .. })
-    ));
+    assert!(matches!(TiffSource::open(&p), Err(IoError::Unsupported { .. })));
 }
 
 #[test]
@@ -483,12 +427,9 @@ fn pages_of_different_sizes_are_an_error() {
     let mut buf = std::io::Cursor::new(Vec::new());
     {
         let mut enc = tiff::encoder::TiffEncoder::new(&mut buf).unwrap();
-        enc.write_image::<colortype::Gray16>(4, 4, &[1u16; 16])
-            .unwrap();
-        enc.write_image::<colortype::Gray16>(4, 4, &[2u16; 16])
-            .unwrap();
-        enc.write_image::<colortype::Gray16>(5, 4, &[3u16; 20])
-            .unwrap();
+        enc.write_image::<colortype::Gray16>(4, 4, &[1u16; 16]).unwrap();
+        enc.write_image::<colortype::Gray16>(4, 4, &[2u16; 16]).unwrap();
+        enc.write_image::<colortype::Gray16>(5, 4, &[3u16; 20]).unwrap();
     }
     std::fs::write(&p, buf.into_inner()).unwrap();
     let e = TiffSource::open(&p).unwrap_err();
@@ -503,16 +444,11 @@ fn pages_of_different_sizes_are_an_error() {
     let mut buf = std::io::Cursor::new(Vec::new());
     {
         let mut enc = tiff::encoder::TiffEncoder::new(&mut buf).unwrap();
-        enc.write_image::<colortype::Gray16>(4, 4, &[1u16; 16])
-            .unwrap();
-        enc.write_image::<colortype::Gray32Float>(4, 4, &[2f32; 16])
-            .unwrap();
+        enc.write_image::<colortype::Gray16>(4, 4, &[1u16; 16]).unwrap();
+        enc.write_image::<colortype::Gray32Float>(4, 4, &[2f32; 16]).unwrap();
     }
     std::fs::write(&p, buf.into_inner()).unwrap();
-    assert!(matches!(
-        TiffSource::open(&p),
-        Err(IoError::MixedPages { page: 1, .. })
-    ));
+    assert!(matches!(TiffSource::open(&p), Err(IoError::MixedPages { page: 1, .. })));
 }
 
 #[test]
@@ -534,11 +470,7 @@ fn absurd_dimensions_are_refused() {
         ),
         "{e}"
     );
-    assert!(
-        e.to_string()
-            .contains("absurd frame dimensions 65536×65536 px"),
-        "{e}"
-    );
+    assert!(e.to_string().contains("absurd frame dimensions 65536×65536 px"), "{e}");
 }
 
 #[test]
@@ -587,14 +519,7 @@ fn read_all_lossy(s: &mut TiffSource) {
 fn read_checks_index_and_buffer() {
     let d = tmp();
     let p = d.path().join("m.tif");
-    encode_u16(
-        &p,
-        4,
-        4,
-        &u16_frames(2, 4, 4),
-        false,
-        Compression::Uncompressed,
-    );
+    encode_u16(&p, 4, 4, &u16_frames(2, 4, 4), false, Compression::Uncompressed);
     let mut s = TiffSource::open(&p).unwrap();
     let mut out = vec![0f32; 16];
     assert!(matches!(
@@ -630,9 +555,7 @@ fn damaged_bigtiff_and_compressed_files_do_not_panic() {
         for _ in 0..300 {
             let mut b = good.clone();
             for _ in 0..3 {
-                seed = seed
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
+                seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
                 let i = (seed >> 33) as usize % b.len();
                 b[i] = (seed >> 20) as u8;
             }

@@ -89,10 +89,7 @@ fn bigtiff_is_chosen_from_the_expected_size() {
     let bytes = std::fs::read(&p).unwrap();
     assert_eq!(&bytes[..4], b"II\x2b\x00");
     let mut s = TiffSource::open(&p).unwrap();
-    assert_eq!(
-        s.describe(),
-        "3 frames of 64×32 px, uint16, BigTIFF, memory-mapped"
-    );
+    assert_eq!(s.describe(), "3 frames of 64×32 px, uint16, BigTIFF, memory-mapped");
     let want: Vec<Vec<f32>> = frames
         .iter()
         .map(|f| f.iter().map(|&v| f32::from(v)).collect())
@@ -121,17 +118,12 @@ fn writer_input_errors() {
     w.push_u16(&[1; 16]).unwrap();
     let e = w.push_f32(&[1.0; 16]).unwrap_err();
     assert!(
-        e.to_string()
-            .contains("a float32 frame was pushed to a uint16 stack"),
+        e.to_string().contains("a float32 frame was pushed to a uint16 stack"),
         "{e}"
     );
     drop(w);
     assert!(!p.exists());
-    assert_eq!(
-        std::fs::read_dir(d.path()).unwrap().count(),
-        0,
-        "temp file left behind"
-    );
+    assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0, "temp file left behind");
 
     let w = StackWriter::create(&p, 4, 4, 2).unwrap();
     let e = w.finish().unwrap_err();
@@ -156,20 +148,14 @@ fn map_round_trip_and_read_map_of_other_types() {
         _ => panic!("not f32"),
     }
     // Wrong length.
-    assert!(matches!(
-        write_map_f32(&p, 6, 4, &data),
-        Err(IoError::BadInput { .. })
-    ));
+    assert!(matches!(write_map_f32(&p, 6, 4, &data), Err(IoError::BadInput { .. })));
     // read_map takes the first page of a uint16 stack.
     let s = d.path().join("s.tif");
     let frames = u16_frames(3, 4, 2);
     encode_u16(&s, 4, 2, &frames, false, tiff::encoder::Compression::Lzw);
     let (w, h, v) = read_map(&s).unwrap();
     assert_eq!((w, h), (4, 2));
-    assert_eq!(
-        v,
-        frames[0].iter().map(|&x| f32::from(x)).collect::<Vec<_>>()
-    );
+    assert_eq!(v, frames[0].iter().map(|&x| f32::from(x)).collect::<Vec<_>>());
     // Errors name the map.
     let e = read_map(&d.path().join("missing.tif")).unwrap_err();
     assert!(e.to_string().starts_with("cannot open map "), "{e}");

@@ -26,10 +26,8 @@ pub fn dark_series<S: FrameSource>(
     let mut stats = PixelStats::new(w, h);
     let mut buf = vec![0.0f32; w * h];
     for i in 0..src.len() {
-        src.read(i, &mut buf).map_err(|e| PipelineError::Frame {
-            index: i,
-            source: e,
-        })?;
+        src.read(i, &mut buf)
+            .map_err(|e| PipelineError::Frame { index: i, source: e })?;
         stats.push(&buf);
         progress(i + 1);
     }
@@ -46,9 +44,7 @@ pub fn flat_series<S: FrameSource>(
 ) -> Result<(Vec<f32>, usize, f64), PipelineError> {
     let (w, h) = (src.width(), src.height());
     if src.is_empty() {
-        return Err(PipelineError::Config(
-            "the flat series has no frames".into(),
-        ));
+        return Err(PipelineError::Config("the flat series has no frames".into()));
     }
     if offset_adu.len() != w * h {
         return Err(PipelineError::Config(
@@ -58,10 +54,8 @@ pub fn flat_series<S: FrameSource>(
     let mut stats = PixelStats::new(w, h);
     let mut buf = vec![0.0f32; w * h];
     for i in 0..src.len() {
-        src.read(i, &mut buf).map_err(|e| PipelineError::Frame {
-            index: i,
-            source: e,
-        })?;
+        src.read(i, &mut buf)
+            .map_err(|e| PipelineError::Frame { index: i, source: e })?;
         stats.push(&buf);
         progress(i + 1);
     }

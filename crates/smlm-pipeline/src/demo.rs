@@ -85,13 +85,7 @@ pub fn score(
     let sigma_px = match movie.scene.spec.psf {
         smlm_sim::Psf::Gaussian { sigma_nm } => sigma_nm / cfg.pixel_size_nm,
     };
-    let crlb = truth_crlb(
-        &movie.truth,
-        &true_cam,
-        cfg.pixel_size_nm,
-        sigma_px,
-        cfg.roi_half_size,
-    );
+    let crlb = truth_crlb(&movie.truth, &true_cam, cfg.pixel_size_nm, sigma_px, cfg.roi_half_size);
     let good: Vec<Localization> = locs.clone();
     let (pairs, det) = match_locs(&movie.truth, &good, radius_nm);
     let err = error_stats(&movie.truth, &good, &pairs, Some(&crlb));
@@ -166,23 +160,38 @@ pub fn demo_cases(frames: usize, seed: u64) -> Vec<(String, CameraSpec, SceneSpe
         (
             "typical sCMOS maps; 1000 photons, background 20 e⁻/px".to_string(),
             camera.clone(),
-            SceneSpec { background: (20.0, 20.0), ..base.clone() },
-        ),
-        (
-            "a 20 e⁻ read-noise pixel 2 px left of each emitter; 1000 photons, background 5 e⁻/px (paper Fig. 3)".to_string(),
-            camera.clone(),
             SceneSpec {
-                background: (5.0, 5.0),
-                bad_pixel: Some(BadPixel { dx: -2, dy: 0, read_noise_e: Some(20.0), excess_offset_adu: None }),
+                background: (20.0, 20.0),
                 ..base.clone()
             },
         ),
         (
-            "a hot pixel of +400 ADU 2 px left of each emitter; 1000 photons, background 100 e⁻/px (paper Fig. 5)".to_string(),
+            "a 20 e⁻ read-noise pixel 2 px left of each emitter; 1000 photons, background 5 e⁻/px (paper Fig. 3)"
+                .to_string(),
+            camera.clone(),
+            SceneSpec {
+                background: (5.0, 5.0),
+                bad_pixel: Some(BadPixel {
+                    dx: -2,
+                    dy: 0,
+                    read_noise_e: Some(20.0),
+                    excess_offset_adu: None,
+                }),
+                ..base.clone()
+            },
+        ),
+        (
+            "a hot pixel of +400 ADU 2 px left of each emitter; 1000 photons, background 100 e⁻/px (paper Fig. 5)"
+                .to_string(),
             camera,
             SceneSpec {
                 background: (100.0, 100.0),
-                bad_pixel: Some(BadPixel { dx: -2, dy: 0, read_noise_e: None, excess_offset_adu: Some(400.0) }),
+                bad_pixel: Some(BadPixel {
+                    dx: -2,
+                    dy: 0,
+                    read_noise_e: None,
+                    excess_offset_adu: Some(400.0),
+                }),
                 ..base
             },
         ),
@@ -194,16 +203,7 @@ pub fn format_table(title: &str, rows: &[ArmResult]) -> String {
     let mut s = format!("{title}\n");
     s.push_str(&format!(
         "  {:<20} {:>8} {:>8} {:>6} {:>9} {:>9} {:>8} {:>10} {:>7} {:>9}\n",
-        "",
-        "σx [nm]",
-        "σy [nm]",
-        "σx/σy",
-        "bias x",
-        "bias y",
-        "CRLB x",
-        "RMSE/CRLB",
-        "recall",
-        "precision"
+        "", "σx [nm]", "σy [nm]", "σx/σy", "bias x", "bias y", "CRLB x", "RMSE/CRLB", "recall", "precision"
     ));
     for r in rows {
         let e = &r.errors;

@@ -27,11 +27,7 @@ impl DetectionScore {
 
 /// Pairs (truth index, loc index) matched one-to-one per frame, nearest
 /// first, within `radius_nm`.
-pub fn match_locs(
-    truth: &[TruthRow],
-    locs: &[Localization],
-    radius_nm: f64,
-) -> (Vec<(usize, usize)>, DetectionScore) {
+pub fn match_locs(truth: &[TruthRow], locs: &[Localization], radius_nm: f64) -> (Vec<(usize, usize)>, DetectionScore) {
     let mut by_frame: HashMap<usize, (Vec<usize>, Vec<usize>)> = HashMap::new();
     for (i, t) in truth.iter().enumerate() {
         by_frame.entry(t.frame).or_default().0.push(i);
@@ -145,16 +141,8 @@ pub fn error_stats(
         sd_y_nm: (ssy / dof).sqrt(),
         rmse_x_nm: (sxx / k).sqrt(),
         rmse_y_nm: (syy / k).sqrt(),
-        crlb_x_nm: if crlb_var.is_some() {
-            (cx / k).sqrt()
-        } else {
-            f64::NAN
-        },
-        crlb_y_nm: if crlb_var.is_some() {
-            (cy / k).sqrt()
-        } else {
-            f64::NAN
-        },
+        crlb_x_nm: if crlb_var.is_some() { (cx / k).sqrt() } else { f64::NAN },
+        crlb_y_nm: if crlb_var.is_some() { (cy / k).sqrt() } else { f64::NAN },
         median_unc_x_nm: unc[n / 2],
     }
 }
@@ -178,10 +166,7 @@ pub fn truth_crlb(
         .map(|t| {
             let x = t.x_nm / pixel_size_nm;
             let y = t.y_nm / pixel_size_nm;
-            let (c, r) = (
-                (x.floor() as usize).min(w - 1),
-                (y.floor() as usize).min(h - 1),
-            );
+            let (c, r) = ((x.floor() as usize).min(w - 1), (y.floor() as usize).min(h - 1));
             let c0 = c.saturating_sub(roi_half);
             let r0 = r.saturating_sub(roi_half);
             let c1 = (c + roi_half + 1).min(w);
@@ -198,13 +183,7 @@ pub fn truth_crlb(
                 weight: &zero,
                 rn_var_e2: &rn,
             };
-            let th = [
-                x - c0 as f64,
-                y - r0 as f64,
-                t.photons,
-                t.background,
-                psf_sigma_px,
-            ];
+            let th = [x - c0 as f64, y - r0 as f64, t.photons, t.background, psf_sigma_px];
             let v = crlb(&mut m, &roi, &th);
             (
                 v[0] * pixel_size_nm * pixel_size_nm,

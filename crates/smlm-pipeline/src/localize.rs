@@ -81,10 +81,7 @@ impl LocalizeConfig {
             ));
         }
         if !(self.threshold_snr > 0.0) {
-            return bad(format!(
-                "threshold must be a positive SNR, got {}",
-                self.threshold_snr
-            ));
+            return bad(format!("threshold must be a positive SNR, got {}", self.threshold_snr));
         }
         if self.threads == 0 {
             return bad("threads must be at least 1".into());
@@ -224,8 +221,7 @@ impl<'a> FrameWorker<'a> {
             self.roi_d.extend_from_slice(&self.d[row + c0..row + c1]);
             self.roi_w
                 .extend(self.noise[row + c0..row + c1].iter().map(|&e| 1.0 / e));
-            self.roi_rn
-                .extend_from_slice(&self.cam.var_e2[row + c0..row + c1]);
+            self.roi_rn.extend_from_slice(&self.cam.var_e2[row + c0..row + c1]);
             for i in row + c0..row + c1 {
                 if !self.cam.blemish[i] {
                     rn_sum += self.cam.var_e2[i] as f64;
@@ -240,9 +236,7 @@ impl<'a> FrameWorker<'a> {
             weight: &self.roi_w,
             rn_var_e2: &self.roi_rn,
         };
-        let start = self
-            .model
-            .start(&roi, c.x_px - c0 as f64, c.y_px - r0 as f64);
+        let start = self.model.start(&roi, c.x_px - c0 as f64, c.y_px - r0 as f64);
         let o = fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm);
         let p = self.cfg.pixel_size_nm;
         let t = o.theta;
@@ -312,10 +306,9 @@ where
                     return Ok(busy);
                 };
                 let t = std::time::Instant::now();
-                source.read(i, &mut buf).map_err(|e| PipelineError::Frame {
-                    index: i,
-                    source: e,
-                })?;
+                source
+                    .read(i, &mut buf)
+                    .map_err(|e| PipelineError::Frame { index: i, source: e })?;
                 busy += t.elapsed().as_secs_f64();
                 if frame_tx.send((i, buf)).is_err() {
                     return Ok(busy);
@@ -383,17 +376,14 @@ where
                 first_error.get_or_insert(e);
             }
             Err(_) => {
-                first_error.get_or_insert(PipelineError::Config(
-                    "the frame reader stopped unexpectedly".into(),
-                ));
+                first_error.get_or_insert(PipelineError::Config("the frame reader stopped unexpectedly".into()));
             }
         }
     });
     if let Some(e) = first_error {
         return Err(e);
     }
-    sink.finish()
-        .map_err(|e| PipelineError::Sink(e.to_string()))?;
+    sink.finish().map_err(|e| PipelineError::Sink(e.to_string()))?;
     summary.seconds = t0.elapsed().as_secs_f64();
     Ok(summary)
 }

@@ -17,16 +17,8 @@ fn typical_maps_detect_all_and_reach_the_crlb() {
     let r = run_arms(&cam, &scene, &cfg(), &[Arm::Corrected]).unwrap();
     eprintln!("{}", format_table(&title, &r));
     let a = &r[0];
-    assert!(
-        a.detection.recall() >= 0.99,
-        "recall {}",
-        a.detection.recall()
-    );
-    assert!(
-        a.detection.precision() >= 0.99,
-        "precision {}",
-        a.detection.precision()
-    );
+    assert!(a.detection.recall() >= 0.99, "recall {}", a.detection.recall());
+    assert!(a.detection.precision() >= 0.99, "precision {}", a.detection.precision());
     let e = &a.errors;
     assert!(
         e.rmse_x_nm <= 1.10 * e.crlb_x_nm,
@@ -46,13 +38,7 @@ fn typical_maps_detect_all_and_reach_the_crlb() {
 #[test]
 fn noisy_pixel_broadens_only_uncorrected_fits() {
     let (title, cam, scene) = demo_cases(200, 21).remove(1);
-    let r = run_arms(
-        &cam,
-        &scene,
-        &cfg(),
-        &[Arm::Uniform, Arm::Corrected, Arm::Uncorrected],
-    )
-    .unwrap();
+    let r = run_arms(&cam, &scene, &cfg(), &[Arm::Uniform, Arm::Corrected, Arm::Uncorrected]).unwrap();
     eprintln!("{}", format_table(&title, &r));
     let (u, c, x) = (&r[0].errors, &r[1].errors, &r[2].errors);
     assert!(
@@ -71,13 +57,7 @@ fn noisy_pixel_broadens_only_uncorrected_fits() {
 #[test]
 fn hot_pixel_biases_only_uncorrected_fits() {
     let (title, cam, scene) = demo_cases(200, 31).remove(2);
-    let r = run_arms(
-        &cam,
-        &scene,
-        &cfg(),
-        &[Arm::Uniform, Arm::Corrected, Arm::Uncorrected],
-    )
-    .unwrap();
+    let r = run_arms(&cam, &scene, &cfg(), &[Arm::Uniform, Arm::Corrected, Arm::Uncorrected]).unwrap();
     eprintln!("{}", format_table(&title, &r));
     let (c, x) = (&r[1].errors, &r[2].errors);
     assert!(c.bias_x_nm.abs() < 1.0, "corrected bias {}", c.bias_x_nm);
@@ -110,7 +90,6 @@ fn a_failing_sink_stops_the_run_with_its_error() {
     let (_, cam, scene) = demo_cases(40, 3).remove(0);
     let mut movie = smlm_pipeline::demo::simulate(&cam, &scene).unwrap();
     let c = movie.sensor.measured().for_roi(0, 0, 128, 128).unwrap();
-    let e = smlm_pipeline::localize(&mut movie.source, &c, &cfg(), &mut Failing(0), |_, _| {})
-        .unwrap_err();
+    let e = smlm_pipeline::localize(&mut movie.source, &c, &cfg(), &mut Failing(0), |_, _| {}).unwrap_err();
     assert!(e.to_string().contains("disk full"), "{e}");
 }

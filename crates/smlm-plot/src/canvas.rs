@@ -47,12 +47,7 @@ impl Scale {
 }
 
 /// Renders with `draw` onto a white canvas and writes the PNG atomically.
-pub(crate) fn render_to_file<F>(
-    path: &Path,
-    width: u32,
-    height: u32,
-    draw: F,
-) -> Result<(), PlotError>
+pub(crate) fn render_to_file<F>(path: &Path, width: u32, height: u32, draw: F) -> Result<(), PlotError>
 where
     F: FnOnce(&Area<'_>, &Scale) -> Result<(), RenderError>,
 {

@@ -69,11 +69,7 @@ impl ColorMap {
             ColorMap::Viridis => &VIRIDIS,
             ColorMap::BlueRed => &BLUE_RED,
         };
-        let t = if t.is_finite() {
-            t.clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
+        let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
         let pos = t * (stops.len() - 1) as f64;
         let i = (pos.floor() as usize).min(stops.len() - 2);
         let f = pos - i as f64;

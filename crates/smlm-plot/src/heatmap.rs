@@ -13,14 +13,7 @@ fn ipt(p: (f64, f64)) -> (i32, i32) {
     (p.0.round() as i32, p.1.round() as i32)
 }
 
-fn fill(
-    area: &Area<'_>,
-    x0: f64,
-    y0: f64,
-    x1: f64,
-    y1: f64,
-    c: RGBColor,
-) -> Result<(), RenderError> {
+fn fill(area: &Area<'_>, x0: f64, y0: f64, x1: f64, y1: f64, c: RGBColor) -> Result<(), RenderError> {
     // The bitmap backend fills [x0, x1) × [y0, y1).
     let (a, b) = (ipt((x0, y0)), ipt((x1, y1)));
     if b.0 > a.0 && b.1 > a.1 {
@@ -51,11 +44,7 @@ fn cell_text(v: f64, decimals: Option<usize>) -> String {
         return "NaN".into();
     }
     if v.is_infinite() {
-        return if v > 0.0 {
-            "∞".into()
-        } else {
-            "−∞".into()
-        };
+        return if v > 0.0 { "∞".into() } else { "−∞".into() };
     }
     match decimals {
         Some(d) => ticks::fixed(v, d),
@@ -93,9 +82,7 @@ pub(crate) fn draw(hm: &Heatmap, area: &Area<'_>, sc: &Scale) -> Result<(), Rend
     let has_missing = finite.len() < hm.z.len();
     let (zmin, zmax) = finite
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        });
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     let (cmap, z_lo, z_hi) = if finite.is_empty() {
         (ColorMap::Viridis, 0.0, 1.0)
     } else if zmin < 0.0 && zmax > 0.0 {
@@ -122,11 +109,7 @@ pub(crate) fn draw(hm: &Heatmap, area: &Area<'_>, sc: &Scale) -> Result<(), Rend
         m.title + m.gap * 1.5
     };
     let top = (m.pad + title_h).max(m.pad + m.tick * 0.6);
-    let x_label_h = if hm.x_label.is_empty() {
-        0.0
-    } else {
-        m.label + m.gap
-    };
+    let x_label_h = if hm.x_label.is_empty() { 0.0 } else { m.label + m.gap };
     let bottom = (h - m.pad - x_label_h - m.tick - m.gap - m.tick_len).max(top + 1.0);
 
     // Colour bar (right).
@@ -159,11 +142,7 @@ pub(crate) fn draw(hm: &Heatmap, area: &Area<'_>, sc: &Scale) -> Result<(), Rend
         cb_label_w = cb_label_w.max(text::width(area, "NaN", m.tick));
     }
     let cb_w = sc.px(16.0);
-    let z_label_w = if hm.z_label.is_empty() {
-        0.0
-    } else {
-        m.label + m.gap
-    };
+    let z_label_w = if hm.z_label.is_empty() { 0.0 } else { m.label + m.gap };
     let cb_x1 = w - m.pad - z_label_w - cb_label_w - m.gap * 0.8 - m.tick_len;
     let cb_x0 = cb_x1 - cb_w;
     let right = (cb_x0 - sc.px(18.0)).max(1.0);
@@ -171,22 +150,12 @@ pub(crate) fn draw(hm: &Heatmap, area: &Area<'_>, sc: &Scale) -> Result<(), Rend
     // Category labels and the grid's horizontal extent.
     let x_text: Vec<String> = hm.x_values.iter().map(|&v| ticks::category(v)).collect();
     let y_text: Vec<String> = hm.y_values.iter().map(|&v| ticks::category(v)).collect();
-    let y_text_w = y_text
-        .iter()
-        .map(|t| text::width(area, t, m.tick))
-        .fold(0.0, f64::max);
-    let y_label_w = if hm.y_label.is_empty() {
-        0.0
-    } else {
-        m.label + m.gap
-    };
+    let y_text_w = y_text.iter().map(|t| text::width(area, t, m.tick)).fold(0.0, f64::max);
+    let y_label_w = if hm.y_label.is_empty() { 0.0 } else { m.label + m.gap };
     let left = (m.pad + y_label_w + y_text_w + m.gap + m.tick_len).min(right - 1.0);
     let cw = (right - left) / nx as f64;
     let ch = (bottom - top) / ny as f64;
-    let x_text_w = x_text
-        .iter()
-        .map(|t| text::width(area, t, m.tick))
-        .fold(0.0, f64::max);
+    let x_text_w = x_text.iter().map(|t| text::width(area, t, m.tick)).fold(0.0, f64::max);
     let x_stride = stride(cw, x_text_w + m.tick * 0.8);
     let y_stride = stride(ch, m.tick * 1.3);
 
@@ -224,10 +193,7 @@ pub(crate) fn draw(hm: &Heatmap, area: &Area<'_>, sc: &Scale) -> Result<(), Rend
         };
         let labels: Vec<String> = hm.z.iter().map(|&v| cell_text(v, decimals)).collect();
         let mut size = m.tick.min(ch * 0.45);
-        let widest = labels
-            .iter()
-            .map(|t| text::width(area, t, size))
-            .fold(0.0, f64::max);
+        let widest = labels.iter().map(|t| text::width(area, t, size)).fold(0.0, f64::max);
         if widest > cw * 0.86 {
             size *= cw * 0.86 / widest;
         }
@@ -325,15 +291,7 @@ pub(crate) fn draw(hm: &Heatmap, area: &Area<'_>, sc: &Scale) -> Result<(), Rend
         let size = text::fit(area, &hm.x_label, m.label, m.label * 0.6, w - 2.0 * m.pad);
         let tw = text::width(area, &hm.x_label, size);
         let cx = ((left + right) / 2.0).clamp(m.pad + tw / 2.0, (w - m.pad - tw / 2.0).max(m.pad));
-        text::draw(
-            area,
-            &hm.x_label,
-            size,
-            TEXT,
-            cx,
-            h - m.pad - m.label,
-            Align::Center,
-        )?;
+        text::draw(area, &hm.x_label, size, TEXT, cx, h - m.pad - m.label, Align::Center)?;
     }
     if !hm.y_label.is_empty() {
         let size = text::fit(area, &hm.y_label, m.label, m.label * 0.6, h - 2.0 * m.pad);
@@ -344,8 +302,7 @@ pub(crate) fn draw(hm: &Heatmap, area: &Area<'_>, sc: &Scale) -> Result<(), Rend
     if !hm.z_label.is_empty() {
         let size = text::fit(area, &hm.z_label, m.label, m.label * 0.6, h - 2.0 * m.pad);
         let tw = text::width(area, &hm.z_label, size);
-        let cy =
-            ((cb_top + cb_bottom) / 2.0).clamp(m.pad + tw / 2.0, (h - m.pad - tw / 2.0).max(m.pad));
+        let cy = ((cb_top + cb_bottom) / 2.0).clamp(m.pad + tw / 2.0, (h - m.pad - tw / 2.0).max(m.pad));
         text::draw_vertical(area, &hm.z_label, size, TEXT, w - m.pad - m.label, cy)?;
     }
     if !hm.title.is_empty() {

@@ -160,11 +160,7 @@ pub enum PlotError {
     Write { path: PathBuf, err: io::Error },
     /// A zero or absurd image size.
     #[error("cannot render {}: image size {width}×{height} px is not allowed (1 to 16384 px a side)", .path.display())]
-    InvalidSize {
-        path: PathBuf,
-        width: u32,
-        height: u32,
-    },
+    InvalidSize { path: PathBuf, width: u32, height: u32 },
     /// A fixed axis range that cannot be drawn.
     #[error("cannot render {}: {axis} range ({lo}, {hi}) is invalid: {reason}", .path.display())]
     InvalidRange {
@@ -202,12 +198,7 @@ impl RenderError {
     fn at(self, path: &Path) -> PlotError {
         let path = path.to_path_buf();
         match self {
-            RenderError::Range {
-                axis,
-                lo,
-                hi,
-                reason,
-            } => PlotError::InvalidRange {
+            RenderError::Range { axis, lo, hi, reason } => PlotError::InvalidRange {
                 path,
                 axis,
                 lo,
@@ -220,9 +211,7 @@ impl RenderError {
     }
 }
 
-impl<E: std::error::Error + Send + Sync> From<plotters::drawing::DrawingAreaErrorKind<E>>
-    for RenderError
-{
+impl<E: std::error::Error + Send + Sync> From<plotters::drawing::DrawingAreaErrorKind<E>> for RenderError {
     fn from(e: plotters::drawing::DrawingAreaErrorKind<E>) -> Self {
         RenderError::Draw(e.to_string())
     }
@@ -235,9 +224,7 @@ impl LinePlot {
     /// frame is drawn); a fixed range that is empty, non-finite or, on a log
     /// axis, not positive is an error.
     pub fn render_png(&self, path: &Path, width: u32, height: u32) -> Result<(), PlotError> {
-        canvas::render_to_file(path, width, height, |area, scale| {
-            line::draw(self, area, scale)
-        })
+        canvas::render_to_file(path, width, height, |area, scale| line::draw(self, area, scale))
     }
 }
 
@@ -247,8 +234,6 @@ impl Heatmap {
     /// An empty grid, or label counts that do not match `z`, is an error;
     /// all-NaN values give an all-grey grid.
     pub fn render_png(&self, path: &Path, width: u32, height: u32) -> Result<(), PlotError> {
-        canvas::render_to_file(path, width, height, |area, scale| {
-            heatmap::draw(self, area, scale)
-        })
+        canvas::render_to_file(path, width, height, |area, scale| heatmap::draw(self, area, scale))
     }
 }

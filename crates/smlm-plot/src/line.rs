@@ -98,12 +98,7 @@ fn axis_range(
             None
         };
         return match reason {
-            Some(reason) => Err(RenderError::Range {
-                axis,
-                lo,
-                hi,
-                reason,
-            }),
+            Some(reason) => Err(RenderError::Range { axis, lo, hi, reason }),
             None => Ok((t(lo), t(hi))),
         };
     }
@@ -141,12 +136,7 @@ fn clip_segment(a: Pt, b: Pt, r: Rect) -> Option<(Pt, Pt, bool, bool)> {
     let (x0, y0, x1, y1) = r;
     let (dx, dy) = (b.0 - a.0, b.1 - a.1);
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    for (p, q) in [
-        (-dx, a.0 - x0),
-        (dx, x1 - a.0),
-        (-dy, a.1 - y0),
-        (dy, y1 - a.1),
-    ] {
+    for (p, q) in [(-dx, a.0 - x0), (dx, x1 - a.0), (-dy, a.1 - y0), (dy, y1 - a.1)] {
         if p == 0.0 {
             if q < 0.0 {
                 return None;
@@ -250,42 +240,23 @@ fn ipt(p: (f64, f64)) -> (i32, i32) {
 }
 
 /// Draws a polyline (canvas pixels) of width `w`.
-fn polyline(
-    area: &Area<'_>,
-    pts: &[(f64, f64)],
-    color: RGBColor,
-    w: f64,
-) -> Result<(), RenderError> {
+fn polyline(area: &Area<'_>, pts: &[(f64, f64)], color: RGBColor, w: f64) -> Result<(), RenderError> {
     let pts: Vec<(i32, i32)> = pts.iter().map(|&p| ipt(p)).collect();
-    area.draw(&PathElement::new(
-        pts,
-        color.stroke_width(w.round().max(1.0) as u32),
-    ))?;
+    area.draw(&PathElement::new(pts, color.stroke_width(w.round().max(1.0) as u32)))?;
     Ok(())
 }
 
 /// Draws marker `shape` (0 circle, 1 square, 2 triangle, 3 diamond,
 /// 4 inverted triangle) of radius `r` at `p`.
-pub(crate) fn marker(
-    area: &Area<'_>,
-    p: (f64, f64),
-    shape: usize,
-    r: f64,
-    color: RGBColor,
-) -> Result<(), RenderError> {
+pub(crate) fn marker(area: &Area<'_>, p: (f64, f64), shape: usize, r: f64, color: RGBColor) -> Result<(), RenderError> {
     let style = color.filled();
     let (x, y) = p;
-    let poly = |v: &[(f64, f64)]| -> Vec<(i32, i32)> {
-        v.iter().map(|&(dx, dy)| ipt((x + dx, y + dy))).collect()
-    };
+    let poly = |v: &[(f64, f64)]| -> Vec<(i32, i32)> { v.iter().map(|&(dx, dy)| ipt((x + dx, y + dy))).collect() };
     match shape % 5 {
         0 => area.draw(&Circle::new(ipt(p), r.round() as i32, style))?,
         1 => {
             let s = r * 0.88;
-            area.draw(&Rectangle::new(
-                [ipt((x - s, y - s)), ipt((x + s, y + s))],
-                style,
-            ))?
+            area.draw(&Rectangle::new([ipt((x - s, y - s)), ipt((x + s, y + s))], style))?
         }
         2 => {
             let s = r * 1.2;
@@ -368,11 +339,7 @@ pub(crate) fn draw(plot: &LinePlot, area: &Area<'_>, sc: &Scale) -> Result<(), R
         m.title + m.gap * 1.5
     };
     let top = (m.pad + title_h).max(m.pad + m.tick * 0.6);
-    let x_label_h = if plot.x_label.is_empty() {
-        0.0
-    } else {
-        m.label + m.gap
-    };
+    let x_label_h = if plot.x_label.is_empty() { 0.0 } else { m.label + m.gap };
     let bottom = h - m.pad - x_label_h - m.tick - m.gap - m.tick_len;
     let bottom = bottom.max(top + 1.0);
 
@@ -394,11 +361,7 @@ pub(crate) fn draw(plot: &LinePlot, area: &Area<'_>, sc: &Scale) -> Result<(), R
         .iter()
         .map(|t| text::width(area, &t.label, m.tick))
         .fold(0.0, f64::max);
-    let y_label_w = if plot.y_label.is_empty() {
-        0.0
-    } else {
-        m.label + m.gap
-    };
+    let y_label_w = if plot.y_label.is_empty() { 0.0 } else { m.label + m.gap };
     let left = m.pad + y_label_w + y_tick_w + m.gap + m.tick_len;
 
     // x ticks; shrink the plot if the last label would stick out.
@@ -415,14 +378,11 @@ pub(crate) fn draw(plot: &LinePlot, area: &Area<'_>, sc: &Scale) -> Result<(), R
         x_map.p1 = right.max(left + 1.0);
         let xm = x_map;
         x_ticks = axis_ticks(&xm, &|t: &[Tick]| {
-            let widths: Vec<f64> = t
-                .iter()
-                .map(|t| text::width(area, &t.label, m.tick))
-                .collect();
+            let widths: Vec<f64> = t.iter().map(|t| text::width(area, &t.label, m.tick)).collect();
             t.len() <= 10
-                && t.windows(2).zip(widths.windows(2)).all(|(p, wd)| {
-                    xm.px(p[1].value) - xm.px(p[0].value) >= (wd[0] + wd[1]) / 2.0 + m.tick
-                })
+                && t.windows(2)
+                    .zip(widths.windows(2))
+                    .all(|(p, wd)| xm.px(p[1].value) - xm.px(p[0].value) >= (wd[0] + wd[1]) / 2.0 + m.tick)
         });
         let overflow = x_ticks
             .major
@@ -462,9 +422,8 @@ pub(crate) fn draw(plot: &LinePlot, area: &Area<'_>, sc: &Scale) -> Result<(), R
                     runs.push(Vec::new());
                 }
             }
-            let inside = |p: &(f64, f64)| {
-                p.0 >= left - 0.5 && p.0 <= right + 0.5 && p.1 >= top - 0.5 && p.1 <= bottom + 0.5
-            };
+            let inside =
+                |p: &(f64, f64)| p.0 >= left - 0.5 && p.0 <= right + 0.5 && p.1 >= top - 0.5 && p.1 <= bottom + 0.5;
             let points: Vec<(f64, f64)> = runs.iter().flatten().copied().filter(inside).collect();
             let lines = runs
                 .iter()
@@ -494,12 +453,7 @@ pub(crate) fn draw(plot: &LinePlot, area: &Area<'_>, sc: &Scale) -> Result<(), R
     ))?;
     for t in &x_ticks.major {
         let x = x_map.px(t.value);
-        polyline(
-            area,
-            &[(x, bottom), (x, bottom + m.tick_len)],
-            FRAME,
-            m.line,
-        )?;
+        polyline(area, &[(x, bottom), (x, bottom + m.tick_len)], FRAME, m.line)?;
         let tw = text::width(area, &t.label, m.tick);
         let cx = x.clamp(tw / 2.0 + 1.0, (w - tw / 2.0 - 1.0).max(tw / 2.0 + 1.0));
         text::draw(
@@ -514,12 +468,7 @@ pub(crate) fn draw(plot: &LinePlot, area: &Area<'_>, sc: &Scale) -> Result<(), R
     }
     for &v in &x_ticks.minor {
         let x = x_map.px(v);
-        polyline(
-            area,
-            &[(x, bottom), (x, bottom + m.minor_len)],
-            FRAME,
-            m.line,
-        )?;
+        polyline(area, &[(x, bottom), (x, bottom + m.minor_len)], FRAME, m.line)?;
     }
     for t in &y_ticks.major {
         let y = y_map.px(t.value);
@@ -545,15 +494,7 @@ pub(crate) fn draw(plot: &LinePlot, area: &Area<'_>, sc: &Scale) -> Result<(), R
         let size = text::fit(area, &plot.x_label, m.label, m.label * 0.6, w - 2.0 * m.pad);
         let tw = text::width(area, &plot.x_label, size);
         let cx = ((left + right) / 2.0).clamp(m.pad + tw / 2.0, (w - m.pad - tw / 2.0).max(m.pad));
-        text::draw(
-            area,
-            &plot.x_label,
-            size,
-            TEXT,
-            cx,
-            h - m.pad - m.label,
-            Align::Center,
-        )?;
+        text::draw(area, &plot.x_label, size, TEXT, cx, h - m.pad - m.label, Align::Center)?;
     }
     if !plot.y_label.is_empty() {
         let size = text::fit(area, &plot.y_label, m.label, m.label * 0.6, h - 2.0 * m.pad);
@@ -582,13 +523,7 @@ pub(crate) fn draw(plot: &LinePlot, area: &Area<'_>, sc: &Scale) -> Result<(), R
 }
 
 /// The title, centred on `cx` but kept inside the canvas.
-pub(crate) fn draw_title(
-    area: &Area<'_>,
-    title: &str,
-    m: &Metrics,
-    cx: f64,
-    w: f64,
-) -> Result<(), RenderError> {
+pub(crate) fn draw_title(area: &Area<'_>, title: &str, m: &Metrics, cx: f64, w: f64) -> Result<(), RenderError> {
     let size = text::fit(area, title, m.title, m.title * 0.6, w - 2.0 * m.pad);
     let tw = text::width(area, title, size);
     let cx = cx.clamp(m.pad + tw / 2.0, (w - m.pad - tw / 2.0).max(m.pad));
@@ -604,22 +539,12 @@ fn axis_ticks(map: &AxisMap, fits: &dyn Fn(&[Tick]) -> bool) -> AxisTicks {
     }
 }
 
-fn draw_series(
-    area: &Area<'_>,
-    d: &Drawn,
-    lw: f64,
-    mr: f64,
-    sc: &Scale,
-) -> Result<(), RenderError> {
+fn draw_series(area: &Area<'_>, d: &Drawn, lw: f64, mr: f64, sc: &Scale) -> Result<(), RenderError> {
     match d.style {
         Style::Line | Style::LinePoints => {
             for piece in &d.lines {
                 if piece.len() == 1 {
-                    area.draw(&Circle::new(
-                        ipt(piece[0]),
-                        (lw * 1.1).round() as i32,
-                        d.color.filled(),
-                    ))?;
+                    area.draw(&Circle::new(ipt(piece[0]), (lw * 1.1).round() as i32, d.color.filled()))?;
                 } else {
                     polyline(area, piece, d.color, lw)?;
                 }
@@ -663,13 +588,7 @@ fn draw_legend(
     let max_text_w = (right - left) * 0.6 - sample_w - 2.0 * box_pad;
     let mut size = m.legend;
     for d in &entries {
-        size = size.min(text::fit(
-            area,
-            &d.label,
-            m.legend,
-            m.legend * 0.6,
-            max_text_w,
-        ));
+        size = size.min(text::fit(area, &d.label, m.legend, m.legend * 0.6, max_text_w));
     }
     let row_h = size * 1.35;
     let text_w = entries
@@ -696,10 +615,7 @@ fn draw_legend(
                 let n = (len / step).ceil().max(1.0) as usize;
                 for k in 0..=n {
                     let t = k as f64 / n as f64;
-                    samples.push((
-                        w[0].0 + (w[1].0 - w[0].0) * t,
-                        w[0].1 + (w[1].1 - w[0].1) * t,
-                    ));
+                    samples.push((w[0].0 + (w[1].0 - w[0].0) * t, w[0].1 + (w[1].1 - w[0].1) * t));
                 }
             }
         }
@@ -709,18 +625,11 @@ fn draw_legend(
         samples
             .iter()
             .filter(|p| {
-                p.0 >= c.0 - margin
-                    && p.0 <= c.0 + bw + margin
-                    && p.1 >= c.1 - margin
-                    && p.1 <= c.1 + bh + margin
+                p.0 >= c.0 - margin && p.0 <= c.0 + bw + margin && p.1 >= c.1 - margin && p.1 <= c.1 + bh + margin
             })
             .count()
     };
-    let (bx, by) = corners
-        .iter()
-        .min_by_key(|c| hidden(c))
-        .copied()
-        .unwrap_or(corners[0]);
+    let (bx, by) = corners.iter().min_by_key(|c| hidden(c)).copied().unwrap_or(corners[0]);
 
     area.draw(&Rectangle::new(
         [ipt((bx, by)), ipt((bx + bw, by + bh))],
@@ -779,10 +688,7 @@ mod tests {
     fn ranges() {
         let r = axis_range("x", None, true, [10.0, 1000.0].into_iter()).unwrap();
         assert!((r.0 - 0.9).abs() < 1e-12 && (r.1 - 3.1).abs() < 1e-12);
-        assert_eq!(
-            axis_range("x", None, false, std::iter::empty()).unwrap(),
-            (0.0, 1.0)
-        );
+        assert_eq!(axis_range("x", None, false, std::iter::empty()).unwrap(), (0.0, 1.0));
         assert!(axis_range("x", Some((0.0, 10.0)), true, std::iter::empty()).is_err());
         assert!(axis_range("y", Some((5.0, 5.0)), false, std::iter::empty()).is_err());
     }

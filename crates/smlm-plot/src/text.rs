@@ -25,8 +25,7 @@ const ASCENT: f64 = 1901.0 / 2384.0;
 /// Registers the embedded font with plotters, once per process.
 pub(crate) fn ensure_font() -> Result<(), RenderError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
-    let ok = *REGISTERED
-        .get_or_init(|| plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).is_ok());
+    let ok = *REGISTERED.get_or_init(|| plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).is_ok());
     if ok {
         Ok(())
     } else {

@@ -297,10 +297,7 @@ mod tests {
         let t = linear(0.0, 10.0, &|t| t.len() <= 6);
         assert_eq!(labels(&t), ["0", "2", "4", "6", "8", "10"]);
         let t = linear(-0.3, 0.3, &|t| t.len() <= 7);
-        assert_eq!(
-            labels(&t),
-            ["−0.3", "−0.2", "−0.1", "0.0", "0.1", "0.2", "0.3"]
-        );
+        assert_eq!(labels(&t), ["−0.3", "−0.2", "−0.1", "0.0", "0.1", "0.2", "0.3"]);
         let t = linear(0.0, 1.0, &|t| t.len() <= 5);
         assert_eq!(labels(&t), ["0.00", "0.25", "0.50", "0.75", "1.00"]);
         let t = linear(0.0, 3e6, &|t| t.len() <= 4);

@@ -29,17 +29,12 @@ fn distinct_colours(rgb: &[u8]) -> usize {
 /// Fraction of pixels that are not white.
 fn ink(rgb: &[u8]) -> f64 {
     let n = rgb.len() / 3;
-    let inked = rgb
-        .chunks_exact(3)
-        .filter(|p| p != &[255, 255, 255])
-        .count();
+    let inked = rgb.chunks_exact(3).filter(|p| p != &[255, 255, 255]).count();
     inked as f64 / n as f64
 }
 
 fn crlb_series() -> Vec<Series> {
-    let photons: Vec<f64> = (0..13)
-        .map(|i| 100.0 * 10f64.powf(i as f64 / 4.0))
-        .collect();
+    let photons: Vec<f64> = (0..13).map(|i| 100.0 * 10f64.powf(i as f64 / 4.0)).collect();
     let crlb = |n: f64, b: f64| 110.0 / n.sqrt() * (1.0 + 4.0 * b / n).sqrt();
     vec![
         Series::new(
@@ -112,10 +107,7 @@ fn annotated_heatmap_with_a_nan_cell() {
     let colours = distinct_colours(&rgb);
     assert!(colours > 100, "only {colours} distinct colours");
     // The NaN cell is grey: many pixels of exactly the missing colour.
-    let grey = rgb
-        .chunks_exact(3)
-        .filter(|p| p == &[0xBD, 0xBD, 0xBD])
-        .count();
+    let grey = rgb.chunks_exact(3).filter(|p| p == &[0xBD, 0xBD, 0xBD]).count();
     assert!(grey > 1000, "{grey} grey pixels");
 }
 
@@ -125,11 +117,7 @@ fn overwrites_an_existing_file() {
     let path = dir.path().join("plot.png");
     std::fs::write(&path, b"old").unwrap();
     let plot = LinePlot {
-        series: vec![Series::new(
-            "y = x",
-            vec![(0.0, 0.0), (1.0, 1.0)],
-            Style::Line,
-        )],
+        series: vec![Series::new("y = x", vec![(0.0, 0.0), (1.0, 1.0)], Style::Line)],
         ..Default::default()
     };
     plot.render_png(&path, 320, 240).unwrap();
@@ -224,10 +212,7 @@ fn bad_input_is_an_error() {
         ..Default::default()
     };
     let err = plot.render_png(&path, 300, 200).unwrap_err();
-    assert!(
-        matches!(err, PlotError::InvalidRange { axis: "x", .. }),
-        "{err:?}"
-    );
+    assert!(matches!(err, PlotError::InvalidRange { axis: "x", .. }), "{err:?}");
     assert!(err.to_string().contains("bad.png"));
 
     let err = LinePlot::default().render_png(&path, 0, 200).unwrap_err();
@@ -256,8 +241,7 @@ fn render_examples() {
     // Thompson-like CRLB for σ_PSF = 130 nm, a = 100 nm pixels.
     let crlb = |n: f64, b: f64| {
         let s2 = 130.0f64.powi(2) + 100.0f64.powi(2) / 12.0;
-        (s2 / n * (16.0 / 9.0 + 8.0 * std::f64::consts::PI * s2 * b / (n * 100.0f64.powi(2))))
-            .sqrt()
+        (s2 / n * (16.0 / 9.0 + 8.0 * std::f64::consts::PI * s2 * b / (n * 100.0f64.powi(2)))).sqrt()
     };
     let wobble = |i: usize| 1.0 + 0.04 * ((i as f64 * 1.7).sin());
     let mut series = Vec::new();
@@ -315,6 +299,5 @@ fn render_examples() {
         z_label: "bias x (nm)".into(),
         annotate: true,
     };
-    hm.render_png(&dir.join("bias_heatmap.png"), 900, 620)
-        .unwrap();
+    hm.render_png(&dir.join("bias_heatmap.png"), 900, 620).unwrap();
 }

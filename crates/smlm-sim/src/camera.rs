@@ -123,12 +123,7 @@ impl SimCamera {
             .zip(&self.dark_e)
             .map(|(o, d)| o + d / g)
             .collect();
-        let var = self
-            .read_var_e2
-            .iter()
-            .zip(&self.dark_e)
-            .map(|(v, d)| v + d)
-            .collect();
+        let var = self.read_var_e2.iter().zip(&self.dark_e).map(|(v, d)| v + d).collect();
         let flat = self.sensitivity.iter().map(|s| 1.0 / s).collect();
         Camera::from_maps(
             self.width,
@@ -151,8 +146,7 @@ impl SimCamera {
             let lam = self.sensitivity[i] as f64 * mu_e[i].max(0.0) + self.dark_e[i] as f64;
             let e = poisson(lam, rng);
             let z: f64 = normal.sample(rng);
-            let adu =
-                self.base_offset_adu[i] as f64 + (e + (self.read_var_e2[i] as f64).sqrt() * z) / g;
+            let adu = self.base_offset_adu[i] as f64 + (e + (self.read_var_e2[i] as f64).sqrt() * z) / g;
             out[i] = adu.round().clamp(0.0, 65535.0) as u16;
         }
     }

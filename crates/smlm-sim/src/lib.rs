@@ -29,9 +29,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 /// The random stream of one (seed, stream, index): independent of threads and order.
 pub fn stream(seed: u64, stream: u64, index: u64) -> Xoshiro256PlusPlus {
     // SplitMix64-style mixing of the three numbers into one seed.
-    let mut z = seed
-        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    let mut z = seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     Xoshiro256PlusPlus::seed_from_u64(z ^ (z >> 31))

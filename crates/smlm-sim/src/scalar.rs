@@ -97,16 +97,7 @@ impl ScalarPsf {
     /// (r, c) covers [c, c+1)×[r, r+1) px; the emitter is at (x, y) px.
     /// Gauss–Legendre quadrature, 8×8 points per pixel.
     #[allow(clippy::too_many_arguments)]
-    pub fn render_add(
-        &self,
-        x: f64,
-        y: f64,
-        n: f64,
-        pixel_nm: f64,
-        w: usize,
-        h: usize,
-        out: &mut [f64],
-    ) {
+    pub fn render_add(&self, x: f64, y: f64, n: f64, pixel_nm: f64, w: usize, h: usize, out: &mut [f64]) {
         const G: [(f64, f64); 8] = [
             (-0.960_289_856_497_536, 0.101_228_536_290_376),
             (-0.796_666_477_413_627, 0.222_381_034_453_374),

@@ -13,10 +13,7 @@ pub enum Layout {
     Grid { spacing_px: f64 },
     /// Fresh random positions every frame: Poisson(`per_frame`) emitters at
     /// least `min_distance_px` apart.
-    Random {
-        per_frame: f64,
-        min_distance_px: f64,
-    },
+    Random { per_frame: f64, min_distance_px: f64 },
 }
 
 /// The true PSF.
@@ -108,15 +105,10 @@ impl Scene {
             return Err("the number of frames must be at least 1".into());
         }
         if !(spec.pixel_size_nm > 0.0) {
-            return Err(format!(
-                "pixel size must be positive, got {} nm",
-                spec.pixel_size_nm
-            ));
+            return Err(format!("pixel size must be positive, got {} nm", spec.pixel_size_nm));
         }
         let (plo, phi) = spec.photons;
-        if !(plo > 0.0 && phi >= plo)
-            || !(spec.background.0 >= 0.0 && spec.background.1 >= spec.background.0)
-        {
+        if !(plo > 0.0 && phi >= plo) || !(spec.background.0 >= 0.0 && spec.background.1 >= spec.background.0) {
             return Err("photons must be > 0 and background ≥ 0, with lo ≤ hi".into());
         }
         if 2.0 * spec.margin_px >= w.min(h) {
@@ -152,7 +144,9 @@ impl Scene {
                     return Err("emitters per frame must be positive".into());
                 }
                 if spec.bad_pixel.is_some() {
-                    return Err("a bad pixel next to each emitter needs the grid layout (emitters that stay put)".into());
+                    return Err(
+                        "a bad pixel next to each emitter needs the grid layout (emitters that stay put)".into(),
+                    );
                 }
             }
         }
@@ -190,14 +184,7 @@ impl Scene {
     }
 
     /// Makes frame `index` (0-based): appends its truth and writes uint16 ADU.
-    pub fn render(
-        &self,
-        cam: &SimCamera,
-        index: usize,
-        s: &mut Scratch,
-        out: &mut [u16],
-        truth: &mut Vec<TruthRow>,
-    ) {
+    pub fn render(&self, cam: &SimCamera, index: usize, s: &mut Scratch, out: &mut [u16], truth: &mut Vec<TruthRow>) {
         let (w, h) = (cam.width, cam.height);
         let mut rng = crate::stream(self.spec.seed, 3, index as u64);
         let (blo, bhi) = self.spec.background;
@@ -220,9 +207,7 @@ impl Scene {
         match self.spec.layout {
             Layout::Grid { .. } => {
                 for &(x, y) in &self.emitters {
-                    if self.spec.on_probability >= 1.0
-                        || rng.random::<f64>() < self.spec.on_probability
-                    {
+                    if self.spec.on_probability >= 1.0 || rng.random::<f64>() < self.spec.on_probability {
                         on.push((x, y, draw_photons(&mut rng)));
                     }
                 }
@@ -239,10 +224,7 @@ impl Scene {
                     tries += 1;
                     let x = m + (w as f64 - 2.0 * m) * rng.random::<f64>();
                     let y = m + (h as f64 - 2.0 * m) * rng.random::<f64>();
-                    if on
-                        .iter()
-                        .all(|&(a, b, _)| (a - x).powi(2) + (b - y).powi(2) >= md2)
-                    {
+                    if on.iter().all(|&(a, b, _)| (a - x).powi(2) + (b - y).powi(2) >= md2) {
                         on.push((x, y, draw_photons(&mut rng)));
                     }
                 }
@@ -257,12 +239,8 @@ impl Scene {
             let r1 = ((y.floor() as usize) + half + 1).min(h);
             let (ww, hh) = (c1 - c0, r1 - r0);
             s.win.resize(ww * hh, 0.0);
-            s.model.render(
-                &[x - c0 as f64, y - r0 as f64, n, 0.0, sigma],
-                ww,
-                hh,
-                &mut s.win,
-            );
+            s.model
+                .render(&[x - c0 as f64, y - r0 as f64, n, 0.0, sigma], ww, hh, &mut s.win);
             for r in 0..hh {
                 for c in 0..ww {
                     s.mu[(r0 + r) * w + c0 + c] += s.win[r * ww + c];

@@ -197,9 +197,7 @@ pub fn advise(cam: &Camera, cond: Conditions, threads: usize) -> Advice {
             ..base.clone()
         })
         .collect();
-    let hot_res = par_map(&hot_jobs, threads, |c| {
-        run_condition(c, Correction::Medians)
-    });
+    let hot_res = par_map(&hot_jobs, threads, |c| run_condition(c, Correction::Medians));
     let mut hot_effects: Vec<Effect> = vec![Effect {
         level: 0.0,
         loss: 1.0,
@@ -212,14 +210,8 @@ pub fn advise(cam: &Camera, cond: Conditions, threads: usize) -> Advice {
     }));
     // Flag pixels.
     let matters = |(loss, bias): (f64, f64)| loss > 1.10 || bias > 0.10;
-    let rn_flag: Vec<bool> = rn
-        .iter()
-        .map(|&r| matters(interp(&rn_effects, r as f64)))
-        .collect();
-    let hot_flag: Vec<bool> = excess
-        .iter()
-        .map(|&e| matters(interp(&hot_effects, e)))
-        .collect();
+    let rn_flag: Vec<bool> = rn.iter().map(|&r| matters(interp(&rn_effects, r as f64))).collect();
+    let hot_flag: Vec<bool> = excess.iter().map(|&e| matters(interp(&hot_effects, e))).collect();
     let bad_rn_pixels = rn_flag.iter().filter(|&&b| b).count();
     let hot_pixels = hot_flag.iter().filter(|&&b| b).count();
     let rn_affected_fraction = dilate_fraction(&rn_flag, cam.width, cam.height, 2);
@@ -283,18 +275,16 @@ impl fmt::Display for Advice {
             f,
             "Read noise of one pixel 2 px from the emitter, fitted without the maps (simulated):"
         )?;
+        writeln!(f, "  read noise [e⁻]   σx / σx,uniform   |bias x| / σx,uniform")?;
+        for e in &self.rn_effects {
+            writeln!(f, "  {:>14.1}   {:>15.3}   {:>21.3}", e.level, e.loss, e.bias_rel)?;
+        }
         writeln!(
             f,
-            "  read noise [e⁻]   σx / σx,uniform   |bias x| / σx,uniform"
+            "  {} pixels cost more than 10 % of the precision; {:.2} % of emitter positions are within 2 px of one.",
+            self.bad_rn_pixels,
+            100.0 * self.rn_affected_fraction
         )?;
-        for e in &self.rn_effects {
-            writeln!(
-                f,
-                "  {:>14.1}   {:>15.3}   {:>21.3}",
-                e.level, e.loss, e.bias_rel
-            )?;
-        }
-        writeln!(f, "  {} pixels cost more than 10 % of the precision; {:.2} % of emitter positions are within 2 px of one.", self.bad_rn_pixels, 100.0 * self.rn_affected_fraction)?;
         if !self.worst.is_empty() {
             let w: Vec<String> = self
                 .worst
@@ -304,15 +294,17 @@ impl fmt::Display for Advice {
             writeln!(f, "  Noisiest pixels (column,row): {}", w.join("; "))?;
         }
         writeln!(f)?;
-        writeln!(
-            f,
-            "Hot pixels (offset above the median), without offset correction:"
-        )?;
+        writeln!(f, "Hot pixels (offset above the median), without offset correction:")?;
         writeln!(f, "  excess offset [ADU]   |bias x| / σx,uniform")?;
         for e in self.hot_effects.iter().skip(1) {
             writeln!(f, "  {:>19.0}   {:>21.3}", e.level, e.bias_rel)?;
         }
-        writeln!(f, "  {} pixels bias nearby fits by more than 10 % of the precision ({:.2} % of positions).", self.hot_pixels, 100.0 * self.hot_affected_fraction)?;
+        writeln!(
+            f,
+            "  {} pixels bias nearby fits by more than 10 % of the precision ({:.2} % of positions).",
+            self.hot_pixels,
+            100.0 * self.hot_affected_fraction
+        )?;
         writeln!(f)?;
         writeln!(
             f,

@@ -77,8 +77,7 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
         seed: spec.seed + 1,
     };
     let scene = Scene::new(scene_spec, &mut sensor)?;
-    std::fs::create_dir_all(&spec.dir)
-        .map_err(|e| format!("cannot create {}: {e}", spec.dir.display()))?;
+    std::fs::create_dir_all(&spec.dir).map_err(|e| format!("cannot create {}: {e}", spec.dir.display()))?;
     let movie = spec.dir.join("movie.tif");
     let (w, h) = (spec.width, spec.height);
     let mut writer = StackWriter::create(&movie, w, h, spec.frames).map_err(|e| e.to_string())?;
@@ -133,23 +132,14 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
             "localized with {t} thread(s): {:.0} loc/s",
             s.localizations as f64 / s.seconds
         ));
-        runs.push(BenchRun {
-            threads: t,
-            summary: s,
-        });
+        runs.push(BenchRun { threads: t, summary: s });
         let _ = src.len();
         let _ = sink.finish();
     }
     let locs = smlm_io::read_locs_csv(&out).map_err(|e| e.to_string())?;
     let cfg = LocalizeConfig::default();
     let (pairs, detection) = match_locs(&truth, &locs, cfg.pixel_size_nm);
-    let crlb = truth_crlb(
-        &truth,
-        &roi,
-        cfg.pixel_size_nm,
-        cfg.psf_sigma_px(),
-        cfg.roi_half_size,
-    );
+    let crlb = truth_crlb(&truth, &roi, cfg.pixel_size_nm, cfg.psf_sigma_px(), cfg.roi_half_size);
     let e = error_stats(&truth, &locs, &pairs, Some(&crlb));
     Ok(BenchReport {
         spec: spec.clone(),
@@ -167,7 +157,10 @@ impl fmt::Display for BenchReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let s = &self.spec;
         writeln!(f, "movie: {} frames of {}×{} px ({:.2} GB), ~{} emitters per frame, 500–5000 photons, background 10–100 e⁻, sCMOS maps with hot and noisy pixels; simulated in {:.1} s", s.frames, s.width, s.height, self.movie_bytes as f64 / 1e9, s.per_frame, self.sim_seconds)?;
-        writeln!(f, "| threads | wall s | frames/s | loc/s | read s | correct s | detect s | fit s | write s |")?;
+        writeln!(
+            f,
+            "| threads | wall s | frames/s | loc/s | read s | correct s | detect s | fit s | write s |"
+        )?;
         writeln!(f, "|---|---|---|---|---|---|---|---|---|")?;
         for r in &self.runs {
             let m = &r.summary;
@@ -195,7 +188,14 @@ impl fmt::Display for BenchReport {
             )?;
         }
         writeln!(f, "(stage times are CPU seconds summed over threads)")?;
-        writeln!(f, "detection: recall {:.4}, precision {:.4} ({} true emitters, {} localizations, match radius 1 px)", self.detection.recall(), self.detection.precision(), self.detection.truths, self.detection.locs)?;
+        writeln!(
+            f,
+            "detection: recall {:.4}, precision {:.4} ({} true emitters, {} localizations, match radius 1 px)",
+            self.detection.recall(),
+            self.detection.precision(),
+            self.detection.truths,
+            self.detection.locs
+        )?;
         writeln!(
             f,
             "accuracy: RMSE x {:.2} nm, CRLB x {:.2} nm, RMSE/CRLB {:.3}",

@@ -141,12 +141,7 @@ fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
     let mut model = Gauss2d::new(sigma_px);
     let mut truth_model = Gauss2d::exact(sigma_px);
     let lm = LmConfig::default();
-    let (mut mu, mut raw, mut d, mut wgt) = (
-        vec![0.0f64; n],
-        vec![0u16; n],
-        vec![0.0f32; n],
-        vec![0.0f32; n],
-    );
+    let (mut mu, mut raw, mut d, mut wgt) = (vec![0.0f64; n], vec![0u16; n], vec![0.0f32; n], vec![0.0f32; n]);
     let mut site_stats = Vec::new();
     let (mut all_x, mut all_y) = (Vec::new(), Vec::new());
     let mut crlb_sum = 0.0;
@@ -210,11 +205,7 @@ fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
                     weight: &wgt,
                     rn_var_e2: &true_cam.var_e2,
                 };
-                crlb_sum += crlb(
-                    &mut truth_model,
-                    &troi,
-                    &[x, y, c.photons, c.background, sigma_px],
-                )[0];
+                crlb_sum += crlb(&mut truth_model, &troi, &[x, y, c.photons, c.background, sigma_px])[0];
                 crlb_n += 1;
             }
         }
@@ -314,14 +305,9 @@ fn var(v: &[f64]) -> f64 {
 }
 
 /// Runs `f` over `items` on `threads` threads, keeping the order.
-pub fn par_map<T: Sync, R: Send>(
-    items: &[T],
-    threads: usize,
-    f: impl Fn(&T) -> R + Sync,
-) -> Vec<R> {
+pub fn par_map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let out: Vec<std::sync::Mutex<Option<R>>> =
-        items.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    let out: Vec<std::sync::Mutex<Option<R>>> = items.iter().map(|_| std::sync::Mutex::new(None)).collect();
     std::thread::scope(|sc| {
         for _ in 0..threads.max(1) {
             sc.spawn(|| loop {
@@ -335,10 +321,6 @@ pub fn par_map<T: Sync, R: Send>(
         }
     });
     out.into_iter()
-        .map(|m| {
-            m.into_inner()
-                .expect("not poisoned")
-                .expect("every item ran")
-        })
+        .map(|m| m.into_inner().expect("not poisoned").expect("every item ran"))
         .collect()
 }

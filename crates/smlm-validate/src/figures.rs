@@ -108,9 +108,7 @@ pub fn run_all(scale: Scale, threads: usize, progress: &mut dyn FnMut(&str)) -> 
 pub fn fig2(scale: Scale, threads: usize) -> Figure {
     let photons: Vec<f64> = match scale {
         Scale::Quick => vec![200.0, 500.0, 2000.0],
-        Scale::Full => vec![
-            100.0, 150.0, 200.0, 300.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0,
-        ],
+        Scale::Full => vec![100.0, 150.0, 200.0, 300.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0],
     };
     let frames = if scale == Scale::Quick { 3000 } else { 10000 };
     let bgs = [0.0, 1.0, 5.0, 20.0];
@@ -184,21 +182,12 @@ pub fn fig2(scale: Scale, threads: usize) -> Figure {
                 checks.push(mk(
                     format!("WLS within 5 % of the CRLB at {n} photons, background {b} e⁻"),
                     w.sd_x_nm / c <= 1.05 + se,
-                    format!(
-                        "σx/CRLB = {:.3} (3 SE = {:.3}, {} fits)",
-                        w.sd_x_nm / c,
-                        se,
-                        w.n
-                    ),
+                    format!("σx/CRLB = {:.3} (3 SE = {:.3}, {} fits)", w.sd_x_nm / c, se, w.n),
                 ));
                 checks.push(check(
                     format!("MLE within 2 % of the CRLB at {n} photons, background {b} e⁻"),
                     m.sd_x_nm / c <= 1.02 + 3.0 * m.sd_rel_se(),
-                    format!(
-                        "σx/CRLB = {:.3} (3 SE = {:.3})",
-                        m.sd_x_nm / c,
-                        3.0 * m.sd_rel_se()
-                    ),
+                    format!("σx/CRLB = {:.3} (3 SE = {:.3})", m.sd_x_nm / c, 3.0 * m.sd_rel_se()),
                 ));
             }
         }
@@ -210,12 +199,13 @@ pub fn fig2(scale: Scale, threads: usize) -> Figure {
         ratio_series.push(Series::new(format!("MLE, {bl}"), rm, Style::Dashed).with_color(bi));
     }
     let (lo, hi) = (photons[0], photons[photons.len() - 1]);
-    ratio_series
-        .push(Series::new("+5 %", vec![(lo, 1.05), (hi, 1.05)], Style::Dashed).with_color(6));
+    ratio_series.push(Series::new("+5 %", vec![(lo, 1.05), (hi, 1.05)], Style::Dashed).with_color(6));
     Figure {
         id: "fig2",
         title: "Fig. 2 — WLS and MLE x-error vs the Cramér–Rao bound (pure Poisson noise)".into(),
-        paper: "With reasonable event photon counts (> 300 photons) WLS achieves the CRLB (backgrounds 0, 1, 5, 20 e⁻).".into(),
+        paper:
+            "With reasonable event photon counts (> 300 photons) WLS achieves the CRLB (backgrounds 0, 1, 5, 20 e⁻)."
+                .into(),
         tables: vec![table],
         plots: vec![
             Plot::Line(
@@ -252,11 +242,7 @@ fn noisy(rn: f64, bg: f64, photons: f64, frames: usize, seed: u64) -> Condition 
     Condition {
         photons,
         background: bg,
-        bad_pixel: if rn > 0.0 {
-            Some((-2, 0, rn, 0.0))
-        } else {
-            None
-        },
+        bad_pixel: if rn > 0.0 { Some((-2, 0, rn, 0.0)) } else { None },
         frames,
         seed,
         ..Condition::default()
@@ -301,25 +287,14 @@ pub fn fig3(scale: Scale, threads: usize) -> Figure {
     }
     let res: Vec<Outcome> = par_map(&jobs, threads, |&(r, b, n, corr)| {
         run_condition(
-            &noisy(
-                r,
-                b,
-                n,
-                frames,
-                300 + (r as u64) * 1000 + b as u64 * 7 + n as u64,
-            ),
+            &noisy(r, b, n, frames, 300 + (r as u64) * 1000 + b as u64 * 7 + n as u64),
             corr,
         )
     });
     let get = |r: f64, b: f64, n: f64, c: Correction| -> Outcome {
         let i = jobs
             .iter()
-            .position(|j| {
-                j.0 == if c == Correction::Uniform { 0.0 } else { r }
-                    && j.1 == b
-                    && j.2 == n
-                    && j.3 == c
-            })
+            .position(|j| j.0 == if c == Correction::Uniform { 0.0 } else { r } && j.1 == b && j.2 == n && j.3 == c)
             .expect("job exists");
         res[i]
     };
@@ -355,10 +330,7 @@ pub fn fig3(scale: Scale, threads: usize) -> Figure {
         let ratio = c.sd_x_nm / u.sd_x_nm;
         let se = 3.0 * std::f64::consts::SQRT_2 * c.sd_rel_se();
         if ratio - se > worst_corr.0 - 0.0 {
-            worst_corr = (
-                ratio - se,
-                format!("{ratio:.3} at {r} e⁻, bg {b}, {n} photons"),
-            );
+            worst_corr = (ratio - se, format!("{ratio:.3} at {r} e⁻, bg {b}, {n} photons"));
         }
         table.rows.push(vec![
             r,
@@ -396,14 +368,9 @@ pub fn fig3(scale: Scale, threads: usize) -> Figure {
         format!("largest corrected/uniform σx (less 3 SE): {}", worst_corr.1),
     ));
     // Trends of the uncorrected loss (20 e⁻ pixel, or the largest in the grid).
-    let r20 = if rns.contains(&20.0) {
-        20.0
-    } else {
-        rns[rns.len() - 1]
-    };
-    let loss = |b: f64, n: f64| {
-        get(r20, b, n, Correction::Medians).sd_x_nm / get(r20, b, n, Correction::Uniform).sd_x_nm
-    };
+    let r20 = if rns.contains(&20.0) { 20.0 } else { rns[rns.len() - 1] };
+    let loss =
+        |b: f64, n: f64| get(r20, b, n, Correction::Medians).sd_x_nm / get(r20, b, n, Correction::Uniform).sd_x_nm;
     let (lo_b, hi_b) = (bgs[0], bgs[bgs.len() - 1]);
     checks.push(check(
         "uncorrected loss larger at low background",
@@ -443,33 +410,23 @@ pub fn fig3(scale: Scale, threads: usize) -> Figure {
         });
         d_series.push(Series::new(corr.label(), pts.collect(), Style::LinePoints).with_color(i));
     }
-    let heat = |title: &str,
-                z_label: &str,
-                xs: &[f64],
-                ys: &[f64],
-                f: &dyn Fn(f64, f64) -> f64,
-                x_label: &str| Heatmap {
-        title: title.into(),
-        x_label: x_label.into(),
-        y_label: "read noise of the pixel (e⁻ rms)".into(),
-        x_values: xs.to_vec(),
-        y_values: ys.to_vec(),
-        z: ys
-            .iter()
-            .flat_map(|&r| xs.iter().map(move |&x| f(r, x)))
-            .collect(),
-        z_label: z_label.into(),
-        annotate: true,
-    };
+    let heat =
+        |title: &str, z_label: &str, xs: &[f64], ys: &[f64], f: &dyn Fn(f64, f64) -> f64, x_label: &str| Heatmap {
+            title: title.into(),
+            x_label: x_label.into(),
+            y_label: "read noise of the pixel (e⁻ rms)".into(),
+            x_values: xs.to_vec(),
+            y_values: ys.to_vec(),
+            z: ys.iter().flat_map(|&r| xs.iter().map(move |&x| f(r, x))).collect(),
+            z_label: z_label.into(),
+            annotate: true,
+        };
     let e_unc = heat(
         "Fig. 3e: uncorrected precision loss, 1000 photons",
         "σx / σx,uniform",
         &bgs,
         &rns,
-        &|r, b| {
-            get(r, b, 1000.0, Correction::Medians).sd_x_nm
-                / get(r, b, 1000.0, Correction::Uniform).sd_x_nm
-        },
+        &|r, b| get(r, b, 1000.0, Correction::Medians).sd_x_nm / get(r, b, 1000.0, Correction::Uniform).sd_x_nm,
         "background (e⁻/px)",
     );
     let e_cor = heat(
@@ -477,10 +434,7 @@ pub fn fig3(scale: Scale, threads: usize) -> Figure {
         "σx / σx,uniform",
         &bgs,
         &rns,
-        &|r, b| {
-            get(r, b, 1000.0, Correction::Maps).sd_x_nm
-                / get(r, b, 1000.0, Correction::Uniform).sd_x_nm
-        },
+        &|r, b| get(r, b, 1000.0, Correction::Maps).sd_x_nm / get(r, b, 1000.0, Correction::Uniform).sd_x_nm,
         "background (e⁻/px)",
     );
     let f_unc = heat(
@@ -488,10 +442,7 @@ pub fn fig3(scale: Scale, threads: usize) -> Figure {
         "σx / σx,uniform",
         &phs,
         &rns,
-        &|r, n| {
-            get(r, bg_f, n, Correction::Medians).sd_x_nm
-                / get(r, bg_f, n, Correction::Uniform).sd_x_nm
-        },
+        &|r, n| get(r, bg_f, n, Correction::Medians).sd_x_nm / get(r, bg_f, n, Correction::Uniform).sd_x_nm,
         "photons per event",
     );
     let g_unc = heat(
@@ -590,10 +541,7 @@ pub fn fig4(scale: Scale, threads: usize) -> Figure {
     for &sv in &svs {
         for &n in &phs {
             for &b in &bgs {
-                let (u, c) = (
-                    get(sv, n, b, Correction::Medians),
-                    get(sv, n, b, Correction::Maps),
-                );
+                let (u, c) = (get(sv, n, b, Correction::Medians), get(sv, n, b, Correction::Maps));
                 table.rows.push(vec![
                     sv * 100.0,
                     n,
@@ -938,10 +886,7 @@ pub fn fig6(scale: Scale, threads: usize) -> Figure {
             x.sd_x_nm / u.sd_x_nm,
         ]);
     }
-    let i100 = sizes
-        .iter()
-        .position(|&p| p >= 100.0)
-        .unwrap_or(sizes.len() - 1);
+    let i100 = sizes.iter().position(|&p| p >= 100.0).unwrap_or(sizes.len() - 1);
     let checks = vec![
         check(
             "corrected precision within 10 % of the uniform sensor at every pixel size",

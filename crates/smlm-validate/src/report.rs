@@ -30,13 +30,7 @@ fn write_table(dir: &Path, t: &Table) -> Result<(), ReportError> {
     for r in &t.rows {
         let cells: Vec<String> = r
             .iter()
-            .map(|v| {
-                if v.is_finite() {
-                    format!("{v:.4}")
-                } else {
-                    "NaN".into()
-                }
-            })
+            .map(|v| if v.is_finite() { format!("{v:.4}") } else { "NaN".into() })
             .collect();
         writeln!(f.writer(), "{}", cells.join(",")).map_err(werr)?;
     }
@@ -51,9 +45,7 @@ pub fn write(dir: &Path, figures: &[Figure], header: &str) -> Result<(), ReportE
         err,
     })?;
     let mut md = String::new();
-    md.push_str(
-        "# smlm validation: the simulations of Lin et al. 2017 (Opt. Express 25:11701)\n\n",
-    );
+    md.push_str("# smlm validation: the simulations of Lin et al. 2017 (Opt. Express 25:11701)\n\n");
     md.push_str(header);
     md.push_str("\n\n");
     let total: usize = figures.iter().map(|f| f.checks.len()).sum();
@@ -98,25 +90,15 @@ pub fn write(dir: &Path, figures: &[Figure], header: &str) -> Result<(), ReportE
             };
             md.push_str(&format!("| {} | {r} | {} |\n", c.name, c.detail));
         }
-        let tables: Vec<String> = fig
-            .tables
-            .iter()
-            .map(|t| format!("[{0}]({0})", t.file))
-            .collect();
-        md.push_str(&format!(
-            "\nTables: {} ({:.1} s)\n\n",
-            tables.join(", "),
-            fig.seconds
-        ));
+        let tables: Vec<String> = fig.tables.iter().map(|t| format!("[{0}]({0})", t.file)).collect();
+        md.push_str(&format!("\nTables: {} ({:.1} s)\n\n", tables.join(", "), fig.seconds));
     }
     let path = dir.join("index.md");
     let mut f = AtomicFile::create(&path)?;
-    f.writer()
-        .write_all(md.as_bytes())
-        .map_err(|err| ReportError::Write {
-            path: path.display().to_string(),
-            err,
-        })?;
+    f.writer().write_all(md.as_bytes()).map_err(|err| ReportError::Write {
+        path: path.display().to_string(),
+        err,
+    })?;
     f.commit()?;
     Ok(())
 }

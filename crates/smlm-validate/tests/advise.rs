@@ -38,11 +38,7 @@ fn correction_needed_for_dim_low_background_not_for_bright_high_background() {
     );
     eprintln!("{dim}");
     assert!(dim.read_noise_needed, "{dim}");
-    assert!(
-        dim.rn_affected_fraction > 0.2,
-        "{}",
-        dim.rn_affected_fraction
-    );
+    assert!(dim.rn_affected_fraction > 0.2, "{}", dim.rn_affected_fraction);
     let bright = advise(
         &cam,
         Conditions {

@@ -225,13 +225,7 @@ pub fn build(big_endian: bool, big: bool, pages: &[Page]) -> Vec<u8> {
 /// u16 samples as bytes in the chosen order.
 pub fn u16_bytes(v: &[u16], big_endian: bool) -> Vec<u8> {
     v.iter()
-        .flat_map(|x| {
-            if big_endian {
-                x.to_be_bytes()
-            } else {
-                x.to_le_bytes()
-            }
-        })
+        .flat_map(|x| if big_endian { x.to_be_bytes() } else { x.to_le_bytes() })
         .collect()
 }
 
@@ -246,9 +240,7 @@ pub fn u16_frames(n: usize, w: usize, h: usize) -> Vec<Vec<u16>> {
 pub fn encode_u16(path: &Path, w: u32, h: u32, frames: &[Vec<u16>], big: bool, comp: Compression) {
     let mut buf = Cursor::new(Vec::new());
     if big {
-        let mut enc = TiffEncoder::new_big(&mut buf)
-            .unwrap()
-            .with_compression(comp);
+        let mut enc = TiffEncoder::new_big(&mut buf).unwrap().with_compression(comp);
         for fr in frames {
             enc.write_image::<colortype::Gray16>(w, h, fr).unwrap();
         }
@@ -262,13 +254,8 @@ pub fn encode_u16(path: &Path, w: u32, h: u32, frames: &[Vec<u16>], big: bool, c
 }
 
 /// Writes frames of any gray colour type with the `tiff` encoder.
-pub fn encode<C: colortype::ColorType>(
-    path: &Path,
-    w: u32,
-    h: u32,
-    frames: &[Vec<C::Inner>],
-    comp: Compression,
-) where
+pub fn encode<C: colortype::ColorType>(path: &Path, w: u32, h: u32, frames: &[Vec<C::Inner>], comp: Compression)
+where
     [C::Inner]: tiff::encoder::TiffValue,
 {
     let mut buf = Cursor::new(Vec::new());
