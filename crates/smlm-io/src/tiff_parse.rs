@@ -64,9 +64,9 @@ pub(crate) enum ParseError {
 
 type PResult<T> = Result<T, ParseError>;
 
-/// Random access to the bytes of a file: a memory map or positioned reads.
+/// Random access to the bytes of a file by positioned reads (the IFD walk
+/// never goes through a memory map, so it leaves nothing resident).
 pub(crate) enum Bytes<'a> {
-    Slice(&'a [u8]),
     File(&'a File),
 }
 
@@ -74,19 +74,6 @@ impl Bytes<'_> {
     /// Fills `buf` from byte `off`; the caller has checked the range.
     fn read_at(&self, off: u64, buf: &mut [u8]) -> PResult<()> {
         match self {
-            Bytes::Slice(s) => {
-                let src = usize::try_from(off)
-                    .ok()
-                    .and_then(|o| s.get(o..o.checked_add(buf.len())?))
-                    .ok_or_else(|| {
-                        ParseError::Truncated(format!(
-                            "{} bytes at byte {off} lie past the end of the file",
-                            buf.len()
-                        ))
-                    })?;
-                buf.copy_from_slice(src);
-                Ok(())
-            }
             Bytes::File(f) => read_exact_at(f, buf, off).map_err(ParseError::Io),
         }
     }

@@ -237,10 +237,10 @@ impl TiffSource {
             return Err(IoError::Empty { path: p() });
         }
         let map = if mmap { map_file(&file).ok() } else { None };
-        let bytes = match &map {
-            Some(m) => Bytes::Slice(m),
-            None => Bytes::File(&file),
-        };
+        // Walk the IFDs with positioned reads even when the pixels will be
+        // mapped: touching each IFD through the map would fault in (and keep
+        // resident) the pages around every IFD of a long movie.
+        let bytes = Bytes::File(&file);
         let conv = |e: ParseError| match e {
             ParseError::NotTiff => IoError::NotTiff { path: p() },
             ParseError::Truncated(detail) => IoError::Truncated { path: p(), detail },
