@@ -267,6 +267,17 @@ impl CameraRoi {
         }
     }
 
+    /// Eq. 3 and eq. 9 in one pass over memory: d = g·f·(raw − o) (e⁻) and
+    /// ε² = σ²_RN + max(d, 0) + 1 (e⁻²).
+    pub fn correct_and_noise(&self, raw_adu: &[f32], out_e: &mut [f32], out_e2: &mut [f32]) {
+        let it = out_e.iter_mut().zip(out_e2.iter_mut()).zip(raw_adu).zip(&self.offset_adu);
+        for ((((d, e), &r), &off), (&s, &v)) in it.zip(self.scale_e_per_adu.iter().zip(&self.var_e2)) {
+            let x = s * (r - off);
+            *d = x;
+            *e = v + x.max(0.0) + 1.0;
+        }
+    }
+
     /// Eq. 9: ε² = σ²_RN + max(d, 0) + 1 (e⁻²).
     pub fn noise(&self, d_e: &[f32], out_e2: &mut [f32]) {
         for ((o, &d), &v) in out_e2.iter_mut().zip(d_e).zip(&self.var_e2) {
@@ -300,6 +311,9 @@ mod tests {
         roi.noise(&d, &mut e);
         assert!((e[0] - (4.0 + 10.0 + 1.0)).abs() < 1e-4);
         assert_eq!(e[1], BLEMISH_VARIANCE_E2 + 1.0);
+        let (mut d2, mut e2) = ([0.0; 2], [0.0; 2]);
+        roi.correct_and_noise(&[120.0, 100.0], &mut d2, &mut e2);
+        assert_eq!((d2, e2), (d, e));
     }
 
     #[test]

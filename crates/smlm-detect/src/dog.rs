@@ -1,8 +1,8 @@
 //! The difference-of-Gaussians filter, fused: both Gaussians share one
 //! padded copy of each row, and the vertical pass writes D = G₁∗d − G₂∗d
 //! directly. On x86-64 with AVX2 + FMA (checked at run time) the inner loops
-//! use 256-bit intrinsics with eight independent accumulators; elsewhere a
-//! portable version computes the same sums.
+//! use 256-bit intrinsics with eight independent accumulators (AVX-512: four
+//! 16-lane ones); elsewhere a portable version computes the same sums.
 
 use smlm_core::filter::reflect;
 
@@ -66,6 +66,31 @@ unsafe fn block_avx2(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut [f3
     }
 }
 
+/// AVX-512 block: four 16-lane accumulators.
+///
+/// # Safety
+/// As [`block_portable`], and the CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn block_avx512(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut [f32; L]) {
+    use std::arch::x86_64::*;
+    let a = acc.as_mut_ptr();
+    let mut r = [_mm512_setzero_ps(); 4];
+    for (i, v) in r.iter_mut().enumerate() {
+        *v = _mm512_loadu_ps(a.add(16 * i));
+    }
+    for (&k, &o) in ks.iter().zip(offs) {
+        let kv = _mm512_set1_ps(k);
+        let p = base.add(o);
+        for (i, v) in r.iter_mut().enumerate() {
+            *v = _mm512_fmadd_ps(kv, _mm512_loadu_ps(p.add(16 * i)), *v);
+        }
+    }
+    for (i, v) in r.iter().enumerate() {
+        _mm512_storeu_ps(a.add(16 * i), *v);
+    }
+}
+
 impl DogFilter {
     /// `k1`, `k2`: odd-length normalized 1-D kernels (inner, outer).
     pub fn new(k1: Vec<f32>, k2: Vec<f32>) -> Self {
@@ -80,6 +105,11 @@ impl DogFilter {
     pub fn apply(&mut self, src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked just above).
+                unsafe { self.apply_avx512(src, w, h, dst) };
+                return;
+            }
             if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                 // SAFETY: the CPU supports AVX2 and FMA (checked just above).
                 unsafe { self.apply_avx2(src, w, h, dst) };
@@ -87,6 +117,12 @@ impl DogFilter {
             }
         }
         self.run(src, w, h, dst, block_portable);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn apply_avx512(&mut self, src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
+        self.run(src, w, h, dst, block_avx512);
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -107,30 +143,19 @@ impl DogFilter {
         self.h2.resize(wb * h, 0.0);
         self.taps.clear();
         self.taps.extend(0..self.k1.len().max(self.k2.len()));
-        for y in 0..h {
-            let row = &src[y * w..(y + 1) * w];
-            // Only the 2r border values need the (slow, modulo) reflection.
-            self.padded[r..r + w].copy_from_slice(row);
-            for i in (0..r).chain(r + w..w + 2 * r) {
-                self.padded[i] = row[reflect(i as isize - r as isize, w)];
-            }
-            for (k, rk, out) in [(&self.k1, r1, &mut self.h1), (&self.k2, r2, &mut self.h2)] {
-                let out = &mut out[y * wb..(y + 1) * wb];
-                let base = &self.padded[r - rk..];
-                for xb in (0..wb).step_by(L) {
-                    let mut acc = [0.0f32; L];
-                    // SAFETY: base has wb + 2·rk + L values ≥ xb + (2·rk) + L.
-                    unsafe { block(k, &self.taps[..k.len()], base[xb..].as_ptr(), &mut acc) };
-                    out[xb..xb + L].copy_from_slice(&acc);
-                }
-            }
-        }
-        // Vertical pass of both, subtracting on the fly.
+        // Vertical pass of both, subtracting on the fly. Horizontal rows are
+        // made just ahead of their use, so the 2r+1 rows each output row reads
+        // are still in cache (the whole-frame buffers would not be).
+        let mut made = 0;
         self.rows1.resize(self.k1.len(), 0);
         self.rows2.resize(self.k2.len(), 0);
         self.neg2.clear();
         self.neg2.extend(self.k2.iter().map(|k| -k));
         for y in 0..h {
+            while made <= (y + r).min(h - 1) {
+                self.hrow(src, w, made, wb, r, block);
+                made += 1;
+            }
             for (j, v) in self.rows1.iter_mut().enumerate() {
                 *v = reflect(y as isize + j as isize - r1 as isize, h) * wb;
             }
@@ -147,6 +172,28 @@ impl DogFilter {
                 }
                 let n = L.min(w - xb);
                 out[xb..xb + n].copy_from_slice(&acc[..n]);
+            }
+        }
+    }
+
+    /// Horizontal pass of both kernels for source row `y`.
+    #[inline(always)]
+    fn hrow(&mut self, src: &[f32], w: usize, y: usize, wb: usize, r: usize, block: Block) {
+        let (r1, r2) = (self.k1.len() / 2, self.k2.len() / 2);
+        let row = &src[y * w..(y + 1) * w];
+        // Only the 2r border values need the (slow, modulo) reflection.
+        self.padded[r..r + w].copy_from_slice(row);
+        for i in (0..r).chain(r + w..w + 2 * r) {
+            self.padded[i] = row[reflect(i as isize - r as isize, w)];
+        }
+        for (k, rk, out) in [(&self.k1, r1, &mut self.h1), (&self.k2, r2, &mut self.h2)] {
+            let out = &mut out[y * wb..(y + 1) * wb];
+            let base = &self.padded[r - rk..];
+            for xb in (0..wb).step_by(L) {
+                let mut acc = [0.0f32; L];
+                // SAFETY: base has wb + 2·rk + L values ≥ xb + (2·rk) + L.
+                unsafe { block(k, &self.taps[..k.len()], base[xb..].as_ptr(), &mut acc) };
+                out[xb..xb + L].copy_from_slice(&acc);
             }
         }
     }
@@ -171,6 +218,15 @@ mod tests {
             f.apply(&src, w, h, &mut d);
             let mut p = vec![0.0; w * h];
             f.run(&src, w, h, &mut p, block_portable);
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                let mut q = vec![0.0; w * h];
+                // SAFETY: AVX2 and FMA are available (checked above).
+                unsafe { f.apply_avx2(&src, w, h, &mut q) };
+                for i in 0..w * h {
+                    assert!((q[i] - d[i]).abs() < 1e-3);
+                }
+            }
             for i in 0..w * h {
                 assert!(
                     (d[i] - (a[i] - b[i])).abs() < 1e-3,

@@ -91,7 +91,6 @@ pub struct Detector {
     noise: Vec<f32>,
     f1: Vec<f32>,
     flags: Vec<u8>,
-    lbrow: Vec<f32>,
 }
 
 impl Detector {
@@ -141,7 +140,6 @@ impl Detector {
             noise: Vec::new(),
             f1: Vec::new(),
             flags: Vec::new(),
-            lbrow: Vec::new(),
         }
     }
 
@@ -178,23 +176,11 @@ impl Detector {
         let floor = (self.cfg.threshold_snr * (self.sum_k2 * f.min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
         let r = self.cfg.min_distance_px as isize;
         self.flags.resize(w, 0);
-        self.lbrow.resize(w, 0.0);
         for y in 0..h {
             let row = &dog[y * w..(y + 1) * w];
-            // Flag pixels that pass the floor and, away from the edge, the
-            // 3×3 lower bound Var D ≥ Σ k²ε² of the centre (vectorized).
-            prefilter_row(
-                row,
-                noise,
-                y,
-                w,
-                h,
-                &self.k2_centre,
-                floor,
-                t2,
-                &mut self.lbrow,
-                &mut self.flags,
-            );
+            // Flag pixels that pass the floor and the centre-tap lower bound
+            // of the variance (vectorized); the rest is checked per pixel.
+            prefilter_row(row, noise, y, w, self.k2_centre[4], floor, t2, &mut self.flags);
             for (cx, chunk) in self.flags.chunks(32).enumerate() {
                 if chunk.iter().map(|&f| f as u32).sum::<u32>() == 0 {
                     continue;
@@ -205,6 +191,18 @@ impl Detector {
                         continue;
                     }
                     let v = row[x];
+                    // Var D ≥ Σ over the 3×3 centre of k²ε²: reject what cannot reach the threshold.
+                    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+                        let mut lb = 0.0f32;
+                        for dy in 0..3 {
+                            for dx in 0..3 {
+                                lb += self.k2_centre[dy * 3 + dx] * noise[(y + dy - 1) * w + x + dx - 1];
+                            }
+                        }
+                        if v * v < t2 * lb {
+                            continue;
+                        }
+                    }
                     if !is_window_max(dog, w, h, x, y, r) {
                         continue;
                     }
@@ -239,83 +237,35 @@ impl Detector {
 }
 
 /// Flags (1/0) the pixels of DoG row `y` worth a closer look: D > floor,
-/// D > 0 and, where the 3×3 neighbourhood exists, D² ≥ T²·Σ₃ₓ₃ k²ε².
+/// D > 0 and D² ≥ T²·k(0)²·ε²(p) (a lower bound of the DoG variance).
 #[allow(clippy::too_many_arguments)]
-fn prefilter_row(
-    row: &[f32],
-    noise: &[f32],
-    y: usize,
-    w: usize,
-    h: usize,
-    kc: &[f32; 9],
-    floor: f32,
-    t2: f32,
-    lb: &mut [f32],
-    flags: &mut [u8],
-) {
+fn prefilter_row(row: &[f32], noise: &[f32], y: usize, w: usize, kc0: f32, floor: f32, t2: f32, flags: &mut [u8]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: AVX2 and FMA are available (checked above).
-            unsafe { prefilter_row_avx2(row, noise, y, w, h, kc, floor, t2, lb, flags) };
+            unsafe { prefilter_row_avx2(row, noise, y, w, kc0, floor, t2, flags) };
             return;
         }
     }
-    prefilter_row_impl(row, noise, y, w, h, kc, floor, t2, lb, flags);
+    prefilter_row_impl(row, noise, y, w, kc0, floor, t2, flags);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn prefilter_row_avx2(
-    row: &[f32],
-    noise: &[f32],
-    y: usize,
-    w: usize,
-    h: usize,
-    kc: &[f32; 9],
-    floor: f32,
-    t2: f32,
-    lb: &mut [f32],
-    flags: &mut [u8],
-) {
-    prefilter_row_impl(row, noise, y, w, h, kc, floor, t2, lb, flags);
+unsafe fn prefilter_row_avx2(row: &[f32], noise: &[f32], y: usize, w: usize, kc0: f32, floor: f32, t2: f32, flags: &mut [u8]) {
+    prefilter_row_impl(row, noise, y, w, kc0, floor, t2, flags);
 }
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn prefilter_row_impl(
-    row: &[f32],
-    noise: &[f32],
-    y: usize,
-    w: usize,
-    h: usize,
-    kc: &[f32; 9],
-    floor: f32,
-    t2: f32,
-    lb: &mut [f32],
-    flags: &mut [u8],
-) {
-    for (f, &v) in flags.iter_mut().zip(row) {
-        *f = (v > floor && v > 0.0) as u8;
-    }
-    if y == 0 || y + 1 >= h || w < 3 {
-        return;
-    }
-    let n = w - 2;
-    let lb = &mut lb[..n];
-    lb.iter_mut().for_each(|v| *v = 0.0);
-    for dy in 0..3 {
-        let nrow = &noise[(y + dy - 1) * w..(y + dy) * w];
-        for dx in 0..3 {
-            let k = kc[dy * 3 + dx];
-            for (a, &e) in lb.iter_mut().zip(&nrow[dx..dx + n]) {
-                *a += k * e;
-            }
-        }
-    }
-    for ((f, &v), &b) in flags[1..w - 1].iter_mut().zip(&row[1..w - 1]).zip(lb.iter()) {
-        *f &= (v * v >= t2 * b) as u8;
+fn prefilter_row_impl(row: &[f32], noise: &[f32], y: usize, w: usize, kc0: f32, floor: f32, t2: f32, flags: &mut [u8]) {
+    // Var D ≥ k(0)²·ε²(p): the centre tap alone (its weight only grows at a
+    // reflecting border), one load per pixel; the 3×3 bound follows lazily.
+    let nrow = &noise[y * w..(y + 1) * w];
+    for ((f, &v), &e) in flags.iter_mut().zip(row).zip(nrow) {
+        *f = (v > floor && v > 0.0 && v * v >= t2 * kc0 * e) as u8;
     }
 }
 

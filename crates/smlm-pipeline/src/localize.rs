@@ -173,8 +173,7 @@ impl<'a> FrameWorker<'a> {
         let t0 = std::time::Instant::now();
         self.d.resize(w * h, 0.0);
         self.noise.resize(w * h, 0.0);
-        self.cam.correct(raw_adu, &mut self.d);
-        self.cam.noise(&self.d, &mut self.noise);
+        self.cam.correct_and_noise(raw_adu, &mut self.d, &mut self.noise);
         self.cands.clear();
         let t1 = std::time::Instant::now();
         let input = DetectInput {
