@@ -482,3 +482,28 @@ fn validate_rejects_an_unwritable_output() {
     std::fs::write(&file, b"x").unwrap();
     fails(&["validate", "--quick", "--out", p(&file.join("sub"))], "cannot create");
 }
+
+#[test]
+fn blemish_flags_from_dark_calibration_are_used_by_localize() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    // Many hot pixels so that some are flagged on a small sensor.
+    simulate(&sim, &["--size", "64x64", "--frames", "10", "--hot-fraction", "0.01", "--dark-frames", "50", "--seed", "21"]);
+    let cam = t.path().join("cam");
+    let out = ok(&["calibrate", "dark", p(&sim.join("dark.tif")), "--gain", "0.5", "--out", p(&cam), "--blemish-offset", "40"]);
+    let flagged: usize = out
+        .lines()
+        .find(|l| l.contains("blemish pixels flagged"))
+        .and_then(|l| l.rsplit(':').next())
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap();
+    assert!(flagged > 0, "{out}");
+    assert!(cam.join("blemish.tif").exists());
+    let csv = t.path().join("b.csv");
+    ok(&["localize", p(&sim.join("movie.tif")), "--camera", p(&cam), "--pixel-size", "70", "--out", p(&csv)]);
+    let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
+    let locs = smlm_io::read_locs_csv(&csv).unwrap();
+    let (_, score) = smlm_pipeline::eval::match_locs(&truth, &locs, 70.0);
+    assert_eq!(score.matched, truth.len());
+    assert!(score.precision() > 0.95, "{score:?}");
+}

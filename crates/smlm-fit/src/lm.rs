@@ -22,8 +22,8 @@ impl Default for LmConfig {
     fn default() -> Self {
         LmConfig {
             max_iter: 100,
-            rel_tol: 1e-7,
-            step_tol_px: 1e-5,
+            rel_tol: 1e-6,
+            step_tol_px: 1e-4,
             lambda0: 1e-3,
         }
     }

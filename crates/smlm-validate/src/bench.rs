@@ -83,7 +83,9 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
     let mut writer = StackWriter::create(&movie, w, h, spec.frames).map_err(|e| e.to_string())?;
     let mut truth = Vec::new();
     // Frames are independent: render batches in parallel, write in order.
-    let batch = 32 * spec.threads.max(1);
+    // About 64 MB of frames in flight, so the simulation does not dominate the peak RSS.
+    let batch = (64 << 20) / (w * h * 2).max(1);
+    let batch = batch.clamp(spec.threads.max(1), 32 * spec.threads.max(1));
     let mut start = 0;
     while start < spec.frames {
         let idx: Vec<usize> = (start..(start + batch).min(spec.frames)).collect();
@@ -204,7 +206,7 @@ impl fmt::Display for BenchReport {
             self.rmse_x_nm / self.crlb_x_nm
         )?;
         match self.peak_rss_mb {
-            Some(m) => write!(f, "peak RSS of this process: {m:.0} MB"),
+            Some(m) => write!(f, "peak RSS of this process (simulation and localization): {m:.0} MB"),
             None => write!(f, "peak RSS: not available on this system"),
         }
     }
