@@ -164,14 +164,26 @@ impl DogFilter {
             }
             let out = &mut dst[y * w..(y + 1) * w];
             for xb in (0..wb).step_by(L) {
-                let mut acc = [0.0f32; L];
+                // Accumulate straight into the output where a whole block fits
+                // (a per-block copy would cost a memmove call each).
+                let mut tmp = [0.0f32; L];
+                let full = xb + L <= w;
+                let acc: &mut [f32; L] = if full {
+                    let a: &mut [f32; L] = (&mut out[xb..xb + L]).try_into().expect("block");
+                    a.fill(0.0);
+                    a
+                } else {
+                    &mut tmp
+                };
                 // SAFETY: every row offset is < wb·h and each row has wb ≥ xb + L values.
                 unsafe {
-                    block(&self.k1, &self.rows1, self.h1[xb..].as_ptr(), &mut acc);
-                    block(&self.neg2, &self.rows2, self.h2[xb..].as_ptr(), &mut acc);
+                    block(&self.k1, &self.rows1, self.h1[xb..].as_ptr(), acc);
+                    block(&self.neg2, &self.rows2, self.h2[xb..].as_ptr(), acc);
                 }
-                let n = L.min(w - xb);
-                out[xb..xb + n].copy_from_slice(&acc[..n]);
+                if !full {
+                    let n = w - xb;
+                    out[xb..].copy_from_slice(&tmp[..n]);
+                }
             }
         }
     }
@@ -190,10 +202,10 @@ impl DogFilter {
             let out = &mut out[y * wb..(y + 1) * wb];
             let base = &self.padded[r - rk..];
             for xb in (0..wb).step_by(L) {
-                let mut acc = [0.0f32; L];
+                let acc: &mut [f32; L] = (&mut out[xb..xb + L]).try_into().expect("block");
+                acc.fill(0.0);
                 // SAFETY: base has wb + 2·rk + L values ≥ xb + (2·rk) + L.
-                unsafe { block(k, &self.taps[..k.len()], base[xb..].as_ptr(), &mut acc) };
-                out[xb..xb + L].copy_from_slice(&acc);
+                unsafe { block(k, &self.taps[..k.len()], base[xb..].as_ptr(), acc) };
             }
         }
     }
