@@ -192,6 +192,14 @@ pub struct LocalizeArgs {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum PsfArg {
+    /// Pixel-integrated Gaussian (the fitted model).
+    Gaussian,
+    /// High-NA scalar PSF (Debye integral): a model mismatch, as in real data.
+    Scalar,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
 pub enum LayoutArg {
     /// Fixed emitters on a grid that blink (for precision and bias per emitter).
     Grid,
@@ -213,9 +221,19 @@ pub struct SimulateArgs {
     /// Pixel size in the sample (nm).
     #[arg(long, value_name = "NM", default_value_t = 70.0)]
     pub pixel_size: f64,
-    /// PSF full width at half maximum (nm); the PSF is a pixel-integrated Gaussian.
+    /// PSF full width at half maximum (nm) of the Gaussian PSF.
     #[arg(long, value_name = "NM", default_value_t = 230.0)]
     pub psf_fwhm: f64,
+    /// True PSF: a pixel-integrated Gaussian, or the high-NA scalar PSF in focus
+    /// (NA and wavelength below; its width follows from them, not --psf-fwhm).
+    #[arg(long, value_enum, default_value_t = PsfArg::Gaussian)]
+    pub psf: PsfArg,
+    /// Numerical aperture of the scalar PSF (oil immersion, n = 1.518).
+    #[arg(long, default_value_t = 1.47)]
+    pub na: f64,
+    /// Emission wavelength of the scalar PSF (nm).
+    #[arg(long, value_name = "NM", default_value_t = 700.0)]
+    pub wavelength: f64,
     /// Photons per emitter per frame (e⁻): N, or LO:HI for log-uniform.
     #[arg(long, value_parser = parse_range, default_value = "1000")]
     pub photons: (f64, f64),

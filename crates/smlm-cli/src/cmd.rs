@@ -219,7 +219,19 @@ fn simulate(a: SimulateArgs) -> Result<()> {
                 min_distance_px: a.min_distance,
             },
         },
-        psf: Psf::from_fwhm_nm(a.psf_fwhm),
+        psf: match a.psf {
+            PsfArg::Gaussian => Psf::from_fwhm_nm(a.psf_fwhm),
+            PsfArg::Scalar => {
+                if !(a.na > 0.0 && a.na < 1.518 && a.wavelength > 0.0 && a.wavelength.is_finite()) {
+                    bail!(
+                        "--na must be in (0, 1.518) and --wavelength positive, got {} and {}",
+                        a.na,
+                        a.wavelength
+                    );
+                }
+                Psf::Scalar(std::sync::Arc::new(smlm_sim::ScalarPsf::new(a.na, a.wavelength, 1.518)))
+            }
+        },
         photons: a.photons,
         background: a.background,
         on_probability: a.on_probability,

@@ -488,9 +488,33 @@ fn blemish_flags_from_dark_calibration_are_used_by_localize() {
     let t = tempfile::tempdir().unwrap();
     let sim = t.path().join("sim");
     // Many hot pixels so that some are flagged on a small sensor.
-    simulate(&sim, &["--size", "64x64", "--frames", "10", "--hot-fraction", "0.01", "--dark-frames", "50", "--seed", "21"]);
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "64x64",
+            "--frames",
+            "10",
+            "--hot-fraction",
+            "0.01",
+            "--dark-frames",
+            "50",
+            "--seed",
+            "21",
+        ],
+    );
     let cam = t.path().join("cam");
-    let out = ok(&["calibrate", "dark", p(&sim.join("dark.tif")), "--gain", "0.5", "--out", p(&cam), "--blemish-offset", "40"]);
+    let out = ok(&[
+        "calibrate",
+        "dark",
+        p(&sim.join("dark.tif")),
+        "--gain",
+        "0.5",
+        "--out",
+        p(&cam),
+        "--blemish-offset",
+        "40",
+    ]);
     let flagged: usize = out
         .lines()
         .find(|l| l.contains("blemish pixels flagged"))
@@ -500,10 +524,63 @@ fn blemish_flags_from_dark_calibration_are_used_by_localize() {
     assert!(flagged > 0, "{out}");
     assert!(cam.join("blemish.tif").exists());
     let csv = t.path().join("b.csv");
-    ok(&["localize", p(&sim.join("movie.tif")), "--camera", p(&cam), "--pixel-size", "70", "--out", p(&csv)]);
+    ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&cam),
+        "--pixel-size",
+        "70",
+        "--out",
+        p(&csv),
+    ]);
     let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
     let locs = smlm_io::read_locs_csv(&csv).unwrap();
     let (_, score) = smlm_pipeline::eval::match_locs(&truth, &locs, 70.0);
     assert_eq!(score.matched, truth.len());
     assert!(score.precision() > 0.95, "{score:?}");
+}
+
+#[test]
+fn scalar_psf_movies_localize_despite_the_model_mismatch() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "64x64",
+            "--frames",
+            "20",
+            "--psf",
+            "scalar",
+            "--photons",
+            "3000",
+            "--background",
+            "10",
+            "--seed",
+            "13",
+        ],
+    );
+    let csv = t.path().join("s.csv");
+    ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--pixel-size",
+        "70",
+        "--out",
+        p(&csv),
+    ]);
+    let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
+    let locs = smlm_io::read_locs_csv(&csv).unwrap();
+    let (pairs, score) = smlm_pipeline::eval::match_locs(&truth, &locs, 70.0);
+    assert_eq!(score.matched, truth.len());
+    let e = smlm_pipeline::eval::error_stats(&truth, &locs, &pairs, None);
+    // A symmetric PSF: no bias from the mismatch, precision a few nm at 3000 photons.
+    assert!(e.bias_x_nm.abs() < 1.5 && e.rmse_x_nm < 6.0, "{e:?}");
+    // The fitted Gaussian σ is close to that of equal FWHM (233 nm / 2.355 ≈ 99 nm).
+    let s: f64 = pairs.iter().map(|&(_, j)| locs[j].sigma_nm).sum::<f64>() / pairs.len() as f64;
+    assert!((s - 99.0).abs() < 15.0, "fitted σ {s}");
 }

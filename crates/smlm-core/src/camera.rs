@@ -270,7 +270,11 @@ impl CameraRoi {
     /// Eq. 3 and eq. 9 in one pass over memory: d = g·f·(raw − o) (e⁻) and
     /// ε² = σ²_RN + max(d, 0) + 1 (e⁻²).
     pub fn correct_and_noise(&self, raw_adu: &[f32], out_e: &mut [f32], out_e2: &mut [f32]) {
-        let it = out_e.iter_mut().zip(out_e2.iter_mut()).zip(raw_adu).zip(&self.offset_adu);
+        let it = out_e
+            .iter_mut()
+            .zip(out_e2.iter_mut())
+            .zip(raw_adu)
+            .zip(&self.offset_adu);
         for ((((d, e), &r), &off), (&s, &v)) in it.zip(self.scale_e_per_adu.iter().zip(&self.var_e2)) {
             let x = s * (r - off);
             *d = x;

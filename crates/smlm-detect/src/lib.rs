@@ -254,7 +254,16 @@ fn prefilter_row(row: &[f32], noise: &[f32], y: usize, w: usize, kc0: f32, floor
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn prefilter_row_avx2(row: &[f32], noise: &[f32], y: usize, w: usize, kc0: f32, floor: f32, t2: f32, flags: &mut [u8]) {
+unsafe fn prefilter_row_avx2(
+    row: &[f32],
+    noise: &[f32],
+    y: usize,
+    w: usize,
+    kc0: f32,
+    floor: f32,
+    t2: f32,
+    flags: &mut [u8],
+) {
     prefilter_row_impl(row, noise, y, w, kc0, floor, t2, flags);
 }
 

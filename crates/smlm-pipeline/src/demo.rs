@@ -82,9 +82,7 @@ pub fn score(
     let mut locs: Vec<Localization> = Vec::new();
     let s = localize(&mut movie.source, &roi, cfg, &mut locs, |_, _| {})?;
     let true_cam = movie.sensor.measured().for_roi(0, 0, w, h)?;
-    let sigma_px = match movie.scene.spec.psf {
-        smlm_sim::Psf::Gaussian { sigma_nm } => sigma_nm / cfg.pixel_size_nm,
-    };
+    let sigma_px = movie.scene.spec.psf.sigma_nm() / cfg.pixel_size_nm;
     let crlb = truth_crlb(&movie.truth, &true_cam, cfg.pixel_size_nm, sigma_px, cfg.roi_half_size);
     let good: Vec<Localization> = locs.clone();
     let (pairs, det) = match_locs(&movie.truth, &good, radius_nm);

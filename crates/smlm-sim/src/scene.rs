@@ -17,13 +17,23 @@ pub enum Layout {
 }
 
 /// The true PSF.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum Psf {
     /// Pixel-integrated isotropic Gaussian of standard deviation σ (nm).
     Gaussian { sigma_nm: f64 },
+    /// High-NA scalar PSF in focus (a model mismatch for Gaussian fits).
+    Scalar(std::sync::Arc<crate::ScalarPsf>),
 }
 
 impl Psf {
+    /// σ (nm) of the Gaussian of the same FWHM.
+    pub fn sigma_nm(&self) -> f64 {
+        match self {
+            Psf::Gaussian { sigma_nm } => *sigma_nm,
+            Psf::Scalar(p) => p.equivalent_sigma_nm(),
+        }
+    }
+
     /// σ of the PSF (nm): FWHM = 2√(2 ln 2)·σ.
     pub fn from_fwhm_nm(fwhm_nm: f64) -> Psf {
         Psf::Gaussian {
@@ -178,9 +188,7 @@ impl Scene {
     }
 
     fn sigma_px(&self) -> f64 {
-        match self.spec.psf {
-            Psf::Gaussian { sigma_nm } => sigma_nm / self.spec.pixel_size_nm,
-        }
+        self.spec.psf.sigma_nm() / self.spec.pixel_size_nm
     }
 
     /// Makes frame `index` (0-based): appends its truth and writes uint16 ADU.
@@ -231,16 +239,36 @@ impl Scene {
             }
         }
         let sigma = self.sigma_px();
-        let half = ((4.0 * sigma).ceil() as usize + 1).min(smlm_fit::gauss2d::MAX_SIDE / 2 - 1);
+        // The scalar PSF has rings: render it over a wider window.
+        let reach = if matches!(self.spec.psf, Psf::Scalar(_)) {
+            8.0
+        } else {
+            4.0
+        };
+        let half = ((reach * sigma).ceil() as usize + 1).min(smlm_fit::gauss2d::MAX_SIDE / 2 - 1);
         for &(x, y, n) in &on {
             let c0 = (x.floor() as isize - half as isize).max(0) as usize;
             let r0 = (y.floor() as isize - half as isize).max(0) as usize;
             let c1 = ((x.floor() as usize) + half + 1).min(w);
             let r1 = ((y.floor() as usize) + half + 1).min(h);
             let (ww, hh) = (c1 - c0, r1 - r0);
+            s.win.clear();
             s.win.resize(ww * hh, 0.0);
-            s.model
-                .render(&[x - c0 as f64, y - r0 as f64, n, 0.0, sigma], ww, hh, &mut s.win);
+            match &self.spec.psf {
+                Psf::Gaussian { .. } => {
+                    s.model
+                        .render(&[x - c0 as f64, y - r0 as f64, n, 0.0, sigma], ww, hh, &mut s.win)
+                }
+                Psf::Scalar(p) => p.render_add(
+                    x - c0 as f64,
+                    y - r0 as f64,
+                    n,
+                    self.spec.pixel_size_nm,
+                    ww,
+                    hh,
+                    &mut s.win,
+                ),
+            }
             for r in 0..hh {
                 for c in 0..ww {
                     s.mu[(r0 + r) * w + c0 + c] += s.win[r * ww + c];
