@@ -12,6 +12,19 @@ use smlm_pipeline::LocalizeConfig;
 use std::io::IsTerminal;
 use std::path::Path;
 
+/// `println!` that ends the program quietly when stdout is closed (e.g.
+/// `smlm … | head`), instead of panicking on the broken pipe.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout(), $($t)*) {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::process::exit(0);
+            }
+        }
+    }};
+}
+
 pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Command::Calibrate(Calibrate::Dark(a)) => calibrate_dark(a),
@@ -57,6 +70,16 @@ fn calibrate_dark(a: DarkArgs) -> Result<()> {
     if !(a.gain > 0.0 && a.gain.is_finite()) {
         bail!("--gain must be a positive number of e⁻ per ADU, got {}", a.gain);
     }
+    for (name, v) in [
+        ("--blemish-offset", a.blemish_offset),
+        ("--blemish-read-noise", a.blemish_read_noise),
+    ] {
+        if let Some(v) = v {
+            if !(v > 0.0 && v.is_finite()) {
+                bail!("{name} must be a positive number, got {v}");
+            }
+        }
+    }
     let mut src = open_movie(&a.dark)?;
     let (w, h) = (src.width(), src.height());
     let pb = bar(src.len(), "frames");
@@ -75,6 +98,16 @@ fn calibrate_dark(a: DarkArgs) -> Result<()> {
         None,
         Some(cal.blemish.clone()),
     )?;
+    // A flat field measured earlier is independent of the dark series: keep it.
+    let mut cam = cam;
+    let flat_path = a.out.join("flatfield.tif");
+    let mut kept_flat = false;
+    if let Ok((fw, fh, f)) = smlm_io::read_map(&flat_path) {
+        if (fw, fh) == (w, h) && f.iter().all(|v| v.is_finite() && *v > 0.0) {
+            cam.flat = f;
+            kept_flat = true;
+        }
+    }
     let meta = CameraToml {
         gain: a.gain,
         serial: a.serial,
@@ -86,8 +119,12 @@ fn calibrate_dark(a: DarkArgs) -> Result<()> {
         ..CameraToml::default()
     };
     smlm_io::write_camera(&a.out, &cam, &meta)?;
-    println!("{}", cal.summary());
-    println!("wrote {}", a.out.display());
+    outln!("{}", cal.summary());
+    outln!(
+        "wrote {}{}",
+        a.out.display(),
+        if kept_flat { " (kept its flatfield.tif)" } else { "" }
+    );
     Ok(())
 }
 
@@ -113,7 +150,7 @@ fn calibrate_flat(a: FlatArgs) -> Result<()> {
         }
     }
     smlm_io::write_map_f32(&a.camera.join("flatfield.tif"), cam.width, cam.height, &flat)?;
-    println!(
+    outln!(
         "local flat field from {} frames (Gaussian σ = 9 px): sensitivity variation (sd of f) {:.3} %{}",
         src.len(),
         100.0 * sd,
@@ -123,7 +160,7 @@ fn calibrate_flat(a: FlatArgs) -> Result<()> {
             String::new()
         }
     );
-    println!("wrote {}", a.camera.join("flatfield.tif").display());
+    outln!("wrote {}", a.camera.join("flatfield.tif").display());
     Ok(())
 }
 
@@ -186,6 +223,25 @@ fn simulate(a: SimulateArgs) -> Result<()> {
     }
     if !(a.psf_fwhm > 0.0) {
         bail!("--psf-fwhm must be positive, got {}", a.psf_fwhm);
+    }
+    let checks: [(&str, f64, f64, f64); 7] = [
+        ("--read-noise", a.read_noise, 0.0, 1e3),
+        ("--flat-sd", a.flat_sd, 0.0, 0.5),
+        ("--noisy-fraction", a.noisy_fraction, 0.0, 1.0),
+        ("--hot-fraction", a.hot_fraction, 0.0, 1.0),
+        ("--flat-level", a.flat_level, 1e-9, 1e6),
+        ("--pixel-size", a.pixel_size, 1e-3, 1e5),
+        ("--spacing", a.spacing, 1.0, 1e6),
+    ];
+    for (name, v, lo, hi) in checks {
+        if !(v >= lo && v <= hi) {
+            bail!("{name} must be between {lo} and {hi}, got {v}");
+        }
+    }
+    for (name, (lo, hi), max) in [("--photons", a.photons, 1e9), ("--background", a.background, 1e6)] {
+        if !(lo >= 0.0 && hi >= lo && hi <= max) {
+            bail!("{name} must be a number or LO:HI with 0 ≤ LO ≤ HI ≤ {max}, got {lo}:{hi}");
+        }
     }
     if !(0.0..=1.0).contains(&a.on_probability) {
         bail!("--on-probability must be between 0 and 1, got {}", a.on_probability);
@@ -283,7 +339,7 @@ fn simulate(a: SimulateArgs) -> Result<()> {
             sensor.flat_frame(a.seed, i, a.flat_level, b)
         })?;
     }
-    println!(
+    outln!(
         "simulated {} frames of {}×{} px, {} emitters on, {} nm pixels; wrote {} (movie.tif, truth.csv, camera/{}{})",
         a.frames,
         w,
@@ -305,9 +361,9 @@ fn crlb(a: CrlbArgs) -> Result<()> {
         ("--background", a.background, 0.0),
         ("--read-noise", a.read_noise, 0.0),
     ] {
-        if !(v.is_finite() && v >= min) {
+        if !(v.is_finite() && v >= min && v <= 1e9) {
             bail!(
-                "{name} must be a {} number, got {v}",
+                "{name} must be a {} number up to 1e9, got {v}",
                 if min > 0.0 { "positive" } else { "non-negative" }
             );
         }
@@ -318,6 +374,9 @@ fn crlb(a: CrlbArgs) -> Result<()> {
     }
     let side = 2 * a.roi_half_size + 1;
     let s_px = a.sigma / a.pixel_size;
+    if !(0.25..=12.0).contains(&s_px) {
+        bail!("the PSF σ is {s_px:.3} px (--sigma over --pixel-size); expected 0.25–12 px");
+    }
     let rn = vec![(a.read_noise * a.read_noise).max(1e-12) as f32; side * side];
     let z = vec![0.0f32; side * side];
     let roi = Roi {
@@ -331,24 +390,24 @@ fn crlb(a: CrlbArgs) -> Result<()> {
     let theta = [c, c, a.photons, a.background, s_px];
     let v = smlm_fit::crlb(&mut Gauss2d::new(s_px), &roi, &theta);
     let p = a.pixel_size;
-    println!(
+    outln!(
         "CRLB of the pixel-integrated Gaussian (x, y, photons, background, σ free; {side}×{side} px ROI, emitter at the centre of the central pixel; Poisson + {} e⁻ read noise):",
         a.read_noise
     );
-    println!("  x, y:        {:.3} nm", v[0].sqrt() * p);
-    println!("  photons:     {:.2} e⁻", v[2].sqrt());
-    println!("  background:  {:.3} e⁻/px", v[3].sqrt());
-    println!("  σ:           {:.3} nm", v[4].sqrt() * p);
+    outln!("  x, y:        {:.3} nm", v[0].sqrt() * p);
+    outln!("  photons:     {:.2} e⁻", v[2].sqrt());
+    outln!("  background:  {:.3} e⁻/px", v[3].sqrt());
+    outln!("  σ:           {:.3} nm", v[4].sqrt() * p);
     Ok(())
 }
 
 fn demo(a: DemoArgs) -> Result<()> {
-    if a.frames < 10 {
-        bail!("--frames must be at least 10, got {}", a.frames);
+    if !(10..=100_000).contains(&a.frames) {
+        bail!("--frames must be 10 to 100000, got {}", a.frames);
     }
     let t0 = std::time::Instant::now();
     let cfg = LocalizeConfig::default();
-    println!(
+    outln!(
         "smlm demo: simulated sCMOS movies (128×128 px, 70 nm pixels, PSF FWHM 230 nm, 49 emitters × {} frames per case),\n\
          localized by weighted least squares on the sCMOS maps (corrected) and with the median camera values (uncorrected).\n\
          σ = precision (sd of each emitter's localizations), bias = mean error, CRLB = Cramér–Rao bound of x.\n",
@@ -361,9 +420,9 @@ fn demo(a: DemoArgs) -> Result<()> {
             &[Arm::Uniform, Arm::Corrected, Arm::Uncorrected]
         };
         let r = run_arms(&cam, &scene, &cfg, arms).map_err(anyhow::Error::msg)?;
-        println!("{}", format_table(&title, &r));
+        outln!("{}", format_table(&title, &r));
     }
-    println!(
+    outln!(
         "What to read: with the maps, precision and bias match the uniform sensor and the CRLB. Without them, a noisy pixel\n\
          broadens the localizations along x (σx/σy > 1) at low background, and a hot pixel pulls them towards it by tens of nm.\n\
          ({:.1} s)",
@@ -412,10 +471,10 @@ fn validate(a: ValidateArgs) -> Result<()> {
                 (true, true) => "info",
                 (true, false) => "info: not reproduced;",
             };
-            println!("{} {r} {} — {}", f.id, c.name, c.detail);
+            outln!("{} {r} {} — {}", f.id, c.name, c.detail);
         }
     }
-    println!("wrote {} ({:.0} s)", a.out.join("index.md").display(), secs);
+    outln!("wrote {} ({:.0} s)", a.out.join("index.md").display(), secs);
     if failed > 0 {
         bail!(
             "{failed} validation checks failed (see {})",
@@ -447,7 +506,7 @@ fn advise(a: AdviseArgs) -> Result<()> {
         psf_sigma_nm: a.sigma,
     };
     let advice = smlm_validate::advise::advise(&cam, cond, threads(a.threads)?);
-    println!("{advice}");
+    outln!("{advice}");
     Ok(())
 }
 
@@ -465,6 +524,6 @@ fn bench(a: BenchArgs) -> Result<()> {
         seed: a.seed,
     };
     let report = smlm_validate::bench::run_bench(&spec, &mut |m| eprintln!("{m}")).map_err(anyhow::Error::msg)?;
-    println!("{report}");
+    outln!("{report}");
     Ok(())
 }

@@ -137,7 +137,9 @@ pub const FLAT_FILTER_SIGMA_PX: f64 = 9.0;
 pub fn local_flat_field(mean_adu: &[f32], offset_adu: &[f32], w: usize, h: usize) -> (Vec<f32>, usize) {
     let raw: Vec<f32> = mean_adu.iter().zip(offset_adu).map(|(m, o)| m - o).collect();
     let mut filtered = vec![0.0; w * h];
-    SeparableFilter::gaussian(FLAT_FILTER_SIGMA_PX).apply(&raw, w, h, &mut filtered);
+    // A point-symmetric border keeps the illumination's gradient at the
+    // edges (a mirror would flatten it and bias f there).
+    SeparableFilter::gaussian(FLAT_FILTER_SIGMA_PX).apply_linear_border(&raw, w, h, &mut filtered);
     let mut bad = 0;
     let f = raw
         .iter()

@@ -24,7 +24,7 @@ pub enum CameraError {
     },
     #[error("{name} map has a non-finite value at pixel (row {row}, column {col})")]
     NonFinite { name: &'static str, row: usize, col: usize },
-    #[error("{name} map has a negative value {value} at pixel (row {row}, column {col})")]
+    #[error("{name} map has an invalid value {value} at pixel (row {row}, column {col}): variances must be ≥ 0 and flat-field values > 0")]
     Negative {
         name: &'static str,
         value: f32,
@@ -154,7 +154,8 @@ impl Camera {
                         col: i % w.max(1),
                     });
                 }
-                if nonneg && v < 0.0 {
+                // A flat-field multiplier of 0 would erase the pixel's data.
+                if (nonneg && v < 0.0) || (name == "flatfield" && v <= 0.0) {
                     return Err(CameraError::Negative {
                         name,
                         value: v,
@@ -189,7 +190,8 @@ impl Camera {
     /// The per-pixel terms for a movie of `w`×`h` px whose top-left pixel is
     /// at sensor column `x0`, row `y0`. Maps that do not cover it are an error.
     pub fn for_roi(&self, x0: usize, y0: usize, w: usize, h: usize) -> Result<CameraRoi, CameraError> {
-        if x0 + w > self.width || y0 + h > self.height {
+        let fits = |o: usize, n: usize, max: usize| o.checked_add(n).is_some_and(|e| e <= max);
+        if !fits(x0, w, self.width) || !fits(y0, h, self.height) {
             return Err(CameraError::NotCovered {
                 x0,
                 y0,
@@ -268,18 +270,23 @@ impl CameraRoi {
     }
 
     /// Eq. 3 and eq. 9 in one pass over memory: d = g·f·(raw − o) (e⁻) and
-    /// ε² = σ²_RN + max(d, 0) + 1 (e⁻²).
-    pub fn correct_and_noise(&self, raw_adu: &[f32], out_e: &mut [f32], out_e2: &mut [f32]) {
+    /// ε² = σ²_RN + max(d, 0) + 1 (e⁻²). A non-finite raw value (NaN/Inf in a
+    /// float movie) becomes d = 0 with blemish variance; returns how many.
+    pub fn correct_and_noise(&self, raw_adu: &[f32], out_e: &mut [f32], out_e2: &mut [f32]) -> usize {
         let it = out_e
             .iter_mut()
             .zip(out_e2.iter_mut())
             .zip(raw_adu)
             .zip(&self.offset_adu);
+        let mut bad = 0;
         for ((((d, e), &r), &off), (&s, &v)) in it.zip(self.scale_e_per_adu.iter().zip(&self.var_e2)) {
             let x = s * (r - off);
-            *d = x;
-            *e = v + x.max(0.0) + 1.0;
+            let ok = x.is_finite();
+            bad += !ok as usize;
+            *d = if ok { x } else { 0.0 };
+            *e = if ok { v + x.max(0.0) + 1.0 } else { BLEMISH_VARIANCE_E2 };
         }
+        bad
     }
 
     /// Eq. 9: ε² = σ²_RN + max(d, 0) + 1 (e⁻²).

@@ -94,9 +94,75 @@ impl SeparableFilter {
     }
 }
 
+/// Index −k ↦ (edge, mirror) for point-symmetric extension about pixel 0
+/// or n−1: v(−k) = 2·v(0) − v(k), v(n−1+k) = 2·v(n−1) − v(n−1−k).
+#[inline]
+fn odd_extension(i: isize, n: usize) -> (usize, usize) {
+    let last = n as isize - 1;
+    if i < 0 {
+        (0, (-i).min(last) as usize)
+    } else if i > last {
+        (last as usize, (2 * last - i).max(0) as usize)
+    } else {
+        (i as usize, i as usize)
+    }
+}
+
+impl SeparableFilter {
+    /// Like [`SeparableFilter::apply`], but extends the image past its border
+    /// point-symmetrically (2·edge − mirror), which preserves linear trends:
+    /// a smooth illumination gradient is not flattened at the edge, so the
+    /// local flat field (eq. 2) stays unbiased there.
+    pub fn apply_linear_border(&mut self, src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
+        let r = self.radius() as isize;
+        let k = self.kernel.clone();
+        self.tmp.resize(w * h, 0.0);
+        let ext = |v: &dyn Fn(usize) -> f32, i: isize, n: usize| -> f32 {
+            let (e, m) = odd_extension(i, n);
+            if e == m {
+                v(e)
+            } else {
+                2.0 * v(e) - v(m)
+            }
+        };
+        for y in 0..h {
+            let row = &src[y * w..(y + 1) * w];
+            for x in 0..w {
+                let mut acc = 0.0f32;
+                for (j, &kj) in k.iter().enumerate() {
+                    acc += kj * ext(&|i| row[i], x as isize + j as isize - r, w);
+                }
+                self.tmp[y * w + x] = acc;
+            }
+        }
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0f32;
+                for (j, &kj) in k.iter().enumerate() {
+                    acc += kj * ext(&|i| self.tmp[i * w + x], y as isize + j as isize - r, h);
+                }
+                dst[y * w + x] = acc;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn linear_border_keeps_a_gradient() {
+        let (w, h) = (30, 20);
+        let src: Vec<f32> = (0..w * h)
+            .map(|i| 100.0 + 2.0 * (i % w) as f32 + 0.5 * (i / w) as f32)
+            .collect();
+        let mut dst = vec![0.0; w * h];
+        SeparableFilter::gaussian(3.0).apply_linear_border(&src, w, h, &mut dst);
+        for (a, b) in src.iter().zip(&dst) {
+            assert!((a - b).abs() < 1e-3, "{a} vs {b}");
+        }
+    }
 
     #[test]
     fn reflect_is_half_sample_symmetric() {

@@ -224,7 +224,11 @@ impl PsfModel<5> for Gauss2d {
             }
         }
         let e = &mut edge[..n];
-        let b0 = if n > 0 { *e.select_nth_unstable_by(n / 2, |a, b| a.total_cmp(b)).1 as f64 } else { 0.0 };
+        let b0 = if n > 0 {
+            *e.select_nth_unstable_by(n / 2, |a, b| a.total_cmp(b)).1 as f64
+        } else {
+            0.0
+        };
         let sum: f64 = roi.data.iter().map(|&d| d as f64 - b0).sum();
         let s = self.sigma0_px;
         let peak = roi.data.iter().fold(f32::MIN, |m, &d| m.max(d)) as f64 - b0;

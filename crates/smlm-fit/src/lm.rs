@@ -12,8 +12,10 @@ pub struct LmConfig {
     pub max_iter: u32,
     /// Converged when an accepted step lowers the cost by less than this fraction.
     pub rel_tol: f64,
-    /// … or moves x and y by less than this (px).
-    pub step_tol_px: f64,
+    /// … or moves every parameter θₚ by less than step_tol·(1 + |θₚ|) (for
+    /// positions in px this is ~10⁻⁴ px; all parameters must settle, since
+    /// by symmetry x and y may not move while σ and N still do).
+    pub step_tol: f64,
     /// Initial damping, relative to the diagonal of JᵀWJ.
     pub lambda0: f64,
 }
@@ -23,7 +25,7 @@ impl Default for LmConfig {
         LmConfig {
             max_iter: 100,
             rel_tol: 1e-6,
-            step_tol_px: 1e-4,
+            step_tol: 1e-5,
             lambda0: 1e-3,
         }
     }
@@ -187,7 +189,7 @@ where
             trial[p] += delta[p];
         }
         model.constrain(&mut trial, roi);
-        let step_xy = (trial[M::X] - theta[M::X]).abs().max((trial[M::Y] - theta[M::Y]).abs());
+        let small_step = (0..P).all(|p| (trial[p] - theta[p]).abs() <= cfg.step_tol * (1.0 + theta[p].abs()));
         match model.normal_equations::<E>(&trial, roi) {
             Some((c, a1, g1)) if c <= cost => {
                 let rel = (cost - c) / c.max(1e-300);
@@ -196,14 +198,14 @@ where
                 a = a1;
                 g = g1;
                 lambda = (lambda * 0.1).max(1e-9);
-                if rel < cfg.rel_tol || step_xy < cfg.step_tol_px {
+                if rel < cfg.rel_tol || small_step {
                     status = FitStatus::Converged;
                     break;
                 }
             }
             _ => {
                 // At the minimum to within rounding, no step lowers the cost.
-                if step_xy < cfg.step_tol_px * 0.1 && lambda > 1.0 {
+                if small_step && lambda > 1.0 {
                     status = FitStatus::Converged;
                     break;
                 }

@@ -133,3 +133,35 @@ fn crlb_matches_the_mortensen_limit_for_no_background() {
         expected
     );
 }
+
+/// A noise-free emitter at a pixel centre: x and y do not move by symmetry,
+/// so a convergence test on the position alone would stop before σ and N fit.
+#[test]
+fn noise_free_centred_emitter_fits_exactly() {
+    let (w, h) = (11usize, 11usize);
+    let mut m = Gauss2d::new(1.4);
+    let truth = [5.5, 5.5, 20000.0, 3.0, 1.0];
+    let mut mu = vec![0.0; w * h];
+    m.render(&truth, w, h, &mut mu);
+    let d: Vec<f32> = mu.iter().map(|&v| v as f32).collect();
+    let wt: Vec<f32> = d.iter().map(|&v| 1.0 / (v.max(0.0) + 1.0)).collect();
+    let rn = vec![0.0f32; w * h];
+    let roi = Roi {
+        width: w,
+        height: h,
+        data: &d,
+        weight: &wt,
+        rn_var_e2: &rn,
+    };
+    let start = m.start(&roi, 5.5, 5.5);
+    let o = fit::<_, Wls, 5>(&mut m, &roi, start, &LmConfig::default());
+    assert!(o.converged());
+    for p in 0..5 {
+        assert!(
+            (o.theta[p] - truth[p]).abs() < 1e-3 * (1.0 + truth[p].abs()),
+            "param {p}: {} vs {}",
+            o.theta[p],
+            truth[p]
+        );
+    }
+}

@@ -54,6 +54,15 @@ impl AtomicFile {
             Some(d) if !d.as_os_str().is_empty() => d,
             _ => Path::new("."),
         };
+        // Renaming over a device, a directory or a pipe would replace it.
+        if let Ok(meta) = std::fs::symlink_metadata(path) {
+            if !meta.file_type().is_file() {
+                return Err(IoError::Create {
+                    path: path.to_path_buf(),
+                    err: io::Error::new(io::ErrorKind::InvalidInput, "it exists and is not a regular file"),
+                });
+            }
+        }
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
         let tmp_name = format!(".{}.tmp-{}-{}", name.to_string_lossy(), std::process::id(), n);
         let tmp = dir.join(tmp_name);

@@ -28,6 +28,7 @@ pub fn dark_series<S: FrameSource>(
     for i in 0..src.len() {
         src.read(i, &mut buf)
             .map_err(|e| PipelineError::Frame { index: i, source: e })?;
+        finite(i, &buf)?;
         stats.push(&buf);
         progress(i + 1);
     }
@@ -56,6 +57,7 @@ pub fn flat_series<S: FrameSource>(
     for i in 0..src.len() {
         src.read(i, &mut buf)
             .map_err(|e| PipelineError::Frame { index: i, source: e })?;
+        finite(i, &buf)?;
         stats.push(&buf);
         progress(i + 1);
     }
@@ -63,4 +65,16 @@ pub fn flat_series<S: FrameSource>(
     let v: Vec<f64> = f.iter().map(|&x| x as f64).collect();
     let (_, sd) = smlm_core::stats::mean_sd(&v);
     Ok((f, bad, sd))
+}
+
+/// Calibration series must be clean: a NaN or Inf pixel would spread through
+/// the flat-field filter or poison a pixel's offset.
+fn finite(i: usize, frame: &[f32]) -> Result<(), PipelineError> {
+    match frame.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(p) => Err(PipelineError::Config(format!(
+            "frame {} has a non-finite value (NaN or Inf) at pixel {p}; calibration series must be camera data",
+            i + 1
+        ))),
+    }
 }

@@ -69,8 +69,14 @@ impl LocalizeConfig {
         }
         if !(self.psf_sigma_nm > 0.0 && self.psf_sigma_nm.is_finite()) {
             return bad(format!(
-                "PSF sigma must be a positive number of nm, got {}",
-                self.psf_sigma_nm
+                "the PSF FWHM must be a positive number of nm, got {}",
+                self.psf_sigma_nm * 2.354_820_045
+            ));
+        }
+        let s = self.psf_sigma_px();
+        if !(0.3..=12.0).contains(&s) {
+            return bad(format!(
+                "the PSF would be {s:.3} px wide (σ = FWHM/2.355 over the pixel size); expected 0.3–12 px: check --pixel-size and --psf-fwhm"
             ));
         }
         let max = smlm_fit::gauss2d::MAX_SIDE / 2 - 1;
@@ -173,7 +179,28 @@ impl<'a> FrameWorker<'a> {
         let t0 = std::time::Instant::now();
         self.d.resize(w * h, 0.0);
         self.noise.resize(w * h, 0.0);
-        self.cam.correct_and_noise(raw_adu, &mut self.d, &mut self.noise);
+        let non_finite = self.cam.correct_and_noise(raw_adu, &mut self.d, &mut self.noise);
+        // NaN/Inf pixels of this frame are blemishes for detection too (rare:
+        // the per-frame mask is built only then).
+        let (mask, idx);
+        let (blemish, blemish_idx): (&[bool], &[usize]) = if non_finite == 0 {
+            (&self.cam.blemish, &self.cam.blemish_idx)
+        } else {
+            mask = self
+                .cam
+                .blemish
+                .iter()
+                .zip(raw_adu)
+                .map(|(&b, r)| b || !r.is_finite())
+                .collect::<Vec<bool>>();
+            idx = mask
+                .iter()
+                .enumerate()
+                .filter(|(_, &b)| b)
+                .map(|(i, _)| i)
+                .collect::<Vec<usize>>();
+            (&mask, &idx)
+        };
         self.cands.clear();
         let t1 = std::time::Instant::now();
         let input = DetectInput {
@@ -181,8 +208,8 @@ impl<'a> FrameWorker<'a> {
             height: h,
             d_e: &self.d,
             noise_e2: &self.noise,
-            blemish_idx: &self.cam.blemish_idx,
-            blemish: &self.cam.blemish,
+            blemish_idx,
+            blemish,
             fill_var_e2: self.cam.median_var_e2,
             min_noise_e2: self.cam.min_var_e2 + 1.0,
         };
@@ -365,8 +392,13 @@ where
         drop(res_rx);
         summary.frames = next;
         for h in handles {
-            if let Ok(t) = h.join() {
-                summary.stages.add(&t);
+            match h.join() {
+                Ok(t) => summary.stages.add(&t),
+                Err(_) => {
+                    first_error.get_or_insert(PipelineError::Config(
+                        "a localization worker stopped unexpectedly (internal error); the output is incomplete".into(),
+                    ));
+                }
             }
         }
         match reader.join() {
@@ -381,6 +413,12 @@ where
     });
     if let Some(e) = first_error {
         return Err(e);
+    }
+    if summary.frames != n {
+        return Err(PipelineError::Config(format!(
+            "only {} of {n} frames were localized (internal error); the output is incomplete",
+            summary.frames
+        )));
     }
     sink.finish().map_err(|e| PipelineError::Sink(e.to_string()))?;
     summary.seconds = t0.elapsed().as_secs_f64();

@@ -149,9 +149,20 @@ impl Scene {
                     return Err("no grid emitter fits in the frame".into());
                 }
             }
-            Layout::Random { per_frame, .. } => {
-                if !(per_frame > 0.0) {
+            Layout::Random {
+                per_frame,
+                min_distance_px,
+            } => {
+                if !(per_frame > 0.0 && per_frame.is_finite()) {
                     return Err("emitters per frame must be positive".into());
+                }
+                // Random sequential packing fills at most ~half the area with discs.
+                let area = (w - 2.0 * spec.margin_px) * (h - 2.0 * spec.margin_px);
+                let most = 0.5 * area / (std::f64::consts::FRAC_PI_4 * min_distance_px.max(0.5).powi(2));
+                if per_frame > most {
+                    return Err(format!(
+                        "{per_frame} emitters per frame do not fit {min_distance_px} px apart in this frame (at most ~{most:.0})"
+                    ));
                 }
                 if spec.bad_pixel.is_some() {
                     return Err(
@@ -161,6 +172,10 @@ impl Scene {
             }
         }
         if let Some(bp) = spec.bad_pixel {
+            let ok = |v: Option<f64>| v.is_none_or(|v| v.is_finite() && v >= 0.0);
+            if !ok(bp.read_noise_e) || !ok(bp.excess_offset_adu) {
+                return Err("the bad pixel's read noise and excess offset must be finite and ≥ 0".into());
+            }
             for &(x, y) in &emitters {
                 let c = x.floor() as i64 + bp.dx;
                 let r = y.floor() as i64 + bp.dy;
