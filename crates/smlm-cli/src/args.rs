@@ -64,7 +64,7 @@ pub struct ValidateArgs {
     /// Output directory for index.md, the CSV tables and the PNG plots.
     #[arg(long)]
     pub out: PathBuf,
-    /// Smaller grids and fewer frames: about a minute on 2 cores.
+    /// Smaller grids and fewer frames: about 10 s on 2 cores (the CI run).
     #[arg(long)]
     pub quick: bool,
     /// Worker threads (default: all cores).
@@ -87,9 +87,9 @@ pub struct AdviseArgs {
     /// Pixel size in the sample (nm).
     #[arg(long, value_name = "NM")]
     pub pixel_size: f64,
-    /// PSF σ (nm).
-    #[arg(long, value_name = "NM", default_value_t = 230.0 / 2.354_820_045)]
-    pub sigma: f64,
+    /// PSF full width at half maximum (nm).
+    #[arg(long, value_name = "NM", default_value_t = 230.0)]
+    pub psf_fwhm: f64,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -216,6 +216,7 @@ pub struct SimulateArgs {
     /// Frame width and height (px), WxH.
     #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "256x256")]
     pub size: (usize, usize),
+    /// Number of frames of the movie.
     #[arg(long, default_value_t = 200)]
     pub frames: usize,
     /// Pixel size in the sample (nm).
@@ -240,6 +241,7 @@ pub struct SimulateArgs {
     /// Background (e⁻ per pixel): B, or LO:HI for uniform per frame.
     #[arg(long, value_parser = parse_range, default_value = "20")]
     pub background: (f64, f64),
+    /// Where emitters are: a fixed blinking grid, or random positions each frame.
     #[arg(long, value_enum, default_value_t = LayoutArg::Grid)]
     pub layout: LayoutArg,
     /// Grid spacing (px).
@@ -293,6 +295,7 @@ pub struct SimulateArgs {
     /// Signal of the flat series at its centre (e⁻ per pixel).
     #[arg(long, default_value_t = 5000.0)]
     pub flat_level: f64,
+    /// Random seed: the same seed gives the same sensor, emitters and noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
 }

@@ -164,7 +164,26 @@ fn calibrate_flat(a: FlatArgs) -> Result<()> {
     Ok(())
 }
 
+/// Refuses an output path that would replace the input movie or a file of
+/// the camera directory.
+fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
+    let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => false,
+    };
+    if same(out, movie) {
+        bail!("--out {} is the input movie; choose another file", out.display());
+    }
+    for name in ["camera.toml", "offset.tif", "variance.tif", "flatfield.tif", "blemish.tif"] {
+        if same(out, &camera.join(name)) {
+            bail!("--out {} would replace the camera's {name}; choose another file", out.display());
+        }
+    }
+    Ok(())
+}
+
 fn localize(a: LocalizeArgs) -> Result<()> {
+    check_output(&a.out, &a.movie, &a.camera)?;
     let cfg = LocalizeConfig {
         pixel_size_nm: a.pixel_size,
         psf_sigma_nm: a.psf_fwhm / 2.354_820_045,
@@ -424,7 +443,7 @@ fn demo(a: DemoArgs) -> Result<()> {
     }
     outln!(
         "What to read: with the maps, precision and bias match the uniform sensor and the CRLB. Without them, a noisy pixel\n\
-         broadens the localizations along x (σx/σy > 1) at low background, and a hot pixel pulls them towards it by tens of nm.\n\
+         broadens the localizations along x (σx/σy > 1) at low background, and a hot pixel pulls them ~20 nm towards itself.\n\
          ({:.1} s)",
         t0.elapsed().as_secs_f64()
     );
@@ -488,7 +507,7 @@ fn advise(a: AdviseArgs) -> Result<()> {
     for (name, v, min) in [
         ("--photons", a.photons, f64::MIN_POSITIVE),
         ("--pixel-size", a.pixel_size, f64::MIN_POSITIVE),
-        ("--sigma", a.sigma, f64::MIN_POSITIVE),
+        ("--psf-fwhm", a.psf_fwhm, f64::MIN_POSITIVE),
         ("--background", a.background, 0.0),
     ] {
         if !(v.is_finite() && v >= min) {
@@ -503,7 +522,7 @@ fn advise(a: AdviseArgs) -> Result<()> {
         photons: a.photons,
         background: a.background,
         pixel_size_nm: a.pixel_size,
-        psf_sigma_nm: a.sigma,
+        psf_sigma_nm: a.psf_fwhm / 2.354_820_045,
     };
     let advice = smlm_validate::advise::advise(&cam, cond, threads(a.threads)?);
     outln!("{advice}");

@@ -32,7 +32,7 @@ pub enum CameraError {
         col: usize,
     },
     #[error(
-        "the movie ({w}×{h} px at origin column {x0}, row {y0}) is not covered by the camera maps ({sw}×{sh} px); give --roi-origin or maps of the full sensor"
+        "the movie ({w}×{h} px at origin column {x0}, row {y0}) is not covered by the camera maps ({sw}×{sh} px); check --roi-origin (the movie's top-left pixel on the sensor) and that the maps cover the full sensor"
     )]
     NotCovered {
         x0: usize,

@@ -101,7 +101,7 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
             truth.extend(t);
         }
         start += batch;
-        progress(&format!("simulated {start}/{} frames", spec.frames));
+        progress(&format!("simulated {}/{} frames", start.min(spec.frames), spec.frames));
     }
     writer.finish().map_err(|e| e.to_string())?;
     let measured = sensor.measured();
