@@ -174,9 +174,18 @@ fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
     if same(out, movie) {
         bail!("--out {} is the input movie; choose another file", out.display());
     }
-    for name in ["camera.toml", "offset.tif", "variance.tif", "flatfield.tif", "blemish.tif"] {
+    for name in [
+        "camera.toml",
+        "offset.tif",
+        "variance.tif",
+        "flatfield.tif",
+        "blemish.tif",
+    ] {
         if same(out, &camera.join(name)) {
-            bail!("--out {} would replace the camera's {name}; choose another file", out.display());
+            bail!(
+                "--out {} would replace the camera's {name}; choose another file",
+                out.display()
+            );
         }
     }
     Ok(())

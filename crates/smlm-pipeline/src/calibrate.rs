@@ -22,16 +22,7 @@ pub fn dark_series<S: FrameSource>(
             src.len()
         )));
     }
-    let (w, h) = (src.width(), src.height());
-    let mut stats = PixelStats::new(w, h);
-    let mut buf = vec![0.0f32; w * h];
-    for i in 0..src.len() {
-        src.read(i, &mut buf)
-            .map_err(|e| PipelineError::Frame { index: i, source: e })?;
-        finite(i, &buf)?;
-        stats.push(&buf);
-        progress(i + 1);
-    }
+    let stats = accumulate(src, &mut progress)?;
     Ok(DarkCalibration::from_stats(&stats, gain_e_per_adu, rule))
 }
 
@@ -52,8 +43,17 @@ pub fn flat_series<S: FrameSource>(
             "offset map does not match the flat series".into(),
         ));
     }
-    let mut stats = PixelStats::new(w, h);
-    let mut buf = vec![0.0f32; w * h];
+    let stats = accumulate(src, &mut progress)?;
+    let (f, bad) = local_flat_field(&stats.mean(), offset_adu, w, h);
+    let v: Vec<f64> = f.iter().map(|&x| x as f64).collect();
+    let (_, sd) = smlm_core::stats::mean_sd(&v);
+    Ok((f, bad, sd))
+}
+
+/// Per-pixel mean and variance over every frame of `src`, one frame in memory.
+fn accumulate<S: FrameSource>(src: &mut S, progress: &mut impl FnMut(usize)) -> Result<PixelStats, PipelineError> {
+    let mut stats = PixelStats::new(src.width(), src.height());
+    let mut buf = vec![0.0f32; src.width() * src.height()];
     for i in 0..src.len() {
         src.read(i, &mut buf)
             .map_err(|e| PipelineError::Frame { index: i, source: e })?;
@@ -61,10 +61,7 @@ pub fn flat_series<S: FrameSource>(
         stats.push(&buf);
         progress(i + 1);
     }
-    let (f, bad) = local_flat_field(&stats.mean(), offset_adu, w, h);
-    let v: Vec<f64> = f.iter().map(|&x| x as f64).collect();
-    let (_, sd) = smlm_core::stats::mean_sd(&v);
-    Ok((f, bad, sd))
+    Ok(stats)
 }
 
 /// Calibration series must be clean: a NaN or Inf pixel would spread through

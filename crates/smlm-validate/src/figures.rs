@@ -902,46 +902,28 @@ pub fn fig6(scale: Scale, threads: usize) -> Figure {
             ),
         ),
     ];
-    let sd: Vec<Series> = corrs
-        .iter()
-        .enumerate()
-        .map(|(k, c)| {
-            Series::new(
-                c.label(),
-                sizes
+    // One series per correction of a statistic over pixel size.
+    let series = |stat: fn(&Outcome) -> f64| -> Vec<Series> {
+        corrs
+            .iter()
+            .enumerate()
+            .map(|(k, c)| {
+                let pts = sizes
                     .iter()
                     .enumerate()
-                    .map(|(i, &p)| (p, res[3 * i + k].sd_x_nm))
-                    .collect(),
-                if *c == Correction::Uniform {
+                    .map(|(i, &p)| (p, stat(&res[3 * i + k])))
+                    .collect();
+                let style = if *c == Correction::Uniform {
                     Style::Dashed
                 } else {
                     Style::LinePoints
-                },
-            )
-            .with_color(k)
-        })
-        .collect();
-    let bias: Vec<Series> = corrs
-        .iter()
-        .enumerate()
-        .map(|(k, c)| {
-            Series::new(
-                c.label(),
-                sizes
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &p)| (p, res[3 * i + k].bias_x_nm))
-                    .collect(),
-                if *c == Correction::Uniform {
-                    Style::Dashed
-                } else {
-                    Style::LinePoints
-                },
-            )
-            .with_color(k)
-        })
-        .collect();
+                };
+                Series::new(c.label(), pts, style).with_color(k)
+            })
+            .collect()
+    };
+    let sd = series(|o| o.sd_x_nm);
+    let bias = series(|o| o.bias_x_nm);
     Figure {
         id: "fig6",
         title: format!("Fig. 6 — pixel size, high-NA scalar PSF (NA 1.47, 700 nm, FWHM {:.0} nm), 22 e⁻ pixel 2 px from the centre", psf.fwhm_nm()),
