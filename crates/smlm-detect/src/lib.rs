@@ -31,7 +31,7 @@ impl Default for DetectConfig {
         DetectConfig {
             psf_sigma_px: 1.4,
             outer_ratio: 2.5,
-            threshold_snr: 6.0,
+            threshold_snr: 5.0,
             min_distance_px: 3,
         }
     }

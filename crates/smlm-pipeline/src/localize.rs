@@ -49,7 +49,7 @@ impl Default for LocalizeConfig {
             pixel_size_nm: 70.0,
             psf_sigma_nm: 230.0 / 2.354_820_045,
             roi_half_size: 5,
-            threshold_snr: 6.0,
+            threshold_snr: 5.0,
             min_distance_px: 3,
             estimator: EstimatorKind::Wls,
             lm: LmConfig::default(),
