@@ -51,7 +51,7 @@ fn bar(len: usize, what: &str) -> ProgressBar {
     );
     pb.set_style(
         ProgressStyle::with_template(&format!(
-            "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} {{per_sec}} {{msg}} eta {{eta}}"
+            "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} {{msg}} eta {{eta}}"
         ))
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
@@ -224,7 +224,8 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut sink, |f, l| {
         pb.set_position(f as u64);
         if f % 16 == 0 {
-            pb.set_message(format!("{l} locs"));
+            let secs = pb.elapsed().as_secs_f64().max(1e-9);
+            pb.set_message(format!("· {l} localizations · {:.0} frames/s", f as f64 / secs));
         }
     })?;
     pb.finish_and_clear();
