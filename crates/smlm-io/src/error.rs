@@ -57,7 +57,7 @@ pub enum IoError {
     #[error("{} has absurd frame dimensions {width}×{height} px (the limit is 2^28 px per frame)", .path.display())]
     TooLarge { path: PathBuf, width: u64, height: u64 },
     /// A compressed frame failed to decode.
-    #[error("cannot decode frame {frame} of {}: {detail}", .path.display())]
+    #[error("cannot decode frame {} of {}: {detail}", .frame + 1, .path.display())]
     Decode {
         path: PathBuf,
         frame: usize,

@@ -56,7 +56,7 @@ fn accumulate<S: FrameSource>(src: &mut S, progress: &mut impl FnMut(usize)) -> 
     let mut buf = vec![0.0f32; src.width() * src.height()];
     for i in 0..src.len() {
         src.read(i, &mut buf)
-            .map_err(|e| PipelineError::Frame { index: i, source: e })?;
+            .map_err(|e| PipelineError::Frame { index: i, err: e })?;
         finite(i, &buf)?;
         stats.push(&buf);
         progress(i + 1);

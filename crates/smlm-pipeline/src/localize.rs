@@ -14,8 +14,10 @@ use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum PipelineError {
-    #[error("reading frame {}: {source}", index + 1)]
-    Frame { index: usize, source: FrameError },
+    /// (`err` is not a `source`: its text is already in the message, and a
+    /// source would be printed twice by error chains.)
+    #[error("reading frame {}: {err}", index + 1)]
+    Frame { index: usize, err: FrameError },
     #[error("writing localizations: {0}")]
     Sink(String),
     #[error(transparent)]
@@ -334,7 +336,7 @@ where
                 let t = std::time::Instant::now();
                 source
                     .read(i, &mut buf)
-                    .map_err(|e| PipelineError::Frame { index: i, source: e })?;
+                    .map_err(|e| PipelineError::Frame { index: i, err: e })?;
                 busy += t.elapsed().as_secs_f64();
                 if frame_tx.send((i, buf)).is_err() {
                     return Ok(busy);
