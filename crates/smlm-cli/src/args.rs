@@ -335,38 +335,27 @@ pub struct DemoArgs {
     pub seed: u64,
 }
 
-fn parse_origin(s: &str) -> Result<(usize, usize), String> {
-    let (a, b) = s
-        .split_once(',')
-        .ok_or_else(|| format!("expected X,Y (column,row), got '{s}'"))?;
+/// "A<sep>B" as two whole numbers; `what` names them in the error ("X,Y").
+fn parse_pair<T: std::str::FromStr>(s: &str, sep: &[char], what: &str) -> Result<(T, T), String> {
+    let (a, b) = s.split_once(sep).ok_or_else(|| format!("expected {what}, got '{s}'"))?;
     let p = |v: &str| {
         v.trim()
-            .parse::<usize>()
-            .map_err(|_| format!("expected X,Y as whole pixel numbers, got '{s}'"))
+            .parse::<T>()
+            .map_err(|_| format!("expected {what} as whole pixel numbers, got '{s}'"))
     };
     Ok((p(a)?, p(b)?))
+}
+
+fn parse_origin(s: &str) -> Result<(usize, usize), String> {
+    parse_pair(s, &[','], "X,Y (column,row)")
 }
 
 fn parse_offset(s: &str) -> Result<(i64, i64), String> {
-    let (a, b) = s.split_once(',').ok_or_else(|| format!("expected DX,DY, got '{s}'"))?;
-    let p = |v: &str| {
-        v.trim()
-            .parse::<i64>()
-            .map_err(|_| format!("expected DX,DY as whole pixel numbers, got '{s}'"))
-    };
-    Ok((p(a)?, p(b)?))
+    parse_pair(s, &[','], "DX,DY")
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize), String> {
-    let (a, b) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("expected WxH, got '{s}'"))?;
-    let p = |v: &str| {
-        v.trim()
-            .parse::<usize>()
-            .map_err(|_| format!("expected WxH in pixels, got '{s}'"))
-    };
-    let (w, h) = (p(a)?, p(b)?);
+    let (w, h) = parse_pair::<usize>(s, &['x', 'X'], "WxH")?;
     if w == 0 || h == 0 || w > 16384 || h > 16384 {
         return Err(format!("frame size must be 1 to 16384 px per side, got {w}x{h}"));
     }

@@ -43,6 +43,14 @@ fn read_map(path: &Path) -> Vec<f32> {
     smlm_io::read_map(path).unwrap().2
 }
 
+/// `smlm calibrate dark DIR/dark.tif --gain 0.5 --out CAM [extra]`; returns its output.
+fn calibrate_dark(sim: &Path, cam: &Path, extra: &[&str]) -> String {
+    let dark = sim.join("dark.tif");
+    let mut args = vec!["calibrate", "dark", p(&dark), "--gain", "0.5", "--out", p(cam)];
+    args.extend_from_slice(extra);
+    ok(&args)
+}
+
 fn simulate(dir: &Path, extra: &[&str]) {
     let mut args = vec!["simulate", "--out", p(dir)];
     args.extend_from_slice(extra);
@@ -68,15 +76,7 @@ fn dark_calibration_recovers_offset_and_variance_to_their_statistical_limits() {
         ],
     );
     let cam = t.path().join("cam");
-    let out = ok(&[
-        "calibrate",
-        "dark",
-        p(&sim.join("dark.tif")),
-        "--gain",
-        "0.5",
-        "--out",
-        p(&cam),
-    ]);
+    let out = calibrate_dark(&sim, &cam, &[]);
     assert!(out.contains("read noise"), "{out}");
     let (o_true, o_meas) = (
         read_map(&sim.join("camera/offset.tif")),
@@ -137,15 +137,7 @@ fn flat_calibration_recovers_a_2_percent_flat_field() {
         ],
     );
     let cam = t.path().join("cam");
-    ok(&[
-        "calibrate",
-        "dark",
-        p(&sim.join("dark.tif")),
-        "--gain",
-        "0.5",
-        "--out",
-        p(&cam),
-    ]);
+    calibrate_dark(&sim, &cam, &[]);
     let out = ok(&["calibrate", "flat", p(&sim.join("flat.tif")), "--camera", p(&cam)]);
     assert!(out.contains("sensitivity variation"), "{out}");
     let truth = read_map(&sim.join("camera/flatfield.tif"));
@@ -504,17 +496,7 @@ fn blemish_flags_from_dark_calibration_are_used_by_localize() {
         ],
     );
     let cam = t.path().join("cam");
-    let out = ok(&[
-        "calibrate",
-        "dark",
-        p(&sim.join("dark.tif")),
-        "--gain",
-        "0.5",
-        "--out",
-        p(&cam),
-        "--blemish-offset",
-        "40",
-    ]);
+    let out = calibrate_dark(&sim, &cam, &["--blemish-offset", "40"]);
     let flagged: usize = out
         .lines()
         .find(|l| l.contains("blemish pixels flagged"))
