@@ -184,6 +184,21 @@ where
             continue;
         };
         let delta = cholesky_solve(&l, &g);
+        // The quadratic model predicts the cost decrease 2δᵀg − δᵀAδ (our g is
+        // minus half the gradient). When even that is below the tolerance, θ
+        // is the minimum to within it: stop without evaluating the step
+        // (saves one model pass per fit; the cost is the same to 10⁻⁷).
+        if lambda < 1e-2 {
+            let mut pred = 0.0;
+            for p in 0..P {
+                let ad: f64 = (0..P).map(|q| a[p][q] * delta[q]).sum();
+                pred += delta[p] * (2.0 * g[p] - ad);
+            }
+            if pred >= 0.0 && pred < cfg.rel_tol * cost {
+                status = FitStatus::Converged;
+                break;
+            }
+        }
         let mut trial = theta;
         for p in 0..P {
             trial[p] += delta[p];
