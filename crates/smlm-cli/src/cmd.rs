@@ -345,6 +345,9 @@ fn simulate(a: SimulateArgs) -> Result<()> {
     let movie = a.out.join("movie.tif");
     let mut wr = StackWriter::create(&movie, w, h, a.frames)?;
     for i in 0..a.frames {
+        if smlm_core::cancel::requested() {
+            bail!("interrupted");
+        }
         scene.render(&sensor, i, &mut scratch, &mut raw, &mut truth);
         wr.push_u16(&raw)?;
         pb.set_position(i as u64 + 1);

@@ -33,14 +33,47 @@ fn main() -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    // Commands that stream frames stop cleanly on Ctrl-C / SIGTERM: the loops
+    // poll the flag and the error path removes temporary output files.
+    if matches!(
+        cli.cmd,
+        args::Command::Localize(_) | args::Command::Calibrate(_) | args::Command::Simulate(_) | args::Command::Bench(_)
+    ) {
+        install_stop_handler();
+    }
     match cmd::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             let _ = writeln!(std::io::stderr(), "error: {}", one_line(&format!("{e:#}")));
-            ExitCode::FAILURE
+            if smlm_core::cancel::requested() {
+                ExitCode::from(130)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }
+
+/// First SIGINT/SIGTERM: ask the loops to stop. Second: leave at once.
+#[cfg(unix)]
+fn install_stop_handler() {
+    extern "C" fn on_signal(_: libc::c_int) {
+        if smlm_core::cancel::requested() {
+            // SAFETY: _exit is async-signal-safe.
+            unsafe { libc::_exit(130) };
+        }
+        smlm_core::cancel::request();
+    }
+    let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+    // SAFETY: the handler only does an atomic load/store and _exit.
+    unsafe {
+        libc::signal(libc::SIGINT, handler);
+        libc::signal(libc::SIGTERM, handler);
+    }
+}
+
+#[cfg(not(unix))]
+fn install_stop_handler() {}
 
 /// Joins a multi-line message into one line.
 pub fn one_line(s: &str) -> String {

@@ -8,6 +8,7 @@
 
 pub mod calibrate;
 pub mod camera;
+pub mod cancel;
 pub mod filter;
 pub mod frame;
 pub mod loc;

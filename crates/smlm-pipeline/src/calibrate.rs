@@ -55,6 +55,9 @@ fn accumulate<S: FrameSource>(src: &mut S, progress: &mut impl FnMut(usize)) -> 
     let mut stats = PixelStats::new(src.width(), src.height());
     let mut buf = vec![0.0f32; src.width() * src.height()];
     for i in 0..src.len() {
+        if smlm_core::cancel::requested() {
+            return Err(PipelineError::Interrupted);
+        }
         src.read(i, &mut buf)
             .map_err(|e| PipelineError::Frame { index: i, err: e })?;
         finite(i, &buf)?;

@@ -24,6 +24,8 @@ pub enum PipelineError {
     Camera(#[from] CameraError),
     #[error("{0}")]
     Config(String),
+    #[error("interrupted")]
+    Interrupted,
 }
 
 /// Localization settings (defaults: the paper's conditions).
@@ -330,6 +332,9 @@ where
         let reader = scope.spawn(move || -> Result<f64, PipelineError> {
             let mut busy = 0.0;
             for i in 0..n {
+                if smlm_core::cancel::requested() {
+                    return Err(PipelineError::Interrupted);
+                }
                 let Ok(mut buf) = free_rx.recv() else {
                     return Ok(busy);
                 };

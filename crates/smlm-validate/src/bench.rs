@@ -88,6 +88,9 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
     let batch = batch.clamp(spec.threads.max(1), 32 * spec.threads.max(1));
     let mut start = 0;
     while start < spec.frames {
+        if smlm_core::cancel::requested() {
+            return Err("interrupted".into());
+        }
         let idx: Vec<usize> = (start..(start + batch).min(spec.frames)).collect();
         let rendered = crate::experiment::par_map(&idx, spec.threads, |&i| {
             let mut s = scene.scratch();
