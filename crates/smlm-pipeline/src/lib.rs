@@ -2,7 +2,7 @@
 //! command line: they take a [`smlm_core::FrameSource`] and push into a
 //! [`smlm_core::LocSink`].
 //!
-//! - [`localize`]: reader thread → workers (correct, detect, fit) → ordered sink.
+//! - [`localize`]: workers (read, correct, detect, fit) → ordered sink.
 //! - [`calibrate`]: dark and flat series to camera maps (paper §2).
 //! - [`eval`]: matching to ground truth, precision, bias and CRLB.
 //! - [`demo`]: the paper's read-noise and hot-pixel cases on simulated data.

@@ -1,8 +1,8 @@
-//! Streaming, parallel localization: one reader thread decodes frames into
-//! recycled buffers, `threads` workers correct (eq. 3), estimate noise
-//! (eq. 9), detect and fit, and the calling thread pushes results into the
-//! sink in frame order. Queues are bounded, so memory stays flat for any
-//! movie length.
+//! Streaming, parallel localization: `threads` workers each take the next
+//! frame from the source (under a lock), decode it into their own buffer,
+//! correct it (eq. 3), estimate its noise (eq. 9), detect and fit; the calling
+//! thread pushes results into the sink in frame order. The result queue is
+//! bounded, so memory stays flat for any movie length.
 
 use std::collections::BTreeMap;
 
@@ -318,60 +318,56 @@ where
     }
     let t0 = std::time::Instant::now();
     let workers = cfg.threads.max(1);
-    let depth = 2 * workers + 2;
-    let (free_tx, free_rx) = bounded::<Vec<f32>>(depth + workers);
-    let (frame_tx, frame_rx) = bounded::<(usize, Vec<f32>)>(depth);
-    let (res_tx, res_rx) = bounded::<(usize, Vec<Localization>)>(depth);
-    for _ in 0..depth + workers {
-        free_tx.send(vec![0.0f32; w * h]).ok();
-    }
+    let (res_tx, res_rx) = bounded::<(usize, Vec<Localization>)>(2 * workers + 2);
+    // Each worker takes the next frame index under the lock and decodes that
+    // frame itself, so a frame is corrected and filtered on the core that just
+    // wrote it (cache-warm), and no thread sits between source and workers.
+    let shared = std::sync::Mutex::new((source, 0usize));
     let mut summary = Summary::default();
     let mut first_error: Option<PipelineError> = None;
     std::thread::scope(|scope| {
-        // Reader: the only thread that touches the source.
-        let reader = scope.spawn(move || -> Result<f64, PipelineError> {
-            let mut busy = 0.0;
-            for i in 0..n {
-                if smlm_core::cancel::requested() {
-                    return Err(PipelineError::Interrupted);
-                }
-                let Ok(mut buf) = free_rx.recv() else {
-                    return Ok(busy);
-                };
-                let t = std::time::Instant::now();
-                source
-                    .read(i, &mut buf)
-                    .map_err(|e| PipelineError::Frame { index: i, err: e })?;
-                busy += t.elapsed().as_secs_f64();
-                if frame_tx.send((i, buf)).is_err() {
-                    return Ok(busy);
-                }
-            }
-            Ok(busy)
-        });
         let mut handles = Vec::new();
         for _ in 0..workers {
-            let frame_rx = frame_rx.clone();
             let res_tx = res_tx.clone();
-            let free_tx = free_tx.clone();
+            let shared = &shared;
             let cfg = *cfg;
-            handles.push(scope.spawn(move || {
+            handles.push(scope.spawn(move || -> (StageTimes, Option<PipelineError>) {
                 let mut worker = FrameWorker::new(cam, cfg);
-                while let Ok((i, buf)) = frame_rx.recv() {
+                let mut buf = vec![0.0f32; w * h];
+                let mut read = 0.0;
+                let mut failure = None;
+                loop {
+                    if smlm_core::cancel::requested() {
+                        failure = Some(PipelineError::Interrupted);
+                        break;
+                    }
+                    let Ok(mut guard) = shared.lock() else { break };
+                    let (src, next) = &mut *guard;
+                    if *next >= n {
+                        break;
+                    }
+                    let i = *next;
+                    *next += 1;
+                    let t = std::time::Instant::now();
+                    if let Err(e) = src.read(i, &mut buf) {
+                        *next = n; // the others stop too
+                        failure = Some(PipelineError::Frame { index: i, err: e });
+                        break;
+                    }
+                    read += t.elapsed().as_secs_f64();
+                    drop(guard);
                     let mut out = Vec::new();
                     worker.process(i, &buf, &mut out);
-                    free_tx.send(buf).ok();
                     if res_tx.send((i, out)).is_err() {
                         break;
                     }
                 }
-                worker.times
+                worker.times.read = read;
+                (worker.times, failure)
             }));
         }
-        // Only workers hold these now: when they stop, the reader stops too.
+        // Only workers hold senders now: the loop below ends when they stop.
         drop(res_tx);
-        drop(frame_rx);
-        drop(free_tx);
         // Ordered writer on this thread.
         let mut pending: BTreeMap<usize, Vec<Localization>> = BTreeMap::new();
         let mut next = 0usize;
@@ -400,21 +396,17 @@ where
         summary.frames = next;
         for h in handles {
             match h.join() {
-                Ok(t) => summary.stages.add(&t),
+                Ok((t, failure)) => {
+                    summary.stages.add(&t);
+                    if let Some(e) = failure {
+                        first_error.get_or_insert(e);
+                    }
+                }
                 Err(_) => {
                     first_error.get_or_insert(PipelineError::Config(
                         "a localization worker stopped unexpectedly (internal error); the output is incomplete".into(),
                     ));
                 }
-            }
-        }
-        match reader.join() {
-            Ok(Ok(t)) => summary.stages.read += t,
-            Ok(Err(e)) => {
-                first_error.get_or_insert(e);
-            }
-            Err(_) => {
-                first_error.get_or_insert(PipelineError::Config("the frame reader stopped unexpectedly".into()));
             }
         }
     });
