@@ -385,21 +385,33 @@ fn simulate(a: SimulateArgs) -> Result<()> {
     Ok(())
 }
 
-fn crlb(a: CrlbArgs) -> Result<()> {
-    for (name, v, min) in [
-        ("--photons", a.photons, f64::MIN_POSITIVE),
-        ("--pixel-size", a.pixel_size, f64::MIN_POSITIVE),
-        ("--sigma", a.sigma, f64::MIN_POSITIVE),
-        ("--background", a.background, 0.0),
-        ("--read-noise", a.read_noise, 0.0),
-    ] {
-        if !(v.is_finite() && v >= min && v <= 1e9) {
-            bail!(
-                "{name} must be a {} number up to 1e9, got {v}",
-                if min > 0.0 { "positive" } else { "non-negative" }
-            );
+/// Each (option, value, minimum) must be finite, ≥ its minimum and ≤ `max`.
+fn check_numbers(items: &[(&str, f64, f64)], max: f64) -> Result<()> {
+    for &(name, v, min) in items {
+        if !(v.is_finite() && v >= min && v <= max) {
+            let kind = if min > 0.0 { "positive" } else { "non-negative" };
+            let limit = if max.is_finite() {
+                format!(" up to {max:e}")
+            } else {
+                String::new()
+            };
+            bail!("{name} must be a {kind} number{limit}, got {v}");
         }
     }
+    Ok(())
+}
+
+fn crlb(a: CrlbArgs) -> Result<()> {
+    check_numbers(
+        &[
+            ("--photons", a.photons, f64::MIN_POSITIVE),
+            ("--pixel-size", a.pixel_size, f64::MIN_POSITIVE),
+            ("--sigma", a.sigma, f64::MIN_POSITIVE),
+            ("--background", a.background, 0.0),
+            ("--read-noise", a.read_noise, 0.0),
+        ],
+        1e9,
+    )?;
     let max = smlm_fit::gauss2d::MAX_SIDE / 2 - 1;
     if a.roi_half_size < 1 || a.roi_half_size > max {
         bail!("--roi-half-size must be 1 to {max} px, got {}", a.roi_half_size);
@@ -517,19 +529,15 @@ fn validate(a: ValidateArgs) -> Result<()> {
 }
 
 fn advise(a: AdviseArgs) -> Result<()> {
-    for (name, v, min) in [
-        ("--photons", a.photons, f64::MIN_POSITIVE),
-        ("--pixel-size", a.pixel_size, f64::MIN_POSITIVE),
-        ("--psf-fwhm", a.psf_fwhm, f64::MIN_POSITIVE),
-        ("--background", a.background, 0.0),
-    ] {
-        if !(v.is_finite() && v >= min) {
-            bail!(
-                "{name} must be a {} number, got {v}",
-                if min > 0.0 { "positive" } else { "non-negative" }
-            );
-        }
-    }
+    check_numbers(
+        &[
+            ("--photons", a.photons, f64::MIN_POSITIVE),
+            ("--pixel-size", a.pixel_size, f64::MIN_POSITIVE),
+            ("--psf-fwhm", a.psf_fwhm, f64::MIN_POSITIVE),
+            ("--background", a.background, 0.0),
+        ],
+        f64::INFINITY,
+    )?;
     let cam = smlm_io::load_camera(&a.camera, None)?;
     let cond = smlm_validate::advise::Conditions {
         photons: a.photons,
