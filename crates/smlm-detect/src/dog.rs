@@ -1,13 +1,15 @@
 //! The difference-of-Gaussians filter, fused: both Gaussians share one
-//! padded copy of each row, and the vertical pass writes D = G₁∗d − G₂∗d
-//! directly. On x86-64 with AVX2 + FMA (checked at run time) the inner loops
-//! use 256-bit intrinsics with eight independent accumulators (AVX-512: four
-//! 16-lane ones); elsewhere a portable version computes the same sums.
+//! padded copy of each row (each shifted load feeds both kernels), and the
+//! vertical pass writes D = G₁∗d − G₂∗d directly for several output rows at
+//! once, so each row of the horizontal results is loaded once per group of
+//! rows instead of once per output row. The filter is bound by loads, not
+//! multiply-adds; these two changes cut the loads per pixel from ~68 to ~25.
+//! x86-64 gets AVX-512 or AVX2+FMA kernels (checked at run time); elsewhere
+//! a portable version computes the same sums.
 
 use smlm_core::filter::reflect;
 
-/// Pixels per block: eight 8-lane registers, enough independent FMA chains
-/// to cover the FMA latency on two ports.
+/// Lanes per horizontal block (a multiple of every vertical block width).
 const L: usize = 64;
 
 /// Reusable buffers of the fused DoG.
@@ -15,85 +17,330 @@ const L: usize = 64;
 pub struct DogFilter {
     k1: Vec<f32>,
     k2: Vec<f32>,
+    /// k₁ and −k₂ zero-padded for the vertical kernels' row group.
+    k1v: Vec<f32>,
+    k2v: Vec<f32>,
     padded: Vec<f32>,
     h1: Vec<f32>,
     h2: Vec<f32>,
     rows1: Vec<usize>,
     rows2: Vec<usize>,
-    taps: Vec<usize>,
-    neg2: Vec<f32>,
 }
 
-/// acc[l] += Σⱼ ks[j] · base[offs[j] + l] for l < L: one block of one pass.
-type Block = unsafe fn(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut [f32; L]);
+/// The row kernels of one instruction set.
+struct Kernels {
+    /// Horizontal pass of the narrow kernel `kn` and the wide kernel `kw`
+    /// (both odd, `kn` no longer than `kw`) over one padded row `p`
+    /// (`(kw.len()−1)/2` reflected values each side): writes `wb` values to each output.
+    hrow: unsafe fn(p: *const f32, kn: &[f32], kw: &[f32], wb: usize, on: *mut f32, ow: *mut f32),
+    /// Vertical pass for a group of `rows` output rows, of which the first
+    /// `nr` are stored: `dst` row q (stride `w`) = Σᵢ k[i−q]·a[ra[i]..] + (same
+    /// for b), with the kernels given zero-padded by `rows − 1` taps each side
+    /// and `ra.len() = rows + k.len() − 1` for the unpadded k.
+    #[allow(clippy::type_complexity)]
+    vrows: unsafe fn(
+        a: *const f32,
+        ka: &[f32],
+        ra: &[usize],
+        b: *const f32,
+        kb: &[f32],
+        rb: &[usize],
+        nr: usize,
+        w: usize,
+        dst: *mut f32,
+    ),
+    /// Output rows per vertical group.
+    rows: usize,
+    /// Lanes per vertical block: the last block of a row reads up to this
+    /// many values past the row (into the next row or the buffer's slack).
+    vblock: usize,
+}
 
-/// Portable block.
-///
-/// # Safety
-/// `base + offs[j] + L` must stay inside one allocation for every j.
-unsafe fn block_portable(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut [f32; L]) {
-    for (&k, &o) in ks.iter().zip(offs) {
-        // SAFETY: guaranteed by the caller.
-        let x = unsafe { std::slice::from_raw_parts(base.add(o), L) };
-        for (a, &v) in acc.iter_mut().zip(x) {
-            *a += k * v;
+/// Stamps out the row kernels for one x86-64 instruction set.
+macro_rules! simd_kernels {
+    ($m:ident, $feat:literal, $reg:ident, $lanes:expr, $nh:expr, $rows:expr, $nv:expr,
+     $zero:ident, $set1:ident, $loadu:ident, $storeu:ident, $fmadd:ident) => {
+        #[cfg(target_arch = "x86_64")]
+        mod $m {
+            use std::arch::x86_64::*;
+            /// Output rows per vertical group (accumulators: ROWS·NV registers).
+            pub const ROWS: usize = $rows;
+            pub const VBLOCK: usize = NV * W;
+            const W: usize = $lanes;
+            /// Vectors per horizontal block (2·NH accumulators).
+            const NH: usize = $nh;
+            /// Vectors per vertical block.
+            const NV: usize = $nv;
+
+            /// # Safety
+            /// The CPU supports the feature; `p` has `wb + kw.len() − 1` values,
+            /// `on`/`ow` have room for `wb` values, `wb` is a multiple of NH·W.
+            #[target_feature(enable = $feat)]
+            pub unsafe fn hrow(p: *const f32, kn: &[f32], kw: &[f32], wb: usize, on: *mut f32, ow: *mut f32) {
+                let off = (kw.len() - kn.len()) / 2;
+                let mut xb = 0;
+                while xb < wb {
+                    let mut an = [$zero(); NH];
+                    let mut aw = [$zero(); NH];
+                    let q = p.add(xb);
+                    for (j, &k) in kw.iter().enumerate() {
+                        let kv = $set1(k);
+                        let mut v = [$zero(); NH];
+                        for i in 0..NH {
+                            v[i] = $loadu(q.add(j + i * W));
+                            // Keep the loaded vector in a register: otherwise
+                            // LLVM folds the load into both multiply-adds and
+                            // the (load-bound) pass loads it twice.
+                            std::arch::asm!("/* {0} */", inout($reg) v[i], options(pure, nomem, nostack, preserves_flags));
+                            aw[i] = $fmadd(kv, v[i], aw[i]);
+                        }
+                        if j >= off && j < off + kn.len() {
+                            let kv = $set1(*kn.get_unchecked(j - off));
+                            for i in 0..NH {
+                                an[i] = $fmadd(kv, v[i], an[i]);
+                            }
+                        }
+                    }
+                    for i in 0..NH {
+                        $storeu(on.add(xb + i * W), an[i]);
+                        $storeu(ow.add(xb + i * W), aw[i]);
+                    }
+                    xb += NH * W;
+                }
+            }
+
+            /// # Safety
+            /// The CPU supports the feature; every `ra`/`rb` offset plus the
+            /// row width rounded up to NV·W lanes stays inside `a`/`b`; `dst`
+            /// has `nr ≤ ROWS` rows of `w` values; `ka` is padded by ROWS − 1
+            /// zeros each side and `ra.len() = ka.len() − (ROWS − 1)` (same for b).
+            #[allow(clippy::too_many_arguments)]
+            #[target_feature(enable = $feat)]
+            pub unsafe fn vrows(
+                a: *const f32,
+                ka: &[f32],
+                ra: &[usize],
+                b: *const f32,
+                kb: &[f32],
+                rb: &[usize],
+                nr: usize,
+                w: usize,
+                dst: *mut f32,
+            ) {
+                let bw = NV * W;
+                let mut xb = 0;
+                while xb < w {
+                    let mut acc = [[$zero(); NV]; ROWS];
+                    for (src, k, rows) in [(a, ka, ra), (b, kb, rb)] {
+                        // k is zero-padded by ROWS − 1 taps each side and rows
+                        // has ROWS − 1 + len entries: input row i feeds output
+                        // row q through padded tap i − q + ROWS − 1, with no
+                        // branch in the loop (the zero taps cost fewer cycles
+                        // than the branches would).
+                        for (i, &ro) in rows.iter().enumerate() {
+                            let s = src.add(ro + xb);
+                            let mut v = [$zero(); NV];
+                            for u in 0..NV {
+                                v[u] = $loadu(s.add(u * W));
+                            }
+                            let kq = k.as_ptr().add(i);
+                            for q in 0..ROWS {
+                                let kv = $set1(*kq.add(ROWS - 1 - q));
+                                for u in 0..NV {
+                                    acc[q][u] = $fmadd(kv, v[u], acc[q][u]);
+                                }
+                            }
+                        }
+                    }
+                    let n = (w - xb).min(bw);
+                    let mut tmp = [0.0f32; NV * W];
+                    for q in 0..nr.min(ROWS) {
+                        let d = dst.add(q * w + xb);
+                        if n == bw {
+                            for u in 0..NV {
+                                $storeu(d.add(u * W), acc[q][u]);
+                            }
+                        } else {
+                            for u in 0..NV {
+                                $storeu(tmp.as_mut_ptr().add(u * W), acc[q][u]);
+                            }
+                            std::ptr::copy_nonoverlapping(tmp.as_ptr(), d, n);
+                        }
+                    }
+                    xb += bw;
+                }
+            }
+        }
+    };
+}
+
+// AVX-512: 24 of the 32 registers hold 4 rows × 6 vectors of accumulators
+// (per input row: 6 loads and 4 broadcasts feed 24 multiply-adds).
+simd_kernels!(
+    avx512,
+    "avx512f",
+    zmm_reg,
+    16,
+    4,
+    4,
+    6,
+    _mm512_setzero_ps,
+    _mm512_set1_ps,
+    _mm512_loadu_ps,
+    _mm512_storeu_ps,
+    _mm512_fmadd_ps
+);
+// AVX2: 16 registers hold 4 rows × 2 vectors.
+simd_kernels!(
+    avx2,
+    "avx2,fma",
+    ymm_reg,
+    8,
+    4,
+    4,
+    2,
+    _mm256_setzero_ps,
+    _mm256_set1_ps,
+    _mm256_loadu_ps,
+    _mm256_storeu_ps,
+    _mm256_fmadd_ps
+);
+
+/// Portable row kernels: the same sums, one output row at a time.
+mod portable {
+    pub const ROWS: usize = 1;
+    pub const VBLOCK: usize = 1;
+
+    /// # Safety
+    /// As the SIMD `hrow` (no CPU requirement).
+    pub unsafe fn hrow(p: *const f32, kn: &[f32], kw: &[f32], wb: usize, on: *mut f32, ow: *mut f32) {
+        let off = (kw.len() - kn.len()) / 2;
+        // SAFETY: the caller guarantees the lengths.
+        let (p, on, ow) = unsafe {
+            (
+                std::slice::from_raw_parts(p, wb + kw.len() - 1),
+                std::slice::from_raw_parts_mut(on, wb),
+                std::slice::from_raw_parts_mut(ow, wb),
+            )
+        };
+        on.fill(0.0);
+        ow.fill(0.0);
+        for (j, &k) in kw.iter().enumerate() {
+            for (o, &v) in ow.iter_mut().zip(&p[j..j + wb]) {
+                *o += k * v;
+            }
+        }
+        for (j, &k) in kn.iter().enumerate() {
+            for (o, &v) in on.iter_mut().zip(&p[off + j..off + j + wb]) {
+                *o += k * v;
+            }
+        }
+    }
+
+    /// # Safety
+    /// As the SIMD `vrows` with ROWS = 1 (no padding).
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn vrows(
+        a: *const f32,
+        ka: &[f32],
+        ra: &[usize],
+        b: *const f32,
+        kb: &[f32],
+        rb: &[usize],
+        nr: usize,
+        w: usize,
+        dst: *mut f32,
+    ) {
+        debug_assert_eq!(nr, 1);
+        // SAFETY: the caller guarantees the lengths.
+        let out = unsafe { std::slice::from_raw_parts_mut(dst, w) };
+        out.fill(0.0);
+        for (src, k, rows) in [(a, ka, ra), (b, kb, rb)] {
+            for (&kv, &ro) in k.iter().zip(rows) {
+                // SAFETY: as above.
+                let s = unsafe { std::slice::from_raw_parts(src.add(ro), w) };
+                for (o, &v) in out.iter_mut().zip(s) {
+                    *o += kv * v;
+                }
+            }
         }
     }
 }
 
-/// AVX2 + FMA block: eight accumulators stay in registers over all taps.
-///
-/// # Safety
-/// As [`block_portable`], and the CPU must support AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn block_avx2(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut [f32; L]) {
-    use std::arch::x86_64::*;
-    let a = acc.as_mut_ptr();
-    let mut r = [_mm256_setzero_ps(); 8];
-    for (i, v) in r.iter_mut().enumerate() {
-        *v = _mm256_loadu_ps(a.add(8 * i));
-    }
-    for (&k, &o) in ks.iter().zip(offs) {
-        let kv = _mm256_set1_ps(k);
-        let p = base.add(o);
-        for (i, v) in r.iter_mut().enumerate() {
-            *v = _mm256_fmadd_ps(kv, _mm256_loadu_ps(p.add(8 * i)), *v);
+impl Kernels {
+    fn portable() -> Self {
+        Kernels {
+            hrow: portable::hrow,
+            vrows: portable::vrows,
+            rows: portable::ROWS,
+            vblock: portable::VBLOCK,
         }
     }
-    for (i, v) in r.iter().enumerate() {
-        _mm256_storeu_ps(a.add(8 * i), *v);
-    }
-}
 
-/// AVX-512 block: four 16-lane accumulators.
-///
-/// # Safety
-/// As [`block_portable`], and the CPU must support AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn block_avx512(ks: &[f32], offs: &[usize], base: *const f32, acc: &mut [f32; L]) {
-    use std::arch::x86_64::*;
-    let a = acc.as_mut_ptr();
-    let mut r = [_mm512_setzero_ps(); 4];
-    for (i, v) in r.iter_mut().enumerate() {
-        *v = _mm512_loadu_ps(a.add(16 * i));
-    }
-    for (&k, &o) in ks.iter().zip(offs) {
-        let kv = _mm512_set1_ps(k);
-        let p = base.add(o);
-        for (i, v) in r.iter_mut().enumerate() {
-            *v = _mm512_fmadd_ps(kv, _mm512_loadu_ps(p.add(16 * i)), *v);
+    /// The fastest kernels this CPU runs.
+    fn best() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Kernels {
+                    hrow: avx512::hrow,
+                    vrows: avx512::vrows,
+                    rows: avx512::ROWS,
+                    vblock: avx512::VBLOCK,
+                };
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Kernels {
+                    hrow: avx2::hrow,
+                    vrows: avx2::vrows,
+                    rows: avx2::ROWS,
+                    vblock: avx2::VBLOCK,
+                };
+            }
         }
+        Self::portable()
     }
-    for (i, v) in r.iter().enumerate() {
-        _mm512_storeu_ps(a.add(16 * i), *v);
+
+    /// Every kernel set this CPU runs (for tests).
+    #[cfg(test)]
+    fn all() -> Vec<(&'static str, Self)> {
+        let mut v = vec![("portable", Self::portable())];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                v.push((
+                    "avx2",
+                    Kernels {
+                        hrow: avx2::hrow,
+                        vrows: avx2::vrows,
+                        rows: avx2::ROWS,
+                        vblock: avx2::VBLOCK,
+                    },
+                ));
+            }
+            if std::is_x86_feature_detected!("avx512f") {
+                v.push((
+                    "avx512",
+                    Kernels {
+                        hrow: avx512::hrow,
+                        vrows: avx512::vrows,
+                        rows: avx512::ROWS,
+                        vblock: avx512::VBLOCK,
+                    },
+                ));
+            }
+        }
+        v
     }
 }
 
 impl DogFilter {
     /// `k1`, `k2`: odd-length normalized 1-D kernels (inner, outer).
     pub fn new(k1: Vec<f32>, k2: Vec<f32>) -> Self {
+        assert!(
+            k1.len() % 2 == 1 && k2.len() % 2 == 1,
+            "DoG kernels must have odd length"
+        );
         DogFilter {
             k1,
             k2,
@@ -103,111 +350,90 @@ impl DogFilter {
 
     /// D = G₁∗src − G₂∗src with a reflecting border; `dst` has w·h values.
     pub fn apply(&mut self, src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports AVX-512F (checked just above).
-                unsafe { self.apply_avx512(src, w, h, dst) };
-                return;
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-                unsafe { self.apply_avx2(src, w, h, dst) };
-                return;
-            }
+        self.run(src, w, h, dst, &Kernels::best());
+    }
+
+    fn run(&mut self, src: &[f32], w: usize, h: usize, dst: &mut [f32], kern: &Kernels) {
+        assert!(
+            src.len() >= w * h && dst.len() >= w * h,
+            "DoG buffers are smaller than the frame"
+        );
+        if w == 0 || h == 0 {
+            return;
         }
-        self.run(src, w, h, dst, block_portable);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn apply_avx512(&mut self, src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
-        self.run(src, w, h, dst, block_avx512);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn apply_avx2(&mut self, src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
-        self.run(src, w, h, dst, block_avx2);
-    }
-
-    #[inline(always)]
-    fn run(&mut self, src: &[f32], w: usize, h: usize, dst: &mut [f32], block: Block) {
         let (r1, r2) = (self.k1.len() / 2, self.k2.len() / 2);
         let r = r1.max(r2);
         let wb = w.div_ceil(L) * L;
         // Padded row: r reflected values each side, then zeros to the block size.
         self.padded.clear();
-        self.padded.resize(wb + 2 * r + L, 0.0);
-        self.h1.resize(wb * h, 0.0);
-        self.h2.resize(wb * h, 0.0);
-        self.taps.clear();
-        self.taps.extend(0..self.k1.len().max(self.k2.len()));
-        // Vertical pass of both, subtracting on the fly. Horizontal rows are
-        // made just ahead of their use, so the 2r+1 rows each output row reads
-        // are still in cache (the whole-frame buffers would not be).
+        self.padded.resize(wb + 2 * r, 0.0);
+        self.h1.resize(wb * h + kern.vblock, 0.0);
+        self.h2.resize(wb * h + kern.vblock, 0.0);
+        let pad = kern.rows - 1;
+        let padded = |k: &[f32], sign: f32, out: &mut Vec<f32>| {
+            out.clear();
+            out.resize(pad, 0.0);
+            out.extend(k.iter().map(|v| sign * v));
+            out.resize(k.len() + 2 * pad, 0.0);
+        };
+        padded(&self.k1, 1.0, &mut self.k1v);
+        padded(&self.k2, -1.0, &mut self.k2v);
         let mut made = 0;
-        self.rows1.resize(self.k1.len(), 0);
-        self.rows2.resize(self.k2.len(), 0);
-        self.neg2.clear();
-        self.neg2.extend(self.k2.iter().map(|k| -k));
-        for y in 0..h {
-            while made <= (y + r).min(h - 1) {
-                self.hrow(src, w, made, wb, r, block);
+        for y0 in (0..h).step_by(kern.rows) {
+            let nr = kern.rows.min(h - y0);
+            // Horizontal rows are made just ahead of their use, so the rows a
+            // group reads are still in cache.
+            while made <= (y0 + kern.rows - 1 + r).min(h - 1) {
+                self.hrow(src, w, made, wb, r, kern);
                 made += 1;
             }
-            for (j, v) in self.rows1.iter_mut().enumerate() {
-                *v = reflect(y as isize + j as isize - r1 as isize, h) * wb;
-            }
-            for (j, v) in self.rows2.iter_mut().enumerate() {
-                *v = reflect(y as isize + j as isize - r2 as isize, h) * wb;
-            }
-            let out = &mut dst[y * w..(y + 1) * w];
-            for xb in (0..wb).step_by(L) {
-                // Accumulate straight into the output where a whole block fits
-                // (a per-block copy would cost a memmove call each).
-                let mut tmp = [0.0f32; L];
-                let full = xb + L <= w;
-                let acc: &mut [f32; L] = if full {
-                    let a: &mut [f32; L] = (&mut out[xb..xb + L]).try_into().expect("block");
-                    a.fill(0.0);
-                    a
-                } else {
-                    &mut tmp
-                };
-                // SAFETY: every row offset is < wb·h and each row has wb ≥ xb + L values.
-                unsafe {
-                    block(&self.k1, &self.rows1, self.h1[xb..].as_ptr(), acc);
-                    block(&self.neg2, &self.rows2, self.h2[xb..].as_ptr(), acc);
-                }
-                if !full {
-                    let n = w - xb;
-                    out[xb..].copy_from_slice(&tmp[..n]);
-                }
+            let rows = |rk: usize, out: &mut Vec<usize>| {
+                out.clear();
+                out.extend((0..kern.rows + 2 * rk).map(|i| reflect(y0 as isize + i as isize - rk as isize, h) * wb));
+            };
+            rows(r1, &mut self.rows1);
+            rows(r2, &mut self.rows2);
+            // SAFETY: the kernels were chosen for this CPU; every row offset is
+            // < wb·h, each row holds wb ≥ w values and the buffers have
+            // vblock values of slack past the last row;
+            // dst has rows y0..y0+nr of w values; rowsₖ has rows + 2rₖ entries
+            // and the kernels are padded by rows − 1.
+            unsafe {
+                (kern.vrows)(
+                    self.h1.as_ptr(),
+                    &self.k1v,
+                    &self.rows1,
+                    self.h2.as_ptr(),
+                    &self.k2v,
+                    &self.rows2,
+                    nr,
+                    w,
+                    dst[y0 * w..].as_mut_ptr(),
+                );
             }
         }
     }
 
     /// Horizontal pass of both kernels for source row `y`.
-    #[inline(always)]
-    fn hrow(&mut self, src: &[f32], w: usize, y: usize, wb: usize, r: usize, block: Block) {
-        let (r1, r2) = (self.k1.len() / 2, self.k2.len() / 2);
+    fn hrow(&mut self, src: &[f32], w: usize, y: usize, wb: usize, r: usize, kern: &Kernels) {
         let row = &src[y * w..(y + 1) * w];
         // Only the 2r border values need the (slow, modulo) reflection.
         self.padded[r..r + w].copy_from_slice(row);
         for i in (0..r).chain(r + w..w + 2 * r) {
             self.padded[i] = row[reflect(i as isize - r as isize, w)];
         }
-        for (k, rk, out) in [(&self.k1, r1, &mut self.h1), (&self.k2, r2, &mut self.h2)] {
-            let out = &mut out[y * wb..(y + 1) * wb];
-            let base = &self.padded[r - rk..];
-            for xb in (0..wb).step_by(L) {
-                let acc: &mut [f32; L] = (&mut out[xb..xb + L]).try_into().expect("block");
-                acc.fill(0.0);
-                // SAFETY: base has wb + 2·rk + L values ≥ xb + (2·rk) + L.
-                unsafe { block(k, &self.taps[..k.len()], base[xb..].as_ptr(), acc) };
-            }
-        }
+        let (narrow_is_1, kn, kw) = if self.k1.len() <= self.k2.len() {
+            (true, &self.k1, &self.k2)
+        } else {
+            (false, &self.k2, &self.k1)
+        };
+        let (o1, o2) = (self.h1[y * wb..].as_mut_ptr(), self.h2[y * wb..].as_mut_ptr());
+        let (on, ow) = if narrow_is_1 { (o1, o2) } else { (o2, o1) };
+        let base = &self.padded[r - kw.len() / 2..];
+        debug_assert!(base.len() >= wb + kw.len() - 1);
+        // SAFETY: the CPU supports the kernels; base holds wb + 2·r_wide values;
+        // h1/h2 rows hold wb values; wb is a multiple of L.
+        unsafe { (kern.hrow)(base.as_ptr(), kn, kw, wb, on, ow) };
     }
 }
 
@@ -218,35 +444,27 @@ mod tests {
 
     #[test]
     fn fused_dog_equals_two_separable_filters() {
-        for (w, h) in [(37, 23), (64, 64), (5, 9), (100, 3)] {
+        for (w, h) in [(37, 23), (64, 64), (5, 9), (100, 3), (130, 17), (1, 1), (3, 40)] {
             let src: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 101) as f32).collect();
-            let (k1, k2) = (gaussian_kernel(1.3, 3.0), gaussian_kernel(3.2, 3.0));
-            let mut a = vec![0.0; w * h];
-            let mut b = vec![0.0; w * h];
-            SeparableFilter::new(k1.clone()).apply(&src, w, h, &mut a);
-            SeparableFilter::new(k2.clone()).apply(&src, w, h, &mut b);
-            let mut d = vec![0.0; w * h];
-            let mut f = DogFilter::new(k1.clone(), k2.clone());
-            f.apply(&src, w, h, &mut d);
-            let mut p = vec![0.0; w * h];
-            f.run(&src, w, h, &mut p, block_portable);
-            #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                let mut q = vec![0.0; w * h];
-                // SAFETY: AVX2 and FMA are available (checked above).
-                unsafe { f.apply_avx2(&src, w, h, &mut q) };
-                for i in 0..w * h {
-                    assert!((q[i] - d[i]).abs() < 1e-3);
+            for (s1, s2) in [(1.3, 3.2), (1.4, 3.5), (3.0, 1.2)] {
+                let (k1, k2) = (gaussian_kernel(s1, 3.0), gaussian_kernel(s2, 3.0));
+                let mut a = vec![0.0; w * h];
+                let mut b = vec![0.0; w * h];
+                SeparableFilter::new(k1.clone()).apply(&src, w, h, &mut a);
+                SeparableFilter::new(k2.clone()).apply(&src, w, h, &mut b);
+                let mut f = DogFilter::new(k1.clone(), k2.clone());
+                for (name, kern) in Kernels::all() {
+                    let mut d = vec![f32::NAN; w * h];
+                    f.run(&src, w, h, &mut d, &kern);
+                    for i in 0..w * h {
+                        assert!(
+                            (d[i] - (a[i] - b[i])).abs() < 1e-3,
+                            "{name} {w}x{h} σ {s1}/{s2} at {i}: {} vs {}",
+                            d[i],
+                            a[i] - b[i]
+                        );
+                    }
                 }
-            }
-            for i in 0..w * h {
-                assert!(
-                    (d[i] - (a[i] - b[i])).abs() < 1e-3,
-                    "{w}x{h} at {i}: {} vs {}",
-                    d[i],
-                    a[i] - b[i]
-                );
-                assert!((p[i] - d[i]).abs() < 1e-3);
             }
         }
     }
