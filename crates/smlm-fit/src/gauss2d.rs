@@ -2,6 +2,7 @@
 //! μ(r, c) = N·Eₓ(c)·E_y(r) + b, with Eₓ(c) = ½[erf((c+1−x)/(√2σ)) − erf((c−x)/(√2σ))].
 //! Separable: each evaluation costs 2(w+1) erf and exp, not w·h.
 
+use crate::fastmath;
 use crate::model::{NormalEq, PsfModel, Roi};
 use crate::Estimator;
 
@@ -18,16 +19,20 @@ const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 /// and it costs one exp beyond the g the Jacobian needs anyway.
 #[inline(always)]
 pub fn erfc_abs_with_exp(u: f64, g: f64) -> f64 {
-    let x = u.abs();
-    let t = 1.0 / (1.0 + 0.5 * x);
-    let p = -1.265_512_23
+    let t = 1.0 / (1.0 + 0.5 * u.abs());
+    t * g * erfcc_poly(t).exp()
+}
+
+/// The exponent polynomial P(t) of [`erfc_abs_with_exp`].
+#[inline(always)]
+fn erfcc_poly(t: f64) -> f64 {
+    -1.265_512_23
         + t * (1.000_023_68
             + t * (0.374_091_96
                 + t * (0.096_784_18
                     + t * (-0.186_288_06
                         + t * (0.278_868_07
-                            + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-    t * g * p.exp()
+                            + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))))
 }
 
 /// erf(u) from [`erfc_abs_with_exp`].
@@ -54,7 +59,14 @@ struct Axis {
     e: [f64; MAX_SIDE],
     de: [f64; MAX_SIDE],
     ds: [f64; MAX_SIDE],
+    /// Per pixel edge: offset from the centre (px), exp(−u²) and erfc(|u|).
+    edge_t: [f64; EDGES],
+    edge_g: [f64; EDGES],
+    edge_q: [f64; EDGES],
 }
+
+/// Edge slots: MAX_SIDE + 1 edges rounded up to whole 8-lane chunks.
+const EDGES: usize = (MAX_SIDE + 1).div_ceil(8) * 8;
 
 impl Axis {
     fn new() -> Self {
@@ -62,23 +74,95 @@ impl Axis {
             e: [0.0; MAX_SIDE],
             de: [0.0; MAX_SIDE],
             ds: [0.0; MAX_SIDE],
+            edge_t: [0.0; EDGES],
+            edge_g: [0.0; EDGES],
+            edge_q: [0.0; EDGES],
         }
     }
 
+    /// As [`Axis::fill`] with the fast erf, written for the vectorizer: all
+    /// edges first in fixed 8-lane chunks (two vectorizable exps each), then
+    /// the pixels from them. The extra pixels of the last chunk are unused.
+    #[inline(always)]
+    fn fill_fast(&mut self, centre: f64, sigma: f64, n: usize) {
+        let k = 1.0 / (SQRT_2 * sigma);
+        let a = INV_SQRT_2PI / sigma;
+        let edges = (n + 1).div_ceil(8) * 8;
+        for c0 in (0..edges).step_by(8) {
+            let (tc, gc, qc) = (
+                &mut self.edge_t[c0..c0 + 8],
+                &mut self.edge_g[c0..c0 + 8],
+                &mut self.edge_q[c0..c0 + 8],
+            );
+            for l in 0..8 {
+                let t = (c0 + l) as f64 - centre;
+                let u = t * k;
+                let g = fastmath::exp(-u * u);
+                let tt = 1.0 / (1.0 + 0.5 * u.abs());
+                tc[l] = t;
+                gc[l] = g;
+                qc[l] = tt * g * fastmath::exp(erfcc_poly(tt));
+            }
+        }
+        for i in 0..(edges - 1).min(MAX_SIDE) {
+            let (t0, t1) = (self.edge_t[i], self.edge_t[i + 1]);
+            let (g0, g1) = (self.edge_g[i], self.edge_g[i + 1]);
+            let (q0, q1) = (self.edge_q[i], self.edge_q[i + 1]);
+            self.e[i] = if t0 >= 0.0 {
+                0.5 * (q0 - q1)
+            } else if t1 <= 0.0 {
+                0.5 * (q1 - q0)
+            } else {
+                1.0 - 0.5 * (q0 + q1)
+            };
+            self.de[i] = a * (g0 - g1);
+            self.ds[i] = a / sigma * (t0 * g0 - t1 * g1);
+        }
+    }
+
+    /// Fills the first `n` pixels (and possibly a few more, unused).
     #[inline]
     fn fill(&mut self, centre: f64, sigma: f64, n: usize, exact: bool) {
+        if exact {
+            self.fill_exact(centre, sigma, n);
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked just above).
+                unsafe { self.fill_avx512(centre, sigma, n) };
+                return;
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                unsafe { self.fill_avx2(centre, sigma, n) };
+                return;
+            }
+        }
+        self.fill_fast(centre, sigma, n);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn fill_avx512(&mut self, centre: f64, sigma: f64, n: usize) {
+        self.fill_fast(centre, sigma, n);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn fill_avx2(&mut self, centre: f64, sigma: f64, n: usize) {
+        self.fill_fast(centre, sigma, n);
+    }
+
+    /// The profile with libm's erfc (≈1 ulp), one edge at a time.
+    fn fill_exact(&mut self, centre: f64, sigma: f64, n: usize) {
         let k = 1.0 / (SQRT_2 * sigma);
         let a = INV_SQRT_2PI / sigma;
         // Each edge keeps erfc(|u|) (accurate in the tails) and the sign of u,
         // so a pixel value is a difference of small numbers where both edges
         // lie on one side: tail pixels stay positive and relatively accurate.
-        let q = |u: f64, g: f64| {
-            if exact {
-                libm::erfc(u.abs())
-            } else {
-                erfc_abs_with_exp(u, g)
-            }
-        };
+        let q = |u: f64, _g: f64| libm::erfc(u.abs());
         let t0 = -centre;
         let mut g0 = (-(t0 * k) * (t0 * k)).exp();
         let mut erf0 = (t0, q(t0 * k, g0));
@@ -127,15 +211,10 @@ impl Gauss2d {
     pub fn render(&mut self, theta: &[f64; 5], w: usize, h: usize, out: &mut [f64]) {
         self.eval(theta, w, h, |i, mu, _| out[i] = mu);
     }
-}
 
-impl PsfModel<5> for Gauss2d {
-    /// Separable normal equations: every Jacobian column is a sum of
-    /// (x-factor)·(y-factor) products, so each row needs 10 weighted sums of
-    /// x-factor pairs and 4 residual sums, combined with the row's y-factors
-    /// (15 multiply-adds per pixel instead of 21 plus the Jacobian).
+    /// The separable normal equations (see [`PsfModel::normal_equations`]).
     #[inline]
-    fn normal_equations<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
+    fn normal_equations_rows<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
         let (w, h) = (roi.width, roi.height);
         let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
         self.ex.fill(x, s, w, self.exact);
@@ -203,6 +282,17 @@ impl PsfModel<5> for Gauss2d {
             }
         }
         Some((cost, a, g))
+    }
+}
+
+impl PsfModel<5> for Gauss2d {
+    /// Separable normal equations: every Jacobian column is a sum of
+    /// (x-factor)·(y-factor) products, so each row needs 10 weighted sums of
+    /// x-factor pairs and 4 residual sums, combined with the row's y-factors
+    /// (15 multiply-adds per pixel instead of 21 plus the Jacobian).
+    #[inline]
+    fn normal_equations<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
+        self.normal_equations_rows::<E>(t, roi)
     }
 
     const NAMES: [&'static str; 5] = ["x [px]", "y [px]", "photons [e-]", "background [e-/px]", "sigma [px]"];
@@ -351,44 +441,84 @@ mod tests {
     #[test]
     fn separable_normal_equations_match_the_generic_sums() {
         use crate::lm::normal_equations_generic;
-        let (w, h) = (11, 9);
+        type Ne = Option<NormalEq<5>>;
+        fn check(fast: Ne, slow: Ne, what: &str) {
+            // Entries that cancel to near zero are compared on the scale of
+            // the matrix (√(A_pp·A_qq)), not their own.
+            let (fast, slow) = (fast.unwrap(), slow.unwrap());
+            assert!((fast.0 - slow.0).abs() < 1e-9 * slow.0.abs().max(1.0), "{what}: cost");
+            let scale = |p: usize, q: usize| (slow.1[p][p] * slow.1[q][q]).abs().sqrt();
+            for p in 0..5 {
+                let tol = 1e-9 * (slow.2[p].abs() + (slow.1[p][p] * slow.0.max(1.0)).sqrt());
+                assert!((fast.2[p] - slow.2[p]).abs() < tol, "{what}: g{p}");
+                for q in 0..5 {
+                    let (u, v) = (fast.1[p][q], slow.1[p][q]);
+                    assert!((u - v).abs() < 1e-9 * scale(p, q), "{what}: A{p}{q}: {u} vs {v}");
+                }
+            }
+        }
         let mut m = Gauss2d::new(1.3);
-        let d: Vec<f32> = (0..w * h).map(|i| 10.0 + ((i * 37) % 23) as f32).collect();
-        let wt: Vec<f32> = d.iter().map(|v| 1.0 / (2.0 + v + 1.0)).collect();
-        let rn = vec![2.0f32; w * h];
+        // Widths below, at and between the lane groups, and the row path (> 16).
+        for (w, h) in [(11, 9), (5, 7), (8, 8), (13, 11), (16, 16), (20, 17), (1, 3)] {
+            let d: Vec<f32> = (0..w * h).map(|i| 10.0 + ((i * 37) % 23) as f32).collect();
+            let wt: Vec<f32> = d.iter().map(|v| 1.0 / (2.0 + v + 1.0)).collect();
+            let rn = vec![2.0f32; w * h];
+            let roi = Roi {
+                width: w,
+                height: h,
+                data: &d,
+                weight: &wt,
+                rn_var_e2: &rn,
+            };
+            let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+            for t in [
+                [cx - 0.3, cy + 0.6, 900.0, 12.0, 1.37],
+                [0.3, h as f64 - 0.3, 50.0, 0.5, 0.8],
+                [w as f64 - 0.1, 0.1, 5000.0, 100.0, 2.5],
+            ] {
+                let what = format!("{w}x{h} {t:?}");
+                check(
+                    m.normal_equations::<crate::Wls>(&t, &roi),
+                    normal_equations_generic::<_, crate::Wls, 5>(&mut m, &roi, &t),
+                    &format!("wls {what}"),
+                );
+                check(
+                    m.normal_equations::<crate::Mle>(&t, &roi),
+                    normal_equations_generic::<_, crate::Mle, 5>(&mut m, &roi, &t),
+                    &format!("mle {what}"),
+                );
+                let fi = crate::lm::fisher(&mut m, &roi, &t);
+                let (_, fg, _) = normal_equations_generic::<_, FisherLike, 5>(&mut m, &roi, &t).unwrap();
+                for p in 0..5 {
+                    for q in 0..5 {
+                        let scale = (fg[p][p] * fg[q][q]).sqrt();
+                        assert!((fi[p][q] - fg[p][q]).abs() < 1e-9 * scale, "fisher {what}");
+                    }
+                }
+            }
+        }
+        // An invalid MLE model (μ + σ²_RN ≤ 0 somewhere) is rejected on every path.
+        let (w, h) = (11, 11);
+        let d = vec![5.0f32; w * h];
+        let rn = vec![0.0f32; w * h];
         let roi = Roi {
             width: w,
             height: h,
             data: &d,
-            weight: &wt,
+            weight: &d,
             rn_var_e2: &rn,
         };
-        for t in [
-            [5.2, 4.1, 900.0, 12.0, 1.37],
-            [0.3, 8.7, 50.0, 0.5, 0.8],
-            [10.9, 0.1, 5000.0, 100.0, 2.5],
-        ] {
-            let pairs = [
-                (
-                    m.normal_equations::<crate::Wls>(&t, &roi),
-                    normal_equations_generic::<_, crate::Wls, 5>(&mut m, &roi, &t),
-                ),
-                (
-                    m.normal_equations::<crate::Mle>(&t, &roi),
-                    normal_equations_generic::<_, crate::Mle, 5>(&mut m, &roi, &t),
-                ),
-            ];
-            for (fast, slow) in pairs {
-                let (fast, slow) = (fast.unwrap(), slow.unwrap());
-                assert!((fast.0 - slow.0).abs() < 1e-9 * slow.0.abs().max(1.0));
-                for p in 0..5 {
-                    assert!((fast.2[p] - slow.2[p]).abs() < 1e-9 * slow.2[p].abs().max(1e-6), "g{p}");
-                    for q in 0..5 {
-                        let (u, v) = (fast.1[p][q], slow.1[p][q]);
-                        assert!((u - v).abs() < 1e-9 * v.abs().max(1e-6), "A{p}{q}: {u} vs {v}");
-                    }
-                }
-            }
+        let bad = [5.5, 5.5, -100.0, 0.0, 1.3];
+        assert!(m.normal_equations::<crate::Mle>(&bad, &roi).is_none());
+    }
+
+    /// The Fisher weights, spelled out for the test.
+    struct FisherLike;
+    impl Estimator for FisherLike {
+        const NAME: &'static str = "fisher-test";
+        const SCALE_BY_REDUCED_CHI2: bool = false;
+        fn pixel(_d: f64, mu: f64, _w: f64, rn: f64) -> Option<(f64, f64, f64)> {
+            Some((0.0, 1.0 / (mu.max(0.0) + rn).max(1e-12), 0.0))
         }
     }
 

@@ -12,6 +12,7 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod estimator;
+pub mod fastmath;
 pub mod gauss2d;
 pub mod linalg;
 pub mod lm;
