@@ -273,20 +273,26 @@ impl CameraRoi {
     /// ε² = σ²_RN + max(d, 0) + 1 (e⁻²). A non-finite raw value (NaN/Inf in a
     /// float movie) becomes d = 0 with blemish variance; returns how many.
     pub fn correct_and_noise(&self, raw_adu: &[f32], out_e: &mut [f32], out_e2: &mut [f32]) -> usize {
-        let it = out_e
-            .iter_mut()
-            .zip(out_e2.iter_mut())
-            .zip(raw_adu)
-            .zip(&self.offset_adu);
-        let mut bad = 0;
-        for ((((d, e), &r), &off), (&s, &v)) in it.zip(self.scale_e_per_adu.iter().zip(&self.var_e2)) {
-            let x = s * (r - off);
-            let ok = x.is_finite();
-            bad += !ok as usize;
-            *d = if ok { x } else { 0.0 };
-            *e = if ok { v + x.max(0.0) + 1.0 } else { BLEMISH_VARIANCE_E2 };
+        let args = (
+            raw_adu,
+            &self.offset_adu[..],
+            &self.scale_e_per_adu[..],
+            &self.var_e2[..],
+            out_e,
+            out_e2,
+        );
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked just above).
+                return unsafe { correct_and_noise_avx512(args) };
+            }
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                return unsafe { correct_and_noise_avx2(args) };
+            }
         }
-        bad
+        correct_and_noise_impl(args)
     }
 
     /// Eq. 9: ε² = σ²_RN + max(d, 0) + 1 (e⁻²).
@@ -297,9 +303,90 @@ impl CameraRoi {
     }
 }
 
+/// Inputs of [`CameraRoi::correct_and_noise`]: raw (ADU), offset (ADU),
+/// scale g·f (e⁻/ADU), σ²_RN (e⁻²), and the outputs d (e⁻) and ε² (e⁻²).
+type CorrectArgs<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a mut [f32], &'a mut [f32]);
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn correct_and_noise_avx512(args: CorrectArgs) -> usize {
+    correct_and_noise_impl(args)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn correct_and_noise_avx2(args: CorrectArgs) -> usize {
+    correct_and_noise_impl(args)
+}
+
+/// The loop of [`CameraRoi::correct_and_noise`], written so it vectorizes
+/// (indexing over equal-length slices, a branch-free finiteness test).
+#[inline(always)]
+fn correct_and_noise_impl((raw, off, scale, var, d, e): CorrectArgs) -> usize {
+    let n = d.len();
+    let (raw, off, scale, var, e) = (&raw[..n], &off[..n], &scale[..n], &var[..n], &mut e[..n]);
+    let mut bad = 0u32;
+    for i in 0..n {
+        let x = scale[i] * (raw[i] - off[i]);
+        // False for NaN and ±Inf.
+        let ok = x.abs() < f32::INFINITY;
+        bad += !ok as u32;
+        d[i] = if ok { x } else { 0.0 };
+        e[i] = if ok {
+            var[i] + x.max(0.0) + 1.0
+        } else {
+            BLEMISH_VARIANCE_E2
+        };
+    }
+    bad as usize
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn correct_and_noise_matches_eq3_eq9_on_every_path() {
+        // 37 pixels: a vector body and a tail; NaN and ±Inf raw values.
+        let n = 37;
+        let raw: Vec<f32> = (0..n)
+            .map(|i| match i {
+                5 => f32::NAN,
+                17 => f32::INFINITY,
+                30 => f32::NEG_INFINITY,
+                _ => 90.0 + (i * 7 % 13) as f32,
+            })
+            .collect();
+        let off: Vec<f32> = (0..n).map(|i| 100.0 + (i % 3) as f32).collect();
+        let scale: Vec<f32> = (0..n).map(|i| 0.5 + 0.01 * i as f32).collect();
+        let var: Vec<f32> = (0..n).map(|i| 2.0 + (i % 5) as f32).collect();
+        let check = |name: &str, f: &dyn Fn(CorrectArgs) -> usize| {
+            let (mut d, mut e) = (vec![-1.0; n], vec![-1.0; n]);
+            let bad = f((&raw, &off, &scale, &var, &mut d, &mut e));
+            assert_eq!(bad, 3, "{name}");
+            for i in 0..n {
+                let x = scale[i] * (raw[i] - off[i]);
+                if x.is_finite() {
+                    assert_eq!(d[i], x, "{name} {i}");
+                    assert_eq!(e[i], var[i] + x.max(0.0) + 1.0, "{name} {i}");
+                } else {
+                    assert_eq!((d[i], e[i]), (0.0, BLEMISH_VARIANCE_E2), "{name} {i}");
+                }
+            }
+        };
+        check("portable", &|a| correct_and_noise_impl(a));
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: AVX2 is available (checked above).
+                check("avx2", &|a| unsafe { correct_and_noise_avx2(a) });
+            }
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: AVX-512F is available (checked above).
+                check("avx512", &|a| unsafe { correct_and_noise_avx512(a) });
+            }
+        }
+    }
 
     #[test]
     fn correction_and_noise_follow_eq3_and_eq9() {
