@@ -794,7 +794,61 @@ fn decode_into(c: &mut Coded, ifd: usize, frame_bytes: usize, sample: Sample, ou
 
 /// Converts `src` samples of type `s` in byte order `o` to f32 into `dst`
 /// (as many as both hold).
+#[allow(unsafe_code)] // run-time CPU feature dispatch only
 pub(crate) fn convert(s: Sample, o: Order, src: &[u8], dst: &mut [f32]) {
+    // The common case, little-endian u16, gets a vectorized loop.
+    if s == Sample::U16 && o == Order::Little {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bw") {
+                // SAFETY: the CPU supports AVX-512F/BW (checked just above).
+                unsafe { u16le_avx512(src, dst) };
+                return;
+            }
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked just above).
+                unsafe { u16le_avx2(src, dst) };
+                return;
+            }
+        }
+        u16le(src, dst);
+        return;
+    }
+    convert_any(s, o, src, dst);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn u16le_avx512(src: &[u8], dst: &mut [f32]) {
+    u16le(src, dst);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+#[target_feature(enable = "avx2")]
+unsafe fn u16le_avx2(src: &[u8], dst: &mut [f32]) {
+    u16le(src, dst);
+}
+
+/// Little-endian u16 samples to f32, in fixed chunks the compiler vectorizes.
+#[inline(always)]
+fn u16le(src: &[u8], dst: &mut [f32]) {
+    let n = dst.len().min(src.len() / 2);
+    let (src, dst) = (&src[..2 * n], &mut dst[..n]);
+    let mut d = dst.chunks_exact_mut(16);
+    let mut s = src.chunks_exact(32);
+    for (dc, sc) in (&mut d).zip(&mut s) {
+        for l in 0..16 {
+            dc[l] = f32::from(u16::from_le_bytes([sc[2 * l], sc[2 * l + 1]]));
+        }
+    }
+    for (dv, sv) in d.into_remainder().iter_mut().zip(s.remainder().chunks_exact(2)) {
+        *dv = f32::from(u16::from_le_bytes([sv[0], sv[1]]));
+    }
+}
+
+fn convert_any(s: Sample, o: Order, src: &[u8], dst: &mut [f32]) {
     fn run<const N: usize>(src: &[u8], dst: &mut [f32], f: impl Fn([u8; N]) -> f32) {
         for (d, c) in dst.iter_mut().zip(src.chunks_exact(N)) {
             let mut b = [0u8; N];
@@ -826,5 +880,33 @@ pub(crate) fn convert(s: Sample, o: Order, src: &[u8], dst: &mut [f32]) {
         Sample::F32 => run(src, dst, f32::from_be_bytes),
         Sample::F64 if le => run(src, dst, |b| f64::from_le_bytes(b) as f32),
         Sample::F64 => run(src, dst, |b| f64::from_be_bytes(b) as f32),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[allow(unsafe_code)]
+    fn u16_fast_paths_match_the_generic_conversion() {
+        for n in [0usize, 1, 15, 16, 17, 37, 512] {
+            let src: Vec<u8> = (0..2 * n).map(|i| (i * 131 % 251) as u8).collect();
+            let mut want = vec![0.0; n];
+            convert_any(Sample::U16, Order::Little, &src, &mut want);
+            let mut got = vec![-1.0; n];
+            u16le(&src, &mut got);
+            assert_eq!(got, want, "portable {n}");
+            let mut got = vec![-1.0; n];
+            convert(Sample::U16, Order::Little, &src, &mut got);
+            assert_eq!(got, want, "dispatched {n}");
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                let mut got = vec![-1.0; n];
+                // SAFETY: AVX2 is available (checked above).
+                unsafe { u16le_avx2(&src, &mut got) };
+                assert_eq!(got, want, "avx2 {n}");
+            }
+        }
     }
 }
