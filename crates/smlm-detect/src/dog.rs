@@ -367,8 +367,13 @@ impl DogFilter {
         // Padded row: r reflected values each side, then zeros to the block size.
         self.padded.clear();
         self.padded.resize(wb + 2 * r, 0.0);
-        self.h1.resize(wb * h + kern.vblock, 0.0);
-        self.h2.resize(wb * h + kern.vblock, 0.0);
+        // The horizontal results live in a ring of rows: a group reads rows
+        // from at most y0 − r − rows (reflected at the bottom) to the newest
+        // made, y0 + rows − 1 + r, so 2r + 2·rows + 2 slots are never
+        // overwritten while needed, and stay in cache for any frame width.
+        let ring = (2 * r + 2 * kern.rows + 2).min(h);
+        self.h1.resize(wb * ring + kern.vblock, 0.0);
+        self.h2.resize(wb * ring + kern.vblock, 0.0);
         let pad = kern.rows - 1;
         let padded = |k: &[f32], sign: f32, out: &mut Vec<f32>| {
             out.clear();
@@ -384,17 +389,19 @@ impl DogFilter {
             // Horizontal rows are made just ahead of their use, so the rows a
             // group reads are still in cache.
             while made <= (y0 + kern.rows - 1 + r).min(h - 1) {
-                self.hrow(src, w, made, wb, r, kern);
+                self.hrow(src, w, made, (made % ring) * wb, wb, r, kern);
                 made += 1;
             }
             let rows = |rk: usize, out: &mut Vec<usize>| {
                 out.clear();
-                out.extend((0..kern.rows + 2 * rk).map(|i| reflect(y0 as isize + i as isize - rk as isize, h) * wb));
+                out.extend(
+                    (0..kern.rows + 2 * rk).map(|i| (reflect(y0 as isize + i as isize - rk as isize, h) % ring) * wb),
+                );
             };
             rows(r1, &mut self.rows1);
             rows(r2, &mut self.rows2);
             // SAFETY: the kernels were chosen for this CPU; every row offset is
-            // < wb·h, each row holds wb ≥ w values and the buffers have
+            // < wb·ring, each row holds wb ≥ w values and the buffers have
             // vblock values of slack past the last row;
             // dst has rows y0..y0+nr of w values; rowsₖ has rows + 2rₖ entries
             // and the kernels are padded by rows − 1.
@@ -415,7 +422,9 @@ impl DogFilter {
     }
 
     /// Horizontal pass of both kernels for source row `y`.
-    fn hrow(&mut self, src: &[f32], w: usize, y: usize, wb: usize, r: usize, kern: &Kernels) {
+    /// Writes to the ring slot starting at `slot` (values).
+    #[allow(clippy::too_many_arguments)]
+    fn hrow(&mut self, src: &[f32], w: usize, y: usize, slot: usize, wb: usize, r: usize, kern: &Kernels) {
         let row = &src[y * w..(y + 1) * w];
         // Only the 2r border values need the (slow, modulo) reflection.
         self.padded[r..r + w].copy_from_slice(row);
@@ -427,7 +436,7 @@ impl DogFilter {
         } else {
             (false, &self.k2, &self.k1)
         };
-        let (o1, o2) = (self.h1[y * wb..].as_mut_ptr(), self.h2[y * wb..].as_mut_ptr());
+        let (o1, o2) = (self.h1[slot..].as_mut_ptr(), self.h2[slot..].as_mut_ptr());
         let (on, ow) = if narrow_is_1 { (o1, o2) } else { (o2, o1) };
         let base = &self.padded[r - kw.len() / 2..];
         debug_assert!(base.len() >= wb + kw.len() - 1);
@@ -444,7 +453,16 @@ mod tests {
 
     #[test]
     fn fused_dog_equals_two_separable_filters() {
-        for (w, h) in [(37, 23), (64, 64), (5, 9), (100, 3), (130, 17), (1, 1), (3, 40)] {
+        for (w, h) in [
+            (37, 23),
+            (64, 64),
+            (5, 9),
+            (100, 3),
+            (130, 17),
+            (1, 1),
+            (3, 40),
+            (20, 151),
+        ] {
             let src: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 101) as f32).collect();
             for (s1, s2) in [(1.3, 3.2), (1.4, 3.5), (3.0, 1.2)] {
                 let (k1, k2) = (gaussian_kernel(s1, 3.0), gaussian_kernel(s2, 3.0));
