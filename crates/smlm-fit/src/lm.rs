@@ -10,7 +10,11 @@ use crate::model::{PsfModel, Roi};
 pub struct LmConfig {
     /// Iteration cap (accepted plus rejected steps).
     pub max_iter: u32,
-    /// Converged when an accepted step lowers the cost by less than this fraction.
+    /// Converged when an accepted step lowers the cost by less than this
+    /// fraction, or the quadratic model predicts less. A predicted decrease
+    /// δᵀAδ bounds every parameter's remaining error: |δₚ| ≤ √((A⁻¹)ₚₚ·δᵀAδ),
+    /// so with a χ² of ~dof (≈ 116 on 11×11) the default 10⁻⁵ leaves at most
+    /// 0.034 σ in x, y (≤ 0.12 % of the variance).
     pub rel_tol: f64,
     /// … or moves every parameter θₚ by less than step_tol·(1 + |θₚ|) (for
     /// positions in px this is ~10⁻⁴ px; all parameters must settle, since
@@ -24,7 +28,7 @@ impl Default for LmConfig {
     fn default() -> Self {
         LmConfig {
             max_iter: 100,
-            rel_tol: 1e-6,
+            rel_tol: 1e-5,
             step_tol: 1e-5,
             lambda0: 1e-3,
         }
