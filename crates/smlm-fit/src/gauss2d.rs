@@ -212,9 +212,25 @@ impl Gauss2d {
         self.eval(theta, w, h, |i, mu, _| out[i] = mu);
     }
 
-    /// The separable normal equations (see [`PsfModel::normal_equations`]).
-    #[inline]
-    fn normal_equations_rows<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "fma")]
+    unsafe fn normal_equations_fma<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
+        self.normal_equations_rows::<E, true>(t, roi)
+    }
+
+    /// The separable normal equations (see [`PsfModel::normal_equations`]);
+    /// `FMA`: the row sums use fused multiply-adds (half the instructions;
+    /// only where the CPU has them, else `mul_add` would be a library call).
+    #[inline(always)]
+    fn normal_equations_rows<E: Estimator, const FMA: bool>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
+        #[inline(always)]
+        fn ma<const F: bool>(a: f64, b: f64, c: f64) -> f64 {
+            if F {
+                a.mul_add(b, c)
+            } else {
+                a * b + c
+            }
+        }
         let (w, h) = (roi.width, roi.height);
         let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
         self.ex.fill(x, s, w, self.exact);
@@ -235,19 +251,19 @@ impl Gauss2d {
                 let (cc, hh, rr) = E::pixel(d[i] as f64, ney * ex + b, wt[i] as f64, rn[i] as f64)?;
                 cost += cc;
                 let (hd, he, hs) = (hh * dex, hh * ex, hh * dsx);
-                dd += hd * dex;
-                de += hd * ex;
-                ds += hd * dsx;
+                dd = ma::<FMA>(hd, dex, dd);
+                de = ma::<FMA>(hd, ex, de);
+                ds = ma::<FMA>(hd, dsx, ds);
                 d1 += hd;
-                ee += he * ex;
-                es += he * dsx;
+                ee = ma::<FMA>(he, ex, ee);
+                es = ma::<FMA>(he, dsx, es);
                 e1 += he;
-                ss += hs * dsx;
+                ss = ma::<FMA>(hs, dsx, ss);
                 s1 += hs;
                 one += hh;
-                rd += rr * dex;
-                re += rr * ex;
-                rs += rr * dsx;
+                rd = ma::<FMA>(rr, dex, rd);
+                re = ma::<FMA>(rr, ex, re);
+                rs = ma::<FMA>(rr, dsx, rs);
                 r1 += rr;
             }
             // J0 = ney·dex, J1 = ndey·ex, J2 = ey·ex, J3 = 1, J4 = ney·dsx + ndsy·ex.
@@ -292,7 +308,14 @@ impl PsfModel<5> for Gauss2d {
     /// (15 multiply-adds per pixel instead of 21 plus the Jacobian).
     #[inline]
     fn normal_equations<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
-        self.normal_equations_rows::<E>(t, roi)
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports FMA (checked just above).
+                return unsafe { self.normal_equations_fma::<E>(t, roi) };
+            }
+        }
+        self.normal_equations_rows::<E, false>(t, roi)
     }
 
     const NAMES: [&'static str; 5] = ["x [px]", "y [px]", "photons [e-]", "background [e-/px]", "sigma [px]"];
