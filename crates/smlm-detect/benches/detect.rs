@@ -33,7 +33,7 @@ fn frame(w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
                     mu += n / (2.0 * std::f64::consts::PI * 1.96) * (-r2 / 3.92).exp();
                 }
             }
-            let z = (-2.0 * u().max(1e-300).ln()).sqrt() * (6.283185307 * u()).cos();
+            let z = (-2.0 * u().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * u()).cos();
             d[y * w + x] = (mu + (mu + 2.0).sqrt() * z) as f32;
         }
     }

@@ -30,7 +30,7 @@ fn spots() -> Set {
             .iter()
             .map(|&v| {
                 // Normal approximation to Poisson + read noise (enough for timing).
-                let z = (-2.0 * u().max(1e-300).ln()).sqrt() * (6.283185307 * u()).cos();
+                let z = (-2.0 * u().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * u()).cos();
                 (v + (v + 2.25).sqrt() * z) as f32
             })
             .collect();

@@ -24,7 +24,7 @@ fn main() {
         let d: Vec<f32> = mu
             .iter()
             .map(|&v| {
-                let z = (-2.0 * u().max(1e-300).ln()).sqrt() * (6.283185307 * u()).cos();
+                let z = (-2.0 * u().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * u()).cos();
                 (v + (v + 2.25).sqrt() * z) as f32
             })
             .collect();
