@@ -51,6 +51,7 @@ pub struct Gauss2d {
     pub exact: bool,
     ex: Axis,
     ey: Axis,
+    edges: Box<Edges>,
 }
 
 #[derive(Debug, Clone)]
@@ -59,43 +60,34 @@ struct Axis {
     e: [f64; MAX_SIDE],
     de: [f64; MAX_SIDE],
     ds: [f64; MAX_SIDE],
-    /// Per pixel edge: offset from the centre (px), exp(−u²) and erfc(|u|).
-    edge_t: [f64; EDGES],
-    edge_g: [f64; EDGES],
-    edge_q: [f64; EDGES],
 }
 
-/// Edge slots: MAX_SIDE + 1 edges rounded up to whole 8-lane chunks.
-const EDGES: usize = (MAX_SIDE + 1).div_ceil(8) * 8;
+/// Edge slots for both axes: 2·(MAX_SIDE + 1) edges in whole 8-lane chunks.
+const EDGES: usize = (2 * (MAX_SIDE + 1)).div_ceil(8) * 8;
 
-impl Axis {
-    fn new() -> Self {
-        Axis {
-            e: [0.0; MAX_SIDE],
-            de: [0.0; MAX_SIDE],
-            ds: [0.0; MAX_SIDE],
-            edge_t: [0.0; EDGES],
-            edge_g: [0.0; EDGES],
-            edge_q: [0.0; EDGES],
-        }
-    }
+/// Per pixel edge of both axes (x edges first): offset from the centre (px),
+/// exp(−u²) and erfc(|u|).
+#[derive(Debug, Clone)]
+struct Edges {
+    t: [f64; EDGES],
+    g: [f64; EDGES],
+    q: [f64; EDGES],
+}
 
-    /// As [`Axis::fill`] with the fast erf, written for the vectorizer: all
-    /// edges first in fixed 8-lane chunks (two vectorizable exps each), then
-    /// the pixels from them. The extra pixels of the last chunk are unused.
+impl Edges {
+    /// The nx + 1 edges of the x axis (centre cx), then the ny + 1 of the y
+    /// axis, in fixed 8-lane chunks (two vectorizable exps each): an 11×11
+    /// ROI's 24 edges take 3 chunks. The fast erf of [`erfc_abs_with_exp`].
     #[inline(always)]
-    fn fill_fast(&mut self, centre: f64, sigma: f64, n: usize) {
+    fn compute(&mut self, cx: f64, nx: usize, cy: f64, ny: usize, sigma: f64) {
         let k = 1.0 / (SQRT_2 * sigma);
-        let a = INV_SQRT_2PI / sigma;
-        let edges = (n + 1).div_ceil(8) * 8;
-        for c0 in (0..edges).step_by(8) {
-            let (tc, gc, qc) = (
-                &mut self.edge_t[c0..c0 + 8],
-                &mut self.edge_g[c0..c0 + 8],
-                &mut self.edge_q[c0..c0 + 8],
-            );
+        let first_y = nx + 1;
+        let total = (nx + ny + 2).div_ceil(8) * 8;
+        for c0 in (0..total).step_by(8) {
+            let (tc, gc, qc) = (&mut self.t[c0..c0 + 8], &mut self.g[c0..c0 + 8], &mut self.q[c0..c0 + 8]);
             for l in 0..8 {
-                let t = (c0 + l) as f64 - centre;
+                let i = c0 + l;
+                let t = if i < first_y { i as f64 - cx } else { (i - first_y) as f64 - cy };
                 let u = t * k;
                 let g = fastmath::exp(-u * u);
                 let tt = 1.0 / (1.0 + 0.5 * u.abs());
@@ -104,55 +96,39 @@ impl Axis {
                 qc[l] = tt * g * fastmath::exp(erfcc_poly(tt));
             }
         }
-        for i in 0..(edges - 1).min(MAX_SIDE) {
-            let (t0, t1) = (self.edge_t[i], self.edge_t[i + 1]);
-            let (g0, g1) = (self.edge_g[i], self.edge_g[i + 1]);
-            let (q0, q1) = (self.edge_q[i], self.edge_q[i + 1]);
-            self.e[i] = if t0 >= 0.0 {
+    }
+
+    /// The n pixels of the axis whose edges start at slot `first`.
+    #[inline(always)]
+    fn pixels(&self, first: usize, n: usize, sigma: f64, ax: &mut Axis) {
+        let a = INV_SQRT_2PI / sigma;
+        for i in 0..n {
+            let (t0, t1) = (self.t[first + i], self.t[first + i + 1]);
+            let (g0, g1) = (self.g[first + i], self.g[first + i + 1]);
+            let (q0, q1) = (self.q[first + i], self.q[first + i + 1]);
+            // Each edge keeps erfc(|u|) and the sign of u, so a pixel on one
+            // side of the centre is a difference of small numbers: tail
+            // pixels stay positive and relatively accurate.
+            ax.e[i] = if t0 >= 0.0 {
                 0.5 * (q0 - q1)
             } else if t1 <= 0.0 {
                 0.5 * (q1 - q0)
             } else {
                 1.0 - 0.5 * (q0 + q1)
             };
-            self.de[i] = a * (g0 - g1);
-            self.ds[i] = a / sigma * (t0 * g0 - t1 * g1);
+            ax.de[i] = a * (g0 - g1);
+            ax.ds[i] = a / sigma * (t0 * g0 - t1 * g1);
         }
     }
+}
 
-    /// Fills the first `n` pixels (and possibly a few more, unused).
-    #[inline]
-    fn fill(&mut self, centre: f64, sigma: f64, n: usize, exact: bool) {
-        if exact {
-            self.fill_exact(centre, sigma, n);
-            return;
+impl Axis {
+    fn new() -> Self {
+        Axis {
+            e: [0.0; MAX_SIDE],
+            de: [0.0; MAX_SIDE],
+            ds: [0.0; MAX_SIDE],
         }
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports AVX-512F (checked just above).
-                unsafe { self.fill_avx512(centre, sigma, n) };
-                return;
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-                unsafe { self.fill_avx2(centre, sigma, n) };
-                return;
-            }
-        }
-        self.fill_fast(centre, sigma, n);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn fill_avx512(&mut self, centre: f64, sigma: f64, n: usize) {
-        self.fill_fast(centre, sigma, n);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn fill_avx2(&mut self, centre: f64, sigma: f64, n: usize) {
-        self.fill_fast(centre, sigma, n);
     }
 
     /// The profile with libm's erfc (≈1 ulp), one edge at a time.
@@ -196,6 +172,11 @@ impl Gauss2d {
             exact: false,
             ex: Axis::new(),
             ey: Axis::new(),
+            edges: Box::new(Edges {
+                t: [0.0; EDGES],
+                g: [0.0; EDGES],
+                q: [0.0; EDGES],
+            }),
         }
     }
 
@@ -210,6 +191,49 @@ impl Gauss2d {
     /// Expected e⁻ in every pixel (row-major) for parameters `theta`.
     pub fn render(&mut self, theta: &[f64; 5], w: usize, h: usize, out: &mut [f64]) {
         self.eval(theta, w, h, |i, mu, _| out[i] = mu);
+    }
+
+    /// Both axes' profiles for a w×h ROI at (x, y) with width σ (px).
+    #[inline]
+    fn fill_axes(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
+        if self.exact {
+            self.ex.fill_exact(x, sigma, w);
+            self.ey.fill_exact(y, sigma, h);
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked just above).
+                unsafe { self.fill_axes_avx512(x, y, sigma, w, h) };
+                return;
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+                unsafe { self.fill_axes_avx2(x, y, sigma, w, h) };
+                return;
+            }
+        }
+        self.fill_axes_fast(x, y, sigma, w, h);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn fill_axes_avx512(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
+        self.fill_axes_fast(x, y, sigma, w, h);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn fill_axes_avx2(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
+        self.fill_axes_fast(x, y, sigma, w, h);
+    }
+
+    #[inline(always)]
+    fn fill_axes_fast(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
+        self.edges.compute(x, w, y, h, sigma);
+        self.edges.pixels(0, w, sigma, &mut self.ex);
+        self.edges.pixels(w + 1, h, sigma, &mut self.ey);
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -233,8 +257,7 @@ impl Gauss2d {
         }
         let (w, h) = (roi.width, roi.height);
         let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
-        self.ex.fill(x, s, w, self.exact);
-        self.ey.fill(y, s, h, self.exact);
+        self.fill_axes(x, y, s, w, h);
         let (d, wt, rn) = (roi.data, roi.weight, roi.rn_var_e2);
         let mut a = [[0.0; 5]; 5];
         let mut g = [0.0; 5];
@@ -362,8 +385,7 @@ impl PsfModel<5> for Gauss2d {
     #[inline]
     fn eval<F: FnMut(usize, f64, &[f64; 5])>(&mut self, t: &[f64; 5], w: usize, h: usize, mut visit: F) {
         let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
-        self.ex.fill(x, s, w, self.exact);
-        self.ey.fill(y, s, h, self.exact);
+        self.fill_axes(x, y, s, w, h);
         let mut jac = [0.0; 5];
         jac[3] = 1.0;
         for r in 0..h {

@@ -2,7 +2,7 @@
 //! allocation: the normal equations are P×P arrays on the stack.
 
 use crate::estimator::Estimator;
-use crate::linalg::{cholesky, cholesky_solve, spd_inverse};
+use crate::linalg::{cholesky, cholesky_solve, spd_inverse_diag};
 use crate::model::{PsfModel, Roi};
 
 /// Solver settings.
@@ -141,8 +141,8 @@ pub fn crlb<M: PsfModel<P>, const P: usize>(model: &mut M, roi: &Roi, theta: &[f
 }
 
 fn diag_of_inverse<const P: usize>(a: &[[f64; P]; P], scale: f64) -> [f64; P] {
-    match spd_inverse(a) {
-        Some(inv) => std::array::from_fn(|p| inv[p][p] * scale),
+    match spd_inverse_diag(a) {
+        Some(d) => d.map(|v| v * scale),
         None => [f64::NAN; P],
     }
 }
