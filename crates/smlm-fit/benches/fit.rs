@@ -40,7 +40,7 @@ fn spots() -> Set {
     Set { data, noise, rn }
 }
 
-#[divan::bench(args = ["wls", "mle"])]
+#[divan::bench(args = ["wls", "mle"], sample_count = 100, sample_size = 256)]
 fn fit_11x11(bencher: divan::Bencher, est: &str) {
     let set = spots();
     let mut m = Gauss2d::new(1.4);
