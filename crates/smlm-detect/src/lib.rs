@@ -175,19 +175,24 @@ impl Detector {
         let t2 = (self.cfg.threshold_snr * self.cfg.threshold_snr) as f32;
         let floor = (self.cfg.threshold_snr * (self.sum_k2 * f.min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
         let r = self.cfg.min_distance_px as isize;
-        self.flags.resize(w, 0);
+        // Flags (0/1 bytes) padded to whole 8-byte words.
+        self.flags.resize(w.div_ceil(8) * 8, 0);
+        self.flags[w..].fill(0);
         for y in 0..h {
             let row = &dog[y * w..(y + 1) * w];
             // Flag pixels that pass the floor and the centre-tap lower bound
             // of the variance (vectorized); the rest is checked per pixel.
-            prefilter_row(row, noise, y, w, self.k2_centre[4], floor, t2, &mut self.flags);
-            for (cx, chunk) in self.flags.chunks(32).enumerate() {
-                if chunk.iter().map(|&f| f as u32).sum::<u32>() == 0 {
-                    continue;
-                }
-                for (i, &f) in chunk.iter().enumerate() {
-                    let x = cx * 32 + i;
-                    if f == 0 || !is_max3(dog, w, h, x, y) {
+            prefilter_row(row, noise, y, w, self.k2_centre[4], floor, t2, &mut self.flags[..w]);
+            for (wi, word) in self.flags.chunks_exact(8).enumerate() {
+                // Visit only the set bytes of each 8-pixel word (~1 % of
+                // pixels are flagged; a per-byte loop cost a quarter of the
+                // detector's time).
+                let mut bits = u64::from_le_bytes(word.try_into().expect("8 bytes"));
+                while bits != 0 {
+                    let b = (bits.trailing_zeros() / 8) as usize;
+                    bits &= !(0xFFu64 << (8 * b));
+                    let x = wi * 8 + b;
+                    if !is_max3(dog, w, h, x, y) {
                         continue;
                     }
                     let v = row[x];
