@@ -503,7 +503,7 @@ mod tests {
             }
         }
         let mut m = Gauss2d::new(1.3);
-        // Widths below, at and between the lane groups, and the row path (> 16).
+        // ROI shapes around the vector chunk sizes (8 edges) and both aspect ratios.
         for (w, h) in [(11, 9), (5, 7), (8, 8), (13, 11), (16, 16), (20, 17), (1, 3)] {
             let d: Vec<f32> = (0..w * h).map(|i| 10.0 + ((i * 37) % 23) as f32).collect();
             let wt: Vec<f32> = d.iter().map(|v| 1.0 / (2.0 + v + 1.0)).collect();
