@@ -26,13 +26,24 @@ pub fn erfc_abs_with_exp(u: f64, g: f64) -> f64 {
 /// The exponent polynomial P(t) of [`erfc_abs_with_exp`].
 #[inline(always)]
 fn erfcc_poly(t: f64) -> f64 {
-    -1.265_512_23
-        + t * (1.000_023_68
-            + t * (0.374_091_96
-                + t * (0.096_784_18
-                    + t * (-0.186_288_06
-                        + t * (0.278_868_07
-                            + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))))
+    // Horner from the highest coefficient down (constant loop, unrolled).
+    const C: [f64; 10] = [
+        0.170_872_77,
+        -0.822_152_23,
+        1.488_515_87,
+        -1.135_203_98,
+        0.278_868_07,
+        -0.186_288_06,
+        0.096_784_18,
+        0.374_091_96,
+        1.000_023_68,
+        -1.265_512_23,
+    ];
+    let mut p = C[0];
+    for c in &C[1..] {
+        p = p * t + c;
+    }
+    p
 }
 
 /// erf(u) from [`erfc_abs_with_exp`].
@@ -84,10 +95,18 @@ impl Edges {
         let first_y = nx + 1;
         let total = (nx + ny + 2).div_ceil(8) * 8;
         for c0 in (0..total).step_by(8) {
-            let (tc, gc, qc) = (&mut self.t[c0..c0 + 8], &mut self.g[c0..c0 + 8], &mut self.q[c0..c0 + 8]);
+            let (tc, gc, qc) = (
+                &mut self.t[c0..c0 + 8],
+                &mut self.g[c0..c0 + 8],
+                &mut self.q[c0..c0 + 8],
+            );
             for l in 0..8 {
                 let i = c0 + l;
-                let t = if i < first_y { i as f64 - cx } else { (i - first_y) as f64 - cy };
+                let t = if i < first_y {
+                    i as f64 - cx
+                } else {
+                    (i - first_y) as f64 - cy
+                };
                 let u = t * k;
                 let g = fastmath::exp(-u * u);
                 let tt = 1.0 / (1.0 + 0.5 * u.abs());
