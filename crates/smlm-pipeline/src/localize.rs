@@ -150,6 +150,8 @@ pub struct FrameWorker<'a> {
     roi_d: Vec<f32>,
     roi_w: Vec<f32>,
     roi_rn: Vec<f32>,
+    /// Blemish pixels' own values while detection sees them filled.
+    saved: Vec<(f32, f32)>,
     /// Time spent per stage by this worker.
     pub times: StageTimes,
 }
@@ -173,6 +175,7 @@ impl<'a> FrameWorker<'a> {
             roi_d: Vec::new(),
             roi_w: Vec::new(),
             roi_rn: Vec::new(),
+            saved: Vec::new(),
             times: StageTimes::default(),
         }
     }
@@ -207,17 +210,32 @@ impl<'a> FrameWorker<'a> {
         };
         self.cands.clear();
         let t1 = std::time::Instant::now();
+        // Blemish pixels are filled for detection in our own buffers and
+        // restored after it (the fit must see their blemish noise), instead
+        // of the detector copying the whole frame.
+        let fill_var = self.cam.median_var_e2;
+        smlm_detect::fill_blemishes_in_place(
+            &mut self.d,
+            &mut self.noise,
+            blemish_idx,
+            blemish,
+            fill_var,
+            w,
+            h,
+            &mut self.saved,
+        );
         let input = DetectInput {
             width: w,
             height: h,
             d_e: &self.d,
             noise_e2: &self.noise,
-            blemish_idx,
+            blemish_idx: &[],
             blemish,
-            fill_var_e2: self.cam.median_var_e2,
+            fill_var_e2: fill_var,
             min_noise_e2: self.cam.min_var_e2 + 1.0,
         };
         self.detector.detect(&input, &mut self.cands);
+        smlm_detect::restore_blemishes(&mut self.d, &mut self.noise, blemish_idx, &self.saved);
         let t2 = std::time::Instant::now();
         for k in 0..self.cands.len() {
             let c = self.cands[k];
