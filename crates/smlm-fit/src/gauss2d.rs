@@ -468,6 +468,58 @@ mod tests {
     }
 
     #[test]
+    fn every_instruction_set_path_gives_the_same_model_and_sums() {
+        // The portable profile and row sums (what a CPU without AVX2/FMA
+        // runs) against the dispatched ones and against libm's erf.
+        let (w, h) = (13, 9);
+        let d: Vec<f32> = (0..w * h).map(|i| 8.0 + ((i * 29) % 31) as f32).collect();
+        let wt: Vec<f32> = d.iter().map(|v| 1.0 / (2.0 + v + 1.0)).collect();
+        let rn = vec![2.0f32; w * h];
+        let roi = Roi {
+            width: w,
+            height: h,
+            data: &d,
+            weight: &wt,
+            rn_var_e2: &rn,
+        };
+        let (mut fast, mut exact) = (Gauss2d::new(1.3), Gauss2d::exact(1.3));
+        for t in [
+            [6.4, 4.1, 2000.0, 10.0, 1.3],
+            [0.2, 8.9, 300.0, 0.0, 0.7],
+            [12.9, 0.1, 9000.0, 50.0, 3.0],
+        ] {
+            let (x, y, s) = (t[0], t[1], t[4]);
+            fast.fill_axes(x, y, s, w, h);
+            let (ex, ey) = (fast.ex.clone(), fast.ey.clone());
+            fast.fill_axes_fast(x, y, s, w, h);
+            exact.fill_axes(x, y, s, w, h);
+            for (a, b, c, n) in [(&ex, &fast.ex, &exact.ex, w), (&ey, &fast.ey, &exact.ey, h)] {
+                for i in 0..n {
+                    for (u, v, z) in [
+                        (a.e[i], b.e[i], c.e[i]),
+                        (a.de[i], b.de[i], c.de[i]),
+                        (a.ds[i], b.ds[i], c.ds[i]),
+                    ] {
+                        assert!((u - v).abs() < 1e-13, "dispatched vs portable: {u} {v}");
+                        assert!((v - z).abs() < 3e-7, "portable vs libm: {v} {z}");
+                    }
+                }
+            }
+            let plain = fast.normal_equations_rows::<crate::Wls, false>(&t, &roi).unwrap();
+            let disp = fast.normal_equations::<crate::Wls>(&t, &roi).unwrap();
+            assert!((plain.0 - disp.0).abs() < 1e-9 * plain.0);
+            for p in 0..5 {
+                let tol = 1e-9 * (plain.1[p][p] * plain.0.max(1.0)).sqrt() + 1e-9 * plain.2[p].abs();
+                assert!((plain.2[p] - disp.2[p]).abs() < tol, "g{p}");
+                for q in 0..5 {
+                    let scale = (plain.1[p][p] * plain.1[q][q]).sqrt();
+                    assert!((plain.1[p][q] - disp.1[p][q]).abs() < 1e-9 * scale, "A{p}{q}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn fast_erf_is_within_its_bound() {
         let mut worst = 0.0f64;
         for i in -6000..=6000 {
