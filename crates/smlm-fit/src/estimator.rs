@@ -12,6 +12,18 @@ pub trait Estimator {
     /// (WLS, as PYME does: it absorbs a misestimated noise model).
     const SCALE_BY_REDUCED_CHI2: bool;
     fn pixel(d: f64, mu: f64, weight: f64, rn_var_e2: f64) -> Option<(f64, f64, f64)>;
+
+    /// Whether [`Estimator::pixel_split`] returns a logarithmic cost term
+    /// separately, so that a model can evaluate a row's logs in one
+    /// vectorized batch instead of one libm call per pixel.
+    const SPLIT_LOG: bool = false;
+
+    /// As [`Estimator::pixel`] with the cost split as rest + coef·ln(arg)
+    /// (arg > 0): `(rest, h, r, coef, arg)`.
+    #[inline(always)]
+    fn pixel_split(d: f64, mu: f64, weight: f64, rn_var_e2: f64) -> Option<(f64, f64, f64, f64, f64)> {
+        Self::pixel(d, mu, weight, rn_var_e2).map(|(c, h, r)| (c, h, r, 0.0, 1.0))
+    }
 }
 
 /// Weighted least squares, the paper's estimator: χ² = Σ wᵢ (dᵢ − μᵢ)² (eq. 10)
@@ -58,6 +70,22 @@ impl Estimator for Mle {
         let inv = 1.0 / m;
         Some((cost, inv, (dd - m) * inv))
     }
+
+    const SPLIT_LOG: bool = true;
+
+    /// The deviance as 2(μ' − d') + (−2d')·ln(μ'/d') (the log term is 0 where d' = 0).
+    #[inline(always)]
+    fn pixel_split(d: f64, mu: f64, _w: f64, rn: f64) -> Option<(f64, f64, f64, f64, f64)> {
+        let m = mu + rn;
+        if !(m > 0.0) {
+            return None;
+        }
+        let m = m.max(1e-6);
+        let dd = (d + rn).max(0.0);
+        let arg = if dd > 0.0 { m / dd } else { 1.0 };
+        let inv = 1.0 / m;
+        Some((2.0 * (m - dd), inv, (dd - m) * inv, -2.0 * dd, arg))
+    }
 }
 
 /// Run-time choice of estimator (command line, config).
@@ -93,6 +121,26 @@ mod tests {
             assert!(((c1 - c0) / (2.0 * h) + 2.0 * r).abs() < 1e-6);
         }
         assert!(Mle::pixel(1.0, -3.0, 0.0, 2.0).is_none());
+    }
+
+    #[test]
+    fn split_costs_add_up_to_the_pixel_cost() {
+        for (d, mu, rn) in [
+            (7.0, 3.0, 2.5),
+            (0.0, 4.0, 0.0),
+            (-3.0, 1.0, 2.0),
+            (1000.0, 950.0, 1.0),
+            (2.0, 1e-9, 0.0),
+        ] {
+            let (c, h, r) = Mle::pixel(d, mu, 0.0, rn).unwrap();
+            let (rest, h2, r2, coef, arg) = Mle::pixel_split(d, mu, 0.0, rn).unwrap();
+            let c2 = rest + coef * arg.ln();
+            assert!((c - c2).abs() < 1e-9 * c.abs().max(1.0), "{d} {mu} {rn}: {c} vs {c2}");
+            assert_eq!((h, r), (h2, r2));
+        }
+        assert!(Mle::pixel_split(1.0, -3.0, 0.0, 2.0).is_none());
+        let (c, h, r, coef, arg) = Wls::pixel_split(10.0, 7.0, 0.25, 0.0).unwrap();
+        assert_eq!((c, h, r, coef, arg), (9.0 / 4.0, 0.25, 0.75, 0.0, 1.0));
     }
 
     #[test]

@@ -46,6 +46,20 @@ fn erfcc_poly(t: f64) -> f64 {
     p
 }
 
+/// Σ coef·ln(arg) over the first `n` slots, in 8-lane chunks (the slots
+/// past `n` must hold coef 0, arg 1; MAX_SIDE is a multiple of 8).
+#[inline(always)]
+fn log_sum(coef: &[f64; MAX_SIDE], arg: &[f64; MAX_SIDE], n: usize) -> f64 {
+    let mut acc = [0.0f64; 8];
+    for c0 in (0..n).step_by(8) {
+        let (c, a) = (&coef[c0..c0 + 8], &arg[c0..c0 + 8]);
+        for l in 0..8 {
+            acc[l] += c[l] * fastmath::ln(a[l]);
+        }
+    }
+    acc.iter().sum()
+}
+
 /// erf(u) from [`erfc_abs_with_exp`].
 #[inline(always)]
 pub fn erf_with_exp(u: f64, g: f64) -> f64 {
@@ -83,6 +97,9 @@ struct Edges {
     t: [f64; EDGES],
     g: [f64; EDGES],
     q: [f64; EDGES],
+    /// One row's log terms of the MLE cost (coefficient, argument).
+    log_coef: [f64; MAX_SIDE],
+    log_arg: [f64; MAX_SIDE],
 }
 
 impl Edges {
@@ -195,6 +212,8 @@ impl Gauss2d {
                 t: [0.0; EDGES],
                 g: [0.0; EDGES],
                 q: [0.0; EDGES],
+                log_coef: [0.0; MAX_SIDE],
+                log_arg: [1.0; MAX_SIDE],
             }),
         }
     }
@@ -281,6 +300,14 @@ impl Gauss2d {
         let mut a = [[0.0; 5]; 5];
         let mut g = [0.0; 5];
         let mut cost = 0.0;
+        // A row's log terms of the cost (MLE), summed in one vectorized
+        // batch; the slots past the row up to the next 8 hold coef 0, arg 1.
+        if E::SPLIT_LOG {
+            for c in w..w.next_multiple_of(8).min(MAX_SIDE) {
+                self.edges.log_coef[c] = 0.0;
+                self.edges.log_arg[c] = 1.0;
+            }
+        }
         for r in 0..h {
             let (ey, dey, dsy) = (self.ey.e[r], self.ey.de[r], self.ey.ds[r]);
             let (ney, ndey, ndsy) = (n * ey, n * dey, n * dsy);
@@ -290,7 +317,15 @@ impl Gauss2d {
             for c in 0..w {
                 let (ex, dex, dsx) = (self.ex.e[c], self.ex.de[c], self.ex.ds[c]);
                 let i = row + c;
-                let (cc, hh, rr) = E::pixel(d[i] as f64, ney * ex + b, wt[i] as f64, rn[i] as f64)?;
+                let (di, mu, wi, ri) = (d[i] as f64, ney * ex + b, wt[i] as f64, rn[i] as f64);
+                let (cc, hh, rr) = if E::SPLIT_LOG {
+                    let (cc, hh, rr, co, ar) = E::pixel_split(di, mu, wi, ri)?;
+                    self.edges.log_coef[c] = co;
+                    self.edges.log_arg[c] = ar;
+                    (cc, hh, rr)
+                } else {
+                    E::pixel(di, mu, wi, ri)?
+                };
                 cost += cc;
                 let (hd, he, hs) = (hh * dex, hh * ex, hh * dsx);
                 dd = ma::<FMA>(hd, dex, dd);
@@ -307,6 +342,9 @@ impl Gauss2d {
                 re = ma::<FMA>(rr, ex, re);
                 rs = ma::<FMA>(rr, dsx, rs);
                 r1 += rr;
+            }
+            if E::SPLIT_LOG {
+                cost += log_sum(&self.edges.log_coef, &self.edges.log_arg, w);
             }
             // J0 = ney·dex, J1 = ndey·ex, J2 = ey·ex, J3 = 1, J4 = ney·dsx + ndsy·ex.
             let j4e = ney * es + ndsy * ee;
