@@ -59,3 +59,24 @@ impl FrameSource for MemorySource {
         Ok(())
     }
 }
+
+/// The (2·half + 1)² pixel window centred on pixel (col, row), clipped to a
+/// w×h frame: (c0, r0, c1, r1) with c1, r1 exclusive (px). A fit's ROI.
+pub fn clipped_window(col: usize, row: usize, half: usize, w: usize, h: usize) -> (usize, usize, usize, usize) {
+    (
+        col.saturating_sub(half),
+        row.saturating_sub(half),
+        (col + half + 1).min(w),
+        (row + half + 1).min(h),
+    )
+}
+
+#[cfg(test)]
+mod window_tests {
+    #[test]
+    fn clipped_window_stays_inside_the_frame() {
+        assert_eq!(super::clipped_window(10, 10, 5, 64, 32), (5, 5, 16, 16));
+        assert_eq!(super::clipped_window(1, 30, 5, 64, 32), (0, 25, 7, 32));
+        assert_eq!(super::clipped_window(0, 0, 0, 1, 1), (0, 0, 1, 1));
+    }
+}

@@ -167,10 +167,7 @@ pub fn truth_crlb(
             let x = t.x_nm / pixel_size_nm;
             let y = t.y_nm / pixel_size_nm;
             let (c, r) = ((x.floor() as usize).min(w - 1), (y.floor() as usize).min(h - 1));
-            let c0 = c.saturating_sub(roi_half);
-            let r0 = r.saturating_sub(roi_half);
-            let c1 = (c + roi_half + 1).min(w);
-            let r1 = (r + roi_half + 1).min(h);
+            let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, w, h);
             rn.clear();
             for rr in r0..r1 {
                 rn.extend_from_slice(&cam.var_e2[rr * w + c0..rr * w + c1]);

@@ -254,10 +254,7 @@ impl<'a> FrameWorker<'a> {
     fn fit_candidate<E: Estimator>(&mut self, frame: usize, c: &Candidate) -> Localization {
         let (w, h) = (self.cam.width, self.cam.height);
         let hs = self.cfg.roi_half_size;
-        let c0 = c.col.saturating_sub(hs);
-        let r0 = c.row.saturating_sub(hs);
-        let c1 = (c.col + hs + 1).min(w);
-        let r1 = (c.row + hs + 1).min(h);
+        let (c0, r0, c1, r1) = smlm_core::clipped_window(c.col, c.row, hs, w, h);
         let (rw, rh) = (c1 - c0, r1 - r0);
         self.roi_d.clear();
         self.roi_w.clear();
