@@ -77,6 +77,9 @@ pub struct Gauss2d {
     ex: Axis,
     ey: Axis,
     edges: Box<Edges>,
+    /// One row's log terms of the MLE cost (coefficient, argument).
+    log_coef: [f64; MAX_SIDE],
+    log_arg: [f64; MAX_SIDE],
 }
 
 #[derive(Debug, Clone)]
@@ -97,9 +100,6 @@ struct Edges {
     t: [f64; EDGES],
     g: [f64; EDGES],
     q: [f64; EDGES],
-    /// One row's log terms of the MLE cost (coefficient, argument).
-    log_coef: [f64; MAX_SIDE],
-    log_arg: [f64; MAX_SIDE],
 }
 
 impl Edges {
@@ -131,6 +131,23 @@ impl Edges {
                 gc[l] = g;
                 qc[l] = tt * g * fastmath::exp(erfcc_poly(tt));
             }
+        }
+    }
+
+    /// As [`Edges::compute`] with libm's erfc (≈1 ulp) and exp, one edge at a
+    /// time: the simulator's ground truth.
+    fn compute_exact(&mut self, cx: f64, nx: usize, cy: f64, ny: usize, sigma: f64) {
+        let k = 1.0 / (SQRT_2 * sigma);
+        for i in 0..nx + ny + 2 {
+            let t = if i <= nx {
+                i as f64 - cx
+            } else {
+                (i - nx - 1) as f64 - cy
+            };
+            let u = t * k;
+            self.t[i] = t;
+            self.g[i] = (-u * u).exp();
+            self.q[i] = libm::erfc(u.abs());
         }
     }
 
@@ -166,39 +183,6 @@ impl Axis {
             ds: [0.0; MAX_SIDE],
         }
     }
-
-    /// The profile with libm's erfc (≈1 ulp), one edge at a time.
-    fn fill_exact(&mut self, centre: f64, sigma: f64, n: usize) {
-        let k = 1.0 / (SQRT_2 * sigma);
-        let a = INV_SQRT_2PI / sigma;
-        // Each edge keeps erfc(|u|) (accurate in the tails) and the sign of u,
-        // so a pixel value is a difference of small numbers where both edges
-        // lie on one side: tail pixels stay positive and relatively accurate.
-        let q = |u: f64, _g: f64| libm::erfc(u.abs());
-        let t0 = -centre;
-        let mut g0 = (-(t0 * k) * (t0 * k)).exp();
-        let mut erf0 = (t0, q(t0 * k, g0));
-        let mut tg0 = t0 * g0;
-        for i in 0..n {
-            let t1 = (i + 1) as f64 - centre;
-            let u1 = t1 * k;
-            let g1 = (-u1 * u1).exp();
-            let erf1 = (t1, q(u1, g1));
-            let tg1 = t1 * g1;
-            self.e[i] = if erf0.0 >= 0.0 {
-                0.5 * (erf0.1 - erf1.1)
-            } else if erf1.0 <= 0.0 {
-                0.5 * (erf1.1 - erf0.1)
-            } else {
-                1.0 - 0.5 * (erf0.1 + erf1.1)
-            };
-            self.de[i] = a * (g0 - g1);
-            self.ds[i] = a / sigma * (tg0 - tg1);
-            erf0 = erf1;
-            g0 = g1;
-            tg0 = tg1;
-        }
-    }
 }
 
 impl Gauss2d {
@@ -212,9 +196,9 @@ impl Gauss2d {
                 t: [0.0; EDGES],
                 g: [0.0; EDGES],
                 q: [0.0; EDGES],
-                log_coef: [0.0; MAX_SIDE],
-                log_arg: [1.0; MAX_SIDE],
             }),
+            log_coef: [0.0; MAX_SIDE],
+            log_arg: [1.0; MAX_SIDE],
         }
     }
 
@@ -235,8 +219,9 @@ impl Gauss2d {
     #[inline]
     fn fill_axes(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
         if self.exact {
-            self.ex.fill_exact(x, sigma, w);
-            self.ey.fill_exact(y, sigma, h);
+            self.edges.compute_exact(x, w, y, h, sigma);
+            self.edges.pixels(0, w, sigma, &mut self.ex);
+            self.edges.pixels(w + 1, h, sigma, &mut self.ey);
             return;
         }
         #[cfg(target_arch = "x86_64")]
@@ -304,8 +289,8 @@ impl Gauss2d {
         // batch; the slots past the row up to the next 8 hold coef 0, arg 1.
         if E::SPLIT_LOG {
             for c in w..w.next_multiple_of(8).min(MAX_SIDE) {
-                self.edges.log_coef[c] = 0.0;
-                self.edges.log_arg[c] = 1.0;
+                self.log_coef[c] = 0.0;
+                self.log_arg[c] = 1.0;
             }
         }
         for r in 0..h {
@@ -320,8 +305,8 @@ impl Gauss2d {
                 let (di, mu, wi, ri) = (d[i] as f64, ney * ex + b, wt[i] as f64, rn[i] as f64);
                 let (cc, hh, rr) = if E::SPLIT_LOG {
                     let (cc, hh, rr, co, ar) = E::pixel_split(di, mu, wi, ri)?;
-                    self.edges.log_coef[c] = co;
-                    self.edges.log_arg[c] = ar;
+                    self.log_coef[c] = co;
+                    self.log_arg[c] = ar;
                     (cc, hh, rr)
                 } else {
                     E::pixel(di, mu, wi, ri)?
@@ -344,7 +329,7 @@ impl Gauss2d {
                 r1 += rr;
             }
             if E::SPLIT_LOG {
-                cost += log_sum(&self.edges.log_coef, &self.edges.log_arg, w);
+                cost += log_sum(&self.log_coef, &self.log_arg, w);
             }
             // J0 = ney·dex, J1 = ndey·ex, J2 = ey·ex, J3 = 1, J4 = ney·dsx + ndsy·ex.
             let j4e = ney * es + ndsy * ee;
