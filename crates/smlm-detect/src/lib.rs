@@ -79,6 +79,11 @@ pub struct Detector {
     dog: DogFilter,
     /// Squared DoG weights of the 3×3 centre: a cheap lower bound of the variance.
     k2_centre: [f32; 9],
+    /// Separable weights u₀ (centre), u₁ (off-centre) with u(i)u(j) ≤ k²(i,j)
+    /// over the 3×3 centre: the prefilter's lower bound of the variance.
+    u_sep: (f32, f32),
+    /// Scratch row of the prefilter (vertical 3-tap sums of ε²).
+    sv: Vec<f32>,
     /// The 1-D kernels zero-padded to ±radius, and the 2-D DoG kernel's squared weights.
     k1p: Vec<f64>,
     k2p: Vec<f64>,
@@ -130,6 +135,8 @@ impl Detector {
             cfg,
             dog: DogFilter::new(k1.clone(), k2.clone()),
             k2_centre,
+            u_sep: separable_lower_weights(&k2_centre),
+            sv: Vec::new(),
             k1p: (-(radius as isize)..=radius as isize).map(|i| at(&k1, r1, i)).collect(),
             k2p: (-(radius as isize)..=radius as isize).map(|i| at(&k2, r2, i)).collect(),
             k2: kk,
@@ -178,11 +185,34 @@ impl Detector {
         // Flags (0/1 bytes) padded to whole 8-byte words.
         self.flags.resize(w.div_ceil(8) * 8, 0);
         self.flags[w..].fill(0);
+        self.sv.resize(w, 0.0);
         for y in 0..h {
             let row = &dog[y * w..(y + 1) * w];
             // Flag pixels that pass the floor and the centre-tap lower bound
             // of the variance (vectorized); the rest is checked per pixel.
-            prefilter_row(row, noise, y, w, self.k2_centre[4], floor, t2, &mut self.flags[..w]);
+            let any = if y > 0 && y + 1 < h {
+                prefilter_interior(
+                    dog,
+                    noise,
+                    y,
+                    w,
+                    self.u_sep,
+                    (self.k2_centre[4], floor, t2),
+                    &mut self.sv,
+                    &mut self.flags[..w],
+                )
+            } else {
+                let nrow = &noise[y * w..(y + 1) * w];
+                let mut any = 0;
+                for ((f, &v), &e) in self.flags.iter_mut().zip(row).zip(nrow) {
+                    *f = weak_flag(v, e, self.k2_centre[4], floor, t2);
+                    any |= *f;
+                }
+                any != 0
+            };
+            if !any {
+                continue;
+            }
             for (wi, word) in self.flags.chunks_exact(8).enumerate() {
                 // Visit only the set bytes of each 8-pixel word (~1 % of
                 // pixels are flagged; a per-byte loop cost a quarter of the
@@ -241,46 +271,157 @@ impl Detector {
     }
 }
 
+/// u₀, u₁ ≥ 0 with u(i)·u(j) ≤ k²(i,j) on the 3×3 centre of the squared DoG
+/// kernel (`k2c`, row-major): u₀ = k(0), u₁ as large as the edge and corner
+/// weights allow, less 10⁻⁵ so that f32 rounding cannot lift the bound above
+/// the exact sum it stands for.
+fn separable_lower_weights(k2c: &[f32; 9]) -> (f32, f32) {
+    let centre = k2c[4] as f64;
+    let edge = [k2c[1], k2c[3], k2c[5], k2c[7]]
+        .into_iter()
+        .fold(f32::INFINITY, f32::min) as f64;
+    let corner = [k2c[0], k2c[2], k2c[6], k2c[8]]
+        .into_iter()
+        .fold(f32::INFINITY, f32::min) as f64;
+    let u0 = centre.max(0.0).sqrt();
+    let u1 = if u0 > 0.0 {
+        (edge / u0).min(corner.max(0.0).sqrt())
+    } else {
+        0.0
+    };
+    let slack = 1.0 - 1e-5;
+    ((u0 * slack) as f32, (u1.max(0.0) * slack) as f32)
+}
+
 /// Flags (1/0) the pixels of DoG row `y` worth a closer look: D > floor,
-/// D > 0 and D² ≥ T²·k(0)²·ε²(p) (a lower bound of the DoG variance).
+/// D > 0 and D² ≥ T²·k(0)²·ε²(p) (the centre tap alone is a lower bound of
+/// the DoG variance: its weight only grows at a reflecting border). Used on
+/// the frame's first and last rows and columns.
+#[inline(always)]
+fn weak_flag(v: f32, e: f32, kc0: f32, floor: f32, t2: f32) -> u8 {
+    (v > floor && v > 0.0 && v * v >= t2 * kc0 * e) as u8
+}
+
+/// The vectorizable test of interior row y (0 < y < h − 1): flags the pixels
+/// that are ≥ their 8 neighbours, above the floor, and whose D² reaches
+/// T² times a separable lower bound of the 3×3 centre's share of Var D,
+/// Σ u(i)u(j)·ε²(y+i, x+j) ≤ Σ k²(i,j)·ε². The bound is within a few per cent
+/// of the full variance (k² is nearly separable near its centre), so almost
+/// only true candidates are left for the scalar checks, which it never
+/// pre-empts: every pixel it rejects, they would reject too.
 #[allow(clippy::too_many_arguments)]
-fn prefilter_row(row: &[f32], noise: &[f32], y: usize, w: usize, kc0: f32, floor: f32, t2: f32, flags: &mut [u8]) {
+fn prefilter_interior(
+    dog: &[f32],
+    noise: &[f32],
+    y: usize,
+    w: usize,
+    u: (f32, f32),
+    bound: (f32, f32, f32),
+    sv: &mut [f32],
+    flags: &mut [u8],
+) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bw") {
+            // SAFETY: the features are available (checked above).
+            return unsafe { prefilter_interior_avx512(dog, noise, y, w, u, bound, sv, flags) };
+        }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: AVX2 and FMA are available (checked above).
-            unsafe { prefilter_row_avx2(row, noise, y, w, kc0, floor, t2, flags) };
-            return;
+            // SAFETY: as above.
+            return unsafe { prefilter_interior_avx2(dog, noise, y, w, u, bound, sv, flags) };
         }
     }
-    prefilter_row_impl(row, noise, y, w, kc0, floor, t2, flags);
+    prefilter_interior_impl(dog, noise, y, w, u, bound, sv, flags)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn prefilter_interior_avx512(
+    dog: &[f32],
+    noise: &[f32],
+    y: usize,
+    w: usize,
+    u: (f32, f32),
+    bound: (f32, f32, f32),
+    sv: &mut [f32],
+    flags: &mut [u8],
+) -> bool {
+    prefilter_interior_impl(dog, noise, y, w, u, bound, sv, flags)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn prefilter_row_avx2(
-    row: &[f32],
+unsafe fn prefilter_interior_avx2(
+    dog: &[f32],
     noise: &[f32],
     y: usize,
     w: usize,
-    kc0: f32,
-    floor: f32,
-    t2: f32,
+    u: (f32, f32),
+    bound: (f32, f32, f32),
+    sv: &mut [f32],
     flags: &mut [u8],
-) {
-    prefilter_row_impl(row, noise, y, w, kc0, floor, t2, flags);
+) -> bool {
+    prefilter_interior_impl(dog, noise, y, w, u, bound, sv, flags)
 }
 
+/// `bound` = (k(0)², floor, T²); `u` = (u₀, u₁), the separable weights.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn prefilter_row_impl(row: &[f32], noise: &[f32], y: usize, w: usize, kc0: f32, floor: f32, t2: f32, flags: &mut [u8]) {
-    // Var D ≥ k(0)²·ε²(p): the centre tap alone (its weight only grows at a
-    // reflecting border), one load per pixel; the 3×3 bound follows lazily.
-    let nrow = &noise[y * w..(y + 1) * w];
-    for ((f, &v), &e) in flags.iter_mut().zip(row).zip(nrow) {
-        *f = (v > floor && v > 0.0 && v * v >= t2 * kc0 * e) as u8;
+fn prefilter_interior_impl(
+    dog: &[f32],
+    noise: &[f32],
+    y: usize,
+    w: usize,
+    u: (f32, f32),
+    bound: (f32, f32, f32),
+    sv: &mut [f32],
+    flags: &mut [u8],
+) -> bool {
+    let (u0, u1) = u;
+    let (kc0, floor, t2) = bound;
+    let (ea, ec, eb) = (
+        &noise[(y - 1) * w..y * w],
+        &noise[y * w..(y + 1) * w],
+        &noise[(y + 1) * w..(y + 2) * w],
+    );
+    let sv = &mut sv[..w];
+    for (((s, &a), &c), &b) in sv.iter_mut().zip(ea).zip(ec).zip(eb) {
+        *s = u1 * (a + b) + u0 * c;
     }
+    let c = &dog[y * w..(y + 1) * w];
+    flags[0] = weak_flag(c[0], ec[0], kc0, floor, t2);
+    flags[w - 1] = weak_flag(c[w - 1], ec[w - 1], kc0, floor, t2);
+    if w < 3 {
+        return (flags[0] | flags[w - 1]) != 0;
+    }
+    let n = w - 2;
+    let a = &dog[(y - 1) * w..y * w];
+    let b = &dog[(y + 1) * w..(y + 2) * w];
+    let (a0, a1, a2) = (&a[..n], &a[1..n + 1], &a[2..n + 2]);
+    let (b0, b1, b2) = (&b[..n], &b[1..n + 1], &b[2..n + 2]);
+    let (c0, c1, c2) = (&c[..n], &c[1..n + 1], &c[2..n + 2]);
+    let (s0, s1, s2) = (&sv[..n], &sv[1..n + 1], &sv[2..n + 2]);
+    let mut any = flags[0] | flags[w - 1];
+    let f = &mut flags[1..n + 1];
+    for i in 0..n {
+        let v = c1[i];
+        let lb = u1 * (s0[i] + s2[i]) + u0 * s1[i];
+        // `!(u > v)` as in is_max3 (NaN neighbours do not reject).
+        let max3 = !(a0[i] > v)
+            & !(a1[i] > v)
+            & !(a2[i] > v)
+            & !(c0[i] > v)
+            & !(c2[i] > v)
+            & !(b0[i] > v)
+            & !(b1[i] > v)
+            & !(b2[i] > v);
+        let m = ((v > floor) & (v > 0.0) & (v * v >= t2 * lb) & max3) as u8;
+        f[i] = m;
+        any |= m;
+    }
+    any != 0
 }
 
 /// Var D(p) = Σ k²·ε², with the same reflecting border as the filters.
