@@ -754,6 +754,81 @@ mod tests {
         }
     }
 
+    /// The prefilters only skip work: on noisy frames with spots, noisy
+    /// pixels and borders, `detect` finds exactly what the definition (every
+    /// pixel: window maximum and exact SNR ≥ threshold) finds.
+    #[test]
+    fn prefilters_reject_nothing_the_definition_keeps() {
+        let (w, h) = (67, 53);
+        let mut s = 12345u64;
+        let mut u = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for trial in 0..6 {
+            let bg = [0.0, 2.0, 10.0, 50.0, 100.0, 5.0][trial];
+            let mut d = vec![bg as f32; w * h];
+            for _ in 0..12 {
+                let (cx, cy, n) = (u() * w as f64, u() * h as f64, 100.0 + 2000.0 * u());
+                d.iter_mut()
+                    .zip(spot(w, h, cx, cy, n, 1.4, 0.0))
+                    .for_each(|(a, b)| *a += b);
+            }
+            // Per-pixel read noise, 3 % of pixels noisy (10–40 e⁻ rms).
+            let rn: Vec<f32> = (0..w * h)
+                .map(|_| if u() < 0.03 { (10.0 + 30.0 * u()).powi(2) } else { 1.0 + 3.0 * u() } as f32)
+                .collect();
+            for (v, &r) in d.iter_mut().zip(&rn) {
+                let z = (-2.0 * u().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * u()).cos();
+                *v += (z * (r as f64 + v.max(0.0) as f64).sqrt()) as f32;
+            }
+            let noise: Vec<f32> = d.iter().zip(&rn).map(|(&v, &r)| r + v.max(0.0) + 1.0).collect();
+            let cfg = DetectConfig {
+                threshold_snr: [5.0, 3.0, 5.0, 8.0, 4.0, 2.0][trial],
+                ..DetectConfig::default()
+            };
+            let mut det = Detector::new(cfg);
+            let mut got = Vec::new();
+            det.detect(&input(&d, &noise, &[], &vec![false; w * h], 1.0, w, h), &mut got);
+            let mut dog = vec![0.0f32; w * h];
+            det.dog.apply(&d, w, h, &mut dog);
+            let r = cfg.min_distance_px as isize;
+            let mut want = Vec::new();
+            for y in 0..h {
+                for x in 0..w {
+                    if !is_window_max(&dog, w, h, x, y, r) {
+                        continue;
+                    }
+                    let var = dog_variance(
+                        &det.k1p,
+                        &det.k2,
+                        &det.k2p,
+                        det.radius,
+                        &mut det.local,
+                        &noise,
+                        w,
+                        h,
+                        x,
+                        y,
+                    );
+                    let snr = dog[y * w + x] as f64 / var.sqrt();
+                    if snr >= cfg.threshold_snr {
+                        want.push((x, y));
+                    }
+                }
+            }
+            let got: Vec<(usize, usize)> = got.iter().map(|c| (c.col, c.row)).collect();
+            assert!(
+                want.len() >= 3,
+                "trial {trial}: too few candidates to test ({})",
+                want.len()
+            );
+            assert_eq!(got, want, "trial {trial}");
+        }
+    }
+
     #[test]
     fn spot_at_the_corner_is_found() {
         let (w, h) = (20, 20);
