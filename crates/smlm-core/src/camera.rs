@@ -273,13 +273,27 @@ impl CameraRoi {
     /// ε² = σ²_RN + max(d, 0) + 1 (e⁻²). A non-finite raw value (NaN/Inf in a
     /// float movie) becomes d = 0 with blemish variance; returns how many.
     pub fn correct_and_noise(&self, raw_adu: &[f32], out_e: &mut [f32], out_e2: &mut [f32]) -> usize {
+        let n = out_e.len();
+        self.correct_and_noise_range(raw_adu, out_e, out_e2, 0..n)
+    }
+
+    /// [`correct_and_noise`](Self::correct_and_noise) for the pixels `px`
+    /// (row-major indices) only: frame-sized buffers, a part of them done, so
+    /// that a frame can be corrected a few rows ahead of what reads it.
+    pub fn correct_and_noise_range(
+        &self,
+        raw_adu: &[f32],
+        out_e: &mut [f32],
+        out_e2: &mut [f32],
+        px: std::ops::Range<usize>,
+    ) -> usize {
         let args = (
-            raw_adu,
-            &self.offset_adu[..],
-            &self.scale_e_per_adu[..],
-            &self.var_e2[..],
-            out_e,
-            out_e2,
+            &raw_adu[px.clone()],
+            &self.offset_adu[px.clone()],
+            &self.scale_e_per_adu[px.clone()],
+            &self.var_e2[px.clone()],
+            &mut out_e[px.clone()],
+            &mut out_e2[px],
         );
         #[cfg(target_arch = "x86_64")]
         {

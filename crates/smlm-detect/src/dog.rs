@@ -25,9 +25,34 @@ pub struct DogFilter {
     h2: Vec<f32>,
     rows1: Vec<usize>,
     rows2: Vec<usize>,
+    /// Where a streamed application stands (see [`DogFilter::begin`]).
+    st: Option<Stream>,
+}
+
+/// The state of one streamed application: frame size, block and ring
+/// geometry, horizontal rows made, and the next group's first output row.
+#[derive(Clone, Copy)]
+struct Stream {
+    w: usize,
+    h: usize,
+    r: usize,
+    r1: usize,
+    r2: usize,
+    wb: usize,
+    ring: usize,
+    made: usize,
+    y0: usize,
+    kern: Kernels,
+}
+
+impl std::fmt::Debug for Stream {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Stream({}×{}, next row {})", self.w, self.h, self.y0)
+    }
 }
 
 /// The row kernels of one instruction set.
+#[derive(Clone, Copy)]
 struct Kernels {
     /// Horizontal pass of the narrow kernel `kn` and the wide kernel `kw`
     /// (both odd, `kn` no longer than `kw`) over one padded row `p`
@@ -358,9 +383,22 @@ impl DogFilter {
             src.len() >= w * h && dst.len() >= w * h,
             "DoG buffers are smaller than the frame"
         );
-        if w == 0 || h == 0 {
-            return;
+        self.begin_with(w, h, *kern);
+        while !self.done() {
+            self.step(src, dst);
         }
+    }
+
+    /// Starts a streamed application to a w×h frame: call [`step`](Self::step)
+    /// until [`done`](Self::done), each time with the source rows below
+    /// [`rows_needed`](Self::rows_needed) final. Lets a caller produce the
+    /// source a few rows ahead of the filter, and use each output row while
+    /// it is still in cache. The output equals [`apply`](Self::apply)'s.
+    pub fn begin(&mut self, w: usize, h: usize) {
+        self.begin_with(w, h, Kernels::best());
+    }
+
+    fn begin_with(&mut self, w: usize, h: usize, kern: Kernels) {
         let (r1, r2) = (self.k1.len() / 2, self.k2.len() / 2);
         let r = r1.max(r2);
         let wb = w.div_ceil(L) * L;
@@ -371,7 +409,7 @@ impl DogFilter {
         // from at most y0 − r − rows (reflected at the bottom) to the newest
         // made, y0 + rows − 1 + r, so 2r + 2·rows + 2 slots are never
         // overwritten while needed, and stay in cache for any frame width.
-        let ring = (2 * r + 2 * kern.rows + 2).min(h);
+        let ring = (2 * r + 2 * kern.rows + 2).min(h).max(1);
         self.h1.resize(wb * ring + kern.vblock, 0.0);
         self.h2.resize(wb * ring + kern.vblock, 0.0);
         let pad = kern.rows - 1;
@@ -383,42 +421,83 @@ impl DogFilter {
         };
         padded(&self.k1, 1.0, &mut self.k1v);
         padded(&self.k2, -1.0, &mut self.k2v);
-        let mut made = 0;
-        for y0 in (0..h).step_by(kern.rows) {
-            let nr = kern.rows.min(h - y0);
-            // Horizontal rows are made just ahead of their use, so the rows a
-            // group reads are still in cache.
-            while made <= (y0 + kern.rows - 1 + r).min(h - 1) {
-                self.hrow(src, w, made, (made % ring) * wb, wb, r, kern);
-                made += 1;
-            }
-            let rows = |rk: usize, out: &mut Vec<usize>| {
-                out.clear();
-                out.extend(
-                    (0..kern.rows + 2 * rk).map(|i| (reflect(y0 as isize + i as isize - rk as isize, h) % ring) * wb),
-                );
-            };
-            rows(r1, &mut self.rows1);
-            rows(r2, &mut self.rows2);
-            // SAFETY: the kernels were chosen for this CPU; every row offset is
-            // < wb·ring, each row holds wb ≥ w values and the buffers have
-            // vblock values of slack past the last row;
-            // dst has rows y0..y0+nr of w values; rowsₖ has rows + 2rₖ entries
-            // and the kernels are padded by rows − 1.
-            unsafe {
-                (kern.vrows)(
-                    self.h1.as_ptr(),
-                    &self.k1v,
-                    &self.rows1,
-                    self.h2.as_ptr(),
-                    &self.k2v,
-                    &self.rows2,
-                    nr,
-                    w,
-                    dst[y0 * w..].as_mut_ptr(),
-                );
-            }
+        self.st = Some(Stream {
+            w,
+            h,
+            r,
+            r1,
+            r2,
+            wb,
+            ring,
+            made: 0,
+            y0: 0,
+            kern,
+        });
+    }
+
+    /// True when every output row is made (or nothing was begun).
+    pub fn done(&self) -> bool {
+        self.st.is_none_or(|s| s.w == 0 || s.y0 >= s.h)
+    }
+
+    /// Source rows (from the top) the next [`step`](Self::step) reads.
+    pub fn rows_needed(&self) -> usize {
+        match self.st {
+            Some(s) if !self.done() => (s.y0 + s.kern.rows - 1 + s.r).min(s.h - 1) + 1,
+            _ => 0,
         }
+    }
+
+    /// Makes the next group of output rows into `dst` (w·h values) from the
+    /// first [`rows_needed`](Self::rows_needed) rows of `src`; returns how
+    /// many output rows, from the top, are complete.
+    pub fn step(&mut self, src: &[f32], dst: &mut [f32]) -> usize {
+        let Some(mut st) = self.st else { return 0 };
+        if self.done() {
+            return st.h;
+        }
+        let (w, h, r, wb, ring, kern) = (st.w, st.h, st.r, st.wb, st.ring, st.kern);
+        assert!(
+            src.len() >= self.rows_needed() * w && dst.len() >= w * h,
+            "DoG buffers are smaller than the frame"
+        );
+        let y0 = st.y0;
+        let nr = kern.rows.min(h - y0);
+        // Horizontal rows are made just ahead of their use, so the rows a
+        // group reads are still in cache.
+        while st.made <= (y0 + kern.rows - 1 + r).min(h - 1) {
+            self.hrow(src, w, st.made, (st.made % ring) * wb, wb, r, &kern);
+            st.made += 1;
+        }
+        let rows = |rk: usize, out: &mut Vec<usize>| {
+            out.clear();
+            out.extend(
+                (0..kern.rows + 2 * rk).map(|i| (reflect(y0 as isize + i as isize - rk as isize, h) % ring) * wb),
+            );
+        };
+        rows(st.r1, &mut self.rows1);
+        rows(st.r2, &mut self.rows2);
+        // SAFETY: the kernels were chosen for this CPU; every row offset is
+        // < wb·ring, each row holds wb ≥ w values and the buffers have
+        // vblock values of slack past the last row;
+        // dst has rows y0..y0+nr of w values; rowsₖ has rows + 2rₖ entries
+        // and the kernels are padded by rows − 1.
+        unsafe {
+            (kern.vrows)(
+                self.h1.as_ptr(),
+                &self.k1v,
+                &self.rows1,
+                self.h2.as_ptr(),
+                &self.k2v,
+                &self.rows2,
+                nr,
+                w,
+                dst[y0 * w..].as_mut_ptr(),
+            );
+        }
+        st.y0 = y0 + nr;
+        self.st = Some(st);
+        st.y0
     }
 
     /// Horizontal pass of both kernels for source row `y`.

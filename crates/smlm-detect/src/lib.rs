@@ -158,116 +158,184 @@ impl Detector {
     pub fn detect(&mut self, f: &DetectInput, out: &mut Vec<Candidate>) {
         let (w, h) = (f.width, f.height);
         let n = w * h;
-        let (d, noise): (&[f32], &[f32]) = if f.blemish_idx.is_empty() {
-            (&f.d_e[..n], &f.noise_e2[..n])
+        if f.blemish_idx.is_empty() {
+            let mut src = Ready(&f.d_e[..n], &f.noise_e2[..n]);
+            self.detect_rows(w, h, f.min_noise_e2, &mut src, out);
         } else {
-            self.work.clear();
-            self.work.extend_from_slice(&f.d_e[..n]);
-            self.noise.clear();
-            self.noise.extend_from_slice(&f.noise_e2[..n]);
-            fill_blemishes(
-                &mut self.work,
-                &mut self.noise,
-                f.blemish_idx,
-                f.blemish,
-                f.fill_var_e2,
-                w,
-                h,
-            );
-            (&self.work, &self.noise)
-        };
-        self.f1.resize(n, 0.0);
-        self.dog.apply(d, w, h, &mut self.f1);
-        let dog = &self.f1;
+            let mut work = std::mem::take(&mut self.work);
+            let mut noise = std::mem::take(&mut self.noise);
+            work.clear();
+            work.extend_from_slice(&f.d_e[..n]);
+            noise.clear();
+            noise.extend_from_slice(&f.noise_e2[..n]);
+            fill_blemishes(&mut work, &mut noise, f.blemish_idx, f.blemish, f.fill_var_e2, w, h);
+            self.detect_rows(w, h, f.min_noise_e2, &mut Ready(&work, &noise), out);
+            (self.work, self.noise) = (work, noise);
+        }
+    }
+
+    /// Detection on a frame that `src` makes ready a few rows at a time,
+    /// just ahead of the filter (see [`RowSource`]): each row of the frame,
+    /// its noise and its DoG response is used while it is still in cache.
+    /// Finds exactly what [`detect`](Self::detect) finds on the finished frame.
+    /// `min_noise_e2` is a lower bound of ε² over the frame (e⁻²).
+    pub fn detect_rows<S: RowSource>(
+        &mut self,
+        w: usize,
+        h: usize,
+        min_noise_e2: f32,
+        src: &mut S,
+        out: &mut Vec<Candidate>,
+    ) {
+        let n = w * h;
+        let mut dog = std::mem::take(&mut self.f1);
+        dog.resize(n, 0.0);
         let t2 = (self.cfg.threshold_snr * self.cfg.threshold_snr) as f32;
-        let floor = (self.cfg.threshold_snr * (self.sum_k2 * f.min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
-        let r = self.cfg.min_distance_px as isize;
+        let floor = (self.cfg.threshold_snr * (self.sum_k2 * min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
         // Flags (0/1 bytes) padded to whole 8-byte words.
         self.flags.resize(w.div_ceil(8) * 8, 0);
         self.flags[w..].fill(0);
         self.sv.resize(w, 0.0);
-        for y in 0..h {
-            let row = &dog[y * w..(y + 1) * w];
-            // Flag pixels that pass the floor and the centre-tap lower bound
-            // of the variance (vectorized); the rest is checked per pixel.
-            let any = if y > 0 && y + 1 < h {
-                prefilter_interior(
-                    dog,
-                    noise,
-                    y,
-                    w,
-                    self.u_sep,
-                    (self.k2_centre[4], floor, t2),
-                    &mut self.sv,
-                    &mut self.flags[..w],
-                )
-            } else {
-                let nrow = &noise[y * w..(y + 1) * w];
-                let mut any = 0;
-                for ((f, &v), &e) in self.flags.iter_mut().zip(row).zip(nrow) {
-                    *f = weak_flag(v, e, self.k2_centre[4], floor, t2);
-                    any |= *f;
-                }
-                any != 0
-            };
-            if !any {
-                continue;
+        // A row is examined once the DoG rows its window reaches are made
+        // (the noise rows it needs, up to the filter radius below, are made
+        // before the DoG rows that need them).
+        let reach = self.cfg.min_distance_px.max(1);
+        let mut ready = 0;
+        let mut next = 0;
+        self.dog.begin(w, h);
+        while !self.dog.done() {
+            let need = self.dog.rows_needed();
+            if need > ready {
+                src.prepare(need);
+                ready = need;
             }
-            for (wi, word) in self.flags.chunks_exact(8).enumerate() {
-                // Visit only the set bytes of each 8-pixel word (~1 % of
-                // pixels are flagged; a per-byte loop cost a quarter of the
-                // detector's time).
-                let mut bits = u64::from_le_bytes(word.try_into().expect("8 bytes"));
-                while bits != 0 {
-                    let b = (bits.trailing_zeros() / 8) as usize;
-                    bits &= !(0xFFu64 << (8 * b));
-                    let x = wi * 8 + b;
-                    if !is_max3(dog, w, h, x, y) {
-                        continue;
-                    }
-                    let v = row[x];
-                    // Var D ≥ Σ over the 3×3 centre of k²ε²: reject what cannot reach the threshold.
-                    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
-                        let mut lb = 0.0f32;
-                        for dy in 0..3 {
-                            for dx in 0..3 {
-                                lb += self.k2_centre[dy * 3 + dx] * noise[(y + dy - 1) * w + x + dx - 1];
-                            }
-                        }
-                        if v * v < t2 * lb {
-                            continue;
-                        }
-                    }
-                    if !is_window_max(dog, w, h, x, y, r) {
-                        continue;
-                    }
-                    let var = dog_variance(
-                        &self.k1p,
-                        &self.k2,
-                        &self.k2p,
-                        self.radius,
-                        &mut self.local,
-                        noise,
-                        w,
-                        h,
-                        x,
-                        y,
-                    );
-                    let snr = v as f64 / var.sqrt();
-                    if snr < self.cfg.threshold_snr {
-                        continue;
-                    }
-                    let (cx, cy) = centroid3(dog, w, h, x, y);
-                    out.push(Candidate {
-                        row: y,
-                        col: x,
-                        x_px: cx,
-                        y_px: cy,
-                        snr,
-                    });
-                }
+            let made = self.dog.step(src.d(), &mut dog);
+            let upto = if made >= h { h } else { made.saturating_sub(reach) };
+            while next < upto {
+                self.select_row(&dog, src.noise(), w, h, next, (t2, floor), out);
+                next += 1;
             }
         }
+        self.f1 = dog;
+    }
+
+    /// The candidates of DoG row `y` (`tf` = (T², floor)).
+    #[allow(clippy::too_many_arguments)]
+    fn select_row(
+        &mut self,
+        dog: &[f32],
+        noise: &[f32],
+        w: usize,
+        h: usize,
+        y: usize,
+        (t2, floor): (f32, f32),
+        out: &mut Vec<Candidate>,
+    ) {
+        let r = self.cfg.min_distance_px as isize;
+        let row = &dog[y * w..(y + 1) * w];
+        // Flag pixels that pass the floor and the centre-tap lower bound
+        // of the variance (vectorized); the rest is checked per pixel.
+        let any = if y > 0 && y + 1 < h {
+            prefilter_interior(
+                dog,
+                noise,
+                y,
+                w,
+                self.u_sep,
+                (self.k2_centre[4], floor, t2),
+                &mut self.sv,
+                &mut self.flags[..w],
+            )
+        } else {
+            let nrow = &noise[y * w..(y + 1) * w];
+            let mut any = 0;
+            for ((f, &v), &e) in self.flags.iter_mut().zip(row).zip(nrow) {
+                *f = weak_flag(v, e, self.k2_centre[4], floor, t2);
+                any |= *f;
+            }
+            any != 0
+        };
+        if !any {
+            return;
+        }
+        for (wi, word) in self.flags.chunks_exact(8).enumerate() {
+            // Visit only the set bytes of each 8-pixel word (~1 % of
+            // pixels are flagged; a per-byte loop cost a quarter of the
+            // detector's time).
+            let mut bits = u64::from_le_bytes(word.try_into().expect("8 bytes"));
+            while bits != 0 {
+                let b = (bits.trailing_zeros() / 8) as usize;
+                bits &= !(0xFFu64 << (8 * b));
+                let x = wi * 8 + b;
+                if !is_max3(dog, w, h, x, y) {
+                    continue;
+                }
+                let v = row[x];
+                // Var D ≥ Σ over the 3×3 centre of k²ε²: reject what cannot reach the threshold.
+                if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+                    let mut lb = 0.0f32;
+                    for dy in 0..3 {
+                        for dx in 0..3 {
+                            lb += self.k2_centre[dy * 3 + dx] * noise[(y + dy - 1) * w + x + dx - 1];
+                        }
+                    }
+                    if v * v < t2 * lb {
+                        continue;
+                    }
+                }
+                if !is_window_max(dog, w, h, x, y, r) {
+                    continue;
+                }
+                let var = dog_variance(
+                    &self.k1p,
+                    &self.k2,
+                    &self.k2p,
+                    self.radius,
+                    &mut self.local,
+                    noise,
+                    w,
+                    h,
+                    x,
+                    y,
+                );
+                let snr = v as f64 / var.sqrt();
+                if snr < self.cfg.threshold_snr {
+                    continue;
+                }
+                let (cx, cy) = centroid3(dog, w, h, x, y);
+                out.push(Candidate {
+                    row: y,
+                    col: x,
+                    x_px: cx,
+                    y_px: cy,
+                    snr,
+                });
+            }
+        }
+    }
+}
+
+/// A frame made ready for detection a few rows at a time.
+pub trait RowSource {
+    /// Makes rows `0..upto` of the corrected data and noise final (calls
+    /// come with growing `upto`).
+    fn prepare(&mut self, upto: usize);
+    /// Corrected data d (e⁻), w·h values; rows below the last `upto` are final.
+    fn d(&self) -> &[f32];
+    /// Noise ε² (e⁻²), w·h values, likewise.
+    fn noise(&self) -> &[f32];
+}
+
+/// A frame that is ready as a whole.
+struct Ready<'a>(&'a [f32], &'a [f32]);
+
+impl RowSource for Ready<'_> {
+    fn prepare(&mut self, _: usize) {}
+    fn d(&self) -> &[f32] {
+        self.0
+    }
+    fn noise(&self) -> &[f32] {
+        self.1
     }
 }
 
@@ -584,23 +652,28 @@ fn fill_blemishes(
     h: usize,
 ) {
     for &i in idx {
-        let (x, y) = (i % w, i / w);
-        {
-            let (mut s, mut n) = (0.0f32, 0);
-            for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                    let j = yy * w + xx;
-                    if !blemish[j] {
-                        s += d[j];
-                        n += 1;
-                    }
-                }
+        fill_blemish(d, noise, i, blemish, fill_var, w, h);
+    }
+}
+
+/// Fills blemish pixel `i` as [`fill_blemishes_in_place`] does (the mean of
+/// its good 8-neighbours, which must be final; noise `fill_var` + max(d,0) + 1),
+/// for callers that make a frame ready a few rows at a time.
+pub fn fill_blemish(d: &mut [f32], noise: &mut [f32], i: usize, blemish: &[bool], fill_var: f32, w: usize, h: usize) {
+    let (x, y) = (i % w, i / w);
+    let (mut s, mut n) = (0.0f32, 0);
+    for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+        for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+            let j = yy * w + xx;
+            if !blemish[j] {
+                s += d[j];
+                n += 1;
             }
-            let v = if n > 0 { s / n as f32 } else { 0.0 };
-            d[i] = v;
-            noise[i] = fill_var + v.max(0.0) + 1.0;
         }
     }
+    let v = if n > 0 { s / n as f32 } else { 0.0 };
+    d[i] = v;
+    noise[i] = fill_var + v.max(0.0) + 1.0;
 }
 
 #[cfg(test)]
@@ -815,17 +888,111 @@ mod tests {
                     );
                     let snr = dog[y * w + x] as f64 / var.sqrt();
                     if snr >= cfg.threshold_snr {
-                        want.push((x, y));
+                        let (x_px, y_px) = centroid3(&dog, w, h, x, y);
+                        want.push(Candidate {
+                            row: y,
+                            col: x,
+                            x_px,
+                            y_px,
+                            snr,
+                        });
                     }
                 }
             }
-            let got: Vec<(usize, usize)> = got.iter().map(|c| (c.col, c.row)).collect();
             assert!(
                 want.len() >= 3,
                 "trial {trial}: too few candidates to test ({})",
                 want.len()
             );
             assert_eq!(got, want, "trial {trial}");
+        }
+    }
+
+    /// Streamed detection reads only rows it has asked for (the others hold
+    /// NaN until then) and finds what detection on the finished frame finds,
+    /// blemish filling included, for frames shorter and taller than the filter.
+    #[test]
+    fn streamed_detection_equals_whole_frame_detection() {
+        struct Lazy<'a> {
+            d: Vec<f32>,
+            noise: Vec<f32>,
+            full: (&'a [f32], &'a [f32]),
+            idx: &'a [usize],
+            bl: &'a [bool],
+            w: usize,
+            h: usize,
+            rows: usize,
+            filled: usize,
+        }
+        impl RowSource for Lazy<'_> {
+            fn prepare(&mut self, upto: usize) {
+                assert!(upto >= self.rows, "prepare must not go back");
+                let (from, to) = ((self.rows + 1).min(self.h) * self.w, (upto + 1).min(self.h) * self.w);
+                let from = if self.rows == 0 { 0 } else { from };
+                self.d[from..to].copy_from_slice(&self.full.0[from..to]);
+                self.noise[from..to].copy_from_slice(&self.full.1[from..to]);
+                while self.filled < self.idx.len() && self.idx[self.filled] < upto * self.w {
+                    fill_blemish(
+                        &mut self.d,
+                        &mut self.noise,
+                        self.idx[self.filled],
+                        self.bl,
+                        2.0,
+                        self.w,
+                        self.h,
+                    );
+                    self.filled += 1;
+                }
+                self.rows = upto;
+            }
+            fn d(&self) -> &[f32] {
+                &self.d
+            }
+            fn noise(&self) -> &[f32] {
+                &self.noise
+            }
+        }
+        for (w, h) in [(45, 60), (31, 7), (64, 33)] {
+            let mut d = vec![4.0f32; w * h];
+            for (cx, cy, n) in [
+                (10.5, 3.2, 900.0),
+                (30.1, h as f64 - 2.4, 1500.0),
+                (20.0, h as f64 / 2.0, 700.0),
+            ] {
+                d.iter_mut()
+                    .zip(spot(w, h, cx, cy, n, 1.4, 0.0))
+                    .for_each(|(a, b)| *a += b);
+            }
+            let mut noise: Vec<f32> = d.iter().map(|v| 2.0 + v + 1.0).collect();
+            let mut bl = vec![false; w * h];
+            let idx: Vec<usize> = vec![3 * w + 11, (h / 2) * w + 19, (h - 1) * w + w - 1];
+            for &i in &idx {
+                d[i] = 4000.0;
+                noise[i] = 1e8;
+                bl[i] = true;
+            }
+            let mut det = Detector::new(DetectConfig::default());
+            let mut want = Vec::new();
+            det.detect(&input(&d, &noise, &idx, &bl, 2.0, w, h), &mut want);
+            let mut lazy = Lazy {
+                d: vec![f32::NAN; w * h],
+                noise: vec![f32::NAN; w * h],
+                full: (&d, &noise),
+                idx: &idx,
+                bl: &bl,
+                w,
+                h,
+                rows: 0,
+                filled: 0,
+            };
+            let min_noise = noise.iter().copied().fold(f32::INFINITY, f32::min);
+            let mut got = Vec::new();
+            // A fresh detector: no DoG rows left over from the run above.
+            let mut det = Detector::new(DetectConfig::default());
+            det.detect_rows(w, h, min_noise, &mut lazy, &mut got);
+            assert!(!want.is_empty(), "{w}×{h}: nothing to compare");
+            assert_eq!(got, want, "{w}×{h}");
+            assert_eq!(lazy.rows, h);
         }
     }
 

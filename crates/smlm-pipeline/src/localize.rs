@@ -183,59 +183,73 @@ impl<'a> FrameWorker<'a> {
     /// Localizes one raw frame (ADU) into `out`.
     pub fn process(&mut self, frame: usize, raw_adu: &[f32], out: &mut Vec<Localization>) {
         let (w, h) = (self.cam.width, self.cam.height);
-        let t0 = std::time::Instant::now();
+        let t1 = std::time::Instant::now();
         self.d.resize(w * h, 0.0);
         self.noise.resize(w * h, 0.0);
-        let non_finite = self.cam.correct_and_noise(raw_adu, &mut self.d, &mut self.noise);
-        // NaN/Inf pixels of this frame are blemishes for detection too (rare:
-        // the per-frame mask is built only then).
-        let (mask, idx);
-        let (blemish, blemish_idx): (&[bool], &[usize]) = if non_finite == 0 {
-            (&self.cam.blemish, &self.cam.blemish_idx)
-        } else {
-            mask = self
+        self.cands.clear();
+        // The frame is corrected (eq. 3, 9) a few rows ahead of the DoG, and
+        // blemish pixels are filled for detection as soon as their
+        // neighbours are corrected, so every row is still in cache when the
+        // detector reads it. The blemishes get their own values back after
+        // detection (the fit must see their blemish noise).
+        let fill_var = self.cam.median_var_e2;
+        let mut src = Streamed {
+            cam: self.cam,
+            raw: raw_adu,
+            d: &mut self.d,
+            noise: &mut self.noise,
+            corrected: 0,
+            next_blemish: 0,
+            fill_var,
+            saved: &mut self.saved,
+            non_finite: 0,
+            seconds: 0.0,
+        };
+        src.saved.clear();
+        self.detector
+            .detect_rows(w, h, self.cam.min_var_e2 + 1.0, &mut src, &mut self.cands);
+        let (non_finite, correct_s) = (src.non_finite, src.seconds);
+        smlm_detect::restore_blemishes(&mut self.d, &mut self.noise, &self.cam.blemish_idx, &self.saved);
+        if non_finite > 0 {
+            // NaN/Inf pixels of this frame are blemishes for detection too
+            // (rare: detect again, with a mask built for this frame).
+            let mask = self
                 .cam
                 .blemish
                 .iter()
                 .zip(raw_adu)
                 .map(|(&b, r)| b || !r.is_finite())
                 .collect::<Vec<bool>>();
-            idx = mask
+            let idx = mask
                 .iter()
                 .enumerate()
                 .filter(|(_, &b)| b)
                 .map(|(i, _)| i)
                 .collect::<Vec<usize>>();
-            (&mask, &idx)
-        };
-        self.cands.clear();
-        let t1 = std::time::Instant::now();
-        // Blemish pixels are filled for detection in our own buffers and
-        // restored after it (the fit must see their blemish noise), instead
-        // of the detector copying the whole frame.
-        let fill_var = self.cam.median_var_e2;
-        smlm_detect::fill_blemishes_in_place(
-            &mut self.d,
-            &mut self.noise,
-            blemish_idx,
-            blemish,
-            fill_var,
-            w,
-            h,
-            &mut self.saved,
-        );
-        let input = DetectInput {
-            width: w,
-            height: h,
-            d_e: &self.d,
-            noise_e2: &self.noise,
-            blemish_idx: &[],
-            blemish,
-            fill_var_e2: fill_var,
-            min_noise_e2: self.cam.min_var_e2 + 1.0,
-        };
-        self.detector.detect(&input, &mut self.cands);
-        smlm_detect::restore_blemishes(&mut self.d, &mut self.noise, blemish_idx, &self.saved);
+            smlm_detect::fill_blemishes_in_place(
+                &mut self.d,
+                &mut self.noise,
+                &idx,
+                &mask,
+                fill_var,
+                w,
+                h,
+                &mut self.saved,
+            );
+            let input = DetectInput {
+                width: w,
+                height: h,
+                d_e: &self.d,
+                noise_e2: &self.noise,
+                blemish_idx: &[],
+                blemish: &mask,
+                fill_var_e2: fill_var,
+                min_noise_e2: self.cam.min_var_e2 + 1.0,
+            };
+            self.cands.clear();
+            self.detector.detect(&input, &mut self.cands);
+            smlm_detect::restore_blemishes(&mut self.d, &mut self.noise, &idx, &self.saved);
+        }
         let t2 = std::time::Instant::now();
         for k in 0..self.cands.len() {
             let c = self.cands[k];
@@ -246,8 +260,9 @@ impl<'a> FrameWorker<'a> {
             out.push(loc);
         }
         let t3 = std::time::Instant::now();
-        self.times.correct += (t1 - t0).as_secs_f64();
-        self.times.detect += (t2 - t1).as_secs_f64();
+        // Correction ran inside detection, a few rows at a time.
+        self.times.correct += correct_s;
+        self.times.detect += (t2 - t1).as_secs_f64() - correct_s;
         self.times.fit += (t3 - t2).as_secs_f64();
     }
 
@@ -305,6 +320,55 @@ impl<'a> FrameWorker<'a> {
             converged: o.converged(),
             snr: c.snr,
         }
+    }
+}
+
+/// A raw frame corrected for the detector a few rows at a time (see
+/// [`smlm_detect::RowSource`]), with blemish pixels filled as soon as their
+/// neighbours are corrected; their own values are kept in `saved`.
+struct Streamed<'a, 'b> {
+    cam: &'a CameraRoi,
+    raw: &'b [f32],
+    d: &'b mut [f32],
+    noise: &'b mut [f32],
+    /// Rows corrected so far.
+    corrected: usize,
+    /// Index into the camera's blemish list of the next one to fill.
+    next_blemish: usize,
+    fill_var: f32,
+    saved: &'b mut Vec<(f32, f32)>,
+    /// NaN/Inf pixels met.
+    non_finite: usize,
+    /// Time spent correcting (s).
+    seconds: f64,
+}
+
+impl smlm_detect::RowSource for Streamed<'_, '_> {
+    fn prepare(&mut self, upto: usize) {
+        let t = std::time::Instant::now();
+        let (w, h) = (self.cam.width, self.cam.height);
+        // One row more than asked: a blemish's fill reads the row below.
+        let to = (upto + 1).min(h);
+        if to > self.corrected {
+            self.non_finite +=
+                self.cam
+                    .correct_and_noise_range(self.raw, self.d, self.noise, self.corrected * w..to * w);
+            self.corrected = to;
+        }
+        let idx = &self.cam.blemish_idx;
+        while self.next_blemish < idx.len() && idx[self.next_blemish] < upto * w {
+            let i = idx[self.next_blemish];
+            self.saved.push((self.d[i], self.noise[i]));
+            smlm_detect::fill_blemish(self.d, self.noise, i, &self.cam.blemish, self.fill_var, w, h);
+            self.next_blemish += 1;
+        }
+        self.seconds += t.elapsed().as_secs_f64();
+    }
+    fn d(&self) -> &[f32] {
+        self.d
+    }
+    fn noise(&self) -> &[f32] {
+        self.noise
     }
 }
 
