@@ -287,6 +287,28 @@ impl CameraRoi {
         out_e2: &mut [f32],
         px: std::ops::Range<usize>,
     ) -> usize {
+        self.correct_range(raw_adu, out_e, out_e2, px)
+    }
+
+    /// [`correct_and_noise_range`](Self::correct_and_noise_range) from a
+    /// uint16 frame's own counts (ADU), converted on the fly.
+    pub fn correct_and_noise_range_u16(
+        &self,
+        raw_adu: &[u16],
+        out_e: &mut [f32],
+        out_e2: &mut [f32],
+        px: std::ops::Range<usize>,
+    ) -> usize {
+        self.correct_range(raw_adu, out_e, out_e2, px)
+    }
+
+    fn correct_range<R: RawSample>(
+        &self,
+        raw_adu: &[R],
+        out_e: &mut [f32],
+        out_e2: &mut [f32],
+        px: std::ops::Range<usize>,
+    ) -> usize {
         let args = (
             &raw_adu[px.clone()],
             &self.offset_adu[px.clone()],
@@ -317,31 +339,36 @@ impl CameraRoi {
     }
 }
 
+/// A raw pixel value: f32 ADU, or a uint16 camera count.
+pub trait RawSample: Copy + Into<f32> {}
+impl RawSample for f32 {}
+impl RawSample for u16 {}
+
 /// Inputs of [`CameraRoi::correct_and_noise`]: raw (ADU), offset (ADU),
 /// scale g·f (e⁻/ADU), σ²_RN (e⁻²), and the outputs d (e⁻) and ε² (e⁻²).
-type CorrectArgs<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a mut [f32], &'a mut [f32]);
+type CorrectArgs<'a, R = f32> = (&'a [R], &'a [f32], &'a [f32], &'a [f32], &'a mut [f32], &'a mut [f32]);
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn correct_and_noise_avx512(args: CorrectArgs) -> usize {
+unsafe fn correct_and_noise_avx512<R: RawSample>(args: CorrectArgs<R>) -> usize {
     correct_and_noise_impl(args)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn correct_and_noise_avx2(args: CorrectArgs) -> usize {
+unsafe fn correct_and_noise_avx2<R: RawSample>(args: CorrectArgs<R>) -> usize {
     correct_and_noise_impl(args)
 }
 
 /// The loop of [`CameraRoi::correct_and_noise`], written so it vectorizes
 /// (indexing over equal-length slices, a branch-free finiteness test).
 #[inline(always)]
-fn correct_and_noise_impl((raw, off, scale, var, d, e): CorrectArgs) -> usize {
+fn correct_and_noise_impl<R: RawSample>((raw, off, scale, var, d, e): CorrectArgs<R>) -> usize {
     let n = d.len();
     let (raw, off, scale, var, e) = (&raw[..n], &off[..n], &scale[..n], &var[..n], &mut e[..n]);
     let mut bad = 0u32;
     for i in 0..n {
-        let x = scale[i] * (raw[i] - off[i]);
+        let x = scale[i] * (raw[i].into() - off[i]);
         // False for NaN and ±Inf.
         let ok = x.abs() < f32::INFINITY;
         bad += !ok as u32;
@@ -400,6 +427,26 @@ mod tests {
                 check("avx512", &|a| unsafe { correct_and_noise_avx512(a) });
             }
         }
+    }
+
+    #[test]
+    fn uint16_counts_are_corrected_like_their_float_values() {
+        let (w, h) = (7, 5);
+        let n = w * h;
+        let off: Vec<f32> = (0..n).map(|i| 100.0 + (i % 3) as f32 * 0.25).collect();
+        let var: Vec<f32> = (0..n).map(|i| 2.0 + (i % 5) as f32).collect();
+        let flat: Vec<f32> = (0..n).map(|i| 0.95 + 0.003 * i as f32).collect();
+        let cam = Camera::from_maps(w, h, 0.47, off, var, Some(flat), None).unwrap();
+        let roi = cam.for_roi(0, 0, w, h).unwrap();
+        let raw16: Vec<u16> = (0..n).map(|i| (90 + i * 37 % 200) as u16).collect();
+        let raw: Vec<f32> = raw16.iter().map(|&v| v as f32).collect();
+        let (mut d, mut e) = (vec![0.0; n], vec![0.0; n]);
+        roi.correct_and_noise(&raw, &mut d, &mut e);
+        // In two parts, as the streamed pipeline does.
+        let (mut d16, mut e16) = (vec![-1.0; n], vec![-1.0; n]);
+        assert_eq!(roi.correct_and_noise_range_u16(&raw16, &mut d16, &mut e16, 0..2 * w), 0);
+        assert_eq!(roi.correct_and_noise_range_u16(&raw16, &mut d16, &mut e16, 2 * w..n), 0);
+        assert_eq!((d16, e16), (d, e));
     }
 
     #[test]

@@ -20,6 +20,14 @@ pub trait FrameSource: Send {
     fn height(&self) -> usize;
     /// Reads frame `index` (0-based) into `out` (`width()*height()` values, ADU).
     fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError>;
+    /// Reads frame `index` as the camera's own 16-bit counts (ADU) when the
+    /// movie stores them so, and returns true; returns false, leaving `out`
+    /// alone, for any other sample type (then use [`read`](Self::read)).
+    /// Spares a reader of uint16 movies a float copy of every frame.
+    fn read_u16(&mut self, index: usize, out: &mut [u16]) -> Result<bool, FrameError> {
+        let _ = (index, out);
+        Ok(false)
+    }
     fn is_empty(&self) -> bool {
         self.len() == 0
     }

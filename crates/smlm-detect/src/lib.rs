@@ -437,6 +437,8 @@ unsafe fn prefilter_interior_avx2(
 /// `bound` = (k(0)², floor, T²); `u` = (u₀, u₁), the separable weights.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
+// `!(u > v)` on purpose: the same NaN behaviour as `is_max3`.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 fn prefilter_interior_impl(
     dog: &[f32],
     noise: &[f32],

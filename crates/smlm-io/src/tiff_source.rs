@@ -426,6 +426,11 @@ impl TiffSource {
     /// The typed error behind [`FrameSource::read`] (out-of-range indices
     /// and wrong buffer sizes are reported as `FrameError`s by `read`).
     pub(crate) fn read_page(&mut self, index: usize, out: &mut [f32]) -> Result<(), IoError> {
+        self.read_page_into(index, out)
+    }
+
+    /// Reads page `index` into any destination that converts samples.
+    fn read_page_into<D: Dest + ?Sized>(&mut self, index: usize, out: &mut D) -> Result<(), IoError> {
         let Some(page) = self.pages.get(index) else {
             return Err(self.decode_err(index, "no such frame".into()));
         };
@@ -438,7 +443,7 @@ impl TiffSource {
                     path: self.path.clone(),
                     err: e,
                 })?;
-                convert(sample, order, src, out);
+                out.put(sample, order, src, 0);
                 if let Raw::Mapped(m) = raw {
                     release(m, *off, frame_bytes);
                 }
@@ -452,15 +457,21 @@ impl TiffSource {
                 Some(raw),
                 _,
             ) => {
-                let rows = (*rows_per_strip as usize).max(1);
-                for (&off, dst) in offsets.iter().zip(out.chunks_mut(rows * self.width)) {
-                    let src = raw_bytes(raw, off, dst.len() * sample.bytes()).map_err(|e| IoError::Read {
+                let strip = (*rows_per_strip as usize).max(1) * self.width;
+                let total = out.count();
+                for (k, &off) in offsets.iter().enumerate() {
+                    let at = k * strip;
+                    if at >= total {
+                        break;
+                    }
+                    let n = strip.min(total - at) * sample.bytes();
+                    let src = raw_bytes(raw, off, n).map_err(|e| IoError::Read {
                         path: self.path.clone(),
                         err: e,
                     })?;
-                    convert(sample, order, src, dst);
+                    out.put(sample, order, src, at);
                     if let Raw::Mapped(m) = raw {
-                        release(m, off, dst.len() * sample.bytes());
+                        release(m, off, n);
                     }
                 }
                 Ok(())
@@ -513,6 +524,69 @@ impl FrameSource for TiffSource {
             });
         }
         self.read_page(index, out).map_err(|e| FrameError::Read(e.to_string()))
+    }
+
+    /// uint16 movies (the usual sCMOS recording) are handed out as they are
+    /// stored, with no float copy of the frame.
+    fn read_u16(&mut self, index: usize, out: &mut [u16]) -> Result<bool, FrameError> {
+        if self.sample != Sample::U16 {
+            return Ok(false);
+        }
+        if index >= self.pages.len() {
+            return Err(FrameError::OutOfRange {
+                index,
+                len: self.pages.len(),
+            });
+        }
+        if out.len() != self.width * self.height {
+            return Err(FrameError::BufferSize {
+                got: out.len(),
+                w: self.width,
+                h: self.height,
+            });
+        }
+        self.read_page_into(index, out)
+            .map_err(|e| FrameError::Read(e.to_string()))?;
+        Ok(true)
+    }
+}
+
+/// Where decoded samples go: f32 ADU for any sample type, or the raw counts
+/// of a uint16 movie.
+trait Dest {
+    /// Values the destination holds.
+    fn count(&self) -> usize;
+    /// Stores the samples in `src` (type `s`, byte order `o`) from value `at` on.
+    fn put(&mut self, s: Sample, o: Order, src: &[u8], at: usize);
+}
+
+impl Dest for [f32] {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    fn put(&mut self, s: Sample, o: Order, src: &[u8], at: usize) {
+        convert(s, o, src, &mut self[at..]);
+    }
+}
+
+impl Dest for [u16] {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    /// Only called for uint16 pages (see `read_u16`).
+    fn put(&mut self, s: Sample, o: Order, src: &[u8], at: usize) {
+        debug_assert_eq!(s, Sample::U16);
+        let dst = &mut self[at..];
+        let pairs = src.chunks_exact(2);
+        if o == Order::Little {
+            for (d, b) in dst.iter_mut().zip(pairs) {
+                *d = u16::from_le_bytes([b[0], b[1]]);
+            }
+        } else {
+            for (d, b) in dst.iter_mut().zip(pairs) {
+                *d = u16::from_be_bytes([b[0], b[1]]);
+            }
+        }
     }
 }
 
@@ -765,8 +839,14 @@ fn open_decoder(path: &Path, first_ifd: usize, f: Format) -> Result<Coded, IoErr
     })
 }
 
-/// Decodes the page at IFD index `ifd` into `out` (ADU as f32).
-fn decode_into(c: &mut Coded, ifd: usize, frame_bytes: usize, sample: Sample, out: &mut [f32]) -> Result<(), String> {
+/// Decodes the page at IFD index `ifd` into `out`.
+fn decode_into<D: Dest + ?Sized>(
+    c: &mut Coded,
+    ifd: usize,
+    frame_bytes: usize,
+    sample: Sample,
+    out: &mut D,
+) -> Result<(), String> {
     if c.current != Some(ifd) {
         let step = c.current.is_some_and(|cur| cur + 1 == ifd) && c.dec.more_images();
         let r = if step {
@@ -788,7 +868,7 @@ fn decode_into(c: &mut Coded, ifd: usize, frame_bytes: usize, sample: Sample, ou
     c.buf.resize(frame_bytes, 0);
     c.dec.read_image_bytes(&mut c.buf).map_err(|e| e.to_string())?;
     // The decoder hands out samples in the host byte order.
-    convert(sample, Order::native(), &c.buf, out);
+    out.put(sample, Order::native(), &c.buf, 0);
     Ok(())
 }
 

@@ -14,12 +14,34 @@ fn expected(n: usize, w: usize, h: usize, f: impl Fn(usize, usize) -> f64) -> Ve
     (0..n).map(|k| (0..w * h).map(|i| f(k, i) as f32).collect()).collect()
 }
 
-/// Opens with both raw back ends and checks they give `want`.
+/// Opens with both raw back ends and checks they give `want`, as floats
+/// and, for uint16 movies, as raw counts too.
 fn check_both(path: &std::path::Path, want: &[Vec<f32>]) -> String {
     let mut a = TiffSource::open(path).unwrap();
     let mut b = TiffSource::open_buffered(path).unwrap();
     assert_eq!(read_all(&mut a), want);
     assert_eq!(read_all(&mut b), want);
+    let is_u16 = a.describe().contains("uint16");
+    for src in [&mut a, &mut b] {
+        for (k, f) in want.iter().enumerate() {
+            let mut u = vec![7u16; f.len()];
+            assert_eq!(src.read_u16(k, &mut u).unwrap(), is_u16, "{}", src.describe());
+            if is_u16 {
+                let u: Vec<f32> = u.iter().map(|&v| v as f32).collect();
+                assert_eq!(&u, f, "frame {k} as uint16");
+            } else {
+                assert!(
+                    u.iter().all(|&v| v == 7),
+                    "a non-uint16 read must leave the buffer alone"
+                );
+            }
+        }
+        let mut short = vec![0u16; 3];
+        if is_u16 {
+            assert!(src.read_u16(0, &mut short).is_err());
+            assert!(src.read_u16(want.len(), &mut vec![0u16; want[0].len()]).is_err());
+        }
+    }
     a.describe()
 }
 

@@ -182,6 +182,15 @@ impl<'a> FrameWorker<'a> {
 
     /// Localizes one raw frame (ADU) into `out`.
     pub fn process(&mut self, frame: usize, raw_adu: &[f32], out: &mut Vec<Localization>) {
+        self.process_raw(frame, Raw::F32(raw_adu), out);
+    }
+
+    /// [`process`](Self::process) for a uint16 frame's own counts (ADU).
+    pub fn process_u16(&mut self, frame: usize, raw_adu: &[u16], out: &mut Vec<Localization>) {
+        self.process_raw(frame, Raw::U16(raw_adu), out);
+    }
+
+    fn process_raw(&mut self, frame: usize, raw: Raw, out: &mut Vec<Localization>) {
         let (w, h) = (self.cam.width, self.cam.height);
         let t1 = std::time::Instant::now();
         self.d.resize(w * h, 0.0);
@@ -195,7 +204,7 @@ impl<'a> FrameWorker<'a> {
         let fill_var = self.cam.median_var_e2;
         let mut src = Streamed {
             cam: self.cam,
-            raw: raw_adu,
+            raw,
             d: &mut self.d,
             noise: &mut self.noise,
             corrected: 0,
@@ -210,7 +219,7 @@ impl<'a> FrameWorker<'a> {
             .detect_rows(w, h, self.cam.min_var_e2 + 1.0, &mut src, &mut self.cands);
         let (non_finite, correct_s) = (src.non_finite, src.seconds);
         smlm_detect::restore_blemishes(&mut self.d, &mut self.noise, &self.cam.blemish_idx, &self.saved);
-        if non_finite > 0 {
+        if let (true, Raw::F32(raw_adu)) = (non_finite > 0, raw) {
             // NaN/Inf pixels of this frame are blemishes for detection too
             // (rare: detect again, with a mask built for this frame).
             let mask = self
@@ -323,12 +332,19 @@ impl<'a> FrameWorker<'a> {
     }
 }
 
+/// A raw frame (ADU): floats, or a uint16 movie's own counts.
+#[derive(Clone, Copy)]
+enum Raw<'a> {
+    F32(&'a [f32]),
+    U16(&'a [u16]),
+}
+
 /// A raw frame corrected for the detector a few rows at a time (see
 /// [`smlm_detect::RowSource`]), with blemish pixels filled as soon as their
 /// neighbours are corrected; their own values are kept in `saved`.
 struct Streamed<'a, 'b> {
     cam: &'a CameraRoi,
-    raw: &'b [f32],
+    raw: Raw<'b>,
     d: &'b mut [f32],
     noise: &'b mut [f32],
     /// Rows corrected so far.
@@ -350,9 +366,11 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
         // One row more than asked: a blemish's fill reads the row below.
         let to = (upto + 1).min(h);
         if to > self.corrected {
-            self.non_finite +=
-                self.cam
-                    .correct_and_noise_range(self.raw, self.d, self.noise, self.corrected * w..to * w);
+            let px = self.corrected * w..to * w;
+            self.non_finite += match self.raw {
+                Raw::F32(r) => self.cam.correct_and_noise_range(r, self.d, self.noise, px),
+                Raw::U16(r) => self.cam.correct_and_noise_range_u16(r, self.d, self.noise, px),
+            };
             self.corrected = to;
         }
         let idx = &self.cam.blemish_idx;
@@ -412,7 +430,8 @@ where
             let cfg = *cfg;
             handles.push(scope.spawn(move || -> (StageTimes, Option<PipelineError>) {
                 let mut worker = FrameWorker::new(cam, cfg);
-                let mut buf = vec![0.0f32; w * h];
+                let mut buf = Vec::new();
+                let mut buf16 = vec![0u16; w * h];
                 let mut read = 0.0;
                 let mut failure = None;
                 loop {
@@ -428,15 +447,31 @@ where
                     let i = *next;
                     *next += 1;
                     let t = std::time::Instant::now();
-                    if let Err(e) = src.read(i, &mut buf) {
-                        *next = n; // the others stop too
-                        failure = Some(PipelineError::Frame { index: i, err: e });
-                        break;
-                    }
+                    // uint16 movies are corrected from their own counts (no
+                    // float copy of the frame); others are read as floats.
+                    let got = src.read_u16(i, &mut buf16).and_then(|is_u16| {
+                        if !is_u16 {
+                            buf.resize(w * h, 0.0f32);
+                            src.read(i, &mut buf)?;
+                        }
+                        Ok(is_u16)
+                    });
+                    let is_u16 = match got {
+                        Ok(v) => v,
+                        Err(e) => {
+                            *next = n; // the others stop too
+                            failure = Some(PipelineError::Frame { index: i, err: e });
+                            break;
+                        }
+                    };
                     read += t.elapsed().as_secs_f64();
                     drop(guard);
                     let mut out = Vec::new();
-                    worker.process(i, &buf, &mut out);
+                    if is_u16 {
+                        worker.process_u16(i, &buf16, &mut out);
+                    } else {
+                        worker.process(i, &buf, &mut out);
+                    }
                     if res_tx.send((i, out)).is_err() {
                         break;
                     }
