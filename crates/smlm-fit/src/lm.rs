@@ -3,7 +3,7 @@
 
 use crate::estimator::Estimator;
 use crate::linalg::{cholesky, cholesky_solve, spd_inverse_diag};
-use crate::model::{PsfModel, Roi};
+use crate::model::{NormalEq, PsfModel, Roi};
 
 /// Solver settings.
 #[derive(Debug, Clone, Copy)]
@@ -148,114 +148,248 @@ fn diag_of_inverse<const P: usize>(a: &[[f64; P]; P], scale: f64) -> [f64; P] {
 }
 
 /// Fits `model` to `roi` from `start` by Levenberg–Marquardt with
-/// Marquardt's diagonal scaling.
+/// Marquardt's diagonal scaling, under estimator `E`.
+/// Converged fits also carry their errors: `var` from the inverse of the
+/// normal matrix at convergence (scaled by the reduced χ² for WLS) and
+/// `crlb_var` from the Fisher information at the fitted parameters.
 pub fn fit<M, E, const P: usize>(model: &mut M, roi: &Roi, start: [f64; P], cfg: &LmConfig) -> FitOutput<P>
 where
     M: PsfModel<P>,
     E: Estimator,
 {
-    let n = roi.len();
-    let dof = n.saturating_sub(P);
-    let mut theta = start;
-    model.constrain(&mut theta, roi);
-    let fail = |theta, status| FitOutput {
-        theta,
-        var: [f64::NAN; P],
-        crlb_var: [f64::NAN; P],
-        cost: f64::NAN,
-        dof,
-        iterations: 0,
-        status,
-    };
-    let Some((mut cost, mut a, mut g)) = model.normal_equations::<E>(&theta, roi) else {
-        return fail(theta, FitStatus::BadStart);
-    };
-    let mut lambda = cfg.lambda0;
-    let mut status = FitStatus::MaxIterations;
-    let mut it = 0;
-    while it < cfg.max_iter {
-        it += 1;
-        let mut damped = a;
-        for p in 0..P {
-            damped[p][p] += lambda * a[p][p].max(1e-12);
-        }
-        let Some(l) = cholesky(&damped) else {
-            lambda *= 10.0;
-            if lambda > 1e12 {
-                status = FitStatus::Singular;
-                break;
-            }
-            continue;
+    let (mut lane, mut req) = LmLane::new(start, roi.len(), (M::X, M::Y), |t| model.constrain(t, roi));
+    loop {
+        let res = if req.fisher {
+            model.normal_equations::<FisherWeights>(&req.theta, roi)
+        } else {
+            model.normal_equations::<E>(&req.theta, roi)
         };
-        let delta = cholesky_solve(&l, &g);
-        // The quadratic model predicts the cost decrease 2δᵀg − δᵀAδ (our g is
-        // minus half the gradient). When even that is below the tolerance, θ
-        // is the minimum to within it: stop without evaluating the step
-        // (saves one model pass per fit; the cost is the same to 10⁻⁷).
-        if lambda < 1e-2 {
-            let mut pred = 0.0;
+        match lane.feed(res, cfg, E::SCALE_BY_REDUCED_CHI2, roi.width, roi.height, |t| {
+            model.constrain(t, roi)
+        }) {
+            Step::Eval(r) => req = r,
+            Step::Done(out) => return out,
+        }
+    }
+}
+
+/// An evaluation a fit asks for: the normal equations at `theta`, under the
+/// fit's estimator or (`fisher`) with the Fisher weights of the CRLB.
+#[derive(Debug, Clone, Copy)]
+pub struct EvalRequest<const P: usize> {
+    pub theta: [f64; P],
+    pub fisher: bool,
+}
+
+/// What a fit does next: evaluate, or it is done.
+#[derive(Debug, Clone, Copy)]
+pub enum Step<const P: usize> {
+    Eval(EvalRequest<P>),
+    Done(FitOutput<P>),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Start,
+    Trial,
+    Fisher,
+}
+
+/// One Levenberg–Marquardt fit as a state machine between model
+/// evaluations: [`fit`] drives one, a batched fitter drives several whose
+/// evaluations it computes together (SIMD lanes), with the same steps and
+/// results. Holds no reference to the ROI: the caller passes its size and
+/// the model's `constrain`.
+#[derive(Debug, Clone, Copy)]
+pub struct LmLane<const P: usize> {
+    theta: [f64; P],
+    trial: [f64; P],
+    small_step: bool,
+    cost: f64,
+    a: [[f64; P]; P],
+    g: [f64; P],
+    var: [f64; P],
+    lambda: f64,
+    it: u32,
+    status: FitStatus,
+    phase: Phase,
+    dof: usize,
+    /// Indices of x and y (px) in θ.
+    xy: (usize, usize),
+}
+
+impl<const P: usize> LmLane<P> {
+    /// A fit of a ROI of `n` pixels from `start` (projected by `constrain`;
+    /// x, y at indices `xy`); returns it with its first evaluation.
+    pub fn new(
+        start: [f64; P],
+        n: usize,
+        xy: (usize, usize),
+        mut constrain: impl FnMut(&mut [f64; P]),
+    ) -> (Self, EvalRequest<P>) {
+        let mut theta = start;
+        constrain(&mut theta);
+        let lane = LmLane {
+            theta,
+            trial: theta,
+            small_step: false,
+            cost: f64::NAN,
+            a: [[0.0; P]; P],
+            g: [0.0; P],
+            var: [f64::NAN; P],
+            lambda: 0.0,
+            it: 0,
+            status: FitStatus::MaxIterations,
+            phase: Phase::Start,
+            dof: n.saturating_sub(P),
+            xy,
+        };
+        (lane, EvalRequest { theta, fisher: false })
+    }
+
+    /// Takes the requested evaluation's result (None: the estimator
+    /// rejected the model there) and says what comes next. `scale_chi2`:
+    /// the estimator's [`Estimator::SCALE_BY_REDUCED_CHI2`]; `w`, `h`: the ROI size (px).
+    pub fn feed(
+        &mut self,
+        res: Option<NormalEq<P>>,
+        cfg: &LmConfig,
+        scale_chi2: bool,
+        w: usize,
+        h: usize,
+        constrain: impl FnMut(&mut [f64; P]),
+    ) -> Step<P> {
+        match self.phase {
+            Phase::Start => {
+                let Some((c, a, g)) = res else {
+                    return Step::Done(FitOutput {
+                        theta: self.theta,
+                        var: [f64::NAN; P],
+                        crlb_var: [f64::NAN; P],
+                        cost: f64::NAN,
+                        dof: self.dof,
+                        iterations: 0,
+                        status: FitStatus::BadStart,
+                    });
+                };
+                (self.cost, self.a, self.g) = (c, a, g);
+                self.lambda = cfg.lambda0;
+            }
+            Phase::Trial => match res {
+                Some((c, a1, g1)) if c <= self.cost => {
+                    let rel = (self.cost - c) / c.max(1e-300);
+                    self.theta = self.trial;
+                    self.cost = c;
+                    self.a = a1;
+                    self.g = g1;
+                    self.lambda = (self.lambda * 0.1).max(1e-9);
+                    if rel < cfg.rel_tol || self.small_step {
+                        self.status = FitStatus::Converged;
+                        return self.finish_iterating(scale_chi2);
+                    }
+                }
+                _ => {
+                    // At the minimum to within rounding, no step lowers the cost.
+                    if self.small_step && self.lambda > 1.0 {
+                        self.status = FitStatus::Converged;
+                        return self.finish_iterating(scale_chi2);
+                    }
+                    self.lambda *= 10.0;
+                    if self.lambda > 1e12 {
+                        self.status = FitStatus::Singular;
+                        return self.finish_iterating(scale_chi2);
+                    }
+                }
+            },
+            Phase::Fisher => {
+                let crlb_var = match res {
+                    Some((_, f, _)) => diag_of_inverse(&f, 1.0),
+                    None => [f64::NAN; P],
+                };
+                let mut status = self.status;
+                if status == FitStatus::Converged {
+                    let (x, y) = (self.theta[self.xy.0], self.theta[self.xy.1]);
+                    if !(x >= 0.0 && x <= w as f64 && y >= 0.0 && y <= h as f64) {
+                        status = FitStatus::LeftRoi;
+                    }
+                }
+                return Step::Done(FitOutput {
+                    theta: self.theta,
+                    var: self.var,
+                    crlb_var,
+                    cost: self.cost,
+                    dof: self.dof,
+                    iterations: self.it,
+                    status,
+                });
+            }
+        }
+        self.iterate(cfg, scale_chi2, constrain)
+    }
+
+    /// Steps until the next trial needs an evaluation, or the fit stops.
+    fn iterate(&mut self, cfg: &LmConfig, scale_chi2: bool, mut constrain: impl FnMut(&mut [f64; P])) -> Step<P> {
+        while self.it < cfg.max_iter {
+            self.it += 1;
+            let a = &self.a;
+            let mut damped = *a;
             for p in 0..P {
-                let ad: f64 = (0..P).map(|q| a[p][q] * delta[q]).sum();
-                pred += delta[p] * (2.0 * g[p] - ad);
+                damped[p][p] += self.lambda * a[p][p].max(1e-12);
             }
-            if pred >= 0.0 && pred < cfg.rel_tol * cost {
-                status = FitStatus::Converged;
-                break;
-            }
-        }
-        let mut trial = theta;
-        for p in 0..P {
-            trial[p] += delta[p];
-        }
-        model.constrain(&mut trial, roi);
-        let small_step = (0..P).all(|p| (trial[p] - theta[p]).abs() <= cfg.step_tol * (1.0 + theta[p].abs()));
-        match model.normal_equations::<E>(&trial, roi) {
-            Some((c, a1, g1)) if c <= cost => {
-                let rel = (cost - c) / c.max(1e-300);
-                theta = trial;
-                cost = c;
-                a = a1;
-                g = g1;
-                lambda = (lambda * 0.1).max(1e-9);
-                if rel < cfg.rel_tol || small_step {
-                    status = FitStatus::Converged;
+            let Some(l) = cholesky(&damped) else {
+                self.lambda *= 10.0;
+                if self.lambda > 1e12 {
+                    self.status = FitStatus::Singular;
+                    break;
+                }
+                continue;
+            };
+            let delta = cholesky_solve(&l, &self.g);
+            // The quadratic model predicts the cost decrease 2δᵀg − δᵀAδ (our g is
+            // minus half the gradient). When even that is below the tolerance, θ
+            // is the minimum to within it: stop without evaluating the step
+            // (saves one model pass per fit; the cost is the same to 10⁻⁷).
+            if self.lambda < 1e-2 {
+                let mut pred = 0.0;
+                for p in 0..P {
+                    let ad: f64 = (0..P).map(|q| a[p][q] * delta[q]).sum();
+                    pred += delta[p] * (2.0 * self.g[p] - ad);
+                }
+                if pred >= 0.0 && pred < cfg.rel_tol * self.cost {
+                    self.status = FitStatus::Converged;
                     break;
                 }
             }
-            _ => {
-                // At the minimum to within rounding, no step lowers the cost.
-                if small_step && lambda > 1.0 {
-                    status = FitStatus::Converged;
-                    break;
-                }
-                lambda *= 10.0;
-                if lambda > 1e12 {
-                    status = FitStatus::Singular;
-                    break;
-                }
+            let mut trial = self.theta;
+            for p in 0..P {
+                trial[p] += delta[p];
             }
+            constrain(&mut trial);
+            self.small_step =
+                (0..P).all(|p| (trial[p] - self.theta[p]).abs() <= cfg.step_tol * (1.0 + self.theta[p].abs()));
+            self.trial = trial;
+            self.phase = Phase::Trial;
+            return Step::Eval(EvalRequest {
+                theta: trial,
+                fisher: false,
+            });
         }
+        self.finish_iterating(scale_chi2)
     }
-    let scale = if E::SCALE_BY_REDUCED_CHI2 && dof > 0 {
-        cost / dof as f64
-    } else {
-        1.0
-    };
-    let var = diag_of_inverse(&a, scale);
-    let crlb_var = crlb(model, roi, &theta);
-    if status == FitStatus::Converged {
-        let (x, y) = (theta[M::X], theta[M::Y]);
-        if !(x >= 0.0 && x <= roi.width as f64 && y >= 0.0 && y <= roi.height as f64) {
-            status = FitStatus::LeftRoi;
-        }
-    }
-    FitOutput {
-        theta,
-        var,
-        crlb_var,
-        cost,
-        dof,
-        iterations: it,
-        status,
+
+    /// The iterations are over: the errors from the normal matrix, then the
+    /// Fisher information at θ.
+    fn finish_iterating(&mut self, scale_chi2: bool) -> Step<P> {
+        let scale = if scale_chi2 && self.dof > 0 {
+            self.cost / self.dof as f64
+        } else {
+            1.0
+        };
+        self.var = diag_of_inverse(&self.a, scale);
+        self.phase = Phase::Fisher;
+        Step::Eval(EvalRequest {
+            theta: self.theta,
+            fisher: true,
+        })
     }
 }
