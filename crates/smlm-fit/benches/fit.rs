@@ -1,7 +1,7 @@
 //! Fit kernel throughput: 11×11 ROI, 5 parameters, WLS and MLE.
 //! `cargo bench -p smlm-fit` — fits/s = 1 / (time per fit).
 
-use smlm_fit::{fit, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
+use smlm_fit::{fit, FitBatch, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
 
 struct Set {
     data: Vec<Vec<f32>>,
@@ -63,6 +63,42 @@ fn fit_11x11(bencher: divan::Bencher, est: &str) {
             fit::<_, Mle, 5>(&mut m, &roi, start, &cfg)
         };
         divan::black_box(o.theta[0])
+    });
+}
+
+/// The same 256 fits through the batched fitter (8 lanes, refilled):
+/// time per sample / 256 = time per fit.
+#[divan::bench(args = ["wls", "mle"], sample_count = 100)]
+fn fit_11x11_batched_256(bencher: divan::Bencher, est: &str) {
+    let set = spots();
+    let m = Gauss2d::new(1.4);
+    let cfg = LmConfig::default();
+    let mut batch = FitBatch::new(11, 11);
+    bencher.bench_local(|| {
+        let mut next = 0;
+        let mut sum = 0.0;
+        loop {
+            while batch.has_room() && next < set.data.len() {
+                let roi = Roi {
+                    width: 11,
+                    height: 11,
+                    data: &set.data[next],
+                    weight: &set.noise[next],
+                    rn_var_e2: &set.rn,
+                };
+                batch.push(next, &m, &roi, m.start(&roi, 5.5, 5.5));
+                next += 1;
+            }
+            if batch.is_empty() {
+                break;
+            }
+            if est == "wls" {
+                batch.step::<Wls>(&m, &cfg, |_, o| sum += o.theta[0]);
+            } else {
+                batch.step::<Mle>(&m, &cfg, |_, o| sum += o.theta[0]);
+            }
+        }
+        divan::black_box(sum)
     });
 }
 

@@ -9,8 +9,8 @@ use crate::Estimator;
 /// Largest ROI side (px) the model supports.
 pub const MAX_SIDE: usize = 64;
 
-const SQRT_2: f64 = std::f64::consts::SQRT_2;
-const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+pub(crate) const SQRT_2: f64 = std::f64::consts::SQRT_2;
+pub(crate) const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
 /// erfc(|u|) given g = exp(−u²), with a fractional error below 1.2·10⁻⁷
 /// everywhere (the Chebyshev fit of Numerical Recipes' `erfcc`):
@@ -25,7 +25,7 @@ pub fn erfc_abs_with_exp(u: f64, g: f64) -> f64 {
 
 /// The exponent polynomial P(t) of [`erfc_abs_with_exp`].
 #[inline(always)]
-fn erfcc_poly(t: f64) -> f64 {
+pub(crate) fn erfcc_poly(t: f64) -> f64 {
     // Horner from the highest coefficient down (constant loop, unrolled).
     const C: [f64; 10] = [
         0.170_872_77,

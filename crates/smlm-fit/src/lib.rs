@@ -5,12 +5,14 @@
 //! - [`Estimator`]: how data and model become a cost: [`Wls`] (the paper's
 //!   weighted least squares, eq. 9–10) or [`Mle`] (the sCMOS MLE of Huang et
 //!   al. 2013, shifted Poisson).
-//! - [`fit`]: Levenberg–Marquardt with no heap allocation per fit.
+//! - [`fit`]: Levenberg–Marquardt with no heap allocation per fit;
+//!   [`FitBatch`]: the same fits of the Gaussian, eight at a time in SIMD lanes.
 //! - [`fisher`]/[`crlb`]: Cramér–Rao bounds under Poisson + per-pixel read noise.
 
 // Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod batch;
 pub mod estimator;
 pub mod fastmath;
 pub mod gauss2d;
@@ -18,6 +20,7 @@ pub mod linalg;
 pub mod lm;
 pub mod model;
 
+pub use batch::FitBatch;
 pub use estimator::{Estimator, EstimatorKind, Mle, Wls};
 pub use gauss2d::Gauss2d;
 pub use lm::{crlb, fisher, fit, FitOutput, FitStatus, LmConfig};

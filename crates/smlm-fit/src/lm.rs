@@ -124,7 +124,7 @@ pub fn fisher<M: PsfModel<P>, const P: usize>(model: &mut M, roi: &Roi, theta: &
 }
 
 /// The Fisher information as normal equations: h = 1/(μ + σ²_RN).
-struct FisherWeights;
+pub(crate) struct FisherWeights;
 
 impl Estimator for FisherWeights {
     const NAME: &'static str = "fisher";

@@ -156,12 +156,10 @@ fn noise_free_centred_emitter_fits_exactly() {
     let start = m.start(&roi, 5.5, 5.5);
     let o = fit::<_, Wls, 5>(&mut m, &roi, start, &LmConfig::default());
     assert!(o.converged());
-    for p in 0..5 {
+    for (p, (&got, &want)) in o.theta.iter().zip(&truth).enumerate() {
         assert!(
-            (o.theta[p] - truth[p]).abs() < 1e-3 * (1.0 + truth[p].abs()),
-            "param {p}: {} vs {}",
-            o.theta[p],
-            truth[p]
+            (got - want).abs() < 1e-3 * (1.0 + want.abs()),
+            "param {p}: {got} vs {want}"
         );
     }
 }

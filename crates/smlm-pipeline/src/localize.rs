@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use crossbeam_channel::bounded;
 use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, Localization};
 use smlm_detect::{Candidate, DetectConfig, DetectInput, Detector};
-use smlm_fit::{fit, Estimator, EstimatorKind, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
+use smlm_fit::{fit, Estimator, EstimatorKind, FitBatch, FitOutput, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
 use thiserror::Error;
 
 #[derive(Debug, Error)]
@@ -150,6 +150,11 @@ pub struct FrameWorker<'a> {
     roi_d: Vec<f32>,
     roi_w: Vec<f32>,
     roi_rn: Vec<f32>,
+    roi_size: (usize, usize),
+    /// Batched fits of full-size ROIs (None where the CPU lacks FMA).
+    batch: Option<FitBatch>,
+    /// Per candidate: ROI origin (px) and mean read-noise variance (e⁻²).
+    placed: Vec<(usize, usize, f64)>,
     /// Blemish pixels' own values while detection sees them filled.
     saved: Vec<(f32, f32)>,
     /// Time spent per stage by this worker.
@@ -175,6 +180,12 @@ impl<'a> FrameWorker<'a> {
             roi_d: Vec::new(),
             roi_w: Vec::new(),
             roi_rn: Vec::new(),
+            roi_size: (0, 0),
+            batch: FitBatch::available().then(|| {
+                let side = 2 * cfg.roi_half_size + 1;
+                FitBatch::new(side, side)
+            }),
+            placed: Vec::new(),
             saved: Vec::new(),
             times: StageTimes::default(),
         }
@@ -260,13 +271,9 @@ impl<'a> FrameWorker<'a> {
             smlm_detect::restore_blemishes(&mut self.d, &mut self.noise, &idx, &self.saved);
         }
         let t2 = std::time::Instant::now();
-        for k in 0..self.cands.len() {
-            let c = self.cands[k];
-            let loc = match self.cfg.estimator {
-                EstimatorKind::Wls => self.fit_candidate::<Wls>(frame, &c),
-                EstimatorKind::Mle => self.fit_candidate::<Mle>(frame, &c),
-            };
-            out.push(loc);
+        match self.cfg.estimator {
+            EstimatorKind::Wls => self.fit_all::<Wls>(frame, out),
+            EstimatorKind::Mle => self.fit_all::<Mle>(frame, out),
         }
         let t3 = std::time::Instant::now();
         // Correction ran inside detection, a few rows at a time.
@@ -275,11 +282,62 @@ impl<'a> FrameWorker<'a> {
         self.times.fit += (t3 - t2).as_secs_f64();
     }
 
-    fn fit_candidate<E: Estimator>(&mut self, frame: usize, c: &Candidate) -> Localization {
+    /// Fits every candidate of the frame, appending to `out` in candidate
+    /// order: full-size ROIs eight at a time in SIMD lanes ([`FitBatch`],
+    /// the same results as one by one), ROIs clipped by the frame edge one
+    /// by one.
+    fn fit_all<E: Estimator>(&mut self, frame: usize, out: &mut Vec<Localization>) {
+        let base = out.len();
+        let Some(mut batch) = self.batch.take() else {
+            for k in 0..self.cands.len() {
+                let c = self.cands[k];
+                let (c0, r0, rn_mean) = self.extract_roi(&c);
+                let start = self.start(&c, c0, r0);
+                let o = self.fit_one::<E>(start);
+                out.push(self.localization(frame, &c, c0, r0, rn_mean, &o));
+            }
+            return;
+        };
+        out.resize(base + self.cands.len(), Localization::default());
+        self.placed.clear();
+        self.placed.resize(self.cands.len(), (0, 0, 0.0));
+        let side = batch.size();
+        let mut next = 0;
+        loop {
+            // Fill free lanes with the next full-size ROIs; fit the others now.
+            while batch.has_room() && next < self.cands.len() {
+                let c = self.cands[next];
+                let (c0, r0, rn_mean) = self.extract_roi(&c);
+                self.placed[next] = (c0, r0, rn_mean);
+                let start = self.start(&c, c0, r0);
+                if self.roi_size == side {
+                    batch.push(next, &self.model, &self.roi(), start);
+                } else {
+                    let o = self.fit_one::<E>(start);
+                    out[base + next] = self.localization(frame, &c, c0, r0, rn_mean, &o);
+                }
+                next += 1;
+            }
+            if batch.is_empty() {
+                break;
+            }
+            let (cands, placed, cfg) = (&self.cands, &self.placed, &self.cfg);
+            batch.step::<E>(&self.model, &cfg.lm, |k, o| {
+                let (c0, r0, rn_mean) = placed[k];
+                out[base + k] = localization(cfg.pixel_size_nm, frame, &cands[k], c0, r0, rn_mean, &o);
+            });
+        }
+        self.batch = Some(batch);
+    }
+
+    /// Copies candidate `c`'s ROI (clipped at the frame edges) into the
+    /// worker's ROI buffers; returns its origin (px) and the mean read-noise
+    /// variance of its good pixels (e⁻²).
+    fn extract_roi(&mut self, c: &Candidate) -> (usize, usize, f64) {
         let (w, h) = (self.cam.width, self.cam.height);
         let hs = self.cfg.roi_half_size;
         let (c0, r0, c1, r1) = smlm_core::clipped_window(c.col, c.row, hs, w, h);
-        let (rw, rh) = (c1 - c0, r1 - r0);
+        self.roi_size = (c1 - c0, r1 - r0);
         self.roi_d.clear();
         self.roi_w.clear();
         self.roi_rn.clear();
@@ -298,37 +356,83 @@ impl<'a> FrameWorker<'a> {
                 }
             }
         }
+        let rn_mean = if rn_n > 0 { rn_sum / rn_n as f64 } else { 0.0 };
+        (c0, r0, rn_mean)
+    }
+
+    /// Fits the ROI last extracted from `start`, one fit.
+    fn fit_one<E: Estimator>(&mut self, start: [f64; 5]) -> FitOutput<5> {
         let roi = Roi {
-            width: rw,
-            height: rh,
+            width: self.roi_size.0,
+            height: self.roi_size.1,
             data: &self.roi_d,
             weight: &self.roi_w,
             rn_var_e2: &self.roi_rn,
         };
-        let start = self.model.start(&roi, c.x_px - c0 as f64, c.y_px - r0 as f64);
-        let o = fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm);
-        let p = self.cfg.pixel_size_nm;
-        let t = o.theta;
-        let rn_mean = if rn_n > 0 { rn_sum / rn_n as f64 } else { 0.0 };
-        Localization {
-            frame,
-            x_nm: (c0 as f64 + t[0]) * p,
-            y_nm: (r0 as f64 + t[1]) * p,
-            sigma_nm: t[4] * p,
-            photons: t[2],
-            background: t[3],
-            bkgstd: (t[3].max(0.0) + rn_mean).sqrt(),
-            unc_x_nm: o.var[0].sqrt() * p,
-            unc_y_nm: o.var[1].sqrt() * p,
-            crlb_x_nm: o.crlb_var[0].sqrt() * p,
-            crlb_y_nm: o.crlb_var[1].sqrt() * p,
-            unc_photons: o.var[2].sqrt(),
-            chi2: o.cost,
-            dof: o.dof,
-            iterations: o.iterations,
-            converged: o.converged(),
-            snr: c.snr,
+        fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm)
+    }
+
+    /// The ROI last extracted.
+    fn roi(&self) -> Roi<'_> {
+        Roi {
+            width: self.roi_size.0,
+            height: self.roi_size.1,
+            data: &self.roi_d,
+            weight: &self.roi_w,
+            rn_var_e2: &self.roi_rn,
         }
+    }
+
+    /// Start values for candidate `c` in the ROI last extracted (origin c0, r0).
+    fn start(&self, c: &Candidate, c0: usize, r0: usize) -> [f64; 5] {
+        self.model.start(&self.roi(), c.x_px - c0 as f64, c.y_px - r0 as f64)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn localization(
+        &self,
+        frame: usize,
+        c: &Candidate,
+        c0: usize,
+        r0: usize,
+        rn_mean: f64,
+        o: &FitOutput<5>,
+    ) -> Localization {
+        localization(self.cfg.pixel_size_nm, frame, c, c0, r0, rn_mean, o)
+    }
+}
+
+/// A fit of candidate `c` in the ROI with origin (c0, r0) px as a table row
+/// (pixel size `p` nm; `rn_mean`: the ROI's mean read-noise variance, e⁻²).
+#[allow(clippy::too_many_arguments)]
+fn localization(
+    p: f64,
+    frame: usize,
+    c: &Candidate,
+    c0: usize,
+    r0: usize,
+    rn_mean: f64,
+    o: &FitOutput<5>,
+) -> Localization {
+    let t = o.theta;
+    Localization {
+        frame,
+        x_nm: (c0 as f64 + t[0]) * p,
+        y_nm: (r0 as f64 + t[1]) * p,
+        sigma_nm: t[4] * p,
+        photons: t[2],
+        background: t[3],
+        bkgstd: (t[3].max(0.0) + rn_mean).sqrt(),
+        unc_x_nm: o.var[0].sqrt() * p,
+        unc_y_nm: o.var[1].sqrt() * p,
+        crlb_x_nm: o.crlb_var[0].sqrt() * p,
+        crlb_y_nm: o.crlb_var[1].sqrt() * p,
+        unc_photons: o.var[2].sqrt(),
+        chi2: o.cost,
+        dof: o.dof,
+        iterations: o.iterations,
+        converged: o.converged(),
+        snr: c.snr,
     }
 }
 
