@@ -415,7 +415,79 @@ unsafe fn prefilter_interior_avx512(
     sv: &mut [f32],
     flags: &mut [u8],
 ) -> bool {
-    prefilter_interior_impl(dog, noise, y, w, u, bound, sv, flags)
+    use std::arch::x86_64::*;
+    if w < 18 {
+        return prefilter_interior_impl(dog, noise, y, w, u, bound, sv, flags);
+    }
+    let (u0, u1) = u;
+    let (kc0, floor, t2) = bound;
+    assert!(dog.len() >= (y + 2) * w && noise.len() >= (y + 2) * w && flags.len() >= w);
+    let (a, c, b) = (
+        dog[(y - 1) * w..].as_ptr(),
+        dog[y * w..].as_ptr(),
+        dog[(y + 1) * w..].as_ptr(),
+    );
+    let (ea, ec, eb) = (
+        noise[(y - 1) * w..].as_ptr(),
+        noise[y * w..].as_ptr(),
+        noise[(y + 1) * w..].as_ptr(),
+    );
+    let f = flags.as_mut_ptr();
+    // SAFETY (all loads and stores below): x − 1 ≥ 0 and x + 16 ≤ w − 1, so
+    // every access stays within rows y − 1..=y + 1 of w values (checked above).
+    let (vfloor, vzero, vt2, vt2k) = (
+        _mm512_set1_ps(floor),
+        _mm512_setzero_ps(),
+        _mm512_set1_ps(t2),
+        _mm512_set1_ps(t2 * kc0),
+    );
+    let (vu0, vu1) = (_mm512_set1_ps(u0), _mm512_set1_ps(u1));
+    let ones = _mm_set1_epi8(1);
+    // Flags of the 16 pixels from x (1 ≤ x, x + 16 ≤ w − 1).
+    let chunk = |x: usize| -> u16 {
+        let v = _mm512_loadu_ps(c.add(x));
+        // The centre-tap bound first: ~1 % of noise pixels pass it, so most
+        // 16-pixel runs stop here.
+        let v2 = _mm512_mul_ps(v, v);
+        let e = _mm512_loadu_ps(ec.add(x));
+        let weak = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, vfloor)
+            & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, vzero)
+            & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(v2, _mm512_mul_ps(vt2k, e));
+        let mut m = 0u16;
+        if weak != 0 {
+            // Separable 3×3 bound: vertical sums at x − 1, x, x + 1, then horizontal.
+            let sv = |o: usize| {
+                let s = _mm512_add_ps(_mm512_loadu_ps(ea.add(o)), _mm512_loadu_ps(eb.add(o)));
+                _mm512_fmadd_ps(vu0, _mm512_loadu_ps(ec.add(o)), _mm512_mul_ps(vu1, s))
+            };
+            let (sl, sc, sr) = (sv(x - 1), sv(x), sv(x + 1));
+            let lb = _mm512_fmadd_ps(vu0, sc, _mm512_mul_ps(vu1, _mm512_add_ps(sl, sr)));
+            m = weak & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(v2, _mm512_mul_ps(vt2, lb));
+            // ≥ all 8 neighbours: `!(u > v)` (NaN neighbours do not reject).
+            for (row, dx) in [(a, 0), (a, 1), (a, 2), (c, 0), (c, 2), (b, 0), (b, 1), (b, 2)] {
+                let nb = _mm512_loadu_ps(row.add(x - 1 + dx));
+                m &= _mm512_cmp_ps_mask::<_CMP_NGT_UQ>(nb, v);
+            }
+        }
+        _mm_storeu_si128(f.add(x) as *mut __m128i, _mm_maskz_mov_epi8(m, ones));
+        m
+    };
+    let mut any: u16 = 0;
+    let mut x = 1;
+    while x + 16 < w {
+        any |= chunk(x);
+        x += 16;
+    }
+    if x < w - 1 {
+        // The last interior pixels: one more run, overlapping the previous
+        // one (the same flags again), ending at w − 2.
+        any |= chunk(w - 17);
+    }
+    let ecr = &noise[y * w..(y + 1) * w];
+    let cr = &dog[y * w..(y + 1) * w];
+    flags[0] = weak_flag(cr[0], ecr[0], kc0, floor, t2);
+    flags[w - 1] = weak_flag(cr[w - 1], ecr[w - 1], kc0, floor, t2);
+    any != 0 || (flags[0] | flags[w - 1]) != 0
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -845,8 +917,14 @@ mod tests {
         for trial in 0..6 {
             let bg = [0.0, 2.0, 10.0, 50.0, 100.0, 5.0][trial];
             let mut d = vec![bg as f32; w * h];
-            for _ in 0..12 {
-                let (cx, cy, n) = (u() * w as f64, u() * h as f64, 100.0 + 2000.0 * u());
+            // Random spots, and bright ones in the last interior column and
+            // next to the left border (where the vector runs end).
+            for k in 0..14 {
+                let (cx, cy, n) = match k {
+                    12 => (w as f64 - 1.5, h as f64 / 3.0, 3000.0),
+                    13 => (1.5, 2.0 * h as f64 / 3.0, 3000.0),
+                    _ => (u() * w as f64, u() * h as f64, 100.0 + 2000.0 * u()),
+                };
                 d.iter_mut()
                     .zip(spot(w, h, cx, cy, n, 1.4, 0.0))
                     .for_each(|(a, b)| *a += b);
@@ -907,6 +985,42 @@ mod tests {
                 want.len()
             );
             assert_eq!(got, want, "trial {trial}");
+            // Every instruction set's prefilter (not only the one this CPU
+            // picks) flags every interior candidate.
+            let t2 = (cfg.threshold_snr * cfg.threshold_snr) as f32;
+            let min_noise = noise.iter().copied().fold(f32::INFINITY, f32::min);
+            let floor = (cfg.threshold_snr * (det.sum_k2 * min_noise as f64).sqrt()) as f32;
+            let bound = (det.k2_centre[4], floor, t2);
+            type Pre = fn(&[f32], &[f32], usize, usize, (f32, f32), (f32, f32, f32), &mut [f32], &mut [u8]) -> bool;
+            let mut paths: Vec<(&str, Pre)> = vec![("portable", prefilter_interior_impl)];
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the features were just checked.
+                    paths.push(("avx2", |a, b, c, d, e, f, g, h| unsafe {
+                        prefilter_interior_avx2(a, b, c, d, e, f, g, h)
+                    }));
+                }
+                if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bw") {
+                    // SAFETY: as above.
+                    paths.push(("avx512", |a, b, c, d, e, f, g, h| unsafe {
+                        prefilter_interior_avx512(a, b, c, d, e, f, g, h)
+                    }));
+                }
+            }
+            for (name, pre) in paths {
+                let (mut sv, mut flags) = (vec![0.0f32; w], vec![0u8; w]);
+                for y in 1..h - 1 {
+                    let any = pre(&dog, &noise, y, w, det.u_sep, bound, &mut sv, &mut flags);
+                    for c in want.iter().filter(|c| c.row == y && c.col > 0 && c.col + 1 < w) {
+                        assert!(
+                            any && flags[c.col] == 1,
+                            "{name} misses ({}, {y}) in trial {trial}",
+                            c.col
+                        );
+                    }
+                }
+            }
         }
     }
 
