@@ -190,26 +190,41 @@ impl FitBatch {
         th: &[V; 5],
         fisher: &[bool; LANES],
     ) -> [Option<NormalEq<5>>; LANES] {
-        self.eval_lanes::<E>(th, fisher)
+        self.eval_any::<E>(th, fisher)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn eval_avx2<E: Estimator>(&mut self, th: &[V; 5], fisher: &[bool; LANES]) -> [Option<NormalEq<5>>; LANES] {
-        self.eval_lanes::<E>(th, fisher)
+        self.eval_any::<E>(th, fisher)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "fma")]
     unsafe fn eval_fma<E: Estimator>(&mut self, th: &[V; 5], fisher: &[bool; LANES]) -> [Option<NormalEq<5>>; LANES] {
-        self.eval_lanes::<E>(th, fisher)
+        self.eval_any::<E>(th, fisher)
+    }
+
+    /// Most evaluations have no Fisher lane: they skip its weights (a
+    /// division per pixel).
+    #[inline(always)]
+    fn eval_any<E: Estimator>(&mut self, th: &[V; 5], fisher: &[bool; LANES]) -> [Option<NormalEq<5>>; LANES] {
+        if fisher.iter().any(|&f| f) {
+            self.eval_lanes::<E, true>(th, fisher)
+        } else {
+            self.eval_lanes::<E, false>(th, fisher)
+        }
     }
 
     /// [`Gauss2d`]'s normal equations (fast profile, FMA row sums) for every
     /// lane: lane l at θ = th[·][l] under `E`, or the Fisher weights where
     /// `fisher[l]`.
     #[inline(always)]
-    fn eval_lanes<E: Estimator>(&mut self, th: &[V; 5], fisher: &[bool; LANES]) -> [Option<NormalEq<5>>; LANES] {
+    fn eval_lanes<E: Estimator, const ANY_FISHER: bool>(
+        &mut self,
+        th: &[V; 5],
+        fisher: &[bool; LANES],
+    ) -> [Option<NormalEq<5>>; LANES] {
         let (w, h) = (self.w, self.h);
         let [x, y, n, b, s] = *th;
         // Edges (Edges::compute, lane-wise).
@@ -289,18 +304,16 @@ impl FitBatch {
                     // Both weightings, then a per-lane choice (no branch, so
                     // the lanes vectorize); a rejected model gives NaN, and
                     // the lane's evaluation is None below, as in the single fit.
-                    let (fc, fh, fr) = FisherWeights::pixel(di[l], mu, wi[l], ri[l]).unwrap_or((0.0, 0.0, 0.0));
-                    let (ec, eh, er, co, ar) = if E::SPLIT_LOG {
-                        E::pixel_split(di[l], mu, wi[l], ri[l]).unwrap_or((f64::NAN, f64::NAN, f64::NAN, 0.0, 1.0))
+                    let (ec, eh, er, co, ar) = E::pixel_lane(di[l], mu, wi[l], ri[l]);
+                    let (cc, hh, rr, co, ar) = if ANY_FISHER && fisher[l] {
+                        let (fc, fh, fr) = FisherWeights::pixel(di[l], mu, wi[l], ri[l]).unwrap_or((0.0, 0.0, 0.0));
+                        (fc, fh, fr, 0.0, 1.0)
                     } else {
-                        let (c, h, r) = E::pixel(di[l], mu, wi[l], ri[l]).unwrap_or((f64::NAN, f64::NAN, f64::NAN));
-                        (c, h, r, 0.0, 1.0)
+                        (ec, eh, er, co, ar)
                     };
-                    let f = fisher[l];
-                    let (cc, hh, rr) = if f { (fc, fh, fr) } else { (ec, eh, er) };
                     if E::SPLIT_LOG {
-                        self.log_coef[c][l] = if f { 0.0 } else { co };
-                        self.log_arg[c][l] = if f { 1.0 } else { ar };
+                        self.log_coef[c][l] = co;
+                        self.log_arg[c][l] = ar;
                     }
                     cost[l] += cc;
                     let (hd, he, hs) = (hh * dex[l], hh * ex[l], hh * dsx[l]);

@@ -24,6 +24,13 @@ pub trait Estimator {
     fn pixel_split(d: f64, mu: f64, weight: f64, rn_var_e2: f64) -> Option<(f64, f64, f64, f64, f64)> {
         Self::pixel(d, mu, weight, rn_var_e2).map(|(c, h, r)| (c, h, r, 0.0, 1.0))
     }
+
+    /// [`Estimator::pixel_split`] without a branch, for SIMD lanes: an
+    /// invalid model gives a NaN cost (and coef 0, arg 1) instead of None.
+    #[inline(always)]
+    fn pixel_lane(d: f64, mu: f64, weight: f64, rn_var_e2: f64) -> (f64, f64, f64, f64, f64) {
+        Self::pixel_split(d, mu, weight, rn_var_e2).unwrap_or((f64::NAN, f64::NAN, f64::NAN, 0.0, 1.0))
+    }
 }
 
 /// Weighted least squares, the paper's estimator: χ² = Σ wᵢ (dᵢ − μᵢ)² (eq. 10)
@@ -85,6 +92,24 @@ impl Estimator for Mle {
         let arg = if dd > 0.0 { m / dd } else { 1.0 };
         let inv = 1.0 / m;
         Some((2.0 * (m - dd), inv, (dd - m) * inv, -2.0 * dd, arg))
+    }
+
+    /// The same arithmetic as [`Mle::pixel_split`], every operation done
+    /// and the invalid case selected at the end (vectorizes).
+    #[inline(always)]
+    fn pixel_lane(d: f64, mu: f64, _w: f64, rn: f64) -> (f64, f64, f64, f64, f64) {
+        let m0 = mu + rn;
+        let valid = m0 > 0.0;
+        let m = m0.max(1e-6);
+        let dd = (d + rn).max(0.0);
+        let arg = if dd > 0.0 { m / dd } else { 1.0 };
+        let inv = 1.0 / m;
+        let rest = 2.0 * (m - dd);
+        if valid {
+            (rest, inv, (dd - m) * inv, -2.0 * dd, arg)
+        } else {
+            (f64::NAN, f64::NAN, f64::NAN, 0.0, 1.0)
+        }
     }
 }
 
