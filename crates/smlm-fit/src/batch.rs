@@ -299,6 +299,9 @@ impl FitBatch {
                 let (ex, dex, dsx) = (self.pe[c], self.pd[c], self.ps[c]);
                 let i = row + c;
                 let (di, wi, ri) = (&self.d[i], &self.wt[i], &self.rn[i]);
+                // Log terms gathered in registers, stored after the lanes
+                // (a store into `self` inside would keep the loop scalar).
+                let (mut cos, mut ars) = (ZERO, [1.0; LANES]);
                 for l in 0..LANES {
                     let mu = ney[l] * ex[l] + b[l];
                     // Both weightings, then a per-lane choice (no branch, so
@@ -311,10 +314,8 @@ impl FitBatch {
                     } else {
                         (ec, eh, er, co, ar)
                     };
-                    if E::SPLIT_LOG {
-                        self.log_coef[c][l] = co;
-                        self.log_arg[c][l] = ar;
-                    }
+                    cos[l] = co;
+                    ars[l] = ar;
                     cost[l] += cc;
                     let (hd, he, hs) = (hh * dex[l], hh * ex[l], hh * dsx[l]);
                     dd[l] = hd.mul_add(dex[l], dd[l]);
@@ -331,6 +332,10 @@ impl FitBatch {
                     re[l] = rr.mul_add(ex[l], re[l]);
                     rs[l] = rr.mul_add(dsx[l], rs[l]);
                     r1[l] += rr;
+                }
+                if E::SPLIT_LOG {
+                    self.log_coef[c] = cos;
+                    self.log_arg[c] = ars;
                 }
             }
             if E::SPLIT_LOG {
