@@ -309,13 +309,29 @@ impl CameraRoi {
         out_e2: &mut [f32],
         px: std::ops::Range<usize>,
     ) -> usize {
+        let (e, e2) = (&mut out_e[px.clone()], &mut out_e2[px.clone()]);
+        self.correct_into(raw_adu, px, e, e2)
+    }
+
+    /// Corrects the frame pixels `px` (row-major indices into `raw_adu` and
+    /// the maps) into `out_e`, `out_e2` of `px.len()` values each (e.g. a
+    /// slot of a ring of rows). Returns the NaN/Inf count, as
+    /// [`correct_and_noise`](Self::correct_and_noise).
+    pub fn correct_into<R: RawSample>(
+        &self,
+        raw_adu: &[R],
+        px: std::ops::Range<usize>,
+        out_e: &mut [f32],
+        out_e2: &mut [f32],
+    ) -> usize {
+        let n = px.len();
         let args = (
             &raw_adu[px.clone()],
             &self.offset_adu[px.clone()],
             &self.scale_e_per_adu[px.clone()],
-            &self.var_e2[px.clone()],
-            &mut out_e[px.clone()],
-            &mut out_e2[px],
+            &self.var_e2[px],
+            &mut out_e[..n],
+            &mut out_e2[..n],
         );
         #[cfg(target_arch = "x86_64")]
         {

@@ -384,8 +384,9 @@ impl DogFilter {
             "DoG buffers are smaller than the frame"
         );
         self.begin_with(w, h, *kern);
+        let src = crate::Rows::new(src, w, h);
         while !self.done() {
-            self.step(src, dst);
+            self.step(src, dst, h.max(1));
         }
     }
 
@@ -448,18 +449,25 @@ impl DogFilter {
         }
     }
 
-    /// Makes the next group of output rows into `dst` (w·h values) from the
-    /// first [`rows_needed`](Self::rows_needed) rows of `src`; returns how
-    /// many output rows, from the top, are complete.
-    pub fn step(&mut self, src: &[f32], dst: &mut [f32]) -> usize {
+    /// Output rows one [`step`](Self::step) makes (a ring of output rows
+    /// must hold a multiple of it).
+    pub fn rows_per_step(&self) -> usize {
+        self.st.map_or(Kernels::best().rows, |s| s.kern.rows)
+    }
+
+    /// Makes the next group of output rows into `dst`, a ring of `dst_rows`
+    /// rows (a multiple of [`rows_per_step`](Self::rows_per_step), or the
+    /// frame height), from the first [`rows_needed`](Self::rows_needed) rows
+    /// of `src`; returns how many output rows, from the top, are complete.
+    pub fn step(&mut self, src: crate::Rows, dst: &mut [f32], dst_rows: usize) -> usize {
         let Some(mut st) = self.st else { return 0 };
         if self.done() {
             return st.h;
         }
         let (w, h, r, wb, ring, kern) = (st.w, st.h, st.r, st.wb, st.ring, st.kern);
         assert!(
-            src.len() >= self.rows_needed() * w && dst.len() >= w * h,
-            "DoG buffers are smaller than the frame"
+            dst.len() >= w * dst_rows && (dst_rows.is_multiple_of(kern.rows) || dst_rows >= h),
+            "DoG output ring is too small"
         );
         let y0 = st.y0;
         let nr = kern.rows.min(h - y0);
@@ -480,8 +488,9 @@ impl DogFilter {
         // SAFETY: the kernels were chosen for this CPU; every row offset is
         // < wb·ring, each row holds wb ≥ w values and the buffers have
         // vblock values of slack past the last row;
-        // dst has rows y0..y0+nr of w values; rowsₖ has rows + 2rₖ entries
-        // and the kernels are padded by rows − 1.
+        // dst has nr rows of w values from slot y0 mod dst_rows (groups start
+        // at multiples of rows, which dst_rows is, so they do not wrap);
+        // rowsₖ has rows + 2rₖ entries and the kernels are padded by rows − 1.
         unsafe {
             (kern.vrows)(
                 self.h1.as_ptr(),
@@ -492,7 +501,7 @@ impl DogFilter {
                 &self.rows2,
                 nr,
                 w,
-                dst[y0 * w..].as_mut_ptr(),
+                dst[(y0 % dst_rows) * w..].as_mut_ptr(),
             );
         }
         st.y0 = y0 + nr;
@@ -503,8 +512,9 @@ impl DogFilter {
     /// Horizontal pass of both kernels for source row `y`.
     /// Writes to the ring slot starting at `slot` (values).
     #[allow(clippy::too_many_arguments)]
-    fn hrow(&mut self, src: &[f32], w: usize, y: usize, slot: usize, wb: usize, r: usize, kern: &Kernels) {
-        let row = &src[y * w..(y + 1) * w];
+    #[allow(clippy::too_many_arguments)]
+    fn hrow(&mut self, src: crate::Rows, w: usize, y: usize, slot: usize, wb: usize, r: usize, kern: &Kernels) {
+        let row = src.row(y);
         // Only the 2r border values need the (slow, modulo) reflection.
         self.padded[r..r + w].copy_from_slice(row);
         for i in (0..r).chain(r + w..w + 2 * r) {

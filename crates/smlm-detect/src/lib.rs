@@ -14,6 +14,41 @@ use smlm_core::filter::reflect;
 pub mod dog;
 use dog::DogFilter;
 
+/// Rows of a w-wide frame held in a ring of `rows` rows: frame row y is
+/// slot y mod rows (a whole frame is the ring with rows = h). Lets the
+/// streamed pipeline keep only the rows in use, in cache.
+#[derive(Debug, Clone, Copy)]
+pub struct Rows<'a> {
+    data: &'a [f32],
+    w: usize,
+    rows: usize,
+}
+
+impl<'a> Rows<'a> {
+    /// A ring of `rows` rows of `w` values (`data` holds rows·w; reading a
+    /// row it lacks panics).
+    pub fn new(data: &'a [f32], w: usize, rows: usize) -> Self {
+        Rows {
+            data,
+            w,
+            rows: rows.max(1),
+        }
+    }
+
+    /// Frame row `y` (w values).
+    #[inline(always)]
+    pub fn row(&self, y: usize) -> &'a [f32] {
+        let s = (y % self.rows) * self.w;
+        &self.data[s..s + self.w]
+    }
+
+    /// The value at frame row `y`, column `x`.
+    #[inline(always)]
+    pub fn at(&self, y: usize, x: usize) -> f32 {
+        self.data[(y % self.rows) * self.w + x]
+    }
+}
+
 /// Detector settings.
 #[derive(Debug, Clone, Copy)]
 pub struct DetectConfig {
@@ -159,7 +194,7 @@ impl Detector {
         let (w, h) = (f.width, f.height);
         let n = w * h;
         if f.blemish_idx.is_empty() {
-            let mut src = Ready(&f.d_e[..n], &f.noise_e2[..n]);
+            let mut src = Ready(&f.d_e[..n], &f.noise_e2[..n], w, h.max(1));
             self.detect_rows(w, h, f.min_noise_e2, &mut src, out);
         } else {
             let mut work = std::mem::take(&mut self.work);
@@ -169,7 +204,7 @@ impl Detector {
             noise.clear();
             noise.extend_from_slice(&f.noise_e2[..n]);
             fill_blemishes(&mut work, &mut noise, f.blemish_idx, f.blemish, f.fill_var_e2, w, h);
-            self.detect_rows(w, h, f.min_noise_e2, &mut Ready(&work, &noise), out);
+            self.detect_rows(w, h, f.min_noise_e2, &mut Ready(&work, &noise, w, h.max(1)), out);
             (self.work, self.noise) = (work, noise);
         }
     }
@@ -187,9 +222,10 @@ impl Detector {
         src: &mut S,
         out: &mut Vec<Candidate>,
     ) {
-        let n = w * h;
+        let reach = self.cfg.min_distance_px.max(1);
         let mut dog = std::mem::take(&mut self.f1);
-        dog.resize(n, 0.0);
+        let dog_rows = self.dog_ring_rows(h);
+        dog.resize(dog_rows * w, 0.0);
         let t2 = (self.cfg.threshold_snr * self.cfg.threshold_snr) as f32;
         let floor = (self.cfg.threshold_snr * (self.sum_k2 * min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
         // Flags (0/1 bytes) padded to whole 8-byte words.
@@ -199,7 +235,6 @@ impl Detector {
         // A row is examined once the DoG rows its window reaches are made
         // (the noise rows it needs, up to the filter radius below, are made
         // before the DoG rows that need them).
-        let reach = self.cfg.min_distance_px.max(1);
         let mut ready = 0;
         let mut next = 0;
         self.dog.begin(w, h);
@@ -209,22 +244,50 @@ impl Detector {
                 src.prepare(need);
                 ready = need;
             }
-            let made = self.dog.step(src.d(), &mut dog);
+            let made = self.dog.step(src.d(), &mut dog, dog_rows);
             let upto = if made >= h { h } else { made.saturating_sub(reach) };
             while next < upto {
-                self.select_row(&dog, src.noise(), w, h, next, (t2, floor), out);
+                let found = out.len();
+                self.select_row(Rows::new(&dog, w, dog_rows), src.noise(), w, h, next, (t2, floor), out);
+                for c in &out[found..] {
+                    src.found(c);
+                }
                 next += 1;
             }
         }
         self.f1 = dog;
     }
 
+    /// Rows of the DoG ring: a group of output rows (written whole) must not
+    /// overwrite the rows the window checks of the rows not yet examined
+    /// still read (up to `min_distance` above them).
+    fn dog_ring_rows(&self, h: usize) -> usize {
+        let g = self.dog.rows_per_step();
+        let reach = self.cfg.min_distance_px.max(1);
+        (2 * reach + 2 * g + 4)
+            .next_multiple_of(g)
+            .min(h.next_multiple_of(g))
+            .max(g)
+    }
+
+    /// Rows a [`RowSource`] must keep in its ring for [`detect_rows`](Self::detect_rows)
+    /// and a fit ROI of half size `roi_half` px: from the oldest row still
+    /// read (the filter radius or the ROI above the row being examined) to
+    /// the newest made ahead of the filter (plus one for blemish filling).
+    pub fn source_ring_rows(&self, roi_half: usize) -> usize {
+        let g = self.dog.rows_per_step();
+        let reach = self.cfg.min_distance_px.max(1);
+        let r = self.radius;
+        let span = 2 * g + r + 2 + reach + r.max(roi_half);
+        (span + g).next_multiple_of(g)
+    }
+
     /// The candidates of DoG row `y` (`tf` = (T², floor)).
     #[allow(clippy::too_many_arguments)]
     fn select_row(
         &mut self,
-        dog: &[f32],
-        noise: &[f32],
+        dog: Rows,
+        noise: Rows,
         w: usize,
         h: usize,
         y: usize,
@@ -232,7 +295,7 @@ impl Detector {
         out: &mut Vec<Candidate>,
     ) {
         let r = self.cfg.min_distance_px as isize;
-        let row = &dog[y * w..(y + 1) * w];
+        let row = dog.row(y);
         // Flag pixels that pass the floor and the centre-tap lower bound
         // of the variance (vectorized); the rest is checked per pixel.
         let any = if y > 0 && y + 1 < h {
@@ -247,7 +310,7 @@ impl Detector {
                 &mut self.flags[..w],
             )
         } else {
-            let nrow = &noise[y * w..(y + 1) * w];
+            let nrow = noise.row(y);
             let mut any = 0;
             for ((f, &v), &e) in self.flags.iter_mut().zip(row).zip(nrow) {
                 *f = weak_flag(v, e, self.k2_centre[4], floor, t2);
@@ -276,7 +339,7 @@ impl Detector {
                     let mut lb = 0.0f32;
                     for dy in 0..3 {
                         for dx in 0..3 {
-                            lb += self.k2_centre[dy * 3 + dx] * noise[(y + dy - 1) * w + x + dx - 1];
+                            lb += self.k2_centre[dy * 3 + dx] * noise.at(y + dy - 1, x + dx - 1);
                         }
                     }
                     if v * v < t2 * lb {
@@ -318,24 +381,29 @@ impl Detector {
 /// A frame made ready for detection a few rows at a time.
 pub trait RowSource {
     /// Makes rows `0..upto` of the corrected data and noise final (calls
-    /// come with growing `upto`).
+    /// come with growing `upto`). A source that keeps a ring of rows (at
+    /// least [`Detector::source_ring_rows`]) may reuse the slots of rows
+    /// more than that many rows above `upto`.
     fn prepare(&mut self, upto: usize);
-    /// Corrected data d (e⁻), w·h values; rows below the last `upto` are final.
-    fn d(&self) -> &[f32];
-    /// Noise ε² (e⁻²), w·h values, likewise.
-    fn noise(&self) -> &[f32];
+    /// Corrected data d (e⁻); rows below the last `upto` are final.
+    fn d(&self) -> Rows<'_>;
+    /// Noise ε² (e⁻²), likewise.
+    fn noise(&self) -> Rows<'_>;
+    /// Called with each candidate as soon as it is found, while the rows
+    /// around it are still held (e.g. to copy out its fit ROI).
+    fn found(&mut self, _c: &Candidate) {}
 }
 
 /// A frame that is ready as a whole.
-struct Ready<'a>(&'a [f32], &'a [f32]);
+struct Ready<'a>(&'a [f32], &'a [f32], usize, usize);
 
 impl RowSource for Ready<'_> {
     fn prepare(&mut self, _: usize) {}
-    fn d(&self) -> &[f32] {
-        self.0
+    fn d(&self) -> Rows<'_> {
+        Rows::new(self.0, self.2, self.3)
     }
-    fn noise(&self) -> &[f32] {
-        self.1
+    fn noise(&self) -> Rows<'_> {
+        Rows::new(self.1, self.2, self.3)
     }
 }
 
@@ -379,8 +447,8 @@ fn weak_flag(v: f32, e: f32, kc0: f32, floor: f32, t2: f32) -> u8 {
 /// pre-empts: every pixel it rejects, they would reject too.
 #[allow(clippy::too_many_arguments)]
 fn prefilter_interior(
-    dog: &[f32],
-    noise: &[f32],
+    dog: Rows,
+    noise: Rows,
     y: usize,
     w: usize,
     u: (f32, f32),
@@ -406,8 +474,8 @@ fn prefilter_interior(
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,fma")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn prefilter_interior_avx512(
-    dog: &[f32],
-    noise: &[f32],
+    dog: Rows,
+    noise: Rows,
     y: usize,
     w: usize,
     u: (f32, f32),
@@ -421,20 +489,16 @@ unsafe fn prefilter_interior_avx512(
     }
     let (u0, u1) = u;
     let (kc0, floor, t2) = bound;
-    assert!(dog.len() >= (y + 2) * w && noise.len() >= (y + 2) * w && flags.len() >= w);
-    let (a, c, b) = (
-        dog[(y - 1) * w..].as_ptr(),
-        dog[y * w..].as_ptr(),
-        dog[(y + 1) * w..].as_ptr(),
-    );
+    assert!(flags.len() >= w);
+    let (a, c, b) = (dog.row(y - 1).as_ptr(), dog.row(y).as_ptr(), dog.row(y + 1).as_ptr());
     let (ea, ec, eb) = (
-        noise[(y - 1) * w..].as_ptr(),
-        noise[y * w..].as_ptr(),
-        noise[(y + 1) * w..].as_ptr(),
+        noise.row(y - 1).as_ptr(),
+        noise.row(y).as_ptr(),
+        noise.row(y + 1).as_ptr(),
     );
     let f = flags.as_mut_ptr();
     // SAFETY (all loads and stores below): x − 1 ≥ 0 and x + 16 ≤ w − 1, so
-    // every access stays within rows y − 1..=y + 1 of w values (checked above).
+    // every access stays within the w values of rows y − 1..=y + 1 and of flags.
     let (vfloor, vzero, vt2, vt2k) = (
         _mm512_set1_ps(floor),
         _mm512_setzero_ps(),
@@ -483,8 +547,7 @@ unsafe fn prefilter_interior_avx512(
         // one (the same flags again), ending at w − 2.
         any |= chunk(w - 17);
     }
-    let ecr = &noise[y * w..(y + 1) * w];
-    let cr = &dog[y * w..(y + 1) * w];
+    let (ecr, cr) = (noise.row(y), dog.row(y));
     flags[0] = weak_flag(cr[0], ecr[0], kc0, floor, t2);
     flags[w - 1] = weak_flag(cr[w - 1], ecr[w - 1], kc0, floor, t2);
     any != 0 || (flags[0] | flags[w - 1]) != 0
@@ -494,8 +557,8 @@ unsafe fn prefilter_interior_avx512(
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn prefilter_interior_avx2(
-    dog: &[f32],
-    noise: &[f32],
+    dog: Rows,
+    noise: Rows,
     y: usize,
     w: usize,
     u: (f32, f32),
@@ -512,8 +575,8 @@ unsafe fn prefilter_interior_avx2(
 // `!(u > v)` on purpose: the same NaN behaviour as `is_max3`.
 #[allow(clippy::neg_cmp_op_on_partial_ord)]
 fn prefilter_interior_impl(
-    dog: &[f32],
-    noise: &[f32],
+    dog: Rows,
+    noise: Rows,
     y: usize,
     w: usize,
     u: (f32, f32),
@@ -523,24 +586,19 @@ fn prefilter_interior_impl(
 ) -> bool {
     let (u0, u1) = u;
     let (kc0, floor, t2) = bound;
-    let (ea, ec, eb) = (
-        &noise[(y - 1) * w..y * w],
-        &noise[y * w..(y + 1) * w],
-        &noise[(y + 1) * w..(y + 2) * w],
-    );
+    let (ea, ec, eb) = (noise.row(y - 1), noise.row(y), noise.row(y + 1));
     let sv = &mut sv[..w];
     for (((s, &a), &c), &b) in sv.iter_mut().zip(ea).zip(ec).zip(eb) {
         *s = u1 * (a + b) + u0 * c;
     }
-    let c = &dog[y * w..(y + 1) * w];
+    let c = dog.row(y);
     flags[0] = weak_flag(c[0], ec[0], kc0, floor, t2);
     flags[w - 1] = weak_flag(c[w - 1], ec[w - 1], kc0, floor, t2);
     if w < 3 {
         return (flags[0] | flags[w - 1]) != 0;
     }
     let n = w - 2;
-    let a = &dog[(y - 1) * w..y * w];
-    let b = &dog[(y + 1) * w..(y + 2) * w];
+    let (a, b) = (dog.row(y - 1), dog.row(y + 1));
     let (a0, a1, a2) = (&a[..n], &a[1..n + 1], &a[2..n + 2]);
     let (b0, b1, b2) = (&b[..n], &b[1..n + 1], &b[2..n + 2]);
     let (c0, c1, c2) = (&c[..n], &c[1..n + 1], &c[2..n + 2]);
@@ -574,7 +632,7 @@ fn dog_variance(
     k2: &[f64],
     radius: usize,
     local: &mut (Folded, Folded),
-    noise: &[f32],
+    noise: Rows,
     w: usize,
     h: usize,
     x: usize,
@@ -586,8 +644,7 @@ fn dog_variance(
     if inside {
         let mut acc = 0.0f64;
         for j in 0..side {
-            let row = (y + j - radius) * w + x - radius;
-            let nz = &noise[row..row + side];
+            let nz = &noise.row(y + j - radius)[x - radius..x - radius + side];
             let kz = &k2d[j * side..(j + 1) * side];
             let mut s = 0.0f32;
             for (a, b) in nz.iter().zip(kz) {
@@ -606,7 +663,7 @@ fn dog_variance(
         for &(sy, b1, b2) in &local.1 {
             for &(sx, a1, a2) in &local.0 {
                 let kv = a1 * b1 - a2 * b2;
-                acc += kv * kv * noise[sy * w + sx] as f64;
+                acc += kv * kv * noise.at(sy, sx) as f64;
             }
         }
         acc
@@ -634,11 +691,11 @@ fn fold(k1: &[f64], k2: &[f64], r: usize, c: usize, n: usize, out: &mut Folded) 
 
 /// True if `dog[y][x]` is ≥ its 8 neighbours (cheap first test).
 #[inline(always)]
-fn is_max3(dog: &[f32], w: usize, h: usize, x: usize, y: usize) -> bool {
-    let v = dog[y * w + x];
+fn is_max3(dog: Rows, w: usize, h: usize, x: usize, y: usize) -> bool {
+    let v = dog.at(y, x);
     let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
     for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-        for u in &dog[yy * w + x0..=yy * w + x1] {
+        for u in &dog.row(yy)[x0..=x1] {
             if *u > v {
                 return false;
             }
@@ -650,12 +707,12 @@ fn is_max3(dog: &[f32], w: usize, h: usize, x: usize, y: usize) -> bool {
 /// True if `dog[y][x]` is the maximum of its (2r+1)² window; ties go to the
 /// first pixel in raster order.
 #[inline]
-fn is_window_max(dog: &[f32], w: usize, h: usize, x: usize, y: usize, r: isize) -> bool {
-    let v = dog[y * w + x];
+fn is_window_max(dog: Rows, w: usize, h: usize, x: usize, y: usize, r: isize) -> bool {
+    let v = dog.at(y, x);
     let (x, y) = (x as isize, y as isize);
     for yy in (y - r).max(0)..=(y + r).min(h as isize - 1) {
         for xx in (x - r).max(0)..=(x + r).min(w as isize - 1) {
-            let u = dog[yy as usize * w + xx as usize];
+            let u = dog.at(yy as usize, xx as usize);
             let before = (yy, xx) < (y, x);
             if u > v || (before && u == v) {
                 return false;
@@ -666,11 +723,11 @@ fn is_window_max(dog: &[f32], w: usize, h: usize, x: usize, y: usize, r: isize) 
 }
 
 /// Centroid of the positive DoG response in the 3×3 window (px, centres at +0.5).
-fn centroid3(dog: &[f32], w: usize, h: usize, x: usize, y: usize) -> (f64, f64) {
+fn centroid3(dog: Rows, w: usize, h: usize, x: usize, y: usize) -> (f64, f64) {
     let (mut s, mut sx, mut sy) = (0.0f64, 0.0, 0.0);
     for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
         for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-            let v = dog[yy * w + xx].max(0.0) as f64;
+            let v = dog.at(yy, xx).max(0.0) as f64;
             s += v;
             sx += v * xx as f64;
             sy += v * yy as f64;
@@ -734,20 +791,36 @@ fn fill_blemishes(
 /// its good 8-neighbours, which must be final; noise `fill_var` + max(d,0) + 1),
 /// for callers that make a frame ready a few rows at a time.
 pub fn fill_blemish(d: &mut [f32], noise: &mut [f32], i: usize, blemish: &[bool], fill_var: f32, w: usize, h: usize) {
+    fill_blemish_ring(d, noise, h.max(1), i, blemish, fill_var, w, h);
+}
+
+/// [`fill_blemish`] on rings of `rows` rows (frame row y in slot y mod rows;
+/// `i` and `blemish` index the whole frame).
+#[allow(clippy::too_many_arguments)]
+pub fn fill_blemish_ring(
+    d: &mut [f32],
+    noise: &mut [f32],
+    rows: usize,
+    i: usize,
+    blemish: &[bool],
+    fill_var: f32,
+    w: usize,
+    h: usize,
+) {
     let (x, y) = (i % w, i / w);
     let (mut s, mut n) = (0.0f32, 0);
     for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
         for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-            let j = yy * w + xx;
-            if !blemish[j] {
-                s += d[j];
+            if !blemish[yy * w + xx] {
+                s += d[(yy % rows) * w + xx];
                 n += 1;
             }
         }
     }
     let v = if n > 0 { s / n as f32 } else { 0.0 };
-    d[i] = v;
-    noise[i] = fill_var + v.max(0.0) + 1.0;
+    let k = (y % rows) * w + x;
+    d[k] = v;
+    noise[k] = fill_var + v.max(0.0) + 1.0;
 }
 
 #[cfg(test)]
@@ -891,7 +964,7 @@ mod tests {
                 &det.k2p,
                 det.radius,
                 &mut det.local,
-                &noise,
+                Rows::new(&noise, w, h),
                 w,
                 h,
                 x,
@@ -951,7 +1024,7 @@ mod tests {
             let mut want = Vec::new();
             for y in 0..h {
                 for x in 0..w {
-                    if !is_window_max(&dog, w, h, x, y, r) {
+                    if !is_window_max(Rows::new(&dog, w, h), w, h, x, y, r) {
                         continue;
                     }
                     let var = dog_variance(
@@ -960,7 +1033,7 @@ mod tests {
                         &det.k2p,
                         det.radius,
                         &mut det.local,
-                        &noise,
+                        Rows::new(&noise, w, h),
                         w,
                         h,
                         x,
@@ -968,7 +1041,7 @@ mod tests {
                     );
                     let snr = dog[y * w + x] as f64 / var.sqrt();
                     if snr >= cfg.threshold_snr {
-                        let (x_px, y_px) = centroid3(&dog, w, h, x, y);
+                        let (x_px, y_px) = centroid3(Rows::new(&dog, w, h), w, h, x, y);
                         want.push(Candidate {
                             row: y,
                             col: x,
@@ -991,7 +1064,7 @@ mod tests {
             let min_noise = noise.iter().copied().fold(f32::INFINITY, f32::min);
             let floor = (cfg.threshold_snr * (det.sum_k2 * min_noise as f64).sqrt()) as f32;
             let bound = (det.k2_centre[4], floor, t2);
-            type Pre = fn(&[f32], &[f32], usize, usize, (f32, f32), (f32, f32, f32), &mut [f32], &mut [u8]) -> bool;
+            type Pre = fn(Rows, Rows, usize, usize, (f32, f32), (f32, f32, f32), &mut [f32], &mut [u8]) -> bool;
             let mut paths: Vec<(&str, Pre)> = vec![("portable", prefilter_interior_impl)];
             #[cfg(target_arch = "x86_64")]
             {
@@ -1011,7 +1084,8 @@ mod tests {
             for (name, pre) in paths {
                 let (mut sv, mut flags) = (vec![0.0f32; w], vec![0u8; w]);
                 for y in 1..h - 1 {
-                    let any = pre(&dog, &noise, y, w, det.u_sep, bound, &mut sv, &mut flags);
+                    let (dr, nr) = (Rows::new(&dog, w, h), Rows::new(&noise, w, h));
+                    let any = pre(dr, nr, y, w, det.u_sep, bound, &mut sv, &mut flags);
                     for c in want.iter().filter(|c| c.row == y && c.col > 0 && c.col + 1 < w) {
                         assert!(
                             any && flags[c.col] == 1,
@@ -1024,9 +1098,11 @@ mod tests {
         }
     }
 
-    /// Streamed detection reads only rows it has asked for (the others hold
-    /// NaN until then) and finds what detection on the finished frame finds,
-    /// blemish filling included, for frames shorter and taller than the filter.
+    /// Streamed detection from a source that keeps only a ring of
+    /// [`Detector::source_ring_rows`] rows (unprepared rows hold NaN) finds
+    /// what detection on the finished frame finds, blemish filling included,
+    /// for frames shorter and taller than the ring, and reports each
+    /// candidate through `found` while its ROI rows are still held.
     #[test]
     fn streamed_detection_equals_whole_frame_detection() {
         struct Lazy<'a> {
@@ -1037,44 +1113,58 @@ mod tests {
             bl: &'a [bool],
             w: usize,
             h: usize,
+            ring: usize,
             rows: usize,
+            copied: usize,
             filled: usize,
+            found: Vec<Candidate>,
         }
         impl RowSource for Lazy<'_> {
             fn prepare(&mut self, upto: usize) {
                 assert!(upto >= self.rows, "prepare must not go back");
-                let (from, to) = ((self.rows + 1).min(self.h) * self.w, (upto + 1).min(self.h) * self.w);
-                let from = if self.rows == 0 { 0 } else { from };
-                self.d[from..to].copy_from_slice(&self.full.0[from..to]);
-                self.noise[from..to].copy_from_slice(&self.full.1[from..to]);
-                while self.filled < self.idx.len() && self.idx[self.filled] < upto * self.w {
-                    fill_blemish(
-                        &mut self.d,
-                        &mut self.noise,
-                        self.idx[self.filled],
-                        self.bl,
-                        2.0,
-                        self.w,
-                        self.h,
-                    );
+                let (w, ring) = (self.w, self.ring);
+                for y in self.copied..(upto + 1).min(self.h) {
+                    let s = (y % ring) * w;
+                    self.d[s..s + w].copy_from_slice(&self.full.0[y * w..(y + 1) * w]);
+                    self.noise[s..s + w].copy_from_slice(&self.full.1[y * w..(y + 1) * w]);
+                }
+                self.copied = self.copied.max((upto + 1).min(self.h));
+                while self.filled < self.idx.len() && self.idx[self.filled] < upto * w {
+                    let i = self.idx[self.filled];
+                    fill_blemish_ring(&mut self.d, &mut self.noise, ring, i, self.bl, 2.0, w, self.h);
                     self.filled += 1;
                 }
                 self.rows = upto;
             }
-            fn d(&self) -> &[f32] {
-                &self.d
+            fn d(&self) -> Rows<'_> {
+                Rows::new(&self.d, self.w, self.ring)
             }
-            fn noise(&self) -> &[f32] {
-                &self.noise
+            fn noise(&self) -> Rows<'_> {
+                Rows::new(&self.noise, self.w, self.ring)
+            }
+            fn found(&mut self, c: &Candidate) {
+                // The ROI rows (half size 5) are prepared and still in the ring.
+                let (r0, r1) = (c.row.saturating_sub(5), (c.row + 6).min(self.h));
+                assert!(
+                    r1 <= self.copied && r0 + self.ring >= self.copied,
+                    "ROI of {c:?} not held"
+                );
+                for r in r0..r1 {
+                    let s = (r % self.ring) * self.w;
+                    assert!(self.d[s..s + self.w].iter().all(|v| v.is_finite()));
+                }
+                self.found.push(*c);
             }
         }
-        for (w, h) in [(45, 60), (31, 7), (64, 33)] {
+        for (w, h) in [(45, 90), (31, 7), (64, 33), (40, 200)] {
             let mut d = vec![4.0f32; w * h];
-            for (cx, cy, n) in [
+            let spots = [
                 (10.5, 3.2, 900.0),
                 (30.1, h as f64 - 2.4, 1500.0),
                 (20.0, h as f64 / 2.0, 700.0),
-            ] {
+                (12.0, h as f64 * 0.8, 1200.0),
+            ];
+            for (cx, cy, n) in spots {
                 d.iter_mut()
                     .zip(spot(w, h, cx, cy, n, 1.4, 0.0))
                     .for_each(|(a, b)| *a += b);
@@ -1090,24 +1180,29 @@ mod tests {
             let mut det = Detector::new(DetectConfig::default());
             let mut want = Vec::new();
             det.detect(&input(&d, &noise, &idx, &bl, 2.0, w, h), &mut want);
+            // A fresh detector: no DoG rows left over from the run above.
+            let mut det = Detector::new(DetectConfig::default());
+            let ring = det.source_ring_rows(5);
             let mut lazy = Lazy {
-                d: vec![f32::NAN; w * h],
-                noise: vec![f32::NAN; w * h],
+                d: vec![f32::NAN; w * ring],
+                noise: vec![f32::NAN; w * ring],
                 full: (&d, &noise),
                 idx: &idx,
                 bl: &bl,
                 w,
                 h,
+                ring,
                 rows: 0,
+                copied: 0,
                 filled: 0,
+                found: Vec::new(),
             };
             let min_noise = noise.iter().copied().fold(f32::INFINITY, f32::min);
             let mut got = Vec::new();
-            // A fresh detector: no DoG rows left over from the run above.
-            let mut det = Detector::new(DetectConfig::default());
             det.detect_rows(w, h, min_noise, &mut lazy, &mut got);
-            assert!(!want.is_empty(), "{w}×{h}: nothing to compare");
+            assert!(want.len() >= 2, "{w}×{h}: nothing to compare");
             assert_eq!(got, want, "{w}×{h}");
+            assert_eq!(lazy.found, want, "{w}×{h}: found()");
             assert_eq!(lazy.rows, h);
         }
     }

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 
 use crossbeam_channel::bounded;
 use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, Localization};
-use smlm_detect::{Candidate, DetectConfig, DetectInput, Detector};
+use smlm_detect::{Candidate, DetectConfig, Detector};
 use smlm_fit::{fit, Estimator, EstimatorKind, FitBatch, FitOutput, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
 use thiserror::Error;
 
@@ -144,17 +144,16 @@ pub struct FrameWorker<'a> {
     cfg: LocalizeConfig,
     detector: Detector,
     model: Gauss2d,
+    /// Rings of corrected rows (e⁻) and their noise (e⁻²): only the rows in
+    /// use are held, so they stay in cache for any frame size.
     d: Vec<f32>,
     noise: Vec<f32>,
+    ring_rows: usize,
     cands: Vec<Candidate>,
-    roi_d: Vec<f32>,
-    roi_w: Vec<f32>,
-    roi_rn: Vec<f32>,
-    roi_size: (usize, usize),
+    /// The fit ROIs of this frame's candidates, copied out as they are found.
+    rois: RoiStore,
     /// Batched fits of full-size ROIs (None where the CPU lacks FMA).
     batch: Option<FitBatch>,
-    /// Per candidate: ROI origin (px) and mean read-noise variance (e⁻²).
-    placed: Vec<(usize, usize, f64)>,
     /// Blemish pixels' own values while detection sees them filled.
     saved: Vec<(f32, f32)>,
     /// Time spent per stage by this worker.
@@ -176,16 +175,13 @@ impl<'a> FrameWorker<'a> {
             model: Gauss2d::new(s),
             d: Vec::new(),
             noise: Vec::new(),
+            ring_rows: 1,
             cands: Vec::new(),
-            roi_d: Vec::new(),
-            roi_w: Vec::new(),
-            roi_rn: Vec::new(),
-            roi_size: (0, 0),
+            rois: RoiStore::default(),
             batch: FitBatch::available().then(|| {
                 let side = 2 * cfg.roi_half_size + 1;
                 FitBatch::new(side, side)
             }),
-            placed: Vec::new(),
             saved: Vec::new(),
             times: StageTimes::default(),
         }
@@ -202,74 +198,34 @@ impl<'a> FrameWorker<'a> {
     }
 
     fn process_raw(&mut self, frame: usize, raw: Raw, out: &mut Vec<Localization>) {
-        let (w, h) = (self.cam.width, self.cam.height);
         let t1 = std::time::Instant::now();
-        self.d.resize(w * h, 0.0);
-        self.noise.resize(w * h, 0.0);
-        self.cands.clear();
-        // The frame is corrected (eq. 3, 9) a few rows ahead of the DoG, and
-        // blemish pixels are filled for detection as soon as their
-        // neighbours are corrected, so every row is still in cache when the
-        // detector reads it. The blemishes get their own values back after
-        // detection (the fit must see their blemish noise).
-        let fill_var = self.cam.median_var_e2;
-        let mut src = Streamed {
-            cam: self.cam,
-            raw,
-            d: &mut self.d,
-            noise: &mut self.noise,
-            corrected: 0,
-            next_blemish: 0,
-            fill_var,
-            saved: &mut self.saved,
-            non_finite: 0,
-            seconds: 0.0,
-        };
-        src.saved.clear();
-        self.detector
-            .detect_rows(w, h, self.cam.min_var_e2 + 1.0, &mut src, &mut self.cands);
-        let (non_finite, correct_s) = (src.non_finite, src.seconds);
-        smlm_detect::restore_blemishes(&mut self.d, &mut self.noise, &self.cam.blemish_idx, &self.saved);
-        if let (true, Raw::F32(raw_adu)) = (non_finite > 0, raw) {
-            // NaN/Inf pixels of this frame are blemishes for detection too
-            // (rare: detect again, with a mask built for this frame).
-            let mask = self
-                .cam
-                .blemish
-                .iter()
-                .zip(raw_adu)
-                .map(|(&b, r)| b || !r.is_finite())
-                .collect::<Vec<bool>>();
-            let idx = mask
-                .iter()
-                .enumerate()
-                .filter(|(_, &b)| b)
-                .map(|(i, _)| i)
-                .collect::<Vec<usize>>();
-            smlm_detect::fill_blemishes_in_place(
-                &mut self.d,
-                &mut self.noise,
-                &idx,
-                &mask,
-                fill_var,
-                w,
-                h,
-                &mut self.saved,
-            );
-            let input = DetectInput {
-                width: w,
-                height: h,
-                d_e: &self.d,
-                noise_e2: &self.noise,
-                blemish_idx: &[],
-                blemish: &mask,
-                fill_var_e2: fill_var,
-                min_noise_e2: self.cam.min_var_e2 + 1.0,
-            };
-            self.cands.clear();
-            self.detector.detect(&input, &mut self.cands);
-            smlm_detect::restore_blemishes(&mut self.d, &mut self.noise, &idx, &self.saved);
+        // The frame is corrected (eq. 3, 9) a few rows ahead of the DoG into
+        // rings of rows, blemish pixels are filled for detection as soon as
+        // their neighbours are corrected, and each candidate's fit ROI is
+        // copied out (with the blemishes' own values) as soon as it is found.
+        let mut correct_s = self.detect_streamed(raw, &self.cam.blemish, &self.cam.blemish_idx);
+        if let (Some(bad), Raw::F32(raw_adu)) = (correct_s.1, raw) {
+            if bad > 0 {
+                // NaN/Inf pixels of this frame are blemishes for detection too
+                // (rare: detect again, with a mask built for this frame).
+                let mask = self
+                    .cam
+                    .blemish
+                    .iter()
+                    .zip(raw_adu)
+                    .map(|(&b, r)| b || !r.is_finite())
+                    .collect::<Vec<bool>>();
+                let idx = mask
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &b)| b)
+                    .map(|(i, _)| i)
+                    .collect::<Vec<usize>>();
+                let again = self.detect_streamed(raw, &mask, &idx);
+                correct_s.0 += again.0;
+            }
         }
+        let correct_s = correct_s.0;
         let t2 = std::time::Instant::now();
         match self.cfg.estimator {
             EstimatorKind::Wls => self.fit_all::<Wls>(frame, out),
@@ -282,138 +238,128 @@ impl<'a> FrameWorker<'a> {
         self.times.fit += (t3 - t2).as_secs_f64();
     }
 
+    /// Streamed detection of the frame `raw` with these blemishes; fills
+    /// `cands` and `rois`. Returns the seconds spent correcting and the
+    /// NaN/Inf pixels met (None where the raw type has none).
+    fn detect_streamed(&mut self, raw: Raw, blemish: &[bool], blemish_idx: &[usize]) -> (f64, Option<usize>) {
+        let (w, h) = (self.cam.width, self.cam.height);
+        self.ring_rows = self.detector.source_ring_rows(self.cfg.roi_half_size).min(h.max(1));
+        self.d.resize(self.ring_rows * w, 0.0);
+        self.noise.resize(self.ring_rows * w, 0.0);
+        self.cands.clear();
+        self.rois.clear();
+        self.saved.clear();
+        let mut src = Streamed {
+            cam: self.cam,
+            raw,
+            d: &mut self.d,
+            noise: &mut self.noise,
+            rows: self.ring_rows,
+            corrected: 0,
+            blemish,
+            blemish_idx,
+            next_blemish: 0,
+            fill_var: self.cam.median_var_e2,
+            saved: &mut self.saved,
+            rois: &mut self.rois,
+            roi_half: self.cfg.roi_half_size,
+            non_finite: 0,
+            seconds: 0.0,
+        };
+        self.detector
+            .detect_rows(w, h, self.cam.min_var_e2 + 1.0, &mut src, &mut self.cands);
+        let bad = matches!(raw, Raw::F32(_)).then_some(src.non_finite);
+        (src.seconds, bad)
+    }
+
     /// Fits every candidate of the frame, appending to `out` in candidate
     /// order: full-size ROIs eight at a time in SIMD lanes ([`FitBatch`],
     /// the same results as one by one), ROIs clipped by the frame edge one
     /// by one.
     fn fit_all<E: Estimator>(&mut self, frame: usize, out: &mut Vec<Localization>) {
         let base = out.len();
-        let Some(mut batch) = self.batch.take() else {
-            for k in 0..self.cands.len() {
-                let c = self.cands[k];
-                let (c0, r0, rn_mean) = self.extract_roi(&c);
-                let start = self.start(&c, c0, r0);
-                let o = self.fit_one::<E>(start);
-                out.push(self.localization(frame, &c, c0, r0, rn_mean, &o));
-            }
-            return;
-        };
-        out.resize(base + self.cands.len(), Localization::default());
-        self.placed.clear();
-        self.placed.resize(self.cands.len(), (0, 0, 0.0));
-        let side = batch.size();
+        let n = self.cands.len();
+        debug_assert_eq!(self.rois.meta.len(), n);
+        out.resize(base + n, Localization::default());
+        let p = self.cfg.pixel_size_nm;
+        let mut batch = self.batch.take();
+        let side = batch.as_ref().map(|b| b.size());
         let mut next = 0;
         loop {
             // Fill free lanes with the next full-size ROIs; fit the others now.
-            while batch.has_room() && next < self.cands.len() {
-                let c = self.cands[next];
-                let (c0, r0, rn_mean) = self.extract_roi(&c);
-                self.placed[next] = (c0, r0, rn_mean);
-                let start = self.start(&c, c0, r0);
-                if self.roi_size == side {
-                    batch.push(next, &self.model, &self.roi(), start);
-                } else {
-                    let o = self.fit_one::<E>(start);
-                    out[base + next] = self.localization(frame, &c, c0, r0, rn_mean, &o);
+            while next < n && batch.as_ref().is_none_or(|b| b.has_room()) {
+                let (c, m) = (self.cands[next], self.rois.meta[next]);
+                let roi = self.rois.roi(next);
+                let start = self.model.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
+                match batch.as_mut() {
+                    Some(b) if side == Some((roi.width, roi.height)) => b.push(next, &self.model, &roi, start),
+                    _ => {
+                        let o = fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm);
+                        out[base + next] = localization(p, frame, &c, &m, &o);
+                    }
                 }
                 next += 1;
             }
-            if batch.is_empty() {
+            let Some(b) = batch.as_mut().filter(|b| !b.is_empty()) else {
                 break;
-            }
-            let (cands, placed, cfg) = (&self.cands, &self.placed, &self.cfg);
-            batch.step::<E>(&self.model, &cfg.lm, |k, o| {
-                let (c0, r0, rn_mean) = placed[k];
-                out[base + k] = localization(cfg.pixel_size_nm, frame, &cands[k], c0, r0, rn_mean, &o);
+            };
+            let (cands, meta) = (&self.cands, &self.rois.meta);
+            b.step::<E>(&self.model, &self.cfg.lm, |k, o| {
+                out[base + k] = localization(p, frame, &cands[k], &meta[k], &o);
             });
         }
-        self.batch = Some(batch);
-    }
-
-    /// Copies candidate `c`'s ROI (clipped at the frame edges) into the
-    /// worker's ROI buffers; returns its origin (px) and the mean read-noise
-    /// variance of its good pixels (e⁻²).
-    fn extract_roi(&mut self, c: &Candidate) -> (usize, usize, f64) {
-        let (w, h) = (self.cam.width, self.cam.height);
-        let hs = self.cfg.roi_half_size;
-        let (c0, r0, c1, r1) = smlm_core::clipped_window(c.col, c.row, hs, w, h);
-        self.roi_size = (c1 - c0, r1 - r0);
-        self.roi_d.clear();
-        self.roi_w.clear();
-        self.roi_rn.clear();
-        let mut rn_sum = 0.0f64;
-        let mut rn_n = 0usize;
-        for r in r0..r1 {
-            let row = r * w;
-            self.roi_d.extend_from_slice(&self.d[row + c0..row + c1]);
-            self.roi_w
-                .extend(self.noise[row + c0..row + c1].iter().map(|&e| 1.0 / e));
-            self.roi_rn.extend_from_slice(&self.cam.var_e2[row + c0..row + c1]);
-            for i in row + c0..row + c1 {
-                if !self.cam.blemish[i] {
-                    rn_sum += self.cam.var_e2[i] as f64;
-                    rn_n += 1;
-                }
-            }
-        }
-        let rn_mean = if rn_n > 0 { rn_sum / rn_n as f64 } else { 0.0 };
-        (c0, r0, rn_mean)
-    }
-
-    /// Fits the ROI last extracted from `start`, one fit.
-    fn fit_one<E: Estimator>(&mut self, start: [f64; 5]) -> FitOutput<5> {
-        let roi = Roi {
-            width: self.roi_size.0,
-            height: self.roi_size.1,
-            data: &self.roi_d,
-            weight: &self.roi_w,
-            rn_var_e2: &self.roi_rn,
-        };
-        fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm)
-    }
-
-    /// The ROI last extracted.
-    fn roi(&self) -> Roi<'_> {
-        Roi {
-            width: self.roi_size.0,
-            height: self.roi_size.1,
-            data: &self.roi_d,
-            weight: &self.roi_w,
-            rn_var_e2: &self.roi_rn,
-        }
-    }
-
-    /// Start values for candidate `c` in the ROI last extracted (origin c0, r0).
-    fn start(&self, c: &Candidate, c0: usize, r0: usize) -> [f64; 5] {
-        self.model.start(&self.roi(), c.x_px - c0 as f64, c.y_px - r0 as f64)
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn localization(
-        &self,
-        frame: usize,
-        c: &Candidate,
-        c0: usize,
-        r0: usize,
-        rn_mean: f64,
-        o: &FitOutput<5>,
-    ) -> Localization {
-        localization(self.cfg.pixel_size_nm, frame, c, c0, r0, rn_mean, o)
+        self.batch = batch;
     }
 }
 
-/// A fit of candidate `c` in the ROI with origin (c0, r0) px as a table row
-/// (pixel size `p` nm; `rn_mean`: the ROI's mean read-noise variance, e⁻²).
-#[allow(clippy::too_many_arguments)]
-fn localization(
-    p: f64,
-    frame: usize,
-    c: &Candidate,
+/// Where a candidate's ROI lies and what it holds.
+#[derive(Debug, Clone, Copy, Default)]
+struct RoiMeta {
+    /// Origin (px) and size (px) of the ROI, clipped at the frame edges.
     c0: usize,
     r0: usize,
+    w: usize,
+    h: usize,
+    /// Mean read-noise variance of its good pixels (e⁻²).
     rn_mean: f64,
-    o: &FitOutput<5>,
-) -> Localization {
+    /// Offset of its pixels in the store.
+    at: usize,
+}
+
+/// The fit ROIs of one frame's candidates: data (e⁻), WLS weights 1/ε²
+/// and σ²_RN (e⁻²), one after another.
+#[derive(Debug, Default)]
+struct RoiStore {
+    d: Vec<f32>,
+    w: Vec<f32>,
+    rn: Vec<f32>,
+    meta: Vec<RoiMeta>,
+}
+
+impl RoiStore {
+    fn clear(&mut self) {
+        self.d.clear();
+        self.w.clear();
+        self.rn.clear();
+        self.meta.clear();
+    }
+
+    fn roi(&self, k: usize) -> Roi<'_> {
+        let m = &self.meta[k];
+        let px = m.at..m.at + m.w * m.h;
+        Roi {
+            width: m.w,
+            height: m.h,
+            data: &self.d[px.clone()],
+            weight: &self.w[px.clone()],
+            rn_var_e2: &self.rn[px],
+        }
+    }
+}
+
+/// A fit of candidate `c` in the ROI `m` as a table row (pixel size `p` nm).
+fn localization(p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>) -> Localization {
+    let (c0, r0, rn_mean) = (m.c0, m.r0, m.rn_mean);
     let t = o.theta;
     Localization {
         frame,
@@ -443,20 +389,28 @@ enum Raw<'a> {
     U16(&'a [u16]),
 }
 
-/// A raw frame corrected for the detector a few rows at a time (see
-/// [`smlm_detect::RowSource`]), with blemish pixels filled as soon as their
-/// neighbours are corrected; their own values are kept in `saved`.
+/// A raw frame corrected for the detector a few rows at a time into rings
+/// of rows (see [`smlm_detect::RowSource`]), with blemish pixels filled as
+/// soon as their neighbours are corrected (their own values kept in
+/// `saved`), and each candidate's fit ROI copied out when it is found.
 struct Streamed<'a, 'b> {
     cam: &'a CameraRoi,
     raw: Raw<'b>,
     d: &'b mut [f32],
     noise: &'b mut [f32],
+    /// Ring rows: frame row y is slot y mod rows.
+    rows: usize,
     /// Rows corrected so far.
     corrected: usize,
-    /// Index into the camera's blemish list of the next one to fill.
+    blemish: &'b [bool],
+    blemish_idx: &'b [usize],
+    /// Index into `blemish_idx` of the next one to fill.
     next_blemish: usize,
     fill_var: f32,
+    /// Own values of `blemish_idx[..next_blemish]`.
     saved: &'b mut Vec<(f32, f32)>,
+    rois: &'b mut RoiStore,
+    roi_half: usize,
     /// NaN/Inf pixels met.
     non_finite: usize,
     /// Time spent correcting (s).
@@ -469,28 +423,82 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
         let (w, h) = (self.cam.width, self.cam.height);
         // One row more than asked: a blemish's fill reads the row below.
         let to = (upto + 1).min(h);
-        if to > self.corrected {
-            let px = self.corrected * w..to * w;
+        while self.corrected < to {
+            // Rows up to the ring's wrap are contiguous slots.
+            let y = self.corrected;
+            let slot = y % self.rows;
+            let n = (to - y).min(self.rows - slot);
+            let (d, e) = (
+                &mut self.d[slot * w..(slot + n) * w],
+                &mut self.noise[slot * w..(slot + n) * w],
+            );
+            let px = y * w..(y + n) * w;
             self.non_finite += match self.raw {
-                Raw::F32(r) => self.cam.correct_and_noise_range(r, self.d, self.noise, px),
-                Raw::U16(r) => self.cam.correct_and_noise_range_u16(r, self.d, self.noise, px),
+                Raw::F32(r) => self.cam.correct_into(r, px, d, e),
+                Raw::U16(r) => self.cam.correct_into(r, px, d, e),
             };
-            self.corrected = to;
+            self.corrected += n;
         }
-        let idx = &self.cam.blemish_idx;
+        let idx = self.blemish_idx;
         while self.next_blemish < idx.len() && idx[self.next_blemish] < upto * w {
             let i = idx[self.next_blemish];
-            self.saved.push((self.d[i], self.noise[i]));
-            smlm_detect::fill_blemish(self.d, self.noise, i, &self.cam.blemish, self.fill_var, w, h);
+            let k = ((i / w) % self.rows) * w + i % w;
+            self.saved.push((self.d[k], self.noise[k]));
+            smlm_detect::fill_blemish_ring(self.d, self.noise, self.rows, i, self.blemish, self.fill_var, w, h);
             self.next_blemish += 1;
         }
         self.seconds += t.elapsed().as_secs_f64();
     }
-    fn d(&self) -> &[f32] {
-        self.d
+
+    fn d(&self) -> smlm_detect::Rows<'_> {
+        smlm_detect::Rows::new(self.d, self.cam.width, self.rows)
     }
-    fn noise(&self) -> &[f32] {
-        self.noise
+
+    fn noise(&self) -> smlm_detect::Rows<'_> {
+        smlm_detect::Rows::new(self.noise, self.cam.width, self.rows)
+    }
+
+    /// Copies the candidate's ROI (clipped at the frame edges) out of the
+    /// rings, with the blemish pixels' own values (the fit must see their
+    /// blemish noise, not the detector's stand-ins).
+    fn found(&mut self, c: &Candidate) {
+        let (w, h) = (self.cam.width, self.cam.height);
+        let (c0, r0, c1, r1) = smlm_core::clipped_window(c.col, c.row, self.roi_half, w, h);
+        let st = &mut *self.rois;
+        let at = st.d.len();
+        let (mut rn_sum, mut rn_n) = (0.0f64, 0usize);
+        for r in r0..r1 {
+            let slot = (r % self.rows) * w;
+            st.d.extend_from_slice(&self.d[slot + c0..slot + c1]);
+            st.w.extend(self.noise[slot + c0..slot + c1].iter().map(|&e| 1.0 / e));
+            let row = r * w;
+            st.rn.extend_from_slice(&self.cam.var_e2[row + c0..row + c1]);
+            for i in row + c0..row + c1 {
+                if !self.cam.blemish[i] {
+                    rn_sum += self.cam.var_e2[i] as f64;
+                    rn_n += 1;
+                }
+            }
+            // Blemishes of this row inside the ROI (all filled by now).
+            let idx = &self.blemish_idx[..self.next_blemish];
+            let (j0, j1) = (
+                idx.partition_point(|&i| i < row + c0),
+                idx.partition_point(|&i| i < row + c1),
+            );
+            for (&i, &(v, e)) in idx[j0..j1].iter().zip(&self.saved[j0..j1]) {
+                let k = at + (r - r0) * (c1 - c0) + i - row - c0;
+                st.d[k] = v;
+                st.w[k] = 1.0 / e;
+            }
+        }
+        st.meta.push(RoiMeta {
+            c0,
+            r0,
+            w: c1 - c0,
+            h: r1 - r0,
+            rn_mean: if rn_n > 0 { rn_sum / rn_n as f64 } else { 0.0 },
+            at,
+        });
     }
 }
 

@@ -93,3 +93,54 @@ fn a_failing_sink_stops_the_run_with_its_error() {
     let e = smlm_pipeline::localize(&mut movie.source, &c, &cfg(), &mut Failing(0), |_, _| {}).unwrap_err();
     assert!(e.to_string().contains("disk full"), "{e}");
 }
+
+/// NaN pixels in a frame (a float movie with dropped pixels) are blemishes
+/// of that frame: no panic, no lost emitter, finite fits that give them no
+/// weight, so a spot next to one lands where it lands without it.
+#[test]
+fn nan_pixels_are_frame_blemishes() {
+    use smlm_core::Localization;
+    let (_, cam, scene) = demo_cases(40, 5).remove(0);
+    let movie = smlm_pipeline::demo::simulate(&cam, &scene).unwrap();
+    let c = movie.sensor.measured().for_roi(0, 0, 128, 128).unwrap();
+    let mut clean: Vec<Localization> = Vec::new();
+    smlm_pipeline::localize(&mut movie.source.clone(), &c, &cfg(), &mut clean, |_, _| {}).unwrap();
+    assert!(clean.len() > 100, "{} localizations", clean.len());
+    // A NaN two pixels right of every 5th spot, in its frame.
+    let mut src = movie.source.clone();
+    let p = cfg().pixel_size_nm;
+    let mut hit = Vec::new();
+    for l in clean.iter().step_by(5) {
+        let (x, y) = ((l.x_nm / p) as usize + 2, (l.y_nm / p) as usize);
+        if x < 128 && y < 128 {
+            src.frames[l.frame][y * 128 + x] = f32::NAN;
+            hit.push(*l);
+        }
+    }
+    let mut got: Vec<Localization> = Vec::new();
+    smlm_pipeline::localize(&mut src, &c, &cfg(), &mut got, |_, _| {}).unwrap();
+    assert_eq!(got.len(), clean.len());
+    assert!(got.iter().all(|l| l.x_nm.is_finite() && l.unc_x_nm.is_finite()));
+    // Moves in units of the fit's own error. Losing one pixel two pixels
+    // from the centre drops its share of the x information (~8 %), which
+    // moves a fit by ~0.3 σ rms; a NaN that kept any weight (as 0 e⁻, say)
+    // would pull its fit by several σ.
+    let ratios: Vec<f64> = hit
+        .iter()
+        .map(|l| {
+            let m = got
+                .iter()
+                .filter(|g| g.frame == l.frame)
+                .map(|g| ((g.x_nm - l.x_nm).powi(2) + (g.y_nm - l.y_nm).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min);
+            m / l.unc_x_nm.max(l.unc_y_nm)
+        })
+        .collect();
+    let rms = (ratios.iter().map(|r| r * r).sum::<f64>() / ratios.len() as f64).sqrt();
+    let max = ratios.iter().copied().fold(0.0, f64::max);
+    assert!(
+        ratios.len() > 50 && rms < 0.5 && max < 2.5,
+        "{} spots: rms {rms:.3} σ, max {max:.3} σ",
+        ratios.len()
+    );
+}
