@@ -338,8 +338,9 @@ impl Detector {
                 if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
                     let mut lb = 0.0f32;
                     for dy in 0..3 {
+                        let nrow = noise.row(y + dy - 1);
                         for dx in 0..3 {
-                            lb += self.k2_centre[dy * 3 + dx] * noise.at(y + dy - 1, x + dx - 1);
+                            lb += self.k2_centre[dy * 3 + dx] * nrow[x + dx - 1];
                         }
                     }
                     if v * v < t2 * lb {
@@ -661,9 +662,10 @@ fn dog_variance(
         fold(k1, k2, radius, y, h, &mut local.1);
         let mut acc = 0.0;
         for &(sy, b1, b2) in &local.1 {
+            let nrow = noise.row(sy);
             for &(sx, a1, a2) in &local.0 {
                 let kv = a1 * b1 - a2 * b2;
-                acc += kv * kv * noise.at(sy, sx) as f64;
+                acc += kv * kv * nrow[sx] as f64;
             }
         }
         acc
@@ -711,8 +713,9 @@ fn is_window_max(dog: Rows, w: usize, h: usize, x: usize, y: usize, r: isize) ->
     let v = dog.at(y, x);
     let (x, y) = (x as isize, y as isize);
     for yy in (y - r).max(0)..=(y + r).min(h as isize - 1) {
+        let row = dog.row(yy as usize);
         for xx in (x - r).max(0)..=(x + r).min(w as isize - 1) {
-            let u = dog.at(yy as usize, xx as usize);
+            let u = row[xx as usize];
             let before = (yy, xx) < (y, x);
             if u > v || (before && u == v) {
                 return false;
@@ -726,8 +729,9 @@ fn is_window_max(dog: Rows, w: usize, h: usize, x: usize, y: usize, r: isize) ->
 fn centroid3(dog: Rows, w: usize, h: usize, x: usize, y: usize) -> (f64, f64) {
     let (mut s, mut sx, mut sy) = (0.0f64, 0.0, 0.0);
     for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+        let row = dog.row(yy);
         for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-            let v = dog.at(yy, xx).max(0.0) as f64;
+            let v = row[xx].max(0.0) as f64;
             s += v;
             sx += v * xx as f64;
             sy += v * yy as f64;
