@@ -28,9 +28,24 @@ pub trait FrameSource: Send {
         let _ = (index, out);
         Ok(false)
     }
+    /// Frame `index` as the camera's 16-bit counts (ADU) in the source's own
+    /// memory (a memory-mapped file), with no copy, when the movie stores
+    /// it so (uint16, host byte order, one contiguous run); None otherwise
+    /// (then use [`read_u16`](Self::read_u16) or [`read`](Self::read)).
+    /// The frame stays valid after the source is borrowed again.
+    fn map_u16(&mut self, index: usize) -> Result<Option<Box<dyn MappedU16>>, FrameError> {
+        let _ = index;
+        Ok(None)
+    }
     fn is_empty(&self) -> bool {
         self.len() == 0
     }
+}
+
+/// A uint16 frame held in a source's memory (see [`FrameSource::map_u16`]).
+pub trait MappedU16: Send {
+    /// The frame's samples (ADU), row-major.
+    fn samples(&self) -> &[u16];
 }
 
 /// Frames held in memory (tests, simulations, bindings).

@@ -79,7 +79,7 @@ struct Page {
 
 /// Positioned reads or a memory map, for uncompressed pages.
 enum Raw {
-    Mapped(Mmap),
+    Mapped(std::sync::Arc<Mmap>),
     File { file: File, buf: Vec<u8> },
 }
 
@@ -345,7 +345,7 @@ impl TiffSource {
             None
         } else {
             match map {
-                Some(m) => Some(Raw::Mapped(m)),
+                Some(m) => Some(Raw::Mapped(std::sync::Arc::new(m))),
                 None => Some(Raw::File { file, buf: Vec::new() }),
             }
         };
@@ -526,6 +526,44 @@ impl FrameSource for TiffSource {
         self.read_page(index, out).map_err(|e| FrameError::Read(e.to_string()))
     }
 
+    /// Memory-mapped uint16 frames in host byte order, stored in one run
+    /// (how smlm, ImageJ and most cameras write them), are lent as they lie
+    /// in the map; their pages are released when the frame is dropped.
+    fn map_u16(&mut self, index: usize) -> Result<Option<Box<dyn smlm_core::MappedU16>>, FrameError> {
+        let Some(page) = self.pages.get(index) else {
+            return Err(FrameError::OutOfRange {
+                index,
+                len: self.pages.len(),
+            });
+        };
+        let (PageData::Contiguous(off), Some(Raw::Mapped(m))) = (&page.data, &self.raw) else {
+            return Ok(None);
+        };
+        if self.sample != Sample::U16 || self.order != Order::native() {
+            return Ok(None);
+        }
+        let len = self.width * self.height * 2;
+        let Some(start) = usize::try_from(*off)
+            .ok()
+            .filter(|&s| s.checked_add(len).is_some_and(|e| e <= m.len()))
+        else {
+            return Err(FrameError::Read(format!(
+                "{}: frame {} lies past the end of the file",
+                self.path.display(),
+                index + 1
+            )));
+        };
+        // u16s must be aligned (an even offset in the page-aligned map).
+        if (m.as_ptr() as usize + start) % 2 != 0 {
+            return Ok(None);
+        }
+        Ok(Some(Box::new(MappedFrame {
+            map: std::sync::Arc::clone(m),
+            start,
+            len,
+        })))
+    }
+
     /// uint16 movies (the usual sCMOS recording) are handed out as they are
     /// stored, with no float copy of the frame.
     fn read_u16(&mut self, index: usize, out: &mut [u16]) -> Result<bool, FrameError> {
@@ -548,6 +586,31 @@ impl FrameSource for TiffSource {
         self.read_page_into(index, out)
             .map_err(|e| FrameError::Read(e.to_string()))?;
         Ok(true)
+    }
+}
+
+/// A uint16 frame lent from the memory map; its pages are released on drop.
+struct MappedFrame {
+    map: std::sync::Arc<Mmap>,
+    start: usize,
+    len: usize,
+}
+
+impl smlm_core::MappedU16 for MappedFrame {
+    #[allow(unsafe_code)]
+    fn samples(&self) -> &[u16] {
+        let bytes = &self.map[self.start..self.start + self.len];
+        // SAFETY: any bit pattern is a valid u16; `align_to` only yields the
+        // aligned middle, which is all of it (the start was checked to be aligned).
+        let (head, mid, _) = unsafe { bytes.align_to::<u16>() };
+        assert!(head.is_empty(), "misaligned uint16 frame");
+        mid
+    }
+}
+
+impl Drop for MappedFrame {
+    fn drop(&mut self) {
+        release(&self.map, self.start as u64, self.len);
     }
 }
 

@@ -36,6 +36,20 @@ fn check_both(path: &std::path::Path, want: &[Vec<f32>]) -> String {
                 );
             }
         }
+        // Lent from the map where the frame lies in one native-order run.
+        let lendable = is_u16 && src.describe().contains("memory-mapped") && !src.describe().contains("big-endian");
+        let mut lent = 0;
+        for (k, f) in want.iter().enumerate() {
+            if let Some(m) = src.map_u16(k).unwrap() {
+                let u: Vec<f32> = m.samples().iter().map(|&v| v as f32).collect();
+                assert_eq!(&u, f, "frame {k} lent from the map");
+                lent += 1;
+            }
+        }
+        if !lendable {
+            assert_eq!(lent, 0, "{}", src.describe());
+        }
+        assert!(src.map_u16(want.len()).is_err());
         let mut short = vec![0u16; 3];
         if is_u16 {
             assert!(src.read_u16(0, &mut short).is_err());
@@ -54,6 +68,11 @@ fn uint16_classic_stack_is_memory_mapped_and_exact() {
     let want = expected(12, 33, 21, value);
     let desc = check_both(&p, &want);
     assert_eq!(desc, "12 frames of 33×21 px, uint16, classic TIFF, memory-mapped");
+    let mut src = TiffSource::open(&p).unwrap();
+    assert!(
+        src.map_u16(3).unwrap().is_some(),
+        "a plain uint16 stack is lent from the map"
+    );
     let src = TiffSource::open(&p).unwrap();
     assert_eq!((src.len(), src.width(), src.height()), (12, 33, 21));
 }

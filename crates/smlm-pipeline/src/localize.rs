@@ -382,6 +382,14 @@ fn localization(p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<
     }
 }
 
+/// Where a worker's frame is: lent by the source's memory map, or read
+/// into the worker's uint16 or float buffer.
+enum Frame {
+    Mapped(Box<dyn smlm_core::MappedU16>),
+    U16,
+    F32,
+}
+
 /// A raw frame (ADU): floats, or a uint16 movie's own counts.
 #[derive(Clone, Copy)]
 enum Raw<'a> {
@@ -559,16 +567,19 @@ where
                     let i = *next;
                     *next += 1;
                     let t = std::time::Instant::now();
-                    // uint16 movies are corrected from their own counts (no
-                    // float copy of the frame); others are read as floats.
-                    let got = src.read_u16(i, &mut buf16).and_then(|is_u16| {
-                        if !is_u16 {
+                    // uint16 movies are corrected from their own counts: in
+                    // the memory map where they lie as one run, else copied;
+                    // others are read as floats.
+                    let got = src.map_u16(i).and_then(|mapped| match mapped {
+                        Some(m) => Ok(Frame::Mapped(m)),
+                        None if src.read_u16(i, &mut buf16)? => Ok(Frame::U16),
+                        None => {
                             buf.resize(w * h, 0.0f32);
                             src.read(i, &mut buf)?;
+                            Ok(Frame::F32)
                         }
-                        Ok(is_u16)
                     });
-                    let is_u16 = match got {
+                    let frame = match got {
                         Ok(v) => v,
                         Err(e) => {
                             *next = n; // the others stop too
@@ -579,11 +590,12 @@ where
                     read += t.elapsed().as_secs_f64();
                     drop(guard);
                     let mut out = Vec::new();
-                    if is_u16 {
-                        worker.process_u16(i, &buf16, &mut out);
-                    } else {
-                        worker.process(i, &buf, &mut out);
+                    match &frame {
+                        Frame::Mapped(m) => worker.process_u16(i, m.samples(), &mut out),
+                        Frame::U16 => worker.process_u16(i, &buf16, &mut out),
+                        Frame::F32 => worker.process(i, &buf, &mut out),
                     }
+                    drop(frame);
                     if res_tx.send((i, out)).is_err() {
                         break;
                     }
