@@ -729,9 +729,9 @@ fn is_window_max(dog: Rows, w: usize, h: usize, x: usize, y: usize, r: isize) ->
 fn centroid3(dog: Rows, w: usize, h: usize, x: usize, y: usize) -> (f64, f64) {
     let (mut s, mut sx, mut sy) = (0.0f64, 0.0, 0.0);
     for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-        let row = dog.row(yy);
-        for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-            let v = row[xx].max(0.0) as f64;
+        let x0 = x.saturating_sub(1);
+        for (xx, &u) in (x0..).zip(&dog.row(yy)[x0..=(x + 1).min(w - 1)]) {
+            let v = u.max(0.0) as f64;
             s += v;
             sx += v * xx as f64;
             sy += v * yy as f64;

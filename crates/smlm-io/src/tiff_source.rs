@@ -554,7 +554,7 @@ impl FrameSource for TiffSource {
             )));
         };
         // u16s must be aligned (an even offset in the page-aligned map).
-        if (m.as_ptr() as usize + start) % 2 != 0 {
+        if !(m.as_ptr() as usize + start).is_multiple_of(2) {
             return Ok(None);
         }
         Ok(Some(Box::new(MappedFrame {
