@@ -489,6 +489,24 @@ impl TiffSource {
         }
     }
 
+    /// A frame index and buffer length that [`FrameSource`] calls must meet.
+    fn check_request(&self, index: usize, len: usize) -> Result<(), FrameError> {
+        if index >= self.pages.len() {
+            return Err(FrameError::OutOfRange {
+                index,
+                len: self.pages.len(),
+            });
+        }
+        if len != self.width * self.height {
+            return Err(FrameError::BufferSize {
+                got: len,
+                w: self.width,
+                h: self.height,
+            });
+        }
+        Ok(())
+    }
+
     fn decode_err(&self, frame: usize, detail: String) -> IoError {
         IoError::Decode {
             path: self.path.clone(),
@@ -510,19 +528,7 @@ impl FrameSource for TiffSource {
     }
     /// Reads frame `index` (0-based) as ADU.
     fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
-        if index >= self.pages.len() {
-            return Err(FrameError::OutOfRange {
-                index,
-                len: self.pages.len(),
-            });
-        }
-        if out.len() != self.width * self.height {
-            return Err(FrameError::BufferSize {
-                got: out.len(),
-                w: self.width,
-                h: self.height,
-            });
-        }
+        self.check_request(index, out.len())?;
         self.read_page(index, out).map_err(|e| FrameError::Read(e.to_string()))
     }
 
@@ -570,19 +576,7 @@ impl FrameSource for TiffSource {
         if self.sample != Sample::U16 {
             return Ok(false);
         }
-        if index >= self.pages.len() {
-            return Err(FrameError::OutOfRange {
-                index,
-                len: self.pages.len(),
-            });
-        }
-        if out.len() != self.width * self.height {
-            return Err(FrameError::BufferSize {
-                got: out.len(),
-                w: self.width,
-                h: self.height,
-            });
-        }
+        self.check_request(index, out.len())?;
         self.read_page_into(index, out)
             .map_err(|e| FrameError::Read(e.to_string()))?;
         Ok(true)
