@@ -11,12 +11,19 @@ pub fn percentile_f32(v: &[f32], p: f64) -> f32 {
     if s.is_empty() {
         return 0.0;
     }
-    s.sort_by(|a, b| a.total_cmp(b));
     let pos = (p / 100.0).clamp(0.0, 1.0) * (s.len() - 1) as f64;
     let lo = pos.floor() as usize;
     let hi = pos.ceil() as usize;
     let t = (pos - lo as f64) as f32;
-    s[lo] * (1.0 - t) + s[hi] * t
+    // The two order statistics by selection, not a full sort (camera maps
+    // have millions of pixels): the lo-th, then the least of those above it.
+    let (_, &mut v_lo, above) = s.select_nth_unstable_by(lo, |a, b| a.total_cmp(b));
+    let v_hi = if hi > lo {
+        above.iter().copied().min_by(|a, b| a.total_cmp(b)).unwrap_or(v_lo)
+    } else {
+        v_lo
+    };
+    v_lo * (1.0 - t) + v_hi * t
 }
 
 /// Mean and sample standard deviation.
@@ -48,5 +55,18 @@ mod tests {
         assert_eq!(median_f32(&v), 2.5);
         assert_eq!(percentile_f32(&v, 0.0), 1.0);
         assert_eq!(percentile_f32(&v, 100.0), 4.0);
+        assert_eq!(percentile_f32(&v, 25.0), 1.75);
+        // Against a full sort on a larger, shuffled set with ties.
+        let w: Vec<f32> = (0..1001)
+            .map(|i| ((i * 7919) % 1009) as f32 * 0.5 + (i % 3) as f32)
+            .collect();
+        let mut sorted = w.clone();
+        sorted.sort_by(|a, b| a.total_cmp(b));
+        for p in [0.0, 1.0, 12.5, 50.0, 77.7, 99.9, 100.0] {
+            let pos = p / 100.0 * 1000.0;
+            let (lo, hi) = (f64::floor(pos) as usize, f64::ceil(pos) as usize);
+            let t = (pos - lo as f64) as f32;
+            assert_eq!(percentile_f32(&w, p), sorted[lo] * (1.0 - t) + sorted[hi] * t, "p {p}");
+        }
     }
 }

@@ -27,6 +27,8 @@ pub struct DogFilter {
     rows2: Vec<usize>,
     /// Where a streamed application stands (see [`DogFilter::begin`]).
     st: Option<Stream>,
+    /// The padded row's border slots and the row values they reflect.
+    border: Vec<(usize, usize)>,
 }
 
 /// The state of one streamed application: frame size, block and ring
@@ -406,6 +408,14 @@ impl DogFilter {
         // Padded row: r reflected values each side, then zeros to the block size.
         self.padded.clear();
         self.padded.resize(wb + 2 * r, 0.0);
+        self.border.clear();
+        if w > 0 {
+            self.border.extend(
+                (0..r)
+                    .chain(r + w..w + 2 * r)
+                    .map(|i| (i, reflect(i as isize - r as isize, w))),
+            );
+        }
         // The horizontal results live in a ring of rows: a group reads rows
         // from at most y0 − r − rows (reflected at the bottom) to the newest
         // made, y0 + rows − 1 + r, so 2r + 2·rows + 2 slots are never
@@ -479,9 +489,18 @@ impl DogFilter {
         }
         let rows = |rk: usize, out: &mut Vec<usize>| {
             out.clear();
-            out.extend(
-                (0..kern.rows + 2 * rk).map(|i| (reflect(y0 as isize + i as isize - rk as isize, h) % ring) * wb),
-            );
+            let n = kern.rows + 2 * rk;
+            if y0 >= rk && y0 + n - rk <= h {
+                // Away from the top and bottom: consecutive rows, consecutive
+                // slots (no reflection and one modulo, not one per row).
+                let mut slot = (y0 - rk) % ring;
+                for _ in 0..n {
+                    out.push(slot * wb);
+                    slot = if slot + 1 == ring { 0 } else { slot + 1 };
+                }
+            } else {
+                out.extend((0..n).map(|i| (reflect(y0 as isize + i as isize - rk as isize, h) % ring) * wb));
+            }
         };
         rows(st.r1, &mut self.rows1);
         rows(st.r2, &mut self.rows2);
@@ -515,10 +534,11 @@ impl DogFilter {
     #[allow(clippy::too_many_arguments)]
     fn hrow(&mut self, src: crate::Rows, w: usize, y: usize, slot: usize, wb: usize, r: usize, kern: &Kernels) {
         let row = src.row(y);
-        // Only the 2r border values need the (slow, modulo) reflection.
+        // Only the 2r border values need the reflection (index pairs made
+        // once per frame size: a modulo each).
         self.padded[r..r + w].copy_from_slice(row);
-        for i in (0..r).chain(r + w..w + 2 * r) {
-            self.padded[i] = row[reflect(i as isize - r as isize, w)];
+        for &(i, j) in &self.border {
+            self.padded[i] = row[j];
         }
         let (narrow_is_1, kn, kw) = if self.k1.len() <= self.k2.len() {
             (true, &self.k1, &self.k2)
