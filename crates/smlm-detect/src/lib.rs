@@ -500,26 +500,31 @@ unsafe fn prefilter_interior_avx512(
     let f = flags.as_mut_ptr();
     // SAFETY (all loads and stores below): x − 1 ≥ 0 and x + 16 ≤ w − 1, so
     // every access stays within the w values of rows y − 1..=y + 1 and of flags.
-    let (vfloor, vzero, vt2, vt2k) = (
-        _mm512_set1_ps(floor),
-        _mm512_setzero_ps(),
-        _mm512_set1_ps(t2),
-        _mm512_set1_ps(t2 * kc0),
-    );
+    let (vfloor, vzero, vt2) = (_mm512_set1_ps(floor), _mm512_setzero_ps(), _mm512_set1_ps(t2));
     let (vu0, vu1) = (_mm512_set1_ps(u0), _mm512_set1_ps(u1));
+    let (vu00, vu01) = (_mm512_set1_ps(u0 * u0), _mm512_set1_ps(u0 * u1));
     let ones = _mm_set1_epi8(1);
-    // Flags of the 16 pixels from x (1 ≤ x, x + 16 ≤ w − 1).
-    let chunk = |x: usize| -> u16 {
+    // A cheap bound of the 16 pixels from x (1 ≤ x, x + 16 ≤ w − 1): the
+    // centre and its 4 neighbours, u₀²·ε² + u₀u₁·Σ₄ε² (a part of the
+    // separable bound). ~0.1 % of noise pixels pass it (the centre alone:
+    // ~1.5 %), so most runs, and most groups of four, stop here.
+    let weak = |x: usize| -> u16 {
         let v = _mm512_loadu_ps(c.add(x));
-        // The centre-tap bound first: ~1 % of noise pixels pass it, so most
-        // 16-pixel runs stop here.
-        let v2 = _mm512_mul_ps(v, v);
-        let e = _mm512_loadu_ps(ec.add(x));
-        let weak = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, vfloor)
+        let four = _mm512_add_ps(
+            _mm512_add_ps(_mm512_loadu_ps(ec.add(x - 1)), _mm512_loadu_ps(ec.add(x + 1))),
+            _mm512_add_ps(_mm512_loadu_ps(ea.add(x)), _mm512_loadu_ps(eb.add(x))),
+        );
+        let plus = _mm512_fmadd_ps(vu00, _mm512_loadu_ps(ec.add(x)), _mm512_mul_ps(vu01, four));
+        _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, vfloor)
             & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, vzero)
-            & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(v2, _mm512_mul_ps(vt2k, e));
+            & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(_mm512_mul_ps(v, v), _mm512_mul_ps(vt2, plus))
+    };
+    // The rest of the test for the pixels of run x that passed `weak`; stores the flags.
+    let full = |x: usize, weak: u16| -> u16 {
         let mut m = 0u16;
         if weak != 0 {
+            let v = _mm512_loadu_ps(c.add(x));
+            let v2 = _mm512_mul_ps(v, v);
             // Separable 3×3 bound: vertical sums at x − 1, x, x + 1, then horizontal.
             let sv = |o: usize| {
                 let s = _mm512_add_ps(_mm512_loadu_ps(ea.add(o)), _mm512_loadu_ps(eb.add(o)));
@@ -539,14 +544,26 @@ unsafe fn prefilter_interior_avx512(
     };
     let mut any: u16 = 0;
     let mut x = 1;
+    // Four runs at a time: four independent bound checks, one branch.
+    while x + 64 < w {
+        let ws = [weak(x), weak(x + 16), weak(x + 32), weak(x + 48)];
+        if ws == [0; 4] {
+            _mm512_storeu_si512(f.add(x) as *mut __m512i, _mm512_setzero_si512());
+        } else {
+            for (k, &wk) in ws.iter().enumerate() {
+                any |= full(x + 16 * k, wk);
+            }
+        }
+        x += 64;
+    }
     while x + 16 < w {
-        any |= chunk(x);
+        any |= full(x, weak(x));
         x += 16;
     }
     if x < w - 1 {
         // The last interior pixels: one more run, overlapping the previous
         // one (the same flags again), ending at w − 2.
-        any |= chunk(w - 17);
+        any |= full(w - 17, weak(w - 17));
     }
     let (ecr, cr) = (noise.row(y), dog.row(y));
     flags[0] = weak_flag(cr[0], ecr[0], kc0, floor, t2);
