@@ -274,43 +274,7 @@ impl CameraRoi {
     /// float movie) becomes d = 0 with blemish variance; returns how many.
     pub fn correct_and_noise(&self, raw_adu: &[f32], out_e: &mut [f32], out_e2: &mut [f32]) -> usize {
         let n = out_e.len();
-        self.correct_and_noise_range(raw_adu, out_e, out_e2, 0..n)
-    }
-
-    /// [`correct_and_noise`](Self::correct_and_noise) for the pixels `px`
-    /// (row-major indices) only: frame-sized buffers, a part of them done, so
-    /// that a frame can be corrected a few rows ahead of what reads it.
-    pub fn correct_and_noise_range(
-        &self,
-        raw_adu: &[f32],
-        out_e: &mut [f32],
-        out_e2: &mut [f32],
-        px: std::ops::Range<usize>,
-    ) -> usize {
-        self.correct_range(raw_adu, out_e, out_e2, px)
-    }
-
-    /// [`correct_and_noise_range`](Self::correct_and_noise_range) from a
-    /// uint16 frame's own counts (ADU), converted on the fly.
-    pub fn correct_and_noise_range_u16(
-        &self,
-        raw_adu: &[u16],
-        out_e: &mut [f32],
-        out_e2: &mut [f32],
-        px: std::ops::Range<usize>,
-    ) -> usize {
-        self.correct_range(raw_adu, out_e, out_e2, px)
-    }
-
-    fn correct_range<R: RawSample>(
-        &self,
-        raw_adu: &[R],
-        out_e: &mut [f32],
-        out_e2: &mut [f32],
-        px: std::ops::Range<usize>,
-    ) -> usize {
-        let (e, e2) = (&mut out_e[px.clone()], &mut out_e2[px.clone()]);
-        self.correct_into(raw_adu, px, e, e2)
+        self.correct_into(raw_adu, 0..n, out_e, out_e2)
     }
 
     /// Corrects the frame pixels `px` (row-major indices into `raw_adu` and
@@ -460,8 +424,10 @@ mod tests {
         roi.correct_and_noise(&raw, &mut d, &mut e);
         // In two parts, as the streamed pipeline does.
         let (mut d16, mut e16) = (vec![-1.0; n], vec![-1.0; n]);
-        assert_eq!(roi.correct_and_noise_range_u16(&raw16, &mut d16, &mut e16, 0..2 * w), 0);
-        assert_eq!(roi.correct_and_noise_range_u16(&raw16, &mut d16, &mut e16, 2 * w..n), 0);
+        let (d0, d1) = d16.split_at_mut(2 * w);
+        let (e0, e1) = e16.split_at_mut(2 * w);
+        assert_eq!(roi.correct_into(&raw16, 0..2 * w, d0, e0), 0);
+        assert_eq!(roi.correct_into(&raw16, 2 * w..n, d1, e1), 0);
         assert_eq!((d16, e16), (d, e));
     }
 

@@ -761,35 +761,6 @@ fn centroid3(dog: Rows, w: usize, h: usize, x: usize, y: usize) -> (f64, f64) {
     }
 }
 
-/// What [`Detector::detect`] does to blemish pixels, done in the caller's
-/// own buffers so that no frame copy is needed: saves the blemish pixels'
-/// values and noise into `saved`, then fills them (see `fill_blemishes`).
-/// Detect with an empty `blemish_idx` afterwards, then undo with
-/// [`restore_blemishes`] so that the fit still sees the blemish noise.
-#[allow(clippy::too_many_arguments)]
-pub fn fill_blemishes_in_place(
-    d: &mut [f32],
-    noise: &mut [f32],
-    idx: &[usize],
-    blemish: &[bool],
-    fill_var: f32,
-    w: usize,
-    h: usize,
-    saved: &mut Vec<(f32, f32)>,
-) {
-    saved.clear();
-    saved.extend(idx.iter().map(|&i| (d[i], noise[i])));
-    fill_blemishes(d, noise, idx, blemish, fill_var, w, h);
-}
-
-/// Puts back what [`fill_blemishes_in_place`] saved.
-pub fn restore_blemishes(d: &mut [f32], noise: &mut [f32], idx: &[usize], saved: &[(f32, f32)]) {
-    for (&i, &(v, e)) in idx.iter().zip(saved) {
-        d[i] = v;
-        noise[i] = e;
-    }
-}
-
 /// Replaces blemish pixels by the mean of their good 8-neighbours (or the
 /// frame median if none) and gives them the stand-in noise of eq. 9. Only
 /// the mask decides who is a neighbour, so filling in place gives the same
@@ -808,15 +779,17 @@ fn fill_blemishes(
     }
 }
 
-/// Fills blemish pixel `i` as [`fill_blemishes_in_place`] does (the mean of
-/// its good 8-neighbours, which must be final; noise `fill_var` + max(d,0) + 1),
-/// for callers that make a frame ready a few rows at a time.
-pub fn fill_blemish(d: &mut [f32], noise: &mut [f32], i: usize, blemish: &[bool], fill_var: f32, w: usize, h: usize) {
+/// Fills blemish pixel `i` (the mean of its good 8-neighbours, which must be
+/// final; noise `fill_var` + max(d,0) + 1).
+fn fill_blemish(d: &mut [f32], noise: &mut [f32], i: usize, blemish: &[bool], fill_var: f32, w: usize, h: usize) {
     fill_blemish_ring(d, noise, h.max(1), i, blemish, fill_var, w, h);
 }
 
-/// [`fill_blemish`] on rings of `rows` rows (frame row y in slot y mod rows;
-/// `i` and `blemish` index the whole frame).
+/// Fills blemish pixel `i` of a frame held in rings of `rows` rows (frame
+/// row y in slot y mod rows; `i` and `blemish` index the whole frame): the
+/// mean of its good 8-neighbours, which must be final, with noise
+/// `fill_var` + max(d,0) + 1, as [`Detector::detect`] fills blemishes; for
+/// callers that make a frame ready a few rows at a time.
 #[allow(clippy::too_many_arguments)]
 pub fn fill_blemish_ring(
     d: &mut [f32],
@@ -930,36 +903,6 @@ mod tests {
         det.detect(&input(&d, &noise, &[16 * w + 14], &bl, 2.0, w, h), &mut c);
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!((c[0].col, c[0].row), (16, 16));
-    }
-
-    #[test]
-    fn in_place_blemish_filling_detects_the_same_and_restores_the_frame() {
-        let (w, h) = (40, 36);
-        let mut d = spot(w, h, 16.5, 16.5, 1000.0, 1.4, 5.0);
-        d.iter_mut()
-            .zip(spot(w, h, 30.2, 8.7, 600.0, 1.4, 0.0))
-            .for_each(|(a, b)| *a += b);
-        let mut noise: Vec<f32> = d.iter().map(|v| 2.0 + v + 1.0).collect();
-        let mut bl = vec![false; w * h];
-        // A hot pixel next to a spot, two adjacent blemishes, a corner.
-        let idx = vec![16 * w + 14, 8 * w + 29, 8 * w + 30, 0];
-        for &i in &idx {
-            d[i] = 5000.0;
-            noise[i] = 1e8;
-            bl[i] = true;
-        }
-        let mut det = Detector::new(DetectConfig::default());
-        let mut want = Vec::new();
-        det.detect(&input(&d, &noise, &idx, &bl, 2.0, w, h), &mut want);
-        let (d0, n0) = (d.clone(), noise.clone());
-        let mut saved = Vec::new();
-        fill_blemishes_in_place(&mut d, &mut noise, &idx, &bl, 2.0, w, h, &mut saved);
-        let mut got = Vec::new();
-        det.detect(&input(&d, &noise, &[], &bl, 2.0, w, h), &mut got);
-        restore_blemishes(&mut d, &mut noise, &idx, &saved);
-        assert_eq!(got, want);
-        assert_eq!(want.len(), 2, "{want:?}");
-        assert_eq!((d, noise), (d0, n0));
     }
 
     #[test]
