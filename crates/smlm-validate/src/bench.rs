@@ -192,7 +192,10 @@ impl fmt::Display for BenchReport {
                 self.runs[0].summary.seconds / self.runs[1].summary.seconds
             )?;
         }
-        writeln!(f, "(stage times are CPU seconds summed over threads)")?;
+        writeln!(
+            f,
+            "(stage times are CPU seconds summed over threads; frames lent from the memory map are read while they are corrected, so their reading counts as correction)"
+        )?;
         writeln!(
             f,
             "detection: recall {:.4}, precision {:.4} ({} true emitters, {} localizations, match radius 1 px)",
