@@ -775,14 +775,8 @@ fn fill_blemishes(
     h: usize,
 ) {
     for &i in idx {
-        fill_blemish(d, noise, i, blemish, fill_var, w, h);
+        fill_blemish_ring(d, noise, h.max(1), i, blemish, fill_var, w, h);
     }
-}
-
-/// Fills blemish pixel `i` (the mean of its good 8-neighbours, which must be
-/// final; noise `fill_var` + max(d,0) + 1).
-fn fill_blemish(d: &mut [f32], noise: &mut [f32], i: usize, blemish: &[bool], fill_var: f32, w: usize, h: usize) {
-    fill_blemish_ring(d, noise, h.max(1), i, blemish, fill_var, w, h);
 }
 
 /// Fills blemish pixel `i` of a frame held in rings of `rows` rows (frame

@@ -203,8 +203,8 @@ impl<'a> FrameWorker<'a> {
         // rings of rows, blemish pixels are filled for detection as soon as
         // their neighbours are corrected, and each candidate's fit ROI is
         // copied out (with the blemishes' own values) as soon as it is found.
-        let mut correct_s = self.detect_streamed(raw, &self.cam.blemish, &self.cam.blemish_idx);
-        if let (Some(bad), Raw::F32(raw_adu)) = (correct_s.1, raw) {
+        let (mut correct_s, bad) = self.detect_streamed(raw, &self.cam.blemish, &self.cam.blemish_idx);
+        if let (Some(bad), Raw::F32(raw_adu)) = (bad, raw) {
             if bad > 0 {
                 // NaN/Inf pixels of this frame are blemishes for detection too
                 // (rare: detect again, with a mask built for this frame).
@@ -221,11 +221,9 @@ impl<'a> FrameWorker<'a> {
                     .filter(|(_, &b)| b)
                     .map(|(i, _)| i)
                     .collect::<Vec<usize>>();
-                let again = self.detect_streamed(raw, &mask, &idx);
-                correct_s.0 += again.0;
+                correct_s += self.detect_streamed(raw, &mask, &idx).0;
             }
         }
-        let correct_s = correct_s.0;
         let t2 = std::time::Instant::now();
         match self.cfg.estimator {
             EstimatorKind::Wls => self.fit_all::<Wls>(frame, out),
@@ -259,7 +257,6 @@ impl<'a> FrameWorker<'a> {
             blemish,
             blemish_idx,
             next_blemish: 0,
-            fill_var: self.cam.median_var_e2,
             saved: &mut self.saved,
             rois: &mut self.rois,
             roi_half: self.cfg.roi_half_size,
@@ -414,7 +411,6 @@ struct Streamed<'a, 'b> {
     blemish_idx: &'b [usize],
     /// Index into `blemish_idx` of the next one to fill.
     next_blemish: usize,
-    fill_var: f32,
     /// Own values of `blemish_idx[..next_blemish]`.
     saved: &'b mut Vec<(f32, f32)>,
     rois: &'b mut RoiStore,
@@ -452,7 +448,9 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
             let i = idx[self.next_blemish];
             let k = ((i / w) % self.rows) * w + i % w;
             self.saved.push((self.d[k], self.noise[k]));
-            smlm_detect::fill_blemish_ring(self.d, self.noise, self.rows, i, self.blemish, self.fill_var, w, h);
+            // Blemishes get the median read noise for detection.
+            let fill_var = self.cam.median_var_e2;
+            smlm_detect::fill_blemish_ring(self.d, self.noise, self.rows, i, self.blemish, fill_var, w, h);
             self.next_blemish += 1;
         }
         self.seconds += t.elapsed().as_secs_f64();
@@ -550,8 +548,9 @@ where
             let cfg = *cfg;
             handles.push(scope.spawn(move || -> (StageTimes, Option<PipelineError>) {
                 let mut worker = FrameWorker::new(cam, cfg);
+                // Sized on first use: a memory-mapped uint16 movie needs neither.
                 let mut buf = Vec::new();
-                let mut buf16 = vec![0u16; w * h];
+                let mut buf16 = Vec::new();
                 let mut read = 0.0;
                 let mut failure = None;
                 loop {
@@ -570,15 +569,19 @@ where
                     // uint16 movies are corrected from their own counts: in
                     // the memory map where they lie as one run, else copied;
                     // others are read as floats.
-                    let got = src.map_u16(i).and_then(|mapped| match mapped {
-                        Some(m) => Ok(Frame::Mapped(m)),
-                        None if src.read_u16(i, &mut buf16)? => Ok(Frame::U16),
-                        None => {
-                            buf.resize(w * h, 0.0f32);
-                            src.read(i, &mut buf)?;
-                            Ok(Frame::F32)
+                    let mut get = || -> Result<Frame, smlm_core::FrameError> {
+                        if let Some(m) = src.map_u16(i)? {
+                            return Ok(Frame::Mapped(m));
                         }
-                    });
+                        buf16.resize(w * h, 0);
+                        if src.read_u16(i, &mut buf16)? {
+                            return Ok(Frame::U16);
+                        }
+                        buf.resize(w * h, 0.0);
+                        src.read(i, &mut buf)?;
+                        Ok(Frame::F32)
+                    };
+                    let got = get();
                     let frame = match got {
                         Ok(v) => v,
                         Err(e) => {
