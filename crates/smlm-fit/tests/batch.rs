@@ -4,20 +4,8 @@
 
 use smlm_fit::{fit, Estimator, FitBatch, FitOutput, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
 
-struct Rng(u64);
-impl Rng {
-    fn next_f64(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545F4914F6CDD1D) >> 11) as f64) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let u = self.next_f64().max(1e-300);
-        let v = self.next_f64();
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-}
+mod common;
+use common::Rng;
 
 /// ROIs: (data, weights, read-noise variance) of w×h pixels, and start points.
 #[allow(clippy::type_complexity)]

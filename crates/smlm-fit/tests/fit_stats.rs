@@ -4,36 +4,8 @@
 
 use smlm_fit::{crlb, fit, Estimator, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
 
-/// A tiny deterministic generator (xorshift64*) so this crate needs no rand.
-struct Rng(u64);
-impl Rng {
-    fn next_f64(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545F4914F6CDD1D) >> 11) as f64) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let u = self.next_f64().max(1e-300);
-        let v = self.next_f64();
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-    fn poisson(&mut self, mu: f64) -> f64 {
-        if mu < 30.0 {
-            let l = (-mu).exp();
-            let mut k = 0.0;
-            let mut p = 1.0;
-            loop {
-                p *= self.next_f64();
-                if p <= l {
-                    return k;
-                }
-                k += 1.0;
-            }
-        }
-        (mu + mu.sqrt() * self.normal()).round().max(0.0)
-    }
-}
+mod common;
+use common::Rng;
 
 fn run<E: Estimator>(photons: f64, bg: f64, rn_e: f64, n: usize, seed: u64) -> (f64, f64, f64, f64, usize) {
     let (w, h, s) = (11usize, 11usize, 1.4);
