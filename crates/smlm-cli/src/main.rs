@@ -10,6 +10,55 @@ mod cmd;
 use std::io::Write;
 use std::process::ExitCode;
 
+/// Large buffers (frames, camera maps, rings of rows) start on 64-byte
+/// boundaries: an AVX-512 load or store that straddles two cache lines costs
+/// two, and the system allocator returns large blocks 16 bytes past a page.
+struct LineAligned;
+
+// SAFETY: forwards to the system allocator with an alignment at least the
+// requested one; dealloc/realloc see the same layout rule.
+unsafe impl std::alloc::GlobalAlloc for LineAligned {
+    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
+        unsafe { std::alloc::System.alloc(line(l)) }
+    }
+    unsafe fn alloc_zeroed(&self, l: std::alloc::Layout) -> *mut u8 {
+        unsafe { std::alloc::System.alloc_zeroed(line(l)) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
+        unsafe { std::alloc::System.dealloc(p, line(l)) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, n: usize) -> *mut u8 {
+        let old = line(l);
+        let new = line(unsafe { std::alloc::Layout::from_size_align_unchecked(n, l.align()) });
+        if old.align() == new.align() {
+            unsafe { std::alloc::System.realloc(p, old, n) }
+        } else {
+            // The block crosses the size rule: move it by hand.
+            let q = unsafe { std::alloc::System.alloc(new) };
+            if !q.is_null() {
+                unsafe {
+                    std::ptr::copy_nonoverlapping(p, q, l.size().min(n));
+                    std::alloc::System.dealloc(p, old);
+                }
+            }
+            q
+        }
+    }
+}
+
+/// Blocks of 4 KiB and more are aligned to 64 bytes.
+fn line(l: std::alloc::Layout) -> std::alloc::Layout {
+    if l.size() >= 4096 && l.align() < 64 {
+        // SAFETY: 64 is a power of two and the size is unchanged.
+        unsafe { std::alloc::Layout::from_size_align_unchecked(l.size(), 64) }
+    } else {
+        l
+    }
+}
+
+#[global_allocator]
+static ALLOC: LineAligned = LineAligned;
+
 fn main() -> ExitCode {
     // A bug must still end in one clean line, even with RUST_BACKTRACE=1.
     std::panic::set_hook(Box::new(|info| {

@@ -12,6 +12,14 @@ use smlm_core::filter::reflect;
 /// Lanes per horizontal block (a multiple of every vertical block width).
 const L: usize = 64;
 
+/// Values per 64 bytes (cache line, AVX-512 vector).
+const ALIGN: usize = 16;
+
+/// Index of the first 64-byte-aligned value of `v`.
+fn aligned_offset(v: &[f32]) -> usize {
+    v.as_ptr().align_offset(64).min(ALIGN - 1)
+}
+
 /// Reusable buffers of the fused DoG.
 #[derive(Debug, Clone, Default)]
 pub struct DogFilter {
@@ -23,12 +31,18 @@ pub struct DogFilter {
     padded: Vec<f32>,
     h1: Vec<f32>,
     h2: Vec<f32>,
+    /// Offsets of the first 64-byte-aligned value of h1 and h2.
+    h_off: (usize, usize),
     rows1: Vec<usize>,
     rows2: Vec<usize>,
     /// Where a streamed application stands (see [`DogFilter::begin`]).
     st: Option<Stream>,
-    /// The padded row's border slots and the row values they reflect.
+    /// The padded row's slots that the edge blocks read, and the row values
+    /// they hold (reflected beyond the row).
     border: Vec<(usize, usize)>,
+    /// Blocks (in values, multiples of L) whose horizontal pass reads the
+    /// source row in place: every tap they read lies inside the row.
+    direct: (usize, usize),
 }
 
 /// The state of one streamed application: frame size, block and ring
@@ -201,8 +215,11 @@ macro_rules! simd_kernels {
     };
 }
 
-// AVX-512: 24 of the 32 registers hold 4 rows × 6 vectors of accumulators
-// (per input row: 6 loads and 4 broadcasts feed 24 multiply-adds).
+// AVX-512: 16 registers hold 4 rows × 4 vectors of accumulators (per input
+// row: 4 loads and 4 broadcasts feed 16 multiply-adds). Blocks of 64 lanes
+// tile every row exactly (the rows hold a multiple of 64 values): 6 vectors
+// per row did more work on 512-wide frames (576 lanes for 512) and were 18 %
+// slower on them in isolation.
 simd_kernels!(
     avx512,
     "avx512f",
@@ -210,7 +227,7 @@ simd_kernels!(
     16,
     4,
     4,
-    6,
+    4,
     _mm512_setzero_ps,
     _mm512_set1_ps,
     _mm512_loadu_ps,
@@ -409,20 +426,33 @@ impl DogFilter {
         self.padded.clear();
         self.padded.resize(wb + 2 * r, 0.0);
         self.border.clear();
+        // Block xb reads row values xb − r .. xb + L + r: inside the row for
+        // the middle blocks, which are filtered in place (no copy); the edge
+        // blocks read the padded copy, of which only their slots are filled.
+        let d0 = r.div_ceil(L) * L;
+        let d1 = if w >= d0 + L + r { (w - r - L) / L * L + L } else { d0 };
+        self.direct = (d0, d1.max(d0));
         if w > 0 {
-            self.border.extend(
-                (0..r)
-                    .chain(r + w..w + 2 * r)
-                    .map(|i| (i, reflect(i as isize - r as isize, w))),
-            );
+            for xb in (0..wb)
+                .step_by(L)
+                .filter(|&xb| xb < self.direct.0 || xb >= self.direct.1)
+            {
+                self.border
+                    .extend((xb..(xb + L + 2 * r).min(w + 2 * r)).map(|i| (i, reflect(i as isize - r as isize, w))));
+            }
+            self.border.sort_unstable();
+            self.border.dedup();
         }
         // The horizontal results live in a ring of rows: a group reads rows
         // from at most y0 − r − rows (reflected at the bottom) to the newest
         // made, y0 + rows − 1 + r, so 2r + 2·rows + 2 slots are never
         // overwritten while needed, and stay in cache for any frame width.
         let ring = (2 * r + 2 * kern.rows + 2).min(h).max(1);
-        self.h1.resize(wb * ring + kern.vblock, 0.0);
-        self.h2.resize(wb * ring + kern.vblock, 0.0);
+        // Rows start on 64-byte boundaries (wb is a multiple of 16 values):
+        // a vector load that straddles two cache lines costs two.
+        self.h1.resize(wb * ring + kern.vblock + ALIGN, 0.0);
+        self.h2.resize(wb * ring + kern.vblock + ALIGN, 0.0);
+        self.h_off = (aligned_offset(&self.h1), aligned_offset(&self.h2));
         let pad = kern.rows - 1;
         let padded = |k: &[f32], sign: f32, out: &mut Vec<f32>| {
             out.clear();
@@ -484,7 +514,7 @@ impl DogFilter {
         // Horizontal rows are made just ahead of their use, so the rows a
         // group reads are still in cache.
         while st.made <= (y0 + kern.rows - 1 + r).min(h - 1) {
-            self.hrow(src, w, st.made, (st.made % ring) * wb, wb, r, &kern);
+            self.hrow(src, st.made, (st.made % ring) * wb, wb, r, &kern);
             st.made += 1;
         }
         let rows = |rk: usize, out: &mut Vec<usize>| {
@@ -512,10 +542,10 @@ impl DogFilter {
         // rowsₖ has rows + 2rₖ entries and the kernels are padded by rows − 1.
         unsafe {
             (kern.vrows)(
-                self.h1.as_ptr(),
+                self.h1[self.h_off.0..].as_ptr(),
                 &self.k1v,
                 &self.rows1,
-                self.h2.as_ptr(),
+                self.h2[self.h_off.1..].as_ptr(),
                 &self.k2v,
                 &self.rows2,
                 nr,
@@ -530,13 +560,10 @@ impl DogFilter {
 
     /// Horizontal pass of both kernels for source row `y`.
     /// Writes to the ring slot starting at `slot` (values).
-    #[allow(clippy::too_many_arguments)]
-    #[allow(clippy::too_many_arguments)]
-    fn hrow(&mut self, src: crate::Rows, w: usize, y: usize, slot: usize, wb: usize, r: usize, kern: &Kernels) {
+    fn hrow(&mut self, src: crate::Rows, y: usize, slot: usize, wb: usize, r: usize, kern: &Kernels) {
         let row = src.row(y);
-        // Only the 2r border values need the reflection (index pairs made
-        // once per frame size: a modulo each).
-        self.padded[r..r + w].copy_from_slice(row);
+        // Only the edge blocks' slots of the padded row are filled (index
+        // pairs made once per frame size); the middle blocks read the row.
         for &(i, j) in &self.border {
             self.padded[i] = row[j];
         }
@@ -545,13 +572,26 @@ impl DogFilter {
         } else {
             (false, &self.k2, &self.k1)
         };
-        let (o1, o2) = (self.h1[slot..].as_mut_ptr(), self.h2[slot..].as_mut_ptr());
+        debug_assert_eq!(kw.len() / 2, r);
+        let (o1, o2) = (
+            self.h1[self.h_off.0 + slot..].as_mut_ptr(),
+            self.h2[self.h_off.1 + slot..].as_mut_ptr(),
+        );
         let (on, ow) = if narrow_is_1 { (o1, o2) } else { (o2, o1) };
-        let base = &self.padded[r - kw.len() / 2..];
-        debug_assert!(base.len() >= wb + kw.len() - 1);
-        // SAFETY: the CPU supports the kernels; base holds wb + 2·r_wide values;
-        // h1/h2 rows hold wb values; wb is a multiple of L.
-        unsafe { (kern.hrow)(base.as_ptr(), kn, kw, wb, on, ow) };
+        let (d0, d1) = self.direct;
+        debug_assert!(self.padded.len() >= wb + 2 * r && d1 <= wb);
+        // SAFETY: the CPU supports the kernels; the padded row holds wb + 2r
+        // values and the row w; a middle block xb reads row values
+        // xb − r .. xb + L + r, inside the row by the choice of d0 and d1;
+        // h1/h2 rows hold wb values; every range is a multiple of L.
+        unsafe {
+            let p = self.padded.as_ptr();
+            (kern.hrow)(p, kn, kw, d0, on, ow);
+            if d1 > d0 {
+                (kern.hrow)(row.as_ptr().add(d0 - r), kn, kw, d1 - d0, on.add(d0), ow.add(d0));
+            }
+            (kern.hrow)(p.add(d1), kn, kw, wb - d1, on.add(d1), ow.add(d1));
+        }
     }
 }
 
@@ -571,6 +611,11 @@ mod tests {
             (1, 1),
             (3, 40),
             (20, 151),
+            // Rows wide enough for blocks read in place, with edge blocks
+            // of every kind (partial, full, beside the last middle one).
+            (203, 13),
+            (267, 6),
+            (531, 9),
         ] {
             let src: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 101) as f32).collect();
             for (s1, s2) in [(1.3, 3.2), (1.4, 3.5), (3.0, 1.2)] {
