@@ -37,8 +37,7 @@ pub struct DogFilter {
     rows2: Vec<usize>,
     /// Where a streamed application stands (see [`DogFilter::begin`]).
     st: Option<Stream>,
-    /// The padded row's slots that the edge blocks read, and the row values
-    /// they hold (reflected beyond the row).
+    /// The padded row's border slots and the row values they reflect.
     border: Vec<(usize, usize)>,
     /// Blocks (in values, multiples of L) whose horizontal pass reads the
     /// source row in place: every tap they read lies inside the row.
@@ -433,15 +432,11 @@ impl DogFilter {
         let d1 = if w >= d0 + L + r { (w - r - L) / L * L + L } else { d0 };
         self.direct = (d0, d1.max(d0));
         if w > 0 {
-            for xb in (0..wb)
-                .step_by(L)
-                .filter(|&xb| xb < self.direct.0 || xb >= self.direct.1)
-            {
-                self.border
-                    .extend((xb..(xb + L + 2 * r).min(w + 2 * r)).map(|i| (i, reflect(i as isize - r as isize, w))));
-            }
-            self.border.sort_unstable();
-            self.border.dedup();
+            self.border.extend(
+                (0..r)
+                    .chain(r + w..w + 2 * r)
+                    .map(|i| (i, reflect(i as isize - r as isize, w))),
+            );
         }
         // The horizontal results live in a ring of rows: a group reads rows
         // from at most y0 − r − rows (reflected at the bottom) to the newest
@@ -562,8 +557,14 @@ impl DogFilter {
     /// Writes to the ring slot starting at `slot` (values).
     fn hrow(&mut self, src: crate::Rows, y: usize, slot: usize, wb: usize, r: usize, kern: &Kernels) {
         let row = src.row(y);
-        // Only the edge blocks' slots of the padded row are filled (index
-        // pairs made once per frame size); the middle blocks read the row.
+        // The edge blocks read the padded copy (row values −r .. d0 + r and
+        // d1 − r .. w + r; only the 2r border values need the reflection,
+        // index pairs made once per frame size), the middle blocks the row.
+        let (d0, d1) = self.direct;
+        let w = row.len();
+        let (left, right) = ((d0 + r).min(w), (d1 - r).min(w));
+        self.padded[r..r + left].copy_from_slice(&row[..left]);
+        self.padded[r + right..r + w].copy_from_slice(&row[right..]);
         for &(i, j) in &self.border {
             self.padded[i] = row[j];
         }
@@ -578,7 +579,6 @@ impl DogFilter {
             self.h2[self.h_off.1 + slot..].as_mut_ptr(),
         );
         let (on, ow) = if narrow_is_1 { (o1, o2) } else { (o2, o1) };
-        let (d0, d1) = self.direct;
         debug_assert!(self.padded.len() >= wb + 2 * r && d1 <= wb);
         // SAFETY: the CPU supports the kernels; the padded row holds wb + 2r
         // values and the row w; a middle block xb reads row values

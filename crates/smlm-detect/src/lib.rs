@@ -123,8 +123,8 @@ pub struct Detector {
     k1p: Vec<f64>,
     k2p: Vec<f64>,
     k2: Vec<f32>,
-    /// Scratch for the variance of border pixels (folded x and y weights).
-    local: (Folded, Folded),
+    /// Folded weights for the variance of border pixels.
+    folds: BorderFolds,
     radius: usize,
     sum_k2: f64,
     work: Vec<f32>,
@@ -175,7 +175,7 @@ impl Detector {
             k1p: (-(radius as isize)..=radius as isize).map(|i| at(&k1, r1, i)).collect(),
             k2p: (-(radius as isize)..=radius as isize).map(|i| at(&k2, r2, i)).collect(),
             k2: kk,
-            local: (Vec::new(), Vec::new()),
+            folds: BorderFolds::default(),
             radius,
             sum_k2,
             work: Vec::new(),
@@ -355,7 +355,7 @@ impl Detector {
                     &self.k2,
                     &self.k2p,
                     self.radius,
-                    &mut self.local,
+                    &mut self.folds,
                     noise,
                     w,
                     h,
@@ -649,7 +649,7 @@ fn dog_variance(
     k2d: &[f32],
     k2: &[f64],
     radius: usize,
-    local: &mut (Folded, Folded),
+    folds: &mut BorderFolds,
     noise: Rows,
     w: usize,
     h: usize,
@@ -675,12 +675,20 @@ fn dog_variance(
         // Near the border several taps read the same pixel, so their weights
         // add before squaring. Reflection acts on each axis separately, so
         // fold the 1-D kernels per axis: k_eff(sx, sy) = a₁(sx)b₁(sy) − a₂(sx)b₂(sy).
-        fold(k1, k2, radius, x, w, &mut local.0);
-        fold(k1, k2, radius, y, h, &mut local.1);
+        // The folds of the border coordinates are made once per frame size.
+        folds.prepare(k1, k2, radius, w, h);
+        let BorderFolds {
+            x: fx,
+            y: fy,
+            tmp: (tx, ty),
+            ..
+        } = folds;
+        let fx = axis_weights(fx, k1, k2, radius, x, tx);
+        let fy = axis_weights(fy, k1, k2, radius, y, ty);
         let mut acc = 0.0;
-        for &(sy, b1, b2) in &local.1 {
+        for &(sy, b1, b2) in fy {
             let nrow = noise.row(sy);
-            for &(sx, a1, a2) in &local.0 {
+            for &(sx, a1, a2) in fx {
                 let kv = a1 * b1 - a2 * b2;
                 acc += kv * kv * nrow[sx] as f64;
             }
@@ -691,6 +699,59 @@ fn dog_variance(
 
 /// Folded 1-D weights: (pixel index, inner weight, outer weight).
 type Folded = Vec<(usize, f64, f64)>;
+
+/// The folded 1-D weights of every border coordinate (within the filter
+/// radius of an edge) of each axis, for one frame size: folding looks up
+/// each tap's pixel among those already folded, too slow to repeat for each
+/// border candidate (almost half of the candidates on a 512² frame).
+#[derive(Debug, Clone, Default)]
+struct BorderFolds {
+    /// Frame size (w, h) the folds are for.
+    size: (usize, usize),
+    /// Per coordinate: its folded weights, empty away from the edges.
+    x: Vec<Folded>,
+    y: Vec<Folded>,
+    /// Scratch for the weights of a coordinate away from the edges.
+    tmp: (Folded, Folded),
+}
+
+impl BorderFolds {
+    fn prepare(&mut self, k1: &[f64], k2: &[f64], r: usize, w: usize, h: usize) {
+        if self.size == (w, h) && self.x.len() == w && self.y.len() == h {
+            return;
+        }
+        let axis = |n: usize| -> Vec<Folded> {
+            (0..n)
+                .map(|c| {
+                    let mut f = Vec::new();
+                    if c < r || c + r >= n {
+                        fold(k1, k2, r, c, n, &mut f);
+                    }
+                    f
+                })
+                .collect()
+        };
+        (self.x, self.y, self.size) = (axis(w), axis(h), (w, h));
+    }
+}
+
+/// The 1-D weights around `c`: folded (from `cache`) near an edge, else the
+/// kernels themselves (what `fold` gives there: no tap leaves the axis).
+fn axis_weights<'a>(
+    cache: &'a [Folded],
+    k1: &[f64],
+    k2: &[f64],
+    r: usize,
+    c: usize,
+    tmp: &'a mut Folded,
+) -> &'a Folded {
+    if !cache[c].is_empty() {
+        return &cache[c];
+    }
+    tmp.clear();
+    tmp.extend(k1.iter().zip(k2).enumerate().map(|(j, (&a, &b))| (c + j - r, a, b)));
+    tmp
+}
 
 /// Folds the two centred 1-D kernels (radius `r`, zero-padded) onto the
 /// reflected pixel indices around `c` on an axis of length `n`.
@@ -921,7 +982,7 @@ mod tests {
                 &det.k2,
                 &det.k2p,
                 det.radius,
-                &mut det.local,
+                &mut det.folds,
                 Rows::new(&noise, w, h),
                 w,
                 h,
@@ -990,7 +1051,7 @@ mod tests {
                         &det.k2,
                         &det.k2p,
                         det.radius,
-                        &mut det.local,
+                        &mut det.folds,
                         Rows::new(&noise, w, h),
                         w,
                         h,
