@@ -228,8 +228,8 @@ impl Detector {
         dog.resize(dog_rows * w, 0.0);
         let t2 = (self.cfg.threshold_snr * self.cfg.threshold_snr) as f32;
         let floor = (self.cfg.threshold_snr * (self.sum_k2 * min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
-        // Flags (0/1 bytes) padded to whole 8-byte words.
-        self.flags.resize(w.div_ceil(8) * 8, 0);
+        // Flags (0/1 bytes) padded to whole groups of four 8-byte words.
+        self.flags.resize(w.div_ceil(32) * 32, 0);
         self.flags[w..].fill(0);
         self.sv.resize(w, 0.0);
         // A row is examined once the DoG rows its window reaches are made
@@ -321,59 +321,66 @@ impl Detector {
         if !any {
             return;
         }
-        for (wi, word) in self.flags.chunks_exact(8).enumerate() {
-            // Visit only the set bytes of each 8-pixel word (~1 % of
+        for (gi, group) in self.flags.chunks_exact(32).enumerate() {
+            // Visit only the set bytes of each 32-pixel group (~0.1 % of
             // pixels are flagged; a per-byte loop cost a quarter of the
-            // detector's time).
-            let mut bits = u64::from_le_bytes(word.try_into().expect("8 bytes"));
-            while bits != 0 {
-                let b = (bits.trailing_zeros() / 8) as usize;
-                bits &= !(0xFFu64 << (8 * b));
-                let x = wi * 8 + b;
-                if !is_max3(dog, w, h, x, y) {
-                    continue;
-                }
-                let v = row[x];
-                // Var D ≥ Σ over the 3×3 centre of k²ε²: reject what cannot reach the threshold.
-                if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
-                    let mut lb = 0.0f32;
-                    for dy in 0..3 {
-                        let nrow = noise.row(y + dy - 1);
-                        for dx in 0..3 {
-                            lb += self.k2_centre[dy * 3 + dx] * nrow[x + dx - 1];
-                        }
-                    }
-                    if v * v < t2 * lb {
+            // detector's time, a per-word one still a few per cent).
+            let words: [u64; 4] =
+                std::array::from_fn(|k| u64::from_le_bytes(group[8 * k..8 * k + 8].try_into().expect("8 bytes")));
+            if words.iter().fold(0, |a, &b| a | b) == 0 {
+                continue;
+            }
+            for (k, &word) in words.iter().enumerate() {
+                let mut bits = word;
+                while bits != 0 {
+                    let b = (bits.trailing_zeros() / 8) as usize;
+                    bits &= !(0xFFu64 << (8 * b));
+                    let x = gi * 32 + k * 8 + b;
+                    if !is_max3(dog, w, h, x, y) {
                         continue;
                     }
+                    let v = row[x];
+                    // Var D ≥ Σ over the 3×3 centre of k²ε²: reject what cannot reach the threshold.
+                    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+                        let mut lb = 0.0f32;
+                        for dy in 0..3 {
+                            let nrow = noise.row(y + dy - 1);
+                            for dx in 0..3 {
+                                lb += self.k2_centre[dy * 3 + dx] * nrow[x + dx - 1];
+                            }
+                        }
+                        if v * v < t2 * lb {
+                            continue;
+                        }
+                    }
+                    if !is_window_max(dog, w, h, x, y, r) {
+                        continue;
+                    }
+                    let var = dog_variance(
+                        &self.k1p,
+                        &self.k2,
+                        &self.k2p,
+                        self.radius,
+                        &mut self.folds,
+                        noise,
+                        w,
+                        h,
+                        x,
+                        y,
+                    );
+                    let snr = v as f64 / var.sqrt();
+                    if snr < self.cfg.threshold_snr {
+                        continue;
+                    }
+                    let (cx, cy) = centroid3(dog, w, h, x, y);
+                    out.push(Candidate {
+                        row: y,
+                        col: x,
+                        x_px: cx,
+                        y_px: cy,
+                        snr,
+                    });
                 }
-                if !is_window_max(dog, w, h, x, y, r) {
-                    continue;
-                }
-                let var = dog_variance(
-                    &self.k1p,
-                    &self.k2,
-                    &self.k2p,
-                    self.radius,
-                    &mut self.folds,
-                    noise,
-                    w,
-                    h,
-                    x,
-                    y,
-                );
-                let snr = v as f64 / var.sqrt();
-                if snr < self.cfg.threshold_snr {
-                    continue;
-                }
-                let (cx, cy) = centroid3(dog, w, h, x, y);
-                out.push(Candidate {
-                    row: y,
-                    col: x,
-                    x_px: cx,
-                    y_px: cy,
-                    snr,
-                });
             }
         }
     }

@@ -241,7 +241,8 @@ impl<'a> FrameWorker<'a> {
     /// NaN/Inf pixels met (None where the raw type has none).
     fn detect_streamed(&mut self, raw: Raw, blemish: &[bool], blemish_idx: &[usize]) -> (f64, Option<usize>) {
         let (w, h) = (self.cam.width, self.cam.height);
-        self.ring_rows = self.detector.source_ring_rows(self.cfg.roi_half_size).min(h.max(1));
+        // The ring also holds the rows corrected ahead of the filter's need.
+        self.ring_rows = (self.detector.source_ring_rows(self.cfg.roi_half_size) + AHEAD_ROWS).min(h.max(1));
         self.d.resize(self.ring_rows * w, 0.0);
         self.noise.resize(self.ring_rows * w, 0.0);
         self.cands.clear();
@@ -398,6 +399,9 @@ enum Raw<'a> {
 /// of rows (see [`smlm_detect::RowSource`]), with blemish pixels filled as
 /// soon as their neighbours are corrected (their own values kept in
 /// `saved`), and each candidate's fit ROI copied out when it is found.
+/// Rows the streamed source corrects beyond what the filter asks for.
+const AHEAD_ROWS: usize = 12;
+
 struct Streamed<'a, 'b> {
     cam: &'a CameraRoi,
     raw: Raw<'b>,
@@ -423,10 +427,17 @@ struct Streamed<'a, 'b> {
 
 impl smlm_detect::RowSource for Streamed<'_, '_> {
     fn prepare(&mut self, upto: usize) {
-        let t = std::time::Instant::now();
         let (w, h) = (self.cam.width, self.cam.height);
         // One row more than asked: a blemish's fill reads the row below.
         let to = (upto + 1).min(h);
+        let idx = self.blemish_idx;
+        if self.corrected >= to && (self.next_blemish >= idx.len() || idx[self.next_blemish] >= upto * w) {
+            return; // already made (no clock read: this is called every few rows)
+        }
+        let t = std::time::Instant::now();
+        // Rows are corrected up to AHEAD_ROWS beyond the need, so most calls
+        // find their rows made.
+        let to = (to + AHEAD_ROWS).min(h);
         while self.corrected < to {
             // Rows up to the ring's wrap are contiguous slots.
             let y = self.corrected;
@@ -443,7 +454,6 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
             };
             self.corrected += n;
         }
-        let idx = self.blemish_idx;
         while self.next_blemish < idx.len() && idx[self.next_blemish] < upto * w {
             let i = idx[self.next_blemish];
             let k = ((i / w) % self.rows) * w + i % w;
