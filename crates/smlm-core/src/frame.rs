@@ -40,6 +40,14 @@ pub trait FrameSource: Send {
     fn is_empty(&self) -> bool {
         self.len() == 0
     }
+    /// A second, independent reader of the same frames (e.g. with its own
+    /// decoder), so that another thread can read frames while this one
+    /// does; None if the source cannot provide one (then threads share it).
+    /// A decoder of compressed frames is stateful: without forks, threads
+    /// would decode one frame at a time.
+    fn fork(&self) -> Option<Box<dyn FrameSource>> {
+        None
+    }
 }
 
 /// A uint16 frame held in a source's memory (see [`FrameSource::map_u16`]).

@@ -101,7 +101,8 @@ pub struct TiffSource {
     order: Order,
     big: bool,
     imagej_big: bool,
-    pages: Vec<Page>,
+    /// Shared with this source's forks.
+    pages: std::sync::Arc<[Page]>,
     raw: Option<Raw>,
     coded: Option<Coded>,
 }
@@ -357,7 +358,7 @@ impl TiffSource {
             order,
             big,
             imagej_big,
-            pages,
+            pages: pages.into(),
             raw,
             coded,
         })
@@ -519,6 +520,46 @@ impl TiffSource {
 impl FrameSource for TiffSource {
     fn len(&self) -> usize {
         self.pages.len()
+    }
+    /// Shares the page table and the memory map; opens the file again for
+    /// positioned reads and for its own decoder of compressed pages.
+    fn fork(&self) -> Option<Box<dyn FrameSource>> {
+        let raw = match &self.raw {
+            None => None,
+            Some(Raw::Mapped(m)) => Some(Raw::Mapped(m.clone())),
+            Some(Raw::File { file, .. }) => Some(Raw::File {
+                file: file.try_clone().ok()?,
+                buf: Vec::new(),
+            }),
+        };
+        let coded = match &self.coded {
+            None => None,
+            Some(c) => {
+                let ifd = c.current.or_else(|| {
+                    self.pages
+                        .iter()
+                        .find_map(|pg| matches!(pg.data, PageData::Coded { .. }).then_some(pg.ifd))
+                })?;
+                let f = Format {
+                    width: self.width as u64,
+                    height: self.height as u64,
+                    sample: self.sample,
+                };
+                Some(open_decoder(&self.path, ifd, f).ok()?)
+            }
+        };
+        Some(Box::new(TiffSource {
+            path: self.path.clone(),
+            width: self.width,
+            height: self.height,
+            sample: self.sample,
+            order: self.order,
+            big: self.big,
+            imagej_big: self.imagej_big,
+            pages: self.pages.clone(),
+            raw,
+            coded,
+        }))
     }
     fn width(&self) -> usize {
         self.width

@@ -21,6 +21,20 @@ fn check_both(path: &std::path::Path, want: &[Vec<f32>]) -> String {
     let mut b = TiffSource::open_buffered(path).unwrap();
     assert_eq!(read_all(&mut a), want);
     assert_eq!(read_all(&mut b), want);
+    // A fork (another thread's reader, with its own decoder) reads the same
+    // frames, also backwards, while the source it came from reads on.
+    for src in [&mut a, &mut b] {
+        let mut f = src.fork().expect("a TIFF source forks");
+        let n = want[0].len();
+        for k in (0..want.len()).rev() {
+            let (mut x, mut y) = (vec![0f32; n], vec![0f32; n]);
+            f.read(k, &mut x).unwrap();
+            src.read(want.len() - 1 - k, &mut y).unwrap();
+            assert_eq!(x, want[k], "fork, frame {k}");
+            assert_eq!(y, want[want.len() - 1 - k], "source after the fork");
+        }
+        assert!(f.read(want.len(), &mut vec![0f32; n]).is_err());
+    }
     let is_u16 = a.describe().contains("uint16");
     for src in [&mut a, &mut b] {
         for (k, f) in want.iter().enumerate() {

@@ -518,6 +518,28 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
     }
 }
 
+/// Gets frame `i` of `src`: uint16 movies as their own counts, lent from
+/// the memory map where they lie as one run, else copied into `buf16`;
+/// others as floats into `buf`.
+fn acquire<F: FrameSource + ?Sized>(
+    src: &mut F,
+    i: usize,
+    (w, h): (usize, usize),
+    buf16: &mut Vec<u16>,
+    buf: &mut Vec<f32>,
+) -> Result<Frame, smlm_core::FrameError> {
+    if let Some(m) = src.map_u16(i)? {
+        return Ok(Frame::Mapped(m));
+    }
+    buf16.resize(w * h, 0);
+    if src.read_u16(i, buf16)? {
+        return Ok(Frame::U16);
+    }
+    buf.resize(w * h, 0.0);
+    src.read(i, buf)?;
+    Ok(Frame::F32)
+}
+
 /// Localizes every frame of `source` with the camera terms `cam` (which
 /// must match the frame size) and pushes the results, in frame order, into
 /// `sink`. `progress(frames_done, localizations)` is called from this thread.
@@ -544,17 +566,22 @@ where
     let t0 = std::time::Instant::now();
     let workers = cfg.threads.max(1);
     let (res_tx, res_rx) = bounded::<(usize, Vec<Localization>)>(2 * workers + 2);
-    // Each worker takes the next frame index under the lock and decodes that
-    // frame itself, so a frame is corrected and filtered on the core that just
-    // wrote it (cache-warm), and no thread sits between source and workers.
-    let shared = std::sync::Mutex::new((source, 0usize));
+    // Each worker takes the next frame index and decodes that frame itself,
+    // so a frame is corrected and filtered on the core that just wrote it
+    // (cache-warm), and no thread sits between source and workers. Workers
+    // read through their own fork of the source where it gives one (its own
+    // decoder: compressed frames decode in parallel), else share it.
+    let mut forks: Vec<Option<Box<dyn FrameSource>>> = (1..workers).map(|_| source.fork()).collect();
+    forks.push(None); // the last worker reads the source itself
+    let shared = std::sync::Mutex::new(source);
+    let next_frame = std::sync::atomic::AtomicUsize::new(0);
     let mut summary = Summary::default();
     let mut first_error: Option<PipelineError> = None;
     std::thread::scope(|scope| {
         let mut handles = Vec::new();
-        for _ in 0..workers {
+        for mut own in forks {
             let res_tx = res_tx.clone();
-            let shared = &shared;
+            let (shared, next_frame) = (&shared, &next_frame);
             let cfg = *cfg;
             handles.push(scope.spawn(move || -> (StageTimes, Option<PipelineError>) {
                 let mut worker = FrameWorker::new(cam, cfg);
@@ -568,40 +595,28 @@ where
                         failure = Some(PipelineError::Interrupted);
                         break;
                     }
-                    let Ok(mut guard) = shared.lock() else { break };
-                    let (src, next) = &mut *guard;
-                    if *next >= n {
+                    let i = next_frame.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if i >= n {
                         break;
                     }
-                    let i = *next;
-                    *next += 1;
                     let t = std::time::Instant::now();
-                    // uint16 movies are corrected from their own counts: in
-                    // the memory map where they lie as one run, else copied;
-                    // others are read as floats.
-                    let mut get = || -> Result<Frame, smlm_core::FrameError> {
-                        if let Some(m) = src.map_u16(i)? {
-                            return Ok(Frame::Mapped(m));
-                        }
-                        buf16.resize(w * h, 0);
-                        if src.read_u16(i, &mut buf16)? {
-                            return Ok(Frame::U16);
-                        }
-                        buf.resize(w * h, 0.0);
-                        src.read(i, &mut buf)?;
-                        Ok(Frame::F32)
+                    let got = match own.as_deref_mut() {
+                        Some(src) => acquire(src, i, (w, h), &mut buf16, &mut buf),
+                        None => match shared.lock() {
+                            Ok(mut src) => acquire(&mut **src, i, (w, h), &mut buf16, &mut buf),
+                            Err(_) => break,
+                        },
                     };
-                    let got = get();
                     let frame = match got {
                         Ok(v) => v,
                         Err(e) => {
-                            *next = n; // the others stop too
+                            // The others stop too.
+                            next_frame.store(n, std::sync::atomic::Ordering::Relaxed);
                             failure = Some(PipelineError::Frame { index: i, err: e });
                             break;
                         }
                     };
                     read += t.elapsed().as_secs_f64();
-                    drop(guard);
                     let mut out = Vec::new();
                     match &frame {
                         Frame::Mapped(m) => worker.process_u16(i, m.samples(), &mut out),

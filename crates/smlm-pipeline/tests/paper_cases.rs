@@ -144,3 +144,72 @@ fn nan_pixels_are_frame_blemishes() {
         ratios.len()
     );
 }
+
+/// Workers read through forks of the source where it gives them (their own
+/// decoders: compressed frames decode in parallel), and the table is the
+/// same with or without forks, with one thread or two.
+#[test]
+fn workers_read_through_their_own_forks_with_the_same_result() {
+    use smlm_core::{FrameError, FrameSource, Localization, MemorySource};
+    use std::sync::{Arc, Condvar, Mutex};
+    /// Counts each reader's reads; each reader's first read waits (up to
+    /// 20 s) until every reader has started, so a fork left unused fails.
+    #[derive(Clone)]
+    struct Forking {
+        inner: MemorySource,
+        id: usize,
+        forks: bool,
+        reads: Arc<(Mutex<Vec<usize>>, Condvar)>,
+    }
+    impl FrameSource for Forking {
+        fn len(&self) -> usize {
+            self.inner.len()
+        }
+        fn width(&self) -> usize {
+            self.inner.width()
+        }
+        fn height(&self) -> usize {
+            self.inner.height()
+        }
+        fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+            let (m, cv) = &*self.reads;
+            let mut r = m.lock().unwrap();
+            r[self.id] += 1;
+            cv.notify_all();
+            let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+            while self.forks && r[self.id] == 1 && r.contains(&0) && std::time::Instant::now() < deadline {
+                r = cv.wait_timeout(r, std::time::Duration::from_millis(50)).unwrap().0;
+            }
+            drop(r);
+            self.inner.read(index, out)
+        }
+        fn fork(&self) -> Option<Box<dyn FrameSource>> {
+            self.forks
+                .then(|| Box::new(Forking { id: 1, ..self.clone() }) as Box<dyn FrameSource>)
+        }
+    }
+    let (_, cam, scene) = demo_cases(40, 9).remove(0);
+    let movie = smlm_pipeline::demo::simulate(&cam, &scene).unwrap();
+    let c = movie.sensor.measured().for_roi(0, 0, 128, 128).unwrap();
+    let run = |threads: usize, forks: bool| {
+        let mut src = Forking {
+            inner: movie.source.clone(),
+            id: 0,
+            forks,
+            reads: Arc::new((Mutex::new(vec![0, 0]), Condvar::new())),
+        };
+        let cfg = LocalizeConfig { threads, ..cfg() };
+        let mut out: Vec<Localization> = Vec::new();
+        smlm_pipeline::localize(&mut src, &c, &cfg, &mut out, |_, _| {}).unwrap();
+        let reads = src.reads.0.lock().unwrap().clone();
+        (out, reads)
+    };
+    let (one, _) = run(1, false);
+    let (shared, _) = run(2, false);
+    let (forked, reads) = run(2, true);
+    assert!(one.len() > 100, "{} localizations", one.len());
+    assert_eq!(shared, one);
+    assert_eq!(forked, one);
+    assert_eq!(reads.iter().sum::<usize>(), 40, "{reads:?}");
+    assert!(reads.iter().all(|&k| k > 0), "both readers read frames: {reads:?}");
+}
