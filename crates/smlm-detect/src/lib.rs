@@ -22,30 +22,46 @@ pub struct Rows<'a> {
     data: &'a [f32],
     w: usize,
     rows: usize,
+    /// ⌊2⁶⁴/rows⌋ + 1: y mod rows by two multiplications (Lemire's fastmod)
+    /// instead of a division, which cost a few per cent of the detector
+    /// (every row fetched by the window checks and the variance sums).
+    m: u64,
 }
 
 impl<'a> Rows<'a> {
     /// A ring of `rows` rows of `w` values (`data` holds rows·w; reading a
     /// row it lacks panics).
     pub fn new(data: &'a [f32], w: usize, rows: usize) -> Self {
+        let rows = rows.max(1);
         Rows {
             data,
             w,
-            rows: rows.max(1),
+            rows,
+            m: (u64::MAX / rows as u64).wrapping_add(1),
+        }
+    }
+
+    /// y mod rows (exact for y, rows < 2³²; larger ones divide).
+    #[inline(always)]
+    fn slot(&self, y: usize) -> usize {
+        if y <= u32::MAX as usize && self.rows <= u32::MAX as usize {
+            ((self.m.wrapping_mul(y as u64) as u128 * self.rows as u128) >> 64) as usize
+        } else {
+            y % self.rows
         }
     }
 
     /// Frame row `y` (w values).
     #[inline(always)]
     pub fn row(&self, y: usize) -> &'a [f32] {
-        let s = (y % self.rows) * self.w;
+        let s = self.slot(y) * self.w;
         &self.data[s..s + self.w]
     }
 
     /// The value at frame row `y`, column `x`.
     #[inline(always)]
     pub fn at(&self, y: usize, x: usize) -> f32 {
-        self.data[(y % self.rows) * self.w + x]
+        self.data[self.slot(y) * self.w + x]
     }
 }
 
@@ -965,6 +981,18 @@ mod tests {
         det.detect(&input(&d, &noise, &[16 * w + 14], &bl, 2.0, w, h), &mut c);
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!((c[0].col, c[0].row), (16, 16));
+    }
+
+    #[test]
+    fn ring_slots_equal_the_remainder() {
+        let data = vec![0.0f32; 1];
+        for rows in (1..300).chain([511, 512, 1000, 4095, 65_537, 1 << 20, u32::MAX as usize]) {
+            let r = Rows::new(&data, 0, rows);
+            let ys = (0..2000).chain([rows - 1, rows, rows + 1, 3 * rows - 1, 123_456_789, u32::MAX as usize]);
+            for y in ys.chain([u32::MAX as usize + 5, usize::MAX]) {
+                assert_eq!(r.slot(y), y % rows, "{y} mod {rows}");
+            }
+        }
     }
 
     #[test]
