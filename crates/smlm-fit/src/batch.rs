@@ -260,9 +260,11 @@ impl FitBatch {
         }
         // Pixel profiles (Edges::pixels): x pixels 0..w from edges 0..=w,
         // y pixels w..w+h from edges w+1..=w+h+1.
-        let mut a_ = ZERO;
+        let (mut a_, mut a_s) = (ZERO, ZERO);
         for l in 0..LANES {
             a_[l] = INV_SQRT_2PI / s[l];
+            // (a/σ) once per lane, not per pixel: the same quotient.
+            a_s[l] = a_[l] / s[l];
         }
         for j in 0..w + h {
             let e0 = if j < w { j } else { j + 1 };
@@ -278,7 +280,7 @@ impl FitBatch {
                     1.0 - 0.5 * (q0[l] + q1[l])
                 };
                 self.pd[j][l] = a_[l] * (g0[l] - g1[l]);
-                self.ps[j][l] = a_[l] / s[l] * (t0[l] * g0[l] - t1[l] * g1[l]);
+                self.ps[j][l] = a_s[l] * (t0[l] * g0[l] - t1[l] * g1[l]);
             }
         }
         let mut a = [[ZERO; 5]; 5];
