@@ -152,8 +152,16 @@ pub struct FrameWorker<'a> {
     cands: Vec<Candidate>,
     /// The fit ROIs of this frame's candidates, copied out as they are found.
     rois: RoiStore,
-    /// Batched fits of full-size ROIs (None where the CPU lacks FMA).
+    /// Batched fits of full-size ROIs (None where the CPU lacks FMA). Its
+    /// lanes carry over from one frame to the next: the last fits of a frame
+    /// finish beside the first of the next instead of in half-empty lanes.
     batch: Option<FitBatch>,
+    /// Frames whose tables are not complete yet (at most the one just
+    /// detected and the one before), in frame order.
+    pending: std::collections::VecDeque<Pending>,
+    /// The fits in the batch, by job id: frame, candidate index, candidate
+    /// and ROI (for the table row).
+    jobs: Vec<Option<Job>>,
     /// Blemish pixels' own values while detection sees them filled.
     saved: Vec<(f32, f32)>,
     /// Time spent per stage by this worker.
@@ -183,21 +191,53 @@ impl<'a> FrameWorker<'a> {
                 FitBatch::new(side, side)
             }),
             saved: Vec::new(),
+            pending: Default::default(),
+            jobs: Vec::new(),
             times: StageTimes::default(),
         }
     }
 
     /// Localizes one raw frame (ADU) into `out`.
     pub fn process(&mut self, frame: usize, raw_adu: &[f32], out: &mut Vec<Localization>) {
-        self.process_raw(frame, Raw::F32(raw_adu), out);
+        self.process_one(frame, Raw::F32(raw_adu), out);
     }
 
     /// [`process`](Self::process) for a uint16 frame's own counts (ADU).
     pub fn process_u16(&mut self, frame: usize, raw_adu: &[u16], out: &mut Vec<Localization>) {
-        self.process_raw(frame, Raw::U16(raw_adu), out);
+        self.process_one(frame, Raw::U16(raw_adu), out);
     }
 
-    fn process_raw(&mut self, frame: usize, raw: Raw, out: &mut Vec<Localization>) {
+    fn process_one(&mut self, frame: usize, raw: Raw, out: &mut Vec<Localization>) {
+        let mut got = |_: usize, locs: Vec<Localization>| out.extend(locs);
+        self.feed_raw(frame, raw, &mut got);
+        self.finish(&mut got);
+    }
+
+    /// Localizes one raw frame (ADU) of a stream of frames; `done(frame,
+    /// table)` gets each frame's table once it is complete: this frame's,
+    /// or the frame before's (the batched fits of a frame finish while the
+    /// next is detected). Call [`finish`](Self::finish) after the last frame.
+    pub fn feed(&mut self, frame: usize, raw_adu: &[f32], done: &mut impl FnMut(usize, Vec<Localization>)) {
+        self.feed_raw(frame, Raw::F32(raw_adu), done);
+    }
+
+    /// [`feed`](Self::feed) for a uint16 frame's own counts (ADU).
+    pub fn feed_u16(&mut self, frame: usize, raw_adu: &[u16], done: &mut impl FnMut(usize, Vec<Localization>)) {
+        self.feed_raw(frame, Raw::U16(raw_adu), done);
+    }
+
+    /// Completes the fits still in flight and hands over their tables.
+    pub fn finish(&mut self, done: &mut impl FnMut(usize, Vec<Localization>)) {
+        let t = std::time::Instant::now();
+        match self.cfg.estimator {
+            EstimatorKind::Wls => self.fit_until::<Wls>(None),
+            EstimatorKind::Mle => self.fit_until::<Mle>(None),
+        }
+        self.times.fit += t.elapsed().as_secs_f64();
+        self.emit(done);
+    }
+
+    fn feed_raw(&mut self, frame: usize, raw: Raw, done: &mut impl FnMut(usize, Vec<Localization>)) {
         let t1 = std::time::Instant::now();
         // The frame is corrected (eq. 3, 9) a few rows ahead of the DoG into
         // rings of rows, blemish pixels are filled for detection as soon as
@@ -226,10 +266,11 @@ impl<'a> FrameWorker<'a> {
         }
         let t2 = std::time::Instant::now();
         match self.cfg.estimator {
-            EstimatorKind::Wls => self.fit_all::<Wls>(frame, out),
-            EstimatorKind::Mle => self.fit_all::<Mle>(frame, out),
+            EstimatorKind::Wls => self.fit_all::<Wls>(frame),
+            EstimatorKind::Mle => self.fit_all::<Mle>(frame),
         }
         let t3 = std::time::Instant::now();
+        self.emit(done);
         // Correction ran inside detection, a few rows at a time.
         self.times.correct += correct_s;
         self.times.detect += (t2 - t1).as_secs_f64() - correct_s;
@@ -270,44 +311,102 @@ impl<'a> FrameWorker<'a> {
         (src.seconds, bad)
     }
 
-    /// Fits every candidate of the frame, appending to `out` in candidate
-    /// order: full-size ROIs eight at a time in SIMD lanes ([`FitBatch`],
-    /// the same results as one by one), ROIs clipped by the frame edge one
-    /// by one.
-    fn fit_all<E: Estimator>(&mut self, frame: usize, out: &mut Vec<Localization>) {
-        let base = out.len();
+    /// Fits every candidate of the frame into a table in candidate order:
+    /// full-size ROIs eight at a time in SIMD lanes ([`FitBatch`], the same
+    /// results as one by one), ROIs clipped by the frame edge one by one.
+    /// Fits of this frame may stay in the batch; those of earlier frames are
+    /// finished before this returns (a frame is at most one frame late).
+    fn fit_all<E: Estimator>(&mut self, frame: usize) {
         let n = self.cands.len();
         debug_assert_eq!(self.rois.meta.len(), n);
-        out.resize(base + n, Localization::default());
+        self.pending.push_back(Pending {
+            frame,
+            locs: vec![Localization::default(); n],
+            left: n,
+        });
         let p = self.cfg.pixel_size_nm;
-        let mut batch = self.batch.take();
-        let side = batch.as_ref().map(|b| b.size());
-        let mut next = 0;
-        loop {
-            // Fill free lanes with the next full-size ROIs; fit the others now.
-            while next < n && batch.as_ref().is_none_or(|b| b.has_room()) {
-                let (c, m) = (self.cands[next], self.rois.meta[next]);
-                let roi = self.rois.roi(next);
-                let start = self.model.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
-                match batch.as_mut() {
-                    Some(b) if side == Some((roi.width, roi.height)) => b.push(next, &self.model, &roi, start),
-                    _ => {
-                        let o = fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm);
-                        out[base + next] = localization(p, frame, &c, &m, &o);
-                    }
-                }
-                next += 1;
+        let side = self.batch.as_ref().map(|b| b.size());
+        for k in 0..n {
+            let (c, m) = (self.cands[k], self.rois.meta[k]);
+            let batched = self.batch.is_some() && side == Some((m.w, m.h));
+            while batched && self.batch.as_ref().is_some_and(|b| !b.has_room()) {
+                self.step::<E>();
             }
-            let Some(b) = batch.as_mut().filter(|b| !b.is_empty()) else {
-                break;
-            };
-            let (cands, meta) = (&self.cands, &self.rois.meta);
-            b.step::<E>(&self.model, &self.cfg.lm, |k, o| {
-                out[base + k] = localization(p, frame, &cands[k], &meta[k], &o);
-            });
+            let roi = self.rois.roi(k);
+            let start = self.model.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
+            if batched {
+                let job = match self.jobs.iter().position(|j| j.is_none()) {
+                    Some(i) => i,
+                    None => {
+                        self.jobs.push(None);
+                        self.jobs.len() - 1
+                    }
+                };
+                self.jobs[job] = Some(Job { frame, k, c, m });
+                if let Some(b) = self.batch.as_mut() {
+                    b.push(job, &self.model, &roi, start);
+                }
+            } else {
+                let o = fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm);
+                let f = self.pending.back_mut().expect("this frame is pending");
+                f.locs[k] = localization(p, frame, &c, &m, &o);
+                f.left -= 1;
+            }
         }
-        self.batch = batch;
+        self.fit_until::<E>(Some(frame));
     }
+
+    /// Steps the batch until no frame but `keep` (None: no frame) has fits
+    /// in flight.
+    fn fit_until<E: Estimator>(&mut self, keep: Option<usize>) {
+        while self.pending.iter().any(|f| f.left > 0 && Some(f.frame) != keep) {
+            if self.batch.as_ref().is_none_or(|b| b.is_empty()) {
+                debug_assert!(false, "a frame waits for fits that are not in the batch");
+                break;
+            }
+            self.step::<E>();
+        }
+    }
+
+    /// One batched evaluation and LM step; finished fits go to their frames' tables.
+    fn step<E: Estimator>(&mut self) {
+        let Some(b) = self.batch.as_mut() else { return };
+        let (jobs, pending, p) = (&mut self.jobs, &mut self.pending, self.cfg.pixel_size_nm);
+        b.step::<E>(&self.model, &self.cfg.lm, |job, o| {
+            let Some(j) = jobs[job].take() else { return };
+            if let Some(f) = pending.iter_mut().find(|f| f.frame == j.frame) {
+                f.locs[j.k] = localization(p, j.frame, &j.c, &j.m, &o);
+                f.left -= 1;
+            }
+        });
+    }
+
+    /// Hands over the complete tables at the front of the pending frames.
+    fn emit(&mut self, done: &mut impl FnMut(usize, Vec<Localization>)) {
+        while self.pending.front().is_some_and(|f| f.left == 0) {
+            if let Some(f) = self.pending.pop_front() {
+                done(f.frame, f.locs);
+            }
+        }
+    }
+}
+
+/// A frame whose table waits for fits still in the batch.
+#[derive(Debug)]
+struct Pending {
+    frame: usize,
+    locs: Vec<Localization>,
+    /// Fits not finished yet.
+    left: usize,
+}
+
+/// A fit in the batch: its frame, candidate index, candidate and ROI.
+#[derive(Debug, Clone, Copy)]
+struct Job {
+    frame: usize,
+    k: usize,
+    c: Candidate,
+    m: RoiMeta,
 }
 
 /// Where a candidate's ROI lies and what it holds.
@@ -617,16 +716,23 @@ where
                         }
                     };
                     read += t.elapsed().as_secs_f64();
-                    let mut out = Vec::new();
+                    // Tables come out when complete: this frame's or the one before's.
+                    let mut sent = true;
+                    let mut done = |k: usize, locs: Vec<Localization>| sent &= res_tx.send((k, locs)).is_ok();
                     match &frame {
-                        Frame::Mapped(m) => worker.process_u16(i, m.samples(), &mut out),
-                        Frame::U16 => worker.process_u16(i, &buf16, &mut out),
-                        Frame::F32 => worker.process(i, &buf, &mut out),
+                        Frame::Mapped(m) => worker.feed_u16(i, m.samples(), &mut done),
+                        Frame::U16 => worker.feed_u16(i, &buf16, &mut done),
+                        Frame::F32 => worker.feed(i, &buf, &mut done),
                     }
                     drop(frame);
-                    if res_tx.send((i, out)).is_err() {
+                    if !sent {
                         break;
                     }
+                }
+                if failure.is_none() {
+                    worker.finish(&mut |k, locs| {
+                        let _ = res_tx.send((k, locs));
+                    });
                 }
                 worker.times.read = read;
                 (worker.times, failure)

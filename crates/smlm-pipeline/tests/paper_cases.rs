@@ -213,3 +213,54 @@ fn workers_read_through_their_own_forks_with_the_same_result() {
     assert_eq!(reads.iter().sum::<usize>(), 40, "{reads:?}");
     assert!(reads.iter().all(|&k| k > 0), "both readers read frames: {reads:?}");
 }
+
+/// A worker fed a stream of frames hands over every frame's table exactly
+/// once, at most one frame late (its last batched fits finish beside the
+/// next frame's), and each table equals the one of that frame on its own.
+#[test]
+fn streamed_worker_tables_equal_per_frame_tables() {
+    use smlm_core::{FrameSource, Localization};
+    use smlm_pipeline::FrameWorker;
+    let (_, cam, scene) = demo_cases(30, 13).remove(0);
+    let mut movie = smlm_pipeline::demo::simulate(&cam, &scene).unwrap();
+    let c = movie.sensor.measured().for_roi(0, 0, 128, 128).unwrap();
+    let cfg = cfg();
+    let n = movie.source.len();
+    let frames: Vec<Vec<f32>> = (0..n)
+        .map(|i| {
+            let mut f = vec![0.0; 128 * 128];
+            movie.source.read(i, &mut f).unwrap();
+            f
+        })
+        .collect();
+    let mut single = FrameWorker::new(&c, cfg);
+    let alone: Vec<Vec<Localization>> = frames
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            let mut out = Vec::new();
+            single.process(i, f, &mut out);
+            out
+        })
+        .collect();
+    let mut w = FrameWorker::new(&c, cfg);
+    let mut got: Vec<(usize, usize, Vec<Localization>)> = Vec::new();
+    for (i, f) in frames.iter().enumerate() {
+        w.feed(i, f, &mut |k, locs| got.push((i, k, locs)));
+    }
+    w.finish(&mut |k, locs| got.push((n, k, locs)));
+    let order: Vec<usize> = got.iter().map(|g| g.1).collect();
+    assert_eq!(order, (0..n).collect::<Vec<_>>(), "each frame once, in order");
+    assert!(
+        got.iter().all(|g| g.0 == g.1 || g.0 == g.1 + 1),
+        "at most one frame late"
+    );
+    if smlm_fit::FitBatch::available() {
+        assert!(got.iter().any(|g| g.0 > g.1), "fits carried over to the next frame");
+    }
+    let total: usize = alone.iter().map(|t| t.len()).sum();
+    assert!(total > 100, "{total} localizations");
+    for (_, k, locs) in &got {
+        assert_eq!(locs, &alone[*k], "frame {k}");
+    }
+}
