@@ -617,6 +617,11 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
     }
 }
 
+/// A worker sends its finished tables once it holds this many frames, or
+/// this many localizations.
+const OUTBOX_FRAMES: usize = 16;
+const OUTBOX_LOCS: usize = 4096;
+
 /// Gets frame `i` of `src`: uint16 movies as their own counts, lent from
 /// the memory map where they lie as one run, else copied into `buf16`;
 /// others as floats into `buf`.
@@ -664,7 +669,9 @@ where
     }
     let t0 = std::time::Instant::now();
     let workers = cfg.threads.max(1);
-    let (res_tx, res_rx) = bounded::<(usize, Vec<Localization>)>(2 * workers + 2);
+    // Tables travel in batches of frames: one message per frame woke the
+    // writer (and spun in the channel) ~10⁴ times a second on small frames.
+    let (res_tx, res_rx) = bounded::<Vec<(usize, Vec<Localization>)>>(2 * workers + 2);
     // Each worker takes the next frame index and decodes that frame itself,
     // so a frame is corrected and filtered on the core that just wrote it
     // (cache-warm), and no thread sits between source and workers. Workers
@@ -689,6 +696,7 @@ where
                 let mut buf16 = Vec::new();
                 let mut read = 0.0;
                 let mut failure = None;
+                let (mut outbox, mut outbox_locs) = (Vec::new(), 0);
                 loop {
                     if smlm_core::cancel::requested() {
                         failure = Some(PipelineError::Interrupted);
@@ -717,22 +725,26 @@ where
                     };
                     read += t.elapsed().as_secs_f64();
                     // Tables come out when complete: this frame's or the one before's.
-                    let mut sent = true;
-                    let mut done = |k: usize, locs: Vec<Localization>| sent &= res_tx.send((k, locs)).is_ok();
+                    let mut done = |k: usize, locs: Vec<Localization>| {
+                        outbox_locs += locs.len();
+                        outbox.push((k, locs));
+                    };
                     match &frame {
                         Frame::Mapped(m) => worker.feed_u16(i, m.samples(), &mut done),
                         Frame::U16 => worker.feed_u16(i, &buf16, &mut done),
                         Frame::F32 => worker.feed(i, &buf, &mut done),
                     }
                     drop(frame);
-                    if !sent {
-                        break;
+                    if outbox.len() >= OUTBOX_FRAMES || outbox_locs >= OUTBOX_LOCS {
+                        outbox_locs = 0;
+                        if res_tx.send(std::mem::take(&mut outbox)).is_err() {
+                            break;
+                        }
                     }
                 }
                 if failure.is_none() {
-                    worker.finish(&mut |k, locs| {
-                        let _ = res_tx.send((k, locs));
-                    });
+                    worker.finish(&mut |k, locs| outbox.push((k, locs)));
+                    let _ = res_tx.send(outbox);
                 }
                 worker.times.read = read;
                 (worker.times, failure)
@@ -743,7 +755,7 @@ where
         // Ordered writer on this thread.
         let mut pending: BTreeMap<usize, Vec<Localization>> = BTreeMap::new();
         let mut next = 0usize;
-        for (i, locs) in res_rx.iter() {
+        for (i, locs) in res_rx.iter().flatten() {
             pending.insert(i, locs);
             while let Some(locs) = pending.remove(&next) {
                 let tw = std::time::Instant::now();
