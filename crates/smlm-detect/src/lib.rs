@@ -368,6 +368,16 @@ impl Detector {
                         if v * v < t2 * lb {
                             continue;
                         }
+                    } else {
+                        // On the frame's edge lines the same bound, with the
+                        // folded weights (the prefilter only tests the centre
+                        // tap there, and almost half of all exact variances
+                        // were of edge pixels that then failed).
+                        let lb = edge_bound(&self.k1p, &self.k2p, self.radius, &mut self.folds, noise, w, h, x, y);
+                        // 10⁻⁹ below: rounding cannot lift it over the exact sum.
+                        if (v as f64) * (v as f64) < t2 as f64 * lb * (1.0 - 1e-9) {
+                            continue;
+                        }
                     }
                     if !is_window_max(dog, w, h, x, y, r) {
                         continue;
@@ -718,6 +728,41 @@ fn dog_variance(
         }
         acc
     }
+}
+
+/// A lower bound of Var D at an edge pixel: the terms of the 3×3
+/// neighbourhood (inside the frame) of the exact, folded sum.
+#[allow(clippy::too_many_arguments)]
+fn edge_bound(
+    k1: &[f64],
+    k2: &[f64],
+    radius: usize,
+    folds: &mut BorderFolds,
+    noise: Rows,
+    w: usize,
+    h: usize,
+    x: usize,
+    y: usize,
+) -> f64 {
+    folds.prepare(k1, k2, radius, w, h);
+    let BorderFolds {
+        x: fx,
+        y: fy,
+        tmp: (tx, ty),
+        ..
+    } = folds;
+    let fx = axis_weights(fx, k1, k2, radius, x, tx);
+    let fy = axis_weights(fy, k1, k2, radius, y, ty);
+    let near = |s: usize, c: usize| s + 1 >= c && s <= c + 1;
+    let mut lb = 0.0;
+    for &(sy, b1, b2) in fy.iter().filter(|e| near(e.0, y)) {
+        let nrow = noise.row(sy);
+        for &(sx, a1, a2) in fx.iter().filter(|e| near(e.0, x)) {
+            let kv = a1 * b1 - a2 * b2;
+            lb += kv * kv * nrow[sx] as f64;
+        }
+    }
+    lb
 }
 
 /// Folded 1-D weights: (pixel index, inner weight, outer weight).
