@@ -42,6 +42,12 @@ pub struct DogFilter {
     /// Blocks (in values, multiples of L) whose horizontal pass reads the
     /// source row in place: every tap they read lies inside the row.
     direct: (usize, usize),
+    /// Ring offsets of the horizontal rows that frame rows −r … h + r + rows
+    /// reflect to (index y + r), for the groups at the top and bottom; made
+    /// once per geometry (h, ring, wb, r, rows): a reflection and a modulo
+    /// per row cost two divisions each.
+    edge_slots: Vec<usize>,
+    edge_key: (usize, usize, usize, usize, usize),
 }
 
 /// The state of one streamed application: frame size, block and ring
@@ -457,6 +463,15 @@ impl DogFilter {
         };
         padded(&self.k1, 1.0, &mut self.k1v);
         padded(&self.k2, -1.0, &mut self.k2v);
+        let key = (h, ring, wb, r, kern.rows);
+        if self.edge_key != key || self.edge_slots.is_empty() {
+            self.edge_slots.clear();
+            if h > 0 {
+                self.edge_slots
+                    .extend((-(r as isize)..(h + r + kern.rows) as isize).map(|y| (reflect(y, h) % ring) * wb));
+            }
+            self.edge_key = key;
+        }
         self.st = Some(Stream {
             w,
             h,
@@ -512,6 +527,7 @@ impl DogFilter {
             self.hrow(src, st.made, (st.made % ring) * wb, wb, r, &kern);
             st.made += 1;
         }
+        let edge_slots = &self.edge_slots;
         let rows = |rk: usize, out: &mut Vec<usize>| {
             out.clear();
             let n = kern.rows + 2 * rk;
@@ -524,7 +540,9 @@ impl DogFilter {
                     slot = if slot + 1 == ring { 0 } else { slot + 1 };
                 }
             } else {
-                out.extend((0..n).map(|i| (reflect(y0 as isize + i as isize - rk as isize, h) % ring) * wb));
+                // Frame row y0 + i − rk is at index y0 + i − rk + r.
+                let from = y0 + st.r - rk;
+                out.extend_from_slice(&edge_slots[from..from + n]);
             }
         };
         rows(st.r1, &mut self.rows1);

@@ -28,16 +28,40 @@ pub struct Rows<'a> {
     m: u64,
 }
 
+/// The size of a ring of rows and its fastmod constant, made once per
+/// frame by the ring's owner ([`Rows::in_ring`]): the constant takes a
+/// division, and views of the rings are made for every row.
+#[derive(Debug, Clone, Copy)]
+pub struct Ring {
+    rows: usize,
+    m: u64,
+}
+
+impl Ring {
+    pub fn new(rows: usize) -> Self {
+        let rows = rows.max(1);
+        Ring {
+            rows,
+            m: (u64::MAX / rows as u64).wrapping_add(1),
+        }
+    }
+}
+
 impl<'a> Rows<'a> {
     /// A ring of `rows` rows of `w` values (`data` holds rows·w; reading a
     /// row it lacks panics).
     pub fn new(data: &'a [f32], w: usize, rows: usize) -> Self {
-        let rows = rows.max(1);
+        Self::in_ring(data, w, Ring::new(rows))
+    }
+
+    /// [`new`](Self::new) with the ring's constant made beforehand.
+    #[inline(always)]
+    pub fn in_ring(data: &'a [f32], w: usize, ring: Ring) -> Self {
         Rows {
             data,
             w,
-            rows,
-            m: (u64::MAX / rows as u64).wrapping_add(1),
+            rows: ring.rows,
+            m: ring.m,
         }
     }
 
@@ -241,6 +265,7 @@ impl Detector {
         let reach = self.cfg.min_distance_px.max(1);
         let mut dog = std::mem::take(&mut self.f1);
         let dog_rows = self.dog_ring_rows(h);
+        let dog_ring = Ring::new(dog_rows);
         dog.resize(dog_rows * w, 0.0);
         let t2 = (self.cfg.threshold_snr * self.cfg.threshold_snr) as f32;
         let floor = (self.cfg.threshold_snr * (self.sum_k2 * min_noise_e2.max(1e-6) as f64).sqrt()) as f32;
@@ -264,7 +289,15 @@ impl Detector {
             let upto = if made >= h { h } else { made.saturating_sub(reach) };
             while next < upto {
                 let found = out.len();
-                self.select_row(Rows::new(&dog, w, dog_rows), src.noise(), w, h, next, (t2, floor), out);
+                self.select_row(
+                    Rows::in_ring(&dog, w, dog_ring),
+                    src.noise(),
+                    w,
+                    h,
+                    next,
+                    (t2, floor),
+                    out,
+                );
                 for c in &out[found..] {
                     src.found(c);
                 }

@@ -295,6 +295,7 @@ impl<'a> FrameWorker<'a> {
             d: &mut self.d,
             noise: &mut self.noise,
             rows: self.ring_rows,
+            ring: smlm_detect::Ring::new(self.ring_rows),
             corrected: 0,
             blemish,
             blemish_idx,
@@ -508,6 +509,7 @@ struct Streamed<'a, 'b> {
     noise: &'b mut [f32],
     /// Ring rows: frame row y is slot y mod rows.
     rows: usize,
+    ring: smlm_detect::Ring,
     /// Rows corrected so far.
     corrected: usize,
     blemish: &'b [bool],
@@ -566,11 +568,11 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
     }
 
     fn d(&self) -> smlm_detect::Rows<'_> {
-        smlm_detect::Rows::new(self.d, self.cam.width, self.rows)
+        smlm_detect::Rows::in_ring(self.d, self.cam.width, self.ring)
     }
 
     fn noise(&self) -> smlm_detect::Rows<'_> {
-        smlm_detect::Rows::new(self.noise, self.cam.width, self.rows)
+        smlm_detect::Rows::in_ring(self.noise, self.cam.width, self.ring)
     }
 
     /// Copies the candidate's ROI (clipped at the frame edges) out of the
