@@ -166,6 +166,28 @@ fn release(m: &Mmap, off: u64, len: usize) {
     }
 }
 
+/// Releases mapped frames in blocks: a small frame's own pages would cost
+/// a system call (and the other cores a TLB shootdown) per frame. A frame
+/// at least a block long releases its own pages; a smaller one, when it
+/// crosses into a new block, the block two behind the one it starts in
+/// (its frames were finished at least a block ago; a straggler there would
+/// only fault its pages back in). Resident memory stays within a few blocks.
+const RELEASE_BLOCK: usize = 4 << 20;
+
+fn release_behind(m: &Mmap, off: u64, len: usize) {
+    let Ok(s) = usize::try_from(off) else {
+        return;
+    };
+    if len >= RELEASE_BLOCK {
+        release(m, off, len);
+        return;
+    }
+    let (bs, be) = (s / RELEASE_BLOCK, (s + len) / RELEASE_BLOCK);
+    if be > bs && bs >= 2 {
+        release(m, ((bs - 2) * RELEASE_BLOCK) as u64, RELEASE_BLOCK);
+    }
+}
+
 /// How the walker's page is described in errors: "512×512 px uint16".
 fn format_name(w: u64, h: u64, s: Sample) -> String {
     format!("{w}×{h} px {}", s.name())
@@ -446,7 +468,7 @@ impl TiffSource {
                 })?;
                 out.put(sample, order, src, 0);
                 if let Raw::Mapped(m) = raw {
-                    release(m, *off, frame_bytes);
+                    release_behind(m, *off, frame_bytes);
                 }
                 Ok(())
             }
@@ -472,7 +494,7 @@ impl TiffSource {
                     })?;
                     out.put(sample, order, src, at);
                     if let Raw::Mapped(m) = raw {
-                        release(m, off, n);
+                        release_behind(m, off, n);
                     }
                 }
                 Ok(())
@@ -645,7 +667,7 @@ impl smlm_core::MappedU16 for MappedFrame {
 
 impl Drop for MappedFrame {
     fn drop(&mut self) {
-        release(&self.map, self.start as u64, self.len);
+        release_behind(&self.map, self.start as u64, self.len);
     }
 }
 

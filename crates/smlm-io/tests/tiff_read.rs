@@ -619,3 +619,62 @@ fn damaged_bigtiff_and_compressed_files_do_not_panic() {
         }
     }
 }
+
+/// Resident pages of the file mapping whose path is `path` (kB), from
+/// /proc/self/smaps.
+#[cfg(target_os = "linux")]
+fn mapped_rss_kb(path: &std::path::Path) -> usize {
+    let smaps = std::fs::read_to_string("/proc/self/smaps").unwrap();
+    let name = path.canonicalize().unwrap().to_string_lossy().into_owned();
+    let mut inside = false;
+    let mut kb = 0;
+    for line in smaps.lines() {
+        if line.contains(" /") || line.ends_with(']') || line.split_whitespace().count() == 5 {
+            // A mapping's header line: range, perms, offset, dev, inode[, path].
+            if line.split_whitespace().nth(1).is_some_and(|p| p.len() == 4) {
+                inside = line.ends_with(&name);
+            }
+        }
+        if inside {
+            if let Some(v) = line.strip_prefix("Rss:") {
+                kb += v.trim().trim_end_matches("kB").trim().parse::<usize>().unwrap();
+            }
+        }
+    }
+    kb
+}
+
+/// Frames read through the memory map are released behind the reader, so
+/// resident memory stays within a few blocks however long the movie.
+#[cfg(target_os = "linux")]
+#[test]
+fn mapped_frames_are_released_behind_the_reader() {
+    let d = tmp();
+    let p = d.path().join("long.tif");
+    let (w, h, n) = (512usize, 512usize, 64usize);
+    let frames: Vec<Vec<u16>> = (0..n)
+        .map(|k| (0..w * h).map(|i| ((k * 31 + i) % 4096) as u16).collect())
+        .collect();
+    encode_u16(&p, w as u32, h as u32, &frames, false, Compression::Uncompressed);
+    let movie_kb = n * w * h * 2 / 1024;
+    for lend in [true, false] {
+        let mut src = TiffSource::open(&p).unwrap();
+        let mut buf = vec![0u16; w * h];
+        for (k, f) in frames.iter().enumerate() {
+            if lend {
+                if let Some(m) = src.map_u16(k).unwrap() {
+                    assert_eq!(m.samples(), &f[..]);
+                    continue;
+                }
+            }
+            assert!(src.read_u16(k, &mut buf).unwrap());
+            assert_eq!(&buf, f);
+        }
+        let rss = mapped_rss_kb(&p);
+        // Three 4 MB blocks and a frame at most (the whole movie is 32 MB).
+        assert!(
+            rss <= 3 * 4096 + 512,
+            "lend {lend}: {rss} kB of the {movie_kb} kB movie still resident"
+        );
+    }
+}
