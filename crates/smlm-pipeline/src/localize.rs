@@ -495,13 +495,13 @@ enum Raw<'a> {
     U16(&'a [u16]),
 }
 
+/// Rows the streamed source corrects beyond what the filter asks for.
+const AHEAD_ROWS: usize = 12;
+
 /// A raw frame corrected for the detector a few rows at a time into rings
 /// of rows (see [`smlm_detect::RowSource`]), with blemish pixels filled as
 /// soon as their neighbours are corrected (their own values kept in
 /// `saved`), and each candidate's fit ROI copied out when it is found.
-/// Rows the streamed source corrects beyond what the filter asks for.
-const AHEAD_ROWS: usize = 12;
-
 struct Streamed<'a, 'b> {
     cam: &'a CameraRoi,
     raw: Raw<'b>,
