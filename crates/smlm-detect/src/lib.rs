@@ -741,25 +741,7 @@ fn dog_variance(
         // Near the border several taps read the same pixel, so their weights
         // add before squaring. Reflection acts on each axis separately, so
         // fold the 1-D kernels per axis: k_eff(sx, sy) = a₁(sx)b₁(sy) − a₂(sx)b₂(sy).
-        // The folds of the border coordinates are made once per frame size.
-        folds.prepare(k1, k2, radius, w, h);
-        let BorderFolds {
-            x: fx,
-            y: fy,
-            tmp: (tx, ty),
-            ..
-        } = folds;
-        let fx = axis_weights(fx, k1, k2, radius, x, tx);
-        let fy = axis_weights(fy, k1, k2, radius, y, ty);
-        let mut acc = 0.0;
-        for &(sy, b1, b2) in fy {
-            let nrow = noise.row(sy);
-            for &(sx, a1, a2) in fx {
-                let kv = a1 * b1 - a2 * b2;
-                acc += kv * kv * nrow[sx] as f64;
-            }
-        }
-        acc
+        folds.sum(k1, k2, radius, noise, (w, h), (x, y), false)
     }
 }
 
@@ -777,25 +759,7 @@ fn edge_bound(
     x: usize,
     y: usize,
 ) -> f64 {
-    folds.prepare(k1, k2, radius, w, h);
-    let BorderFolds {
-        x: fx,
-        y: fy,
-        tmp: (tx, ty),
-        ..
-    } = folds;
-    let fx = axis_weights(fx, k1, k2, radius, x, tx);
-    let fy = axis_weights(fy, k1, k2, radius, y, ty);
-    let near = |s: usize, c: usize| s + 1 >= c && s <= c + 1;
-    let mut lb = 0.0;
-    for &(sy, b1, b2) in fy.iter().filter(|e| near(e.0, y)) {
-        let nrow = noise.row(sy);
-        for &(sx, a1, a2) in fx.iter().filter(|e| near(e.0, x)) {
-            let kv = a1 * b1 - a2 * b2;
-            lb += kv * kv * nrow[sx] as f64;
-        }
-    }
-    lb
+    folds.sum(k1, k2, radius, noise, (w, h), (x, y), true)
 }
 
 /// Folded 1-D weights: (pixel index, inner weight, outer weight).
@@ -833,6 +797,43 @@ impl BorderFolds {
                 .collect()
         };
         (self.x, self.y, self.size) = (axis(w), axis(h), (w, h));
+    }
+}
+
+impl BorderFolds {
+    /// Σ k_eff²·ε² around pixel (x, y) with the folded weights, over every
+    /// pixel the kernel reaches, or (`near`) over its 3×3 neighbourhood only.
+    #[allow(clippy::too_many_arguments)]
+    fn sum(
+        &mut self,
+        k1: &[f64],
+        k2: &[f64],
+        radius: usize,
+        noise: Rows,
+        (w, h): (usize, usize),
+        (x, y): (usize, usize),
+        near: bool,
+    ) -> f64 {
+        // The folds of the border coordinates are made once per frame size.
+        self.prepare(k1, k2, radius, w, h);
+        let BorderFolds {
+            x: fx,
+            y: fy,
+            tmp: (tx, ty),
+            ..
+        } = self;
+        let fx = axis_weights(fx, k1, k2, radius, x, tx);
+        let fy = axis_weights(fy, k1, k2, radius, y, ty);
+        let keep = |s: usize, c: usize| !near || (s + 1 >= c && s <= c + 1);
+        let mut acc = 0.0;
+        for &(sy, b1, b2) in fy.iter().filter(|e| keep(e.0, y)) {
+            let nrow = noise.row(sy);
+            for &(sx, a1, a2) in fx.iter().filter(|e| keep(e.0, x)) {
+                let kv = a1 * b1 - a2 * b2;
+                acc += kv * kv * nrow[sx] as f64;
+            }
+        }
+        acc
     }
 }
 
