@@ -406,7 +406,11 @@ impl Detector {
                         // folded weights (the prefilter only tests the centre
                         // tap there, and almost half of all exact variances
                         // were of edge pixels that then failed).
-                        let lb = edge_bound(&self.k1p, &self.k2p, self.radius, &mut self.folds, noise, w, h, x, y);
+                        // A lower bound of Var D: the terms of the exact, folded
+                        // sum over the 3×3 neighbourhood inside the frame.
+                        let lb = self
+                            .folds
+                            .sum(&self.k1p, &self.k2p, self.radius, noise, (w, h), (x, y), true);
                         // 10⁻⁹ below: rounding cannot lift it over the exact sum.
                         if (v as f64) * (v as f64) < t2 as f64 * lb * (1.0 - 1e-9) {
                             continue;
@@ -743,23 +747,6 @@ fn dog_variance(
         // fold the 1-D kernels per axis: k_eff(sx, sy) = a₁(sx)b₁(sy) − a₂(sx)b₂(sy).
         folds.sum(k1, k2, radius, noise, (w, h), (x, y), false)
     }
-}
-
-/// A lower bound of Var D at an edge pixel: the terms of the 3×3
-/// neighbourhood (inside the frame) of the exact, folded sum.
-#[allow(clippy::too_many_arguments)]
-fn edge_bound(
-    k1: &[f64],
-    k2: &[f64],
-    radius: usize,
-    folds: &mut BorderFolds,
-    noise: Rows,
-    w: usize,
-    h: usize,
-    x: usize,
-    y: usize,
-) -> f64 {
-    folds.sum(k1, k2, radius, noise, (w, h), (x, y), true)
 }
 
 /// Folded 1-D weights: (pixel index, inner weight, outer weight).
