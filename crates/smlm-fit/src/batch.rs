@@ -297,10 +297,12 @@ impl FitBatch {
             let [mut dd, mut de, mut ds, mut d1, mut ee, mut es, mut e1, mut ss, mut s1, mut one] = [ZERO; 10];
             let [mut rd, mut re, mut rs, mut r1] = [ZERO; 4];
             let row = r * w;
+            // Row slices of exactly w: the loop below indexes with no bounds checks.
+            let (pe, pd, ps) = (&self.pe[..w], &self.pd[..w], &self.ps[..w]);
+            let (dr, wr, rr_) = (&self.d[row..row + w], &self.wt[row..row + w], &self.rn[row..row + w]);
             for c in 0..w {
-                let (ex, dex, dsx) = (self.pe[c], self.pd[c], self.ps[c]);
-                let i = row + c;
-                let (di, wi, ri) = (&self.d[i], &self.wt[i], &self.rn[i]);
+                let (ex, dex, dsx) = (pe[c], pd[c], ps[c]);
+                let (di, wi, ri) = (&dr[c], &wr[c], &rr_[c]);
                 // Log terms gathered in registers, stored after the lanes
                 // (a store into `self` inside would keep the loop scalar).
                 let (mut cos, mut ars) = (ZERO, [1.0; LANES]);
