@@ -391,14 +391,25 @@ impl PsfModel<5> for Gauss2d {
     fn start(&self, roi: &Roi, x_px: f64, y_px: f64) -> [f64; 5] {
         let (w, h) = (roi.width, roi.height);
         // Background: median of the ROI's border pixels (robust to the spot).
+        // (Top row, bottom row, then both ends of the rows between: the
+        // median does not depend on the order.)
         let mut edge = [0.0f32; 4 * MAX_SIDE];
         let mut n = 0;
-        for r in 0..h {
-            for c in 0..w {
-                if r == 0 || c == 0 || r + 1 == h || c + 1 == w {
-                    edge[n] = roi.data[r * w + c];
-                    n += 1;
-                }
+        let mut put = |v: f32| {
+            edge[n] = v;
+            n += 1;
+        };
+        let d = roi.data;
+        if h > 0 {
+            d[..w].iter().for_each(|&v| put(v));
+        }
+        if h > 1 {
+            d[(h - 1) * w..h * w].iter().for_each(|&v| put(v));
+        }
+        for r in 1..h.saturating_sub(1) {
+            put(d[r * w]);
+            if w > 1 {
+                put(d[r * w + w - 1]);
             }
         }
         let e = &mut edge[..n];
@@ -409,7 +420,19 @@ impl PsfModel<5> for Gauss2d {
         };
         let sum: f64 = roi.data.iter().map(|&d| d as f64 - b0).sum();
         let s = self.sigma0_px;
-        let peak = roi.data.iter().fold(f32::MIN, |m, &d| m.max(d)) as f64 - b0;
+        // Eight running maxima (max is exact in any order; one chain of 121
+        // dependent maxima was half the start's time).
+        let mut m8 = [f32::MIN; 8];
+        let chunks = roi.data.chunks_exact(8);
+        for (m, &v) in m8.iter_mut().zip(chunks.remainder()) {
+            *m = m.max(v);
+        }
+        for c in chunks {
+            for (m, &v) in m8.iter_mut().zip(c) {
+                *m = m.max(v);
+            }
+        }
+        let peak = m8.iter().fold(f32::MIN, |m, &v| m.max(v)) as f64 - b0;
         let n0 = sum.max(peak * 2.0 * std::f64::consts::PI * s * s).max(10.0);
         [x_px, y_px, n0, b0, s]
     }
