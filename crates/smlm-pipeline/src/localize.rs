@@ -197,7 +197,8 @@ impl<'a> FrameWorker<'a> {
         }
     }
 
-    /// Localizes one raw frame (ADU) into `out`.
+    /// Localizes one raw frame (ADU) into `out` (after the tables of any
+    /// frames still in flight from [`feed`](Self::feed)).
     pub fn process(&mut self, frame: usize, raw_adu: &[f32], out: &mut Vec<Localization>) {
         self.process_one(frame, Raw::F32(raw_adu), out);
     }
