@@ -38,6 +38,12 @@ pub struct Ring {
 }
 
 impl Ring {
+    /// Rows of the ring (at least one).
+    #[inline(always)]
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
     pub fn new(rows: usize) -> Self {
         let rows = rows.max(1);
         Ring {
@@ -159,11 +165,9 @@ pub struct Detector {
     u_sep: (f32, f32),
     /// Scratch row of the prefilter (vertical 3-tap sums of ε²).
     sv: Vec<f32>,
-    /// The 1-D kernels zero-padded to ±radius, and the 2-D DoG kernel's squared weights.
-    k1p: Vec<f64>,
-    k2p: Vec<f64>,
+    /// The 2-D DoG kernel's squared weights.
     k2: Vec<f32>,
-    /// Folded weights for the variance of border pixels.
+    /// The 1-D kernels and their folded weights, for the variance of border pixels.
     folds: BorderFolds,
     radius: usize,
     sum_k2: f64,
@@ -212,10 +216,13 @@ impl Detector {
             k2_centre,
             u_sep: separable_lower_weights(&k2_centre),
             sv: Vec::new(),
-            k1p: (-(radius as isize)..=radius as isize).map(|i| at(&k1, r1, i)).collect(),
-            k2p: (-(radius as isize)..=radius as isize).map(|i| at(&k2, r2, i)).collect(),
+
             k2: kk,
-            folds: BorderFolds::default(),
+            folds: BorderFolds::new(
+                (-(radius as isize)..=radius as isize).map(|i| at(&k1, r1, i)).collect(),
+                (-(radius as isize)..=radius as isize).map(|i| at(&k2, r2, i)).collect(),
+                radius,
+            ),
             radius,
             sum_k2,
             work: Vec::new(),
@@ -408,9 +415,7 @@ impl Detector {
                         // were of edge pixels that then failed).
                         // A lower bound of Var D: the terms of the exact, folded
                         // sum over the 3×3 neighbourhood inside the frame.
-                        let lb = self
-                            .folds
-                            .sum(&self.k1p, &self.k2p, self.radius, noise, (w, h), (x, y), true);
+                        let lb = self.folds.sum(noise, (w, h), (x, y), true);
                         // 10⁻⁹ below: rounding cannot lift it over the exact sum.
                         if (v as f64) * (v as f64) < t2 as f64 * lb * (1.0 - 1e-9) {
                             continue;
@@ -419,18 +424,7 @@ impl Detector {
                     if !is_window_max(dog, w, h, x, y, r) {
                         continue;
                     }
-                    let var = dog_variance(
-                        &self.k1p,
-                        &self.k2,
-                        &self.k2p,
-                        self.radius,
-                        &mut self.folds,
-                        noise,
-                        w,
-                        h,
-                        x,
-                        y,
-                    );
+                    let var = dog_variance(&self.k2, &mut self.folds, noise, w, h, x, y);
                     let snr = v as f64 / var.sqrt();
                     if snr < self.cfg.threshold_snr {
                         continue;
@@ -712,20 +706,10 @@ fn prefilter_interior_impl(
     any != 0
 }
 
-/// Var D(p) = Σ k²·ε², with the same reflecting border as the filters.
-#[allow(clippy::too_many_arguments)]
-fn dog_variance(
-    k1: &[f64],
-    k2d: &[f32],
-    k2: &[f64],
-    radius: usize,
-    folds: &mut BorderFolds,
-    noise: Rows,
-    w: usize,
-    h: usize,
-    x: usize,
-    y: usize,
-) -> f64 {
+/// Var D(p) = Σ k²·ε² (`k2d`: the squared 2-D weights), with the same
+/// reflecting border as the filters.
+fn dog_variance(k2d: &[f32], folds: &mut BorderFolds, noise: Rows, w: usize, h: usize, x: usize, y: usize) -> f64 {
+    let radius = folds.r;
     let r = radius as isize;
     let side = 2 * radius + 1;
     let inside = x as isize >= r && y as isize >= r && x as isize + r < w as isize && y as isize + r < h as isize;
@@ -745,7 +729,7 @@ fn dog_variance(
         // Near the border several taps read the same pixel, so their weights
         // add before squaring. Reflection acts on each axis separately, so
         // fold the 1-D kernels per axis: k_eff(sx, sy) = a₁(sx)b₁(sy) − a₂(sx)b₂(sy).
-        folds.sum(k1, k2, radius, noise, (w, h), (x, y), false)
+        folds.sum(noise, (w, h), (x, y), false)
     }
 }
 
@@ -756,8 +740,12 @@ type Folded = Vec<(usize, f64, f64)>;
 /// radius of an edge) of each axis, for one frame size: folding looks up
 /// each tap's pixel among those already folded, too slow to repeat for each
 /// border candidate (almost half of the candidates on a 512² frame).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 struct BorderFolds {
+    /// The inner and outer 1-D kernels zero-padded to ±r.
+    k1: Vec<f64>,
+    k2: Vec<f64>,
+    r: usize,
     /// Frame size (w, h) the folds are for.
     size: (usize, usize),
     /// Per coordinate: its folded weights, empty away from the edges.
@@ -768,10 +756,23 @@ struct BorderFolds {
 }
 
 impl BorderFolds {
-    fn prepare(&mut self, k1: &[f64], k2: &[f64], r: usize, w: usize, h: usize) {
+    fn new(k1: Vec<f64>, k2: Vec<f64>, r: usize) -> Self {
+        BorderFolds {
+            k1,
+            k2,
+            r,
+            size: (0, 0),
+            x: Vec::new(),
+            y: Vec::new(),
+            tmp: (Vec::new(), Vec::new()),
+        }
+    }
+
+    fn prepare(&mut self, w: usize, h: usize) {
         if self.size == (w, h) && self.x.len() == w && self.y.len() == h {
             return;
         }
+        let (k1, k2, r) = (&self.k1, &self.k2, self.r);
         let axis = |n: usize| -> Vec<Folded> {
             (0..n)
                 .map(|c| {
@@ -785,32 +786,23 @@ impl BorderFolds {
         };
         (self.x, self.y, self.size) = (axis(w), axis(h), (w, h));
     }
-}
 
-impl BorderFolds {
     /// Σ k_eff²·ε² around pixel (x, y) with the folded weights, over every
     /// pixel the kernel reaches, or (`near`) over its 3×3 neighbourhood only.
-    #[allow(clippy::too_many_arguments)]
-    fn sum(
-        &mut self,
-        k1: &[f64],
-        k2: &[f64],
-        radius: usize,
-        noise: Rows,
-        (w, h): (usize, usize),
-        (x, y): (usize, usize),
-        near: bool,
-    ) -> f64 {
+    fn sum(&mut self, noise: Rows, (w, h): (usize, usize), (x, y): (usize, usize), near: bool) -> f64 {
         // The folds of the border coordinates are made once per frame size.
-        self.prepare(k1, k2, radius, w, h);
+        self.prepare(w, h);
         let BorderFolds {
+            k1,
+            k2,
+            r,
             x: fx,
             y: fy,
             tmp: (tx, ty),
             ..
         } = self;
-        let fx = axis_weights(fx, k1, k2, radius, x, tx);
-        let fy = axis_weights(fy, k1, k2, radius, y, ty);
+        let fx = axis_weights(fx, k1, k2, *r, x, tx);
+        let fy = axis_weights(fy, k1, k2, *r, y, ty);
         let keep = |s: usize, c: usize| !near || (s + 1 >= c && s <= c + 1);
         let mut acc = 0.0;
         for &(sy, b1, b2) in fy.iter().filter(|e| keep(e.0, y)) {
@@ -1078,18 +1070,7 @@ mod tests {
                 let k = out[y * w + x] as f64;
                 brute += k * k * noise[q] as f64;
             }
-            let v = dog_variance(
-                &det.k1p,
-                &det.k2,
-                &det.k2p,
-                det.radius,
-                &mut det.folds,
-                Rows::new(&noise, w, h),
-                w,
-                h,
-                x,
-                y,
-            );
+            let v = dog_variance(&det.k2, &mut det.folds, Rows::new(&noise, w, h), w, h, x, y);
             assert!((v / brute - 1.0).abs() < 1e-4, "({x},{y}): {v} vs {brute}");
         }
     }
@@ -1147,18 +1128,7 @@ mod tests {
                     if !is_window_max(Rows::new(&dog, w, h), w, h, x, y, r) {
                         continue;
                     }
-                    let var = dog_variance(
-                        &det.k1p,
-                        &det.k2,
-                        &det.k2p,
-                        det.radius,
-                        &mut det.folds,
-                        Rows::new(&noise, w, h),
-                        w,
-                        h,
-                        x,
-                        y,
-                    );
+                    let var = dog_variance(&det.k2, &mut det.folds, Rows::new(&noise, w, h), w, h, x, y);
                     let snr = dog[y * w + x] as f64 / var.sqrt();
                     if snr >= cfg.threshold_snr {
                         let (x_px, y_px) = centroid3(Rows::new(&dog, w, h), w, h, x, y);

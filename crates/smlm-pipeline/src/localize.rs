@@ -295,7 +295,6 @@ impl<'a> FrameWorker<'a> {
             raw,
             d: &mut self.d,
             noise: &mut self.noise,
-            rows: self.ring_rows,
             ring: smlm_detect::Ring::new(self.ring_rows),
             corrected: 0,
             blemish,
@@ -508,8 +507,7 @@ struct Streamed<'a, 'b> {
     raw: Raw<'b>,
     d: &'b mut [f32],
     noise: &'b mut [f32],
-    /// Ring rows: frame row y is slot y mod rows.
-    rows: usize,
+    /// The rings' rows: frame row y is slot y mod rows.
     ring: smlm_detect::Ring,
     /// Rows corrected so far.
     corrected: usize,
@@ -533,7 +531,9 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
         // One row more than asked: a blemish's fill reads the row below.
         let to = (upto + 1).min(h);
         let idx = self.blemish_idx;
-        if self.corrected >= to && (self.next_blemish >= idx.len() || idx[self.next_blemish] >= upto * w) {
+        // A blemish to fill before rows `..upto` are final.
+        let blemish_due = |next: usize| next < idx.len() && idx[next] < upto * w;
+        if self.corrected >= to && !blemish_due(self.next_blemish) {
             return; // already made (no clock read: this is called every few rows)
         }
         let t = std::time::Instant::now();
@@ -543,8 +543,8 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
         while self.corrected < to {
             // Rows up to the ring's wrap are contiguous slots.
             let y = self.corrected;
-            let slot = y % self.rows;
-            let n = (to - y).min(self.rows - slot);
+            let slot = y % self.ring.rows();
+            let n = (to - y).min(self.ring.rows() - slot);
             let (d, e) = (
                 &mut self.d[slot * w..(slot + n) * w],
                 &mut self.noise[slot * w..(slot + n) * w],
@@ -556,13 +556,13 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
             };
             self.corrected += n;
         }
-        while self.next_blemish < idx.len() && idx[self.next_blemish] < upto * w {
+        while blemish_due(self.next_blemish) {
             let i = idx[self.next_blemish];
-            let k = ((i / w) % self.rows) * w + i % w;
+            let k = ((i / w) % self.ring.rows()) * w + i % w;
             self.saved.push((self.d[k], self.noise[k]));
             // Blemishes get the median read noise for detection.
             let fill_var = self.cam.median_var_e2;
-            smlm_detect::fill_blemish_ring(self.d, self.noise, self.rows, i, self.blemish, fill_var, w, h);
+            smlm_detect::fill_blemish_ring(self.d, self.noise, self.ring.rows(), i, self.blemish, fill_var, w, h);
             self.next_blemish += 1;
         }
         self.seconds += t.elapsed().as_secs_f64();
@@ -586,7 +586,7 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
         let at = st.d.len();
         let (mut rn_sum, mut rn_n) = (0.0f64, 0usize);
         for r in r0..r1 {
-            let slot = (r % self.rows) * w;
+            let slot = (r % self.ring.rows()) * w;
             st.d.extend_from_slice(&self.d[slot + c0..slot + c1]);
             st.w.extend(self.noise[slot + c0..slot + c1].iter().map(|&e| 1.0 / e));
             let row = r * w;
