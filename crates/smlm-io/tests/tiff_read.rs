@@ -629,11 +629,10 @@ fn mapped_rss_kb(path: &std::path::Path) -> usize {
     let mut inside = false;
     let mut kb = 0;
     for line in smaps.lines() {
-        if line.contains(" /") || line.ends_with(']') || line.split_whitespace().count() == 5 {
-            // A mapping's header line: range, perms, offset, dev, inode[, path].
-            if line.split_whitespace().nth(1).is_some_and(|p| p.len() == 4) {
-                inside = line.ends_with(&name);
-            }
+        // A mapping's header line: range (a-b), perms (rwxp), offset, dev, inode[, path].
+        let f: Vec<&str> = line.split_whitespace().collect();
+        if f.len() >= 5 && f[0].contains('-') && f[1].len() == 4 {
+            inside = line.ends_with(&name);
         }
         if inside {
             if let Some(v) = line.strip_prefix("Rss:") {
