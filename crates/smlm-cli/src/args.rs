@@ -108,7 +108,9 @@ pub enum Calibrate {
 #[derive(Debug, Args)]
 #[command(allow_negative_numbers = true)]
 pub struct DarkArgs {
-    /// Dark series (multi-page TIFF), taken with the shutter closed.
+    /// Dark series (multi-page TIFF), taken with the shutter closed; at least
+    /// 100 frames (the maps' errors are σ/√n and √(2/(n−1))). Pixels whose
+    /// value (almost) never changes are flagged as dead blemishes.
     pub dark: PathBuf,
     /// Camera gain (e⁻ per ADU), from the camera's data sheet or a photon-transfer curve.
     #[arg(long)]
@@ -142,9 +144,9 @@ pub struct FlatArgs {
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum EstimatorArg {
-    /// Weighted least squares with the paper's eq. 9 weights.
+    /// Weighted least squares with the paper's eq. 9 weights (eq. 10).
     Wls,
-    /// sCMOS maximum likelihood (Huang et al. 2013).
+    /// sCMOS maximum likelihood (Huang et al. 2013): unbiased, honest errors.
     Mle,
 }
 
@@ -156,15 +158,24 @@ pub struct LocalizeArgs {
     /// Camera directory (camera.toml and maps).
     #[arg(long)]
     pub camera: PathBuf,
-    /// Pixel size in the sample (nm).
+    /// Pixel size in the sample (nm); default: the `Pixelsize` of the
+    /// movie's record (MOVIE.yaml, as `smlm simulate` and Picasso write it).
     #[arg(long, value_name = "NM")]
-    pub pixel_size: f64,
-    /// Output CSV (ThunderSTORM columns first).
+    pub pixel_size: Option<f64>,
+    /// Output CSV (ThunderSTORM columns first); its run record goes beside it
+    /// as the same name with .yaml.
     #[arg(long)]
     pub out: PathBuf,
-    /// Sensor position of the movie's top-left pixel, column,row.
-    #[arg(long, value_name = "X,Y", value_parser = parse_origin, default_value = "0,0")]
-    pub roi_origin: (usize, usize),
+    /// Sensor position of the movie's top-left pixel, column,row (needed when
+    /// the movie is smaller than the camera maps).
+    #[arg(long, value_name = "X,Y", value_parser = parse_origin)]
+    pub roi_origin: Option<(usize, usize)>,
+    /// Channel (1-based) of an ImageJ hyperstack with several channels.
+    #[arg(long, value_name = "N")]
+    pub channel: Option<usize>,
+    /// Z slice (1-based) of an ImageJ hyperstack with several slices.
+    #[arg(long, value_name = "N")]
+    pub slice: Option<usize>,
     /// Fit with the median offset and read noise and no flat field (the paper's fallback).
     #[arg(long)]
     pub uncorrected: bool,
@@ -182,9 +193,21 @@ pub struct LocalizeArgs {
     /// Expected PSF full width at half maximum (nm): detection filter and fit start.
     #[arg(long, value_name = "NM", default_value_t = 230.0)]
     pub psf_fwhm: f64,
-    /// Estimator.
-    #[arg(long, value_enum, default_value_t = EstimatorArg::Wls)]
+    /// Estimator: mle (default; unbiased, errors within 10 % of the observed
+    /// scatter at any background) or wls (the paper's eq. 10).
+    #[arg(long, value_enum, default_value_t = EstimatorArg::Mle)]
     pub estimator: EstimatorArg,
+    /// Background model: constant (per ROI, the paper's), plane (a tilted
+    /// plane per ROI, for gradients), or temporal[:FRAMES] (each pixel's
+    /// median over ±FRAMES frames, default 10, for static structure under
+    /// blinking emitters).
+    #[arg(long, value_name = "MODEL", value_parser = parse_background, default_value = "constant")]
+    pub background: smlm_pipeline::BackgroundMode,
+    /// Also write failed and untrusted fits (iteration cap, singular, left
+    /// their ROI, σ or photons at a bound), with NaN errors; by default they
+    /// are only counted, by reason, in the summary and the run record.
+    #[arg(long)]
+    pub keep_failed: bool,
     /// Iteration cap of the Levenberg–Marquardt solver.
     #[arg(long, default_value_t = 100)]
     pub max_iterations: u32,
@@ -314,9 +337,12 @@ pub struct CrlbArgs {
     /// Pixel size (nm).
     #[arg(long, value_name = "NM")]
     pub pixel_size: f64,
-    /// PSF σ (nm).
+    /// PSF full width at half maximum (nm), as for localize.
+    #[arg(long, value_name = "NM", default_value_t = 230.0, conflicts_with = "sigma")]
+    pub psf_fwhm: f64,
+    /// PSF σ (nm), instead of --psf-fwhm.
     #[arg(long, value_name = "NM")]
-    pub sigma: f64,
+    pub sigma: Option<f64>,
     /// Read noise (e⁻ rms) of every pixel.
     #[arg(long, value_name = "E", default_value_t = 0.0)]
     pub read_noise: f64,
@@ -362,6 +388,20 @@ fn parse_size(s: &str) -> Result<(usize, usize), String> {
     Ok((w, h))
 }
 
+fn parse_background(s: &str) -> Result<smlm_pipeline::BackgroundMode, String> {
+    use smlm_pipeline::BackgroundMode as B;
+    match s.split_once(':') {
+        None if s == "constant" => Ok(B::Constant),
+        None if s == "plane" => Ok(B::Plane),
+        None if s == "temporal" => Ok(B::Temporal { half_window: 10 }),
+        Some(("temporal", n)) => match n.trim().parse::<usize>() {
+            Ok(k) if (1..=1000).contains(&k) => Ok(B::Temporal { half_window: k }),
+            _ => Err(format!("temporal:FRAMES takes 1 to 1000 frames, got '{n}'")),
+        },
+        _ => Err(format!("expected constant, plane or temporal[:FRAMES], got '{s}'")),
+    }
+}
+
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
     let p = |v: &str| {
         v.trim()
@@ -377,6 +417,24 @@ fn parse_range(s: &str) -> Result<(f64, f64), String> {
             Ok((v, v))
         }
     }
+}
+
+/// "smlm", "smlm localize" or "smlm calibrate dark": the (sub)command the
+/// arguments name, for the help hint of a usage error.
+fn command_path() -> String {
+    use clap::CommandFactory;
+    let mut cmd = Cli::command();
+    let mut path = vec!["smlm".to_string()];
+    for a in std::env::args().skip(1) {
+        match cmd.find_subcommand(&a) {
+            Some(sub) => {
+                path.push(a.clone());
+                cmd = sub.clone();
+            }
+            None => break,
+        }
+    }
+    path.join(" ")
 }
 
 /// Parses the command line; usage errors become one line and exit code 2.
@@ -403,7 +461,7 @@ pub fn parse() -> Result<Cli, ExitCode> {
                         .collect();
                     let msg = msg.join(" ");
                     let msg = msg.strip_prefix("error: ").unwrap_or(&msg);
-                    eprintln!("error: {msg} (see 'smlm --help')");
+                    eprintln!("error: {msg} (see '{} --help')", command_path());
                     Err(ExitCode::from(2))
                 }
             }

@@ -89,6 +89,10 @@ fn calibrate_dark(a: DarkArgs) -> Result<()> {
     };
     let cal = smlm_pipeline::calibrate::dark_series(&mut src, a.gain, rule, |i| pb.set_position(i as u64))?;
     pb.finish_and_clear();
+    // A series too short to trust, or one full of noiseless pixels.
+    for w in cal.warnings() {
+        eprintln!("warning: {w}");
+    }
     let cam = Camera::from_maps(
         w,
         h,
@@ -191,10 +195,130 @@ fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The command line as typed, one string (for the run record).
+fn command_line() -> String {
+    std::env::args()
+        .map(|a| {
+            if a.is_empty() || a.contains(|c: char| c.is_whitespace() || c == '"' || c == '\'') {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            } else {
+                a
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Creates the directory an output file goes into (as `simulate` and
+/// `calibrate` create theirs).
+fn create_parent(out: &Path) -> Result<()> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create the directory {}", dir.display()))?;
+    }
+    Ok(())
+}
+
+/// The pixel size (nm): --pixel-size, else the movie record's `Pixelsize`.
+fn pixel_size(a: &LocalizeArgs) -> Result<(f64, &'static str)> {
+    if let Some(p) = a.pixel_size {
+        return Ok((p, "--pixel-size"));
+    }
+    let rec = smlm_io::record::sidecar_path(&a.movie);
+    if rec.exists() {
+        if let Some(p) = smlm_io::record::read_pixel_size(&rec)? {
+            return Ok((p, "the movie's record"));
+        }
+    }
+    bail!(
+        "--pixel-size (nm) is required: {} gives none",
+        if rec.exists() {
+            format!("{} has no Pixelsize and", rec.display())
+        } else {
+            format!("there is no {} and", rec.display())
+        }
+        .trim_end_matches(" and")
+    )
+}
+
+/// One channel / slice of an ImageJ hyperstack, or the movie as it is.
+fn select_pages(src: TiffSource, a: &LocalizeArgs) -> Result<Box<dyn FrameSource>> {
+    let Some(hs) = src.hyperstack() else {
+        if a.channel.is_some_and(|c| c != 1) || a.slice.is_some_and(|z| z != 1) {
+            bail!(
+                "--channel/--slice given, but {} is not an ImageJ hyperstack with several channels or slices",
+                a.movie.display()
+            );
+        }
+        return Ok(Box::new(src));
+    };
+    let pick = |what: &str, opt: &str, n: usize, given: Option<usize>| -> Result<usize> {
+        match given {
+            None if n > 1 => bail!(
+                "{} is an ImageJ hyperstack with {n} {what}s ({} channels × {} slices × {} frames, interleaved): choose one with {opt} N (1 to {n})",
+                a.movie.display(),
+                hs.channels,
+                hs.slices,
+                hs.frames
+            ),
+            None => Ok(0),
+            Some(k) if k >= 1 && k <= n => Ok(k - 1),
+            Some(k) => bail!("{opt} must be 1 to {n} for {}, got {k}", a.movie.display()),
+        }
+    };
+    let c = pick("channel", "--channel", hs.channels, a.channel)?;
+    let z = pick("slice", "--slice", hs.slices, a.slice)?;
+    let per_frame = hs.channels * hs.slices;
+    if src.len() != per_frame * hs.frames {
+        bail!(
+            "{} announces {} channels × {} slices × {} frames but has {} pages",
+            a.movie.display(),
+            hs.channels,
+            hs.slices,
+            hs.frames,
+            src.len()
+        );
+    }
+    Ok(Box::new(smlm_core::Strided::new(
+        Box::new(src),
+        z * hs.channels + c,
+        per_frame,
+    )))
+}
+
+/// Warns when a movie lies far below the camera offset: it was probably
+/// offset-subtracted already (and would be corrected twice).
+fn check_offset_level(src: &mut dyn FrameSource, roi: &smlm_core::CameraRoi, movie: &Path) -> Result<()> {
+    let mut f = vec![0.0f32; src.width() * src.height()];
+    src.read(0, &mut f)?;
+    let mut diff: Vec<f32> = f
+        .iter()
+        .zip(&roi.offset_adu)
+        .filter(|(v, _)| v.is_finite())
+        .map(|(v, o)| v - o)
+        .collect();
+    if diff.is_empty() {
+        return Ok(());
+    }
+    let k = diff.len() / 2;
+    let med = *diff.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1;
+    // Read noise in ADU (median variance over the gain²), and a floor of 5 ADU.
+    let g = roi.scale_e_per_adu.get(k).copied().unwrap_or(1.0).max(1e-6);
+    let rn_adu = roi.median_var_e2.max(0.0).sqrt() / g;
+    if med < -(5.0 * rn_adu).max(5.0) {
+        eprintln!(
+            "warning: the first frame of {} lies {:.1} ADU below the camera offset (median): was it offset-subtracted already? smlm subtracts the offset map itself (eq. 3)",
+            movie.display(),
+            -med
+        );
+    }
+    Ok(())
+}
+
 fn localize(a: LocalizeArgs) -> Result<()> {
     check_output(&a.out, &a.movie, &a.camera)?;
+    let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
     let cfg = LocalizeConfig {
-        pixel_size_nm: a.pixel_size,
+        pixel_size_nm,
         psf_sigma_nm: a.psf_fwhm / 2.354_820_045,
         roi_half_size: a.roi_half_size,
         threshold_snr: a.threshold,
@@ -204,21 +328,51 @@ fn localize(a: LocalizeArgs) -> Result<()> {
             EstimatorArg::Mle => EstimatorKind::Mle,
         },
         lm: LmConfig {
-            max_iter: a.max_iterations.max(1),
+            max_iter: a.max_iterations,
             ..LmConfig::default()
         },
         threads: a.threads.unwrap_or(LocalizeConfig::default().threads),
+        keep_failed: a.keep_failed,
+        background: a.background,
     };
     cfg.validate()?;
-    let mut src = open_movie(&a.movie)?;
+    let tiff = open_movie(&a.movie)?;
+    let saturation_default = tiff.sample_max_adu();
+    let is_float = tiff.is_float();
+    let mut src = select_pages(tiff, &a)?;
     let (w, h, n) = (src.width(), src.height(), src.len());
-    let (x0, y0) = a.roi_origin;
-    let mut cam = smlm_io::load_camera(&a.camera, Some((x0 + w, y0 + h)))?;
+    if n == 0 {
+        bail!("{} has no frames in the chosen channel/slice", a.movie.display());
+    }
+    let toml = smlm_io::read_camera_toml(&a.camera)?;
+    let mut cam = smlm_io::load_camera(&a.camera, Some((w, h)))?;
+    note_unusable(&cam);
+    let (x0, y0) = match a.roi_origin {
+        Some(o) => o,
+        None if !cam.uniform && w <= cam.width && h <= cam.height && (cam.width, cam.height) != (w, h) => bail!(
+            "the movie is {w}×{h} px but the camera maps are {}×{} px: give the movie's top-left pixel on the sensor with --roi-origin X,Y (column,row)",
+            cam.width,
+            cam.height
+        ),
+        None => (0, 0),
+    };
+    if a.roi_origin.is_some() {
+        cam = smlm_io::load_camera(&a.camera, Some((x0 + w, y0 + h)))?;
+    }
     if a.uncorrected {
         cam = cam.medians();
     }
-    let roi = cam.for_roi(x0, y0, w, h)?;
+    let mut roi = cam.for_roi(x0, y0, w, h)?;
+    roi.saturation_adu = toml
+        .saturation
+        .map(|s| s as f32)
+        .or(saturation_default)
+        .unwrap_or(f32::INFINITY);
+    if is_float {
+        check_offset_level(&mut *src, &roi, &a.movie)?;
+    }
     // Create the output first: an unwritable path fails before any work.
+    create_parent(&a.out)?;
     let mut sink = CsvLocWriter::create(&a.out)?;
     let pb = bar(n, "frames");
     let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut sink, |f, l| {
@@ -229,20 +383,131 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         }
     })?;
     pb.finish_and_clear();
+    let mode = if a.uncorrected {
+        "uncorrected"
+    } else if cam.uniform {
+        "uniform camera"
+    } else {
+        "sCMOS maps"
+    };
+    let record_path = smlm_io::record::sidecar_path(&a.out);
+    let record = run_record(&a, &cfg, pixel_size_from, (mode, cam.unusable_px), &roi, (w, h, n), &s)?;
+    record.write(&record_path)?;
+    let dropped = s.localizations - s.converged;
     eprintln!(
-        "localized {} candidates in {} frames ({}, {} threads): {} converged, {} flagged; {:.1} s, {:.0} frames/s, {:.0} loc/s; wrote {}",
+        "localized {} candidates in {} frames ({mode}, {}, {} background, {} threads): wrote {} fits{}{}; {:.1} s, {:.0} frames/s, {:.0} loc/s; wrote {} and {}",
         s.localizations,
         s.frames,
-        if a.uncorrected { "uncorrected" } else if cam.uniform { "uniform camera" } else { "sCMOS maps" },
+        cfg.estimator.name(),
+        cfg.background.name(),
         cfg.threads,
-        s.converged,
-        s.localizations - s.converged,
+        s.written,
+        match s.count(smlm_core::LocStatus::Saturated) {
+            0 => String::new(),
+            k => format!(" ({k} with saturated pixels, censored)"),
+        },
+        match (dropped, cfg.keep_failed) {
+            (0, _) => String::new(),
+            (_, false) => format!(", left out {dropped} untrusted ({}; --keep-failed writes them)", s.dropped_by_reason()),
+            (_, true) => format!(", {dropped} of them flagged ({})", s.dropped_by_reason()),
+        },
         s.seconds,
         s.frames as f64 / s.seconds.max(1e-9),
         s.localizations as f64 / s.seconds.max(1e-9),
-        a.out.display()
+        a.out.display(),
+        record_path.display()
     );
     Ok(())
+}
+
+/// Tells how many pixels of the maps were unusable (variance 0, or a
+/// non-finite value) and are treated as blemishes.
+fn note_unusable(cam: &Camera) {
+    if cam.unusable_px > 0 {
+        eprintln!(
+            "note: {} pixel{} of the camera maps {} variance 0 or a non-finite value (dead, stuck or unmeasured): treated as blemish{} (no weight in any fit)",
+            cam.unusable_px,
+            if cam.unusable_px == 1 { "" } else { "s" },
+            if cam.unusable_px == 1 { "has" } else { "have" },
+            if cam.unusable_px == 1 { "" } else { "es" },
+        );
+    }
+}
+
+/// The run record of a localization (`<table stem>.yaml`).
+fn run_record(
+    a: &LocalizeArgs,
+    cfg: &LocalizeConfig,
+    pixel_size_from: &str,
+    (mode, unusable_px): (&str, usize),
+    roi: &smlm_core::CameraRoi,
+    (w, h, n): (usize, usize, usize),
+    s: &smlm_pipeline::Summary,
+) -> Result<smlm_io::Record> {
+    use smlm_io::record::{hash_files, Value};
+    let cam_files: Vec<_> = [
+        "camera.toml",
+        "offset.tif",
+        "variance.tif",
+        "flatfield.tif",
+        "blemish.tif",
+    ]
+    .iter()
+    .map(|f| a.camera.join(f))
+    .collect();
+    let by_status = smlm_core::LocStatus::ALL
+        .iter()
+        .map(|st| (st.name().to_string(), Value::Int(s.count(*st) as u64)))
+        .collect();
+    let (x0, y0) = a.roi_origin.unwrap_or((0, 0));
+    let mut r = smlm_io::Record::new();
+    r.set("smlm", env!("CARGO_PKG_VERSION"))
+        .set("command", command_line())
+        .set("movie", a.movie.display().to_string())
+        .set("table", a.out.display().to_string())
+        .set("camera", a.camera.display().to_string())
+        .set("camera_maps_hash", hash_files(&cam_files)?)
+        .set("correction", mode)
+        .set("unusable_map_px", unusable_px)
+        .set("roi_origin_px", format!("{x0},{y0}"))
+        .set("Pixelsize", cfg.pixel_size_nm)
+        .set("pixel_size_from", pixel_size_from)
+        .set("Width", w)
+        .set("Height", h)
+        .set("Frames", n)
+        .set(
+            "psf",
+            Value::Map(vec![
+                ("model".into(), "gauss2d".into()),
+                ("fwhm_nm".into(), Value::Num(a.psf_fwhm)),
+            ]),
+        )
+        .set("estimator", cfg.estimator.name())
+        .set("background", cfg.background.name())
+        .set(
+            "options",
+            Value::Map(vec![
+                ("threshold_snr".into(), Value::Num(cfg.threshold_snr)),
+                ("roi_half_size_px".into(), Value::Int(cfg.roi_half_size as u64)),
+                ("min_distance_px".into(), Value::Int(cfg.min_distance_px as u64)),
+                ("max_iterations".into(), Value::Int(u64::from(cfg.lm.max_iter))),
+                ("threads".into(), Value::Int(cfg.threads as u64)),
+                ("keep_failed".into(), Value::Bool(cfg.keep_failed)),
+                (
+                    "saturation_adu".into(),
+                    Value::Num(if roi.saturation_adu.is_finite() {
+                        roi.saturation_adu as f64
+                    } else {
+                        f64::NAN
+                    }),
+                ),
+            ]),
+        )
+        .set("candidates", s.localizations)
+        .set("localizations_written", s.written)
+        .set("fits_by_status", Value::Map(by_status))
+        .set("seconds", s.seconds);
+    Ok(r)
 }
 
 fn simulate(a: SimulateArgs) -> Result<()> {
@@ -355,6 +620,28 @@ fn simulate(a: SimulateArgs) -> Result<()> {
     wr.finish()?;
     pb.finish_and_clear();
     smlm_io::write_truth_csv(&a.out.join("truth.csv"), &truth)?;
+    // The movie's record: localize takes its pixel size from it.
+    let mut rec = smlm_io::Record::new();
+    rec.set("smlm", env!("CARGO_PKG_VERSION"))
+        .set("command", command_line())
+        .set("simulated", true)
+        .set("Pixelsize", a.pixel_size)
+        .set("Width", w)
+        .set("Height", h)
+        .set("Frames", a.frames)
+        .set(
+            "psf",
+            match a.psf {
+                PsfArg::Gaussian => format!("gaussian, FWHM {} nm", a.psf_fwhm),
+                PsfArg::Scalar => format!("scalar, NA {}, wavelength {} nm", a.na, a.wavelength),
+            },
+        )
+        .set("photons", format!("{}:{}", a.photons.0, a.photons.1))
+        .set("background_e_per_px", format!("{}:{}", a.background.0, a.background.1))
+        .set("gain_e_per_adu", a.gain)
+        .set("read_noise_median_e", a.read_noise)
+        .set("seed", a.seed);
+    rec.write(&smlm_io::record::sidecar_path(&movie))?;
     let measured = sensor.measured();
     let meta = CameraToml {
         gain: a.gain,
@@ -406,7 +693,7 @@ fn crlb(a: CrlbArgs) -> Result<()> {
         &[
             ("--photons", a.photons, f64::MIN_POSITIVE),
             ("--pixel-size", a.pixel_size, f64::MIN_POSITIVE),
-            ("--sigma", a.sigma, f64::MIN_POSITIVE),
+            ("--psf-fwhm", a.psf_fwhm, f64::MIN_POSITIVE),
             ("--background", a.background, 0.0),
             ("--read-noise", a.read_noise, 0.0),
         ],
@@ -417,9 +704,23 @@ fn crlb(a: CrlbArgs) -> Result<()> {
         bail!("--roi-half-size must be 1 to {max} px, got {}", a.roi_half_size);
     }
     let side = 2 * a.roi_half_size + 1;
-    let s_px = a.sigma / a.pixel_size;
+    let sigma_nm = match a.sigma {
+        Some(s) => {
+            check_numbers(&[("--sigma", s, f64::MIN_POSITIVE)], 1e9)?;
+            s
+        }
+        None => a.psf_fwhm / 2.354_820_045,
+    };
+    let s_px = sigma_nm / a.pixel_size;
     if !(0.25..=12.0).contains(&s_px) {
-        bail!("the PSF σ is {s_px:.3} px (--sigma over --pixel-size); expected 0.25–12 px");
+        bail!(
+            "the PSF σ is {s_px:.3} px (σ = FWHM/2.355 over --pixel-size); expected 0.25–12 px{}",
+            if a.pixel_size < 1.0 {
+                ": --pixel-size is in nm (0.07 µm is 70)"
+            } else {
+                ""
+            }
+        );
     }
     let rn = vec![(a.read_noise * a.read_noise).max(1e-12) as f32; side * side];
     let z = vec![0.0f32; side * side];
@@ -450,10 +751,14 @@ fn demo(a: DemoArgs) -> Result<()> {
         bail!("--frames must be 10 to 100000, got {}", a.frames);
     }
     let t0 = std::time::Instant::now();
-    let cfg = LocalizeConfig::default();
+    // The paper's estimator (eq. 10), as in its §4; `localize` defaults to the MLE.
+    let cfg = LocalizeConfig {
+        estimator: EstimatorKind::Wls,
+        ..LocalizeConfig::default()
+    };
     outln!(
         "smlm demo: simulated sCMOS movies (128×128 px, 70 nm pixels, PSF FWHM 230 nm, 49 emitters × {} frames per case),\n\
-         localized by weighted least squares on the sCMOS maps (corrected) and with the median camera values (uncorrected).\n\
+         localized by weighted least squares (the paper's eq. 10) on the sCMOS maps (corrected) and with the median camera values (uncorrected).\n\
          σ = precision (sd of each emitter's localizations), bias = mean error, CRLB = Cramér–Rao bound of x.\n",
         a.frames
     );

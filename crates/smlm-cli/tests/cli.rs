@@ -183,7 +183,13 @@ fn localize_writes_thunderstorm_csv_with_the_pixel_centre_convention() {
         "--out",
         p(&csv),
     ]);
-    assert!(out.contains("localized") && out.contains("converged"), "{out}");
+    assert!(out.contains("localized") && out.contains("wrote"), "{out}");
+    // Its run record, beside it: the pixel size under Picasso's key.
+    let rec = std::fs::read_to_string(t.path().join("locs.yaml")).unwrap();
+    assert!(
+        rec.contains("Pixelsize: 70.0") && rec.contains("estimator: \"mle\""),
+        "{rec}"
+    );
     let text = std::fs::read_to_string(&csv).unwrap();
     let header = text.lines().next().unwrap();
     assert!(header.starts_with(
@@ -206,6 +212,211 @@ fn localize_writes_thunderstorm_csv_with_the_pixel_centre_convention() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert!(names.iter().all(|n| !n.contains("tmp")), "{names:?}");
+}
+
+/// An ImageJ hyperstack of `frames` time points × `channels` channels
+/// (channel fastest), channel c's pixels all `base + 1000·c` plus the
+/// simulated movie's frame t.
+fn write_hyperstack(path: &Path, movie: &Path, channels: usize, frames: usize) {
+    use tiff::encoder::{colortype, TiffEncoder};
+    let mut src = smlm_io::TiffSource::open(movie).unwrap();
+    use smlm_core::FrameSource;
+    let (w, h) = (src.width(), src.height());
+    let mut f = vec![0.0f32; w * h];
+    let mut file = std::fs::File::create(path).unwrap();
+    let mut enc = TiffEncoder::new(&mut file).unwrap();
+    let desc = format!(
+        "ImageJ=1.54f\nimages={}\nchannels={channels}\nframes={frames}\nhyperstack=true\n",
+        channels * frames
+    );
+    for t in 0..frames {
+        src.read(t, &mut f).unwrap();
+        for c in 0..channels {
+            // Channel 2 is the movie; others are dark.
+            let px: Vec<u16> = f.iter().map(|&v| if c == 1 { v as u16 } else { 100 }).collect();
+            let mut img = enc.new_image::<colortype::Gray16>(w as u32, h as u32).unwrap();
+            if t == 0 && c == 0 {
+                img.encoder()
+                    .write_tag(tiff::tags::Tag::ImageDescription, desc.as_str())
+                    .unwrap();
+            }
+            img.write_data(&px).unwrap();
+        }
+    }
+}
+
+#[test]
+fn inputs_that_would_silently_go_wrong_get_an_error_or_a_warning() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "32x32", "--frames", "3", "--seed", "4"]);
+    let (movie, cam) = (sim.join("movie.tif"), sim.join("camera"));
+    let out = t.path().join("l.csv");
+    let base = ["localize", p(&movie), "--camera", p(&cam), "--out", p(&out)];
+    let with = |extra: &[&'static str]| -> Vec<&str> { base.iter().copied().chain(extra.iter().copied()).collect() };
+
+    // A movie smaller than the maps needs its origin on the sensor.
+    let small = t.path().join("small.tif");
+    {
+        use smlm_core::FrameSource;
+        let mut src = smlm_io::TiffSource::open(&movie).unwrap();
+        let mut f = vec![0.0f32; 32 * 32];
+        let mut wr = smlm_io::StackWriter::create(&small, 16, 16, 3).unwrap();
+        for i in 0..3 {
+            src.read(i, &mut f).unwrap();
+            let crop: Vec<u16> = (0..16 * 16).map(|k| f[(8 + k / 16) * 32 + 8 + k % 16] as u16).collect();
+            wr.push_u16(&crop).unwrap();
+        }
+        wr.finish().unwrap();
+    }
+    let small_args = [
+        "localize",
+        p(&small),
+        "--camera",
+        p(&cam),
+        "--out",
+        p(&out),
+        "--pixel-size",
+        "70",
+    ];
+    fails(&small_args, "--roi-origin");
+    assert!(!out.exists());
+    let mut a = small_args.to_vec();
+    a.extend(["--roi-origin", "8,8"]);
+    ok(&a);
+
+    // An offset-subtracted float movie: warned about.
+    let sub = t.path().join("subtracted.tif");
+    {
+        use smlm_core::FrameSource;
+        let offset = read_map(&cam.join("offset.tif"));
+        let mut src = smlm_io::TiffSource::open(&movie).unwrap();
+        let mut f = vec![0.0f32; 32 * 32];
+        let mut wr = smlm_io::StackWriter::create(&sub, 32, 32, 3).unwrap();
+        for i in 0..3 {
+            src.read(i, &mut f).unwrap();
+            let d: Vec<f32> = f.iter().zip(&offset).map(|(v, o)| v - o).collect();
+            wr.push_f32(&d).unwrap();
+        }
+        wr.finish().unwrap();
+    }
+    let said = ok(&[
+        "localize",
+        p(&sub),
+        "--camera",
+        p(&cam),
+        "--out",
+        p(&out),
+        "--pixel-size",
+        "70",
+    ]);
+    assert!(
+        said.contains("warning:") && said.contains("offset-subtracted"),
+        "{said}"
+    );
+    let said = ok(&with(&["--pixel-size", "70"]));
+    assert!(!said.contains("warning:"), "{said}");
+
+    // An ImageJ hyperstack: refused without --channel; one channel with it.
+    let hs = t.path().join("hyper.tif");
+    write_hyperstack(&hs, &movie, 2, 3);
+    let hs_args = [
+        "localize",
+        p(&hs),
+        "--camera",
+        p(&cam),
+        "--out",
+        p(&out),
+        "--pixel-size",
+        "70",
+    ];
+    fails(&hs_args, "--channel");
+    let mut a = hs_args.to_vec();
+    a.extend(["--channel", "3"]);
+    fails(&a, "--channel must be 1 to 2");
+    let mut a = hs_args.to_vec();
+    a.extend(["--channel", "2"]);
+    ok(&a);
+    let from_hs = smlm_io::read_locs_csv(&out).unwrap();
+    ok(&with(&["--pixel-size", "70"]));
+    let direct = smlm_io::read_locs_csv(&out).unwrap();
+    assert!(!direct.is_empty());
+    assert_eq!(from_hs, direct, "channel 2 of the hyperstack is the movie");
+
+    // Options that cannot work, with a hint at the likely mistake.
+    fails(&with(&["--pixel-size", "70", "--max-iterations", "0"]), "iteration cap");
+    fails(&with(&["--pixel-size", "0.07"]), "µm");
+    // A usage error points to the subcommand's help.
+    fails(&with(&["--bogus"]), "smlm localize --help");
+    fails(&["calibrate", "dark", p(&movie)], "smlm calibrate dark --help");
+
+    // The pixel size comes from the simulated movie's record; without one
+    // it must be given.
+    ok(&base);
+    let rec = std::fs::read_to_string(t.path().join("l.yaml")).unwrap();
+    assert!(
+        rec.contains("Pixelsize: 70.0") && rec.contains("pixel_size_from: \"the movie's record\""),
+        "{rec}"
+    );
+    std::fs::remove_file(sim.join("movie.yaml")).unwrap();
+    fails(&base, "--pixel-size");
+
+    // The output's directory is created, as simulate and calibrate do.
+    let deep = t.path().join("new/dir/locs.csv");
+    ok(&[
+        "localize",
+        p(&movie),
+        "--camera",
+        p(&cam),
+        "--out",
+        p(&deep),
+        "--pixel-size",
+        "70",
+    ]);
+    assert!(deep.exists() && t.path().join("new/dir/locs.yaml").exists());
+}
+
+#[test]
+fn crlb_takes_the_psf_fwhm_as_localize_does() {
+    let a = ok(&[
+        "crlb",
+        "--photons",
+        "1000",
+        "--background",
+        "20",
+        "--pixel-size",
+        "70",
+        "--psf-fwhm",
+        "230",
+    ]);
+    let b = ok(&[
+        "crlb",
+        "--photons",
+        "1000",
+        "--background",
+        "20",
+        "--pixel-size",
+        "70",
+        "--sigma",
+        "97.6717",
+    ]);
+    assert_eq!(a.lines().nth(1), b.lines().nth(1), "{a}\n{b}");
+    fails(
+        &[
+            "crlb",
+            "--photons",
+            "1000",
+            "--background",
+            "20",
+            "--pixel-size",
+            "70",
+            "--sigma",
+            "97",
+            "--psf-fwhm",
+            "230",
+        ],
+        "cannot be used with",
+    );
 }
 
 #[test]
@@ -325,15 +536,25 @@ fn bad_input_gives_one_line_errors_and_no_output() {
     // Maps of different sizes.
     smlm_io::write_map_f32(&small.join("variance.tif"), 8, 8, &[2.0; 64]).unwrap();
     run(loc(&movie, &small, &out), "variance");
-    // NaN in a map.
+    // A negative variance in a map (a wrong file: no dark series gives one).
     let nan = t.path().join("nan");
     std::fs::create_dir(&nan).unwrap();
     std::fs::write(nan.join("camera.toml"), "gain = 0.5\n").unwrap();
+    let mut var = vec![2.0f32; 32 * 32];
+    var[40] = -1.0;
+    smlm_io::write_map_f32(&nan.join("offset.tif"), 32, 32, &[100.0; 1024]).unwrap();
+    smlm_io::write_map_f32(&nan.join("variance.tif"), 32, 32, &var).unwrap();
+    run(loc(&movie, &nan, &out), "invalid value");
+    // A NaN offset is an unmeasured pixel: a blemish, and the user is told.
     let mut off = vec![100.0f32; 32 * 32];
     off[40] = f32::NAN;
     smlm_io::write_map_f32(&nan.join("offset.tif"), 32, 32, &off).unwrap();
     smlm_io::write_map_f32(&nan.join("variance.tif"), 32, 32, &[2.0; 1024]).unwrap();
-    run(loc(&movie, &nan, &out), "non-finite");
+    let v = loc(&movie, &nan, &out);
+    let said = ok(&v.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert!(said.contains("note: 1 pixel") && said.contains("blemish"), "{said}");
+    std::fs::remove_file(&out).unwrap();
+    std::fs::remove_file(out.with_extension("yaml")).unwrap();
     // Gain ≤ 0.
     let g0 = t.path().join("g0");
     std::fs::create_dir(&g0).unwrap();
@@ -354,7 +575,9 @@ fn bad_input_gives_one_line_errors_and_no_output() {
     // Missing camera directory.
     run(loc(&movie, &t.path().join("nocam"), &out), "nocam");
     // Unwritable output path.
-    run(loc(&movie, &camdir, &t.path().join("no/such/dir/o.csv")), "o.csv");
+    // (a missing directory is created, but not inside a file)
+    std::fs::write(t.path().join("blocker"), b"a file").unwrap();
+    run(loc(&movie, &camdir, &t.path().join("blocker/dir/o.csv")), "blocker");
     // Bad option values.
     fails(
         &[
@@ -565,4 +788,55 @@ fn scalar_psf_movies_localize_despite_the_model_mismatch() {
     // The fitted Gaussian σ is close to that of equal FWHM (233 nm / 2.355 ≈ 99 nm).
     let s: f64 = pairs.iter().map(|&(_, j)| locs[j].sigma_nm).sum::<f64>() / pairs.len() as f64;
     assert!((s - 99.0).abs() < 15.0, "fitted σ {s}");
+}
+
+/// A dark series shorter than 100 frames is warned about in one stderr
+/// line (2 frames: each variance ±141 %, and good pixels that read one
+/// value twice look dead); the summary gives the maps' statistical errors
+/// and the dead/stuck count. 100 frames get no warning.
+#[test]
+fn a_short_dark_series_is_warned_about() {
+    let t = tempfile::tempdir().unwrap();
+    let run = |frames: &str| {
+        let sim = t.path().join(format!("sim{frames}"));
+        simulate(
+            &sim,
+            &[
+                "--size",
+                "32x32",
+                "--frames",
+                "1",
+                "--dark-frames",
+                frames,
+                "--seed",
+                "3",
+            ],
+        );
+        let cam = t.path().join(format!("cam{frames}"));
+        let o = smlm(&[
+            "calibrate",
+            "dark",
+            p(&sim.join("dark.tif")),
+            "--gain",
+            "0.5",
+            "--out",
+            p(&cam),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let out = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(out.contains("statistical error of the maps: offset ±"), "{out}");
+        assert!(out.contains("dead/stuck pixels (variance < "), "{out}");
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        err.lines()
+            .filter(|l| l.starts_with("warning: "))
+            .map(String::from)
+            .collect::<Vec<_>>()
+    };
+    let short = run("2");
+    assert!(
+        short.iter().any(|l| l.contains("only 2 frames") && l.contains("100")),
+        "{short:?}"
+    );
+    let enough = run("100");
+    assert!(enough.is_empty(), "{enough:?}");
 }

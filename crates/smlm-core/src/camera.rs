@@ -65,6 +65,10 @@ pub struct Camera {
     pub blemish: Vec<bool>,
     /// True when the maps were uniform scalars (no map files).
     pub uniform: bool,
+    /// Pixels that [`from_maps`](Self::from_maps) made blemishes because
+    /// their map values could not be used (see [`flag_unusable`](Self::flag_unusable)),
+    /// so that the user can be told.
+    pub unusable_px: usize,
 }
 
 impl Camera {
@@ -87,12 +91,17 @@ impl Camera {
             flat: vec![1.0; n],
             blemish: vec![false; n],
             uniform: true,
+            unusable_px: 0,
         };
         cam.validate()?;
         Ok(cam)
     }
 
-    /// Builds a camera from maps; checks sizes, finiteness and signs.
+    /// Builds a camera from measured maps; checks sizes and signs, and makes
+    /// blemishes of the pixels whose values cannot be used
+    /// ([`flag_unusable`](Self::flag_unusable), counted in `unusable_px`).
+    /// Negative variances and flat-field values ≤ 0 stay errors: no dark or
+    /// flat series makes them, so the file is wrong, not one pixel.
     pub fn from_maps(
         width: usize,
         height: usize,
@@ -103,7 +112,7 @@ impl Camera {
         blemish: Option<Vec<bool>>,
     ) -> Result<Self, CameraError> {
         let n = width * height;
-        let cam = Camera {
+        let mut cam = Camera {
             width,
             height,
             gain_e_per_adu,
@@ -112,13 +121,74 @@ impl Camera {
             flat: flat.unwrap_or_else(|| vec![1.0; n]),
             blemish: blemish.unwrap_or_else(|| vec![false; n]),
             uniform: false,
+            unusable_px: 0,
         };
+        cam.validate_sizes()?;
+        cam.unusable_px = cam.flag_unusable();
+        if n > 0 && cam.unusable_px == n {
+            return Err(CameraError::Invalid(
+                "no pixel of the camera maps is usable (every variance is 0 or non-finite, or the offset or flat field is non-finite)".into(),
+            ));
+        }
         cam.validate()?;
         Ok(cam)
     }
 
-    /// Checks the gain and every map.
-    pub fn validate(&self) -> Result<(), CameraError> {
+    /// Makes a blemish (variance 10⁸ e⁻² at use, no weight) of every pixel
+    /// whose maps would mis-weight or poison its data: a read-noise variance
+    /// of 0 on a sensor whose median variance is > 0 (a dead or stuck pixel:
+    /// its raw value never changed in the dark series, and weight 1/(0 + d + 1)
+    /// would count its meaningless data ~13× an ordinary pixel at a 10 e⁻
+    /// background), or a
+    /// non-finite variance, offset or flat value. Non-finite values are
+    /// replaced by finite stand-ins (variance 10⁸ e⁻², the median offset,
+    /// flat 1) so the maps stay valid. Returns how many pixels it newly
+    /// flagged (pixels already blemishes are not counted). A map of only
+    /// zeros (a noiseless model camera) is left as it is.
+    pub fn flag_unusable(&mut self) -> usize {
+        let n = self.width * self.height;
+        if [
+            self.offset_adu.len(),
+            self.variance_e2.len(),
+            self.flat.len(),
+            self.blemish.len(),
+        ] != [n; 4]
+        {
+            return 0;
+        }
+        // The medians (a copy and a selection of a full-sensor map) only when needed.
+        let zero_is_dead = self.variance_e2.contains(&0.0) && crate::stats::median_f32(&self.variance_e2) > 0.0;
+        let median_offset = if self.offset_adu.iter().all(|v| v.is_finite()) {
+            0.0
+        } else {
+            crate::stats::median_f32(&self.offset_adu)
+        };
+        let mut count = 0;
+        for i in 0..n {
+            let v = self.variance_e2[i];
+            let bad_var = !v.is_finite() || (zero_is_dead && v == 0.0);
+            let bad_off = !self.offset_adu[i].is_finite();
+            let bad_flat = !self.flat[i].is_finite();
+            if !(bad_var || bad_off || bad_flat) {
+                continue;
+            }
+            if !v.is_finite() {
+                self.variance_e2[i] = BLEMISH_VARIANCE_E2;
+            }
+            if bad_off {
+                self.offset_adu[i] = median_offset;
+            }
+            if bad_flat {
+                self.flat[i] = 1.0;
+            }
+            count += !self.blemish[i] as usize;
+            self.blemish[i] = true;
+        }
+        count
+    }
+
+    /// Checks the gain and the maps' sizes.
+    fn validate_sizes(&self) -> Result<(), CameraError> {
         if !(self.gain_e_per_adu.is_finite() && self.gain_e_per_adu > 0.0) {
             return Err(CameraError::BadGain(self.gain_e_per_adu));
         }
@@ -140,7 +210,14 @@ impl Camera {
         size("offset", self.offset_adu.len())?;
         size("variance", self.variance_e2.len())?;
         size("flatfield", self.flat.len())?;
-        size("blemish", self.blemish.len())?;
+        size("blemish", self.blemish.len())
+    }
+
+    /// Checks the gain and every map (sizes; finite values, variances ≥ 0,
+    /// flat-field values > 0).
+    pub fn validate(&self) -> Result<(), CameraError> {
+        self.validate_sizes()?;
+        let w = self.width;
         for (name, map, nonneg) in [
             ("offset", &self.offset_adu, false),
             ("variance", &self.variance_e2, true),
@@ -184,6 +261,7 @@ impl Camera {
             flat: vec![1.0; n],
             blemish: vec![false; n],
             uniform: true,
+            unusable_px: 0,
         }
     }
 
@@ -231,6 +309,7 @@ impl Camera {
             blemish_idx,
             median_var_e2: typical,
             min_var_e2,
+            saturation_adu: f32::INFINITY,
         })
     }
 }
@@ -254,6 +333,10 @@ pub struct CameraRoi {
     pub median_var_e2: f32,
     /// Smallest read-noise variance over the region (e⁻²): ε² ≥ this + 1.
     pub min_var_e2: f32,
+    /// Raw level (ADU) at and above which a pixel is saturated (clipped by
+    /// the ADC or the camera): such pixels are censored in fits (no
+    /// weight). Infinite: no saturation level known.
+    pub saturation_adu: f32,
 }
 
 impl CameraRoi {
@@ -458,20 +541,61 @@ mod tests {
     }
 
     #[test]
-    fn bad_gain_and_nan_maps_are_errors() {
+    fn bad_gain_and_invalid_maps_are_errors() {
         assert!(matches!(
             Camera::uniform(2, 2, 0.0, 100.0, 1.0),
             Err(CameraError::BadGain(_))
         ));
-        let e = Camera::from_maps(2, 1, 1.0, vec![1.0, f32::NAN], vec![1.0, 1.0], None, None);
+        let e = Camera::from_maps(2, 1, 1.0, vec![1.0, 1.0], vec![1.0, -1.0], None, None);
+        assert!(matches!(e, Err(CameraError::Negative { name: "variance", .. })));
+        let e = Camera::from_maps(2, 1, 1.0, vec![1.0; 2], vec![1.0; 2], Some(vec![1.0, 0.0]), None);
+        assert!(matches!(e, Err(CameraError::Negative { name: "flatfield", .. })));
+        // Every pixel unusable: nothing to localize with.
+        let e = Camera::from_maps(2, 1, 1.0, vec![f32::NAN; 2], vec![1.0; 2], None, None);
+        assert!(matches!(e, Err(CameraError::Invalid(_))), "{e:?}");
+        // A directly built camera with NaN is still refused (e.g. before writing it).
+        let mut cam = Camera::uniform(2, 1, 1.0, 100.0, 1.0).unwrap();
+        cam.offset_adu[1] = f32::NAN;
         assert!(matches!(
-            e,
+            cam.validate(),
             Err(CameraError::NonFinite {
                 name: "offset",
                 col: 1,
                 ..
             })
         ));
+    }
+
+    /// Zero or non-finite variances and non-finite offsets or flat values
+    /// become blemishes (no weight), counted once per pixel; good pixels and
+    /// existing blemishes are left alone; a noiseless uniform model is kept.
+    #[test]
+    fn unusable_map_values_become_blemishes() {
+        let nan = f32::NAN;
+        let cam = Camera::from_maps(
+            7,
+            1,
+            0.5,
+            vec![100.0, 101.0, nan, 100.0, 99.0, f32::INFINITY, 100.0],
+            vec![2.0, 0.0, 2.0, f32::INFINITY, 2.0, 0.0, 0.0],
+            Some(vec![1.0, 1.0, 1.0, 1.0, nan, 1.0, 1.0]),
+            Some(vec![false, false, false, false, false, false, true]),
+        )
+        .unwrap();
+        assert_eq!(cam.blemish, vec![false, true, true, true, true, true, true]);
+        assert_eq!(cam.unusable_px, 5);
+        assert!(cam.validate().is_ok());
+        assert_eq!(cam.offset_adu[2], 100.0, "median of the finite offsets");
+        assert_eq!(cam.flat[4], 1.0);
+        let roi = cam.for_roi(0, 0, 7, 1).unwrap();
+        assert_eq!(roi.var_e2[0], 2.0);
+        assert!(roi.var_e2[1..].iter().all(|&v| v == BLEMISH_VARIANCE_E2));
+        let (mut d, mut e) = (vec![0.0; 7], vec![0.0; 7]);
+        // No NaN reaches the data: the stand-ins are finite.
+        assert_eq!(roi.correct_and_noise(&[100.0; 7], &mut d, &mut e), 0);
+        // A uniform camera without read noise (a model, not a dead sensor).
+        let cam = Camera::from_maps(3, 1, 1.0, vec![100.0; 3], vec![0.0; 3], Some(vec![1.0, 1.1, 0.9]), None).unwrap();
+        assert_eq!((cam.unusable_px, cam.blemish.iter().any(|&b| b)), (0, false));
     }
 
     #[test]

@@ -50,10 +50,99 @@ pub trait FrameSource: Send {
     }
 }
 
+/// A boxed source is a source (a movie chosen at run time, e.g. one channel
+/// of a hyperstack or the file itself).
+impl<T: FrameSource + ?Sized> FrameSource for Box<T> {
+    fn len(&self) -> usize {
+        (**self).len()
+    }
+    fn width(&self) -> usize {
+        (**self).width()
+    }
+    fn height(&self) -> usize {
+        (**self).height()
+    }
+    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+        (**self).read(index, out)
+    }
+    fn read_u16(&mut self, index: usize, out: &mut [u16]) -> Result<bool, FrameError> {
+        (**self).read_u16(index, out)
+    }
+    fn map_u16(&mut self, index: usize) -> Result<Option<Box<dyn MappedU16>>, FrameError> {
+        (**self).map_u16(index)
+    }
+    fn fork(&self) -> Option<Box<dyn FrameSource>> {
+        (**self).fork()
+    }
+}
+
 /// A uint16 frame held in a source's memory (see [`FrameSource::map_u16`]).
 pub trait MappedU16: Send {
     /// The frame's samples (ADU), row-major.
     fn samples(&self) -> &[u16];
+}
+
+/// Every `step`-th frame of another source from frame `first` (0-based):
+/// one channel or z slice of an interleaved hyperstack.
+pub struct Strided {
+    inner: Box<dyn FrameSource>,
+    first: usize,
+    step: usize,
+    len: usize,
+}
+
+impl Strided {
+    /// Frames `first`, `first + step`, … of `inner` (step ≥ 1).
+    pub fn new(inner: Box<dyn FrameSource>, first: usize, step: usize) -> Strided {
+        let step = step.max(1);
+        let len = inner.len().saturating_sub(first).div_ceil(step);
+        Strided {
+            inner,
+            first,
+            step,
+            len,
+        }
+    }
+
+    fn page(&self, index: usize) -> Result<usize, FrameError> {
+        if index >= self.len {
+            return Err(FrameError::OutOfRange { index, len: self.len });
+        }
+        Ok(self.first + index * self.step)
+    }
+}
+
+impl FrameSource for Strided {
+    fn len(&self) -> usize {
+        self.len
+    }
+    fn width(&self) -> usize {
+        self.inner.width()
+    }
+    fn height(&self) -> usize {
+        self.inner.height()
+    }
+    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+        let p = self.page(index)?;
+        self.inner.read(p, out)
+    }
+    fn read_u16(&mut self, index: usize, out: &mut [u16]) -> Result<bool, FrameError> {
+        let p = self.page(index)?;
+        self.inner.read_u16(p, out)
+    }
+    fn map_u16(&mut self, index: usize) -> Result<Option<Box<dyn MappedU16>>, FrameError> {
+        let p = self.page(index)?;
+        self.inner.map_u16(p)
+    }
+    fn fork(&self) -> Option<Box<dyn FrameSource>> {
+        let inner = self.inner.fork()?;
+        Some(Box::new(Strided {
+            inner,
+            first: self.first,
+            step: self.step,
+            len: self.len,
+        }))
+    }
 }
 
 /// Frames held in memory (tests, simulations, bindings).
@@ -100,6 +189,30 @@ pub fn clipped_window(col: usize, row: usize, half: usize, w: usize, h: usize) -
         (col + half + 1).min(w),
         (row + half + 1).min(h),
     )
+}
+
+#[cfg(test)]
+mod strided_tests {
+    use super::*;
+
+    #[test]
+    fn strided_reads_every_step_th_frame() {
+        let frames = (0..7).map(|i| vec![i as f32; 4]).collect();
+        let src = MemorySource {
+            width: 2,
+            height: 2,
+            frames,
+        };
+        let mut s = Strided::new(Box::new(src), 1, 3);
+        assert_eq!(s.len(), 2); // frames 1 and 4 (7 would be past the end)
+        let mut buf = [0.0f32; 4];
+        s.read(1, &mut buf).unwrap();
+        assert_eq!(buf, [4.0; 4]);
+        assert!(matches!(
+            s.read(2, &mut buf),
+            Err(FrameError::OutOfRange { index: 2, len: 2 })
+        ));
+    }
 }
 
 #[cfg(test)]

@@ -15,5 +15,5 @@ pub mod loc;
 pub mod stats;
 
 pub use camera::{Camera, CameraError, CameraRoi, BLEMISH_VARIANCE_E2};
-pub use frame::{clipped_window, FrameError, FrameSource, MappedU16, MemorySource};
-pub use loc::{LocSink, Localization, TruthRow};
+pub use frame::{clipped_window, FrameError, FrameSource, MappedU16, MemorySource, Strided};
+pub use loc::{LocSink, LocStatus, Localization, TruthRow};

@@ -28,12 +28,84 @@ pub struct Localization {
     /// Degrees of freedom (pixels − parameters).
     pub dof: usize,
     pub iterations: u32,
-    pub converged: bool,
+    /// How the fit ended; only [`LocStatus::trusted`] rows are written by default.
+    pub status: LocStatus,
+    /// Pixels of the fit ROI at or above the camera's saturation level (ADU):
+    /// censored, they carry no weight in the fit.
+    pub saturated_px: u32,
     /// Detection SNR of the candidate.
     pub snr: f64,
 }
 
+/// How a fit ended, as written in the table's `status` column (a number, so
+/// that ThunderSTORM, Picasso and pandas read the table as numbers).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum LocStatus {
+    /// Converged inside its ROI, every parameter inside the model's range.
+    #[default]
+    Ok = 0,
+    /// As `Ok`, with saturated pixels in the ROI left out of the fit (censored).
+    Saturated = 1,
+    /// Converged with a parameter on a bound of the model (σ at its
+    /// smallest or largest value, photons at their floor).
+    AtBound = 2,
+    /// The Levenberg–Marquardt iteration cap was reached.
+    MaxIterations = 3,
+    /// The normal equations could not be solved (no curvature).
+    Singular = 4,
+    /// The position converged outside its ROI.
+    LeftRoi = 5,
+    /// The model was invalid at the start values.
+    BadStart = 6,
+}
+
+impl LocStatus {
+    /// Every status, in code order.
+    pub const ALL: [LocStatus; 7] = [
+        LocStatus::Ok,
+        LocStatus::Saturated,
+        LocStatus::AtBound,
+        LocStatus::MaxIterations,
+        LocStatus::Singular,
+        LocStatus::LeftRoi,
+        LocStatus::BadStart,
+    ];
+
+    /// The number in the table's `status` column.
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    pub fn from_code(code: u8) -> Option<LocStatus> {
+        LocStatus::ALL.get(code as usize).copied()
+    }
+
+    /// A short name for summaries and the run record.
+    pub fn name(self) -> &'static str {
+        match self {
+            LocStatus::Ok => "ok",
+            LocStatus::Saturated => "saturated",
+            LocStatus::AtBound => "at_bound",
+            LocStatus::MaxIterations => "iteration_cap",
+            LocStatus::Singular => "singular",
+            LocStatus::LeftRoi => "left_roi",
+            LocStatus::BadStart => "bad_start",
+        }
+    }
+
+    /// Whether the fit's values and errors can be used: converged, inside
+    /// its ROI, inside the model's range (saturated pixels censored).
+    pub fn trusted(self) -> bool {
+        matches!(self, LocStatus::Ok | LocStatus::Saturated)
+    }
+}
+
 impl Localization {
+    /// Whether the fit can be trusted ([`LocStatus::trusted`]).
+    pub fn converged(&self) -> bool {
+        self.status.trusted()
+    }
+
     /// The ThunderSTORM "uncertainty [nm]": the mean of the x and y errors.
     pub fn uncertainty_nm(&self) -> f64 {
         0.5 * (self.unc_x_nm + self.unc_y_nm)

@@ -3,8 +3,9 @@
 //!
 //! The DoG response at pixel p is D(p) = Σ_q k(p−q)·d(q) with
 //! k = G(σ₁) − G(σ₂); its noise variance is Var D(p) = Σ_q k(p−q)²·ε²(q), with
-//! ε² the per-pixel noise of eq. 9. A candidate is a local maximum of D over a
-//! (2r+1)² window with D(p)/√Var D(p) ≥ threshold: a noisy sCMOS pixel raises
+//! ε² the per-pixel noise of eq. 9. A candidate is a local maximum of D over
+//! the disc of radius r (and its 8 neighbours) with D(p)/√Var D(p) ≥
+//! threshold: a noisy sCMOS pixel raises
 //! its own noise estimate instead of triggering detections. Blemish pixels are
 //! replaced by the mean of their good neighbours (with median noise) for
 //! detection only, so a dead or hot pixel next to an emitter does not hide it.
@@ -103,7 +104,10 @@ pub struct DetectConfig {
     pub outer_ratio: f64,
     /// SNR threshold of the DoG response.
     pub threshold_snr: f64,
-    /// Minimum separation r (px): a candidate is the maximum of its (2r+1)² window.
+    /// Minimum separation r (px): a candidate is the maximum of the pixels
+    /// within Euclidean distance r of it (dx² + dy² ≤ r², plus its 8
+    /// neighbours), so two spots more than r px apart in any direction are
+    /// both kept (a square window would merge them up to r·√2 apart).
     pub min_distance_px: usize,
 }
 
@@ -171,6 +175,8 @@ pub struct Detector {
     folds: BorderFolds,
     radius: usize,
     sum_k2: f64,
+    /// Half-widths of the minimum-distance disc per row offset (see [`disc_half_widths`]).
+    disc: Vec<usize>,
     work: Vec<f32>,
     noise: Vec<f32>,
     f1: Vec<f32>,
@@ -225,6 +231,7 @@ impl Detector {
             ),
             radius,
             sum_k2,
+            disc: disc_half_widths(cfg.min_distance_px),
             work: Vec::new(),
             noise: Vec::new(),
             f1: Vec::new(),
@@ -350,7 +357,6 @@ impl Detector {
         (t2, floor): (f32, f32),
         out: &mut Vec<Candidate>,
     ) {
-        let r = self.cfg.min_distance_px as isize;
         let row = dog.row(y);
         // Flag pixels that pass the floor and the centre-tap lower bound
         // of the variance (vectorized); the rest is checked per pixel.
@@ -421,7 +427,7 @@ impl Detector {
                             continue;
                         }
                     }
-                    if !is_window_max(dog, w, h, x, y, r) {
+                    if !is_window_max(dog, w, h, x, y, &self.disc) {
                         continue;
                     }
                     let var = dog_variance(&self.k2, &mut self.folds, noise, w, h, x, y);
@@ -865,16 +871,42 @@ fn is_max3(dog: Rows, w: usize, h: usize, x: usize, y: usize) -> bool {
     true
 }
 
-/// True if `dog[y][x]` is the maximum of its (2r+1)² window; ties go to the
-/// first pixel in raster order.
+/// Half-widths of the minimum-distance disc of radius `r` px: row offset
+/// |dy| ≤ r (index) reaches columns |dx| ≤ ⌊√(r² − dy²)⌋, i.e. the pixels
+/// with dx² + dy² ≤ r². The 8 neighbours are always in reach (a candidate is
+/// a peak, as [`is_max3`] requires first), which matters only for r ≤ 1.
+fn disc_half_widths(r: usize) -> Vec<usize> {
+    (0..=r.max(1))
+        .map(|dy| {
+            let left = (r * r).saturating_sub(dy * dy);
+            // ⌊√left⌋, exact for any size (the f64 root is off by at most one).
+            let mut hw = (left as f64).sqrt() as usize;
+            while hw * hw > left {
+                hw -= 1;
+            }
+            while (hw + 1) * (hw + 1) <= left {
+                hw += 1;
+            }
+            if dy <= 1 {
+                hw.max(1)
+            } else {
+                hw
+            }
+        })
+        .collect()
+}
+
+/// True if `dog[y][x]` is the maximum of the disc `half` (row half-widths
+/// by |dy|, from [`disc_half_widths`]) around it; ties go to the first pixel
+/// in raster order.
 #[inline]
-fn is_window_max(dog: Rows, w: usize, h: usize, x: usize, y: usize, r: isize) -> bool {
+fn is_window_max(dog: Rows, w: usize, h: usize, x: usize, y: usize, half: &[usize]) -> bool {
     let v = dog.at(y, x);
-    let (x, y) = (x as isize, y as isize);
-    for yy in (y - r).max(0)..=(y + r).min(h as isize - 1) {
-        let row = dog.row(yy as usize);
-        for xx in (x - r).max(0)..=(x + r).min(w as isize - 1) {
-            let u = row[xx as usize];
+    let r = half.len() - 1;
+    for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+        let hw = half[yy.abs_diff(y)];
+        let x0 = x.saturating_sub(hw);
+        for (xx, &u) in (x0..).zip(&dog.row(yy)[x0..=(x + hw).min(w - 1)]) {
             let before = (yy, xx) < (y, x);
             if u > v || (before && u == v) {
                 return false;
@@ -1075,9 +1107,37 @@ mod tests {
         }
     }
 
+    /// The definition of a candidate's reach, written out by brute force:
+    /// true if `dog[y][x]` is the maximum of the pixels within Euclidean
+    /// distance r (and its 8 neighbours), ties to the first in raster order.
+    fn is_disc_max_brute(dog: &[f32], w: usize, h: usize, x: usize, y: usize, r: usize) -> bool {
+        let v = dog[y * w + x];
+        (0..h).all(|yy| {
+            (0..w).all(|xx| {
+                let (dx, dy) = (xx.abs_diff(x), yy.abs_diff(y));
+                let reach = dx * dx + dy * dy <= r * r || (dx <= 1 && dy <= 1);
+                let u = dog[yy * w + xx];
+                !reach || !(u > v || ((yy, xx) < (y, x) && u == v))
+            })
+        })
+    }
+
+    #[test]
+    fn disc_half_widths_are_the_disc() {
+        for r in 0..40usize {
+            let half = disc_half_widths(r);
+            assert_eq!(half.len(), r.max(1) + 1);
+            for (dy, &hw) in half.iter().enumerate() {
+                let inside = |dx: usize| dx * dx + dy * dy <= r * r || (dx <= 1 && dy <= 1);
+                assert!(inside(hw) && !inside(hw + 1), "r {r}, dy {dy}: {hw}");
+            }
+        }
+    }
+
     /// The prefilters only skip work: on noisy frames with spots, noisy
     /// pixels and borders, `detect` finds exactly what the definition (every
-    /// pixel: window maximum and exact SNR ≥ threshold) finds.
+    /// pixel: maximum within the minimum distance, a disc, and exact SNR ≥
+    /// threshold) finds, at several minimum distances.
     #[test]
     fn prefilters_reject_nothing_the_definition_keeps() {
         let (w, h) = (67, 53);
@@ -1114,6 +1174,7 @@ mod tests {
             let noise: Vec<f32> = d.iter().zip(&rn).map(|(&v, &r)| r + v.max(0.0) + 1.0).collect();
             let cfg = DetectConfig {
                 threshold_snr: [5.0, 3.0, 5.0, 8.0, 4.0, 2.0][trial],
+                min_distance_px: [3, 2, 5, 3, 1, 4][trial],
                 ..DetectConfig::default()
             };
             let mut det = Detector::new(cfg);
@@ -1121,11 +1182,11 @@ mod tests {
             det.detect(&input(&d, &noise, &[], &vec![false; w * h], 1.0, w, h), &mut got);
             let mut dog = vec![0.0f32; w * h];
             det.dog.apply(&d, w, h, &mut dog);
-            let r = cfg.min_distance_px as isize;
+            let r = cfg.min_distance_px;
             let mut want = Vec::new();
             for y in 0..h {
                 for x in 0..w {
-                    if !is_window_max(Rows::new(&dog, w, h), w, h, x, y, r) {
+                    if !is_disc_max_brute(&dog, w, h, x, y, r) {
                         continue;
                     }
                     let var = dog_variance(&det.k2, &mut det.folds, Rows::new(&noise, w, h), w, h, x, y);
@@ -1307,5 +1368,53 @@ mod tests {
         det.detect(&input(&d, &noise, &[], &vec![false; w * h], 2.0, w, h), &mut c);
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!((c[0].col, c[0].row), (0, 0));
+    }
+
+    /// The minimum distance is Euclidean: with r = 3 px, two spots 4 px
+    /// apart on a diagonal (their pixels (3, 3) apart, 4.24 px, which the
+    /// old square window merged) are both found; two spots 2 px apart are
+    /// one candidate; isolated spots are one candidate each, at their pixel.
+    #[test]
+    fn min_distance_is_a_disc() {
+        // Pixel 100 nm, FWHM 230 nm: σ = 0.977 px.
+        let s = 230.0 / 2.354_820_045 / 100.0;
+        let (w, h) = (40, 40);
+        let cfg = DetectConfig {
+            psf_sigma_px: s,
+            min_distance_px: 3,
+            ..DetectConfig::default()
+        };
+        let detect = |spots: &[(f64, f64)]| {
+            let mut d = vec![10.0f32; w * h];
+            for &(cx, cy) in spots {
+                d.iter_mut()
+                    .zip(spot(w, h, cx, cy, 1000.0, s, 0.0))
+                    .for_each(|(a, b)| *a += b);
+            }
+            let noise: Vec<f32> = d.iter().map(|v| 2.0 + v + 1.0).collect();
+            let mut det = Detector::new(cfg);
+            let mut c = Vec::new();
+            det.detect(&input(&d, &noise, &[], &vec![false; w * h], 2.0, w, h), &mut c);
+            c
+        };
+        let d4 = 4.0 / std::f64::consts::SQRT_2;
+        // Pixel centres: the spots sit at (3, 3) px from each other, 4.24 px apart.
+        for (x0, y0) in [(15.5, 15.5), (15.5, 25.5)] {
+            let (x1, y1) = (x0 + 3.0, y0 + if y0 < 20.0 { 3.0 } else { -3.0 });
+            let c = detect(&[(x0, y0), (x1, y1)]);
+            assert_eq!(c.len(), 2, "(3, ±3) px apart: {c:?}");
+        }
+        // 4 px apart on a diagonal at sub-pixel positions.
+        let c = detect(&[(15.3, 15.4), (15.3 + d4, 15.4 + d4)]);
+        assert_eq!(c.len(), 2, "4 px apart on a diagonal: {c:?}");
+        // 2 px apart: the minimum distance keeps one.
+        let c = detect(&[(15.5, 15.5), (17.5, 15.5)]);
+        assert_eq!(c.len(), 1, "2 px apart: {c:?}");
+        let c = detect(&[(15.5, 15.5), (16.9, 16.9)]);
+        assert_eq!(c.len(), 1, "2 px apart on a diagonal: {c:?}");
+        // Isolated spots: one candidate each, at their pixel.
+        let c = detect(&[(12.3, 9.8), (28.6, 30.1)]);
+        assert_eq!(c.len(), 2, "{c:?}");
+        assert_eq!([(c[0].col, c[0].row), (c[1].col, c[1].row)], [(12, 9), (28, 30)]);
     }
 }

@@ -86,7 +86,13 @@ fn fit_11x11_batched_256(bencher: divan::Bencher, est: &str) {
                     weight: &set.noise[next],
                     rn_var_e2: &set.rn,
                 };
-                batch.push(next, &m, &roi, m.start(&roi, 5.5, 5.5));
+                batch.push(
+                    next,
+                    &m,
+                    &roi,
+                    m.start(&roi, 5.5, 5.5),
+                    smlm_fit::PositionBox::roi(roi.width, roi.height),
+                );
                 next += 1;
             }
             if batch.is_empty() {

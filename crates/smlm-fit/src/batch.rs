@@ -14,7 +14,7 @@
 use crate::estimator::Estimator;
 use crate::fastmath;
 use crate::gauss2d::{erfcc_poly, Gauss2d, INV_SQRT_2PI, MAX_SIDE, SQRT_2};
-use crate::lm::{EvalRequest, FisherWeights, FitOutput, LmConfig, LmLane, Step};
+use crate::lm::{mark_at_bound, EvalRequest, FisherWeights, FitOutput, LmConfig, LmLane, PositionBox, Step};
 use crate::model::{NormalEq, PsfModel, Roi};
 
 /// Fits per batch (f64 lanes of one AVX-512 register).
@@ -105,8 +105,9 @@ impl FitBatch {
     }
 
     /// Starts fitting `roi` (this batch's size) from `start` in a free lane,
-    /// as job `job`. Panics if no lane is free or the size differs.
-    pub fn push(&mut self, job: usize, model: &Gauss2d, roi: &Roi, start: [f64; 5]) {
+    /// as job `job`, its position to converge inside `bounds`. Panics if no
+    /// lane is free or the size differs.
+    pub fn push(&mut self, job: usize, model: &Gauss2d, roi: &Roi, start: [f64; 5], bounds: PositionBox) {
         assert_eq!(
             (roi.width, roi.height),
             (self.w, self.h),
@@ -119,7 +120,7 @@ impl FitBatch {
             self.rn[i][l] = roi.rn_var_e2[i] as f64;
         }
         let xy = (<Gauss2d as PsfModel<5>>::X, <Gauss2d as PsfModel<5>>::Y);
-        let (lm, req) = LmLane::new(start, roi.len(), xy, |t| model.constrain(t, roi));
+        let (lm, req) = LmLane::new(start, roi.len(), xy, bounds, |t| model.constrain(t, roi));
         self.lanes[l] = Some(Busy { job, lm, req });
     }
 
@@ -152,11 +153,13 @@ impl FitBatch {
         };
         for (l, lane) in self.lanes.iter_mut().enumerate() {
             let Some(b) = lane else { continue };
-            match b.lm.feed(res[l], cfg, E::SCALE_BY_REDUCED_CHI2, w, h, |t| {
-                model.constrain(t, &shape)
-            }) {
+            match b
+                .lm
+                .feed(res[l], cfg, E::SCALE_BY_REDUCED_CHI2, |t| model.constrain(t, &shape))
+            {
                 Step::Eval(r) => b.req = r,
-                Step::Done(out) => {
+                Step::Done(mut out) => {
+                    mark_at_bound(model, w, h, &mut out);
                     done(b.job, out);
                     *lane = None;
                 }

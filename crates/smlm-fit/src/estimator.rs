@@ -113,11 +113,14 @@ impl Estimator for Mle {
     }
 }
 
-/// Run-time choice of estimator (command line, config).
+/// Run-time choice of estimator (command line, config). The default is
+/// the sCMOS MLE: unbiased in photons and background, with honest errors at
+/// every background, at least as precise as WLS in every case measured and
+/// ~5 % slower end to end; WLS is the paper's eq. 10.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum EstimatorKind {
-    #[default]
     Wls,
+    #[default]
     Mle,
 }
 

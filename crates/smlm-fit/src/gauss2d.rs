@@ -66,6 +66,15 @@ pub fn erf_with_exp(u: f64, g: f64) -> f64 {
     (1.0 - erfc_abs_with_exp(u, g)).copysign(u)
 }
 
+/// Smallest photon count (e⁻) a fit may take.
+pub const MIN_PHOTONS: f64 = 1.0;
+
+/// The range of σ (px) a fit of a w×h ROI may take: a quarter pixel to half
+/// the ROI's larger side.
+pub fn sigma_range_px(w: usize, h: usize) -> (f64, f64) {
+    (0.25, 0.5 * (w.max(h) as f64))
+}
+
 /// Parameters: [x (px), y (px), N (e⁻), b (e⁻/px), σ (px)].
 #[derive(Debug, Clone)]
 pub struct Gauss2d {
@@ -441,10 +450,18 @@ impl PsfModel<5> for Gauss2d {
         let (w, h) = (roi.width as f64, roi.height as f64);
         t[0] = t[0].clamp(-1.0, w + 1.0);
         t[1] = t[1].clamp(-1.0, h + 1.0);
-        t[2] = t[2].max(1.0);
+        t[2] = t[2].max(MIN_PHOTONS);
         // A background is a photon flux: b ≥ 0 (the paper fits b², eq. 10).
         t[3] = t[3].max(0.0);
-        t[4] = t[4].clamp(0.25, 0.5 * w.max(h));
+        let (s0, s1) = sigma_range_px(roi.width, roi.height);
+        t[4] = t[4].clamp(s0, s1);
+    }
+
+    /// σ pinned at either end of its range, or photons at their floor.
+    fn at_bound(&self, t: &[f64; 5], w: usize, h: usize) -> bool {
+        let (s0, s1) = sigma_range_px(w, h);
+        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b;
+        near(t[4], s0) || near(t[4], s1) || t[2] <= MIN_PHOTONS * (1.0 + 1e-9)
     }
 
     #[inline]

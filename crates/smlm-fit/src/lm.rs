@@ -45,8 +45,13 @@ pub enum FitStatus {
     Singular,
     /// The cost was not finite at the start.
     BadStart,
-    /// The position converged outside the ROI.
+    /// The position converged outside its allowed box (the ROI, plus up to
+    /// a pixel beyond an edge where the frame clipped the ROI).
     LeftRoi,
+    /// Converged with a parameter pinned at a bound of the model (e.g. σ at
+    /// its smallest or largest value, photons at their floor): the
+    /// minimum lies outside the model's valid range.
+    AtBound,
 }
 
 /// Result of one fit, in ROI pixel coordinates.
@@ -54,7 +59,7 @@ pub enum FitStatus {
 pub struct FitOutput<const P: usize> {
     pub theta: [f64; P],
     /// Parameter variances from the covariance at convergence: (JᵀWJ)⁻¹,
-    /// scaled by the reduced χ² for WLS (NaN if singular).
+    /// for WLS scaled by the reduced χ² when it exceeds 1 (NaN if singular).
     pub var: [f64; P],
     /// Cramér–Rao variances at the fitted parameters (NaN if singular).
     pub crlb_var: [f64; P],
@@ -157,19 +162,84 @@ where
     M: PsfModel<P>,
     E: Estimator,
 {
-    let (mut lane, mut req) = LmLane::new(start, roi.len(), (M::X, M::Y), |t| model.constrain(t, roi));
+    fit_within::<M, E, P>(model, roi, start, cfg, PositionBox::roi(roi.width, roi.height))
+}
+
+/// [`fit`] with the box the position must converge in (else
+/// [`FitStatus::LeftRoi`]).
+pub fn fit_within<M, E, const P: usize>(
+    model: &mut M,
+    roi: &Roi,
+    start: [f64; P],
+    cfg: &LmConfig,
+    bounds: PositionBox,
+) -> FitOutput<P>
+where
+    M: PsfModel<P>,
+    E: Estimator,
+{
+    let (mut lane, mut req) = LmLane::new(start, roi.len(), (M::X, M::Y), bounds, |t| model.constrain(t, roi));
     loop {
         let res = if req.fisher {
             model.normal_equations::<FisherWeights>(&req.theta, roi)
         } else {
             model.normal_equations::<E>(&req.theta, roi)
         };
-        match lane.feed(res, cfg, E::SCALE_BY_REDUCED_CHI2, roi.width, roi.height, |t| {
-            model.constrain(t, roi)
-        }) {
+        match lane.feed(res, cfg, E::SCALE_BY_REDUCED_CHI2, |t| model.constrain(t, roi)) {
             Step::Eval(r) => req = r,
-            Step::Done(out) => return out,
+            Step::Done(mut out) => {
+                mark_at_bound(model, roi.width, roi.height, &mut out);
+                return out;
+            }
         }
+    }
+}
+
+/// A converged fit whose parameters sit on a bound of the model becomes
+/// [`FitStatus::AtBound`].
+pub fn mark_at_bound<M: PsfModel<P>, const P: usize>(model: &M, w: usize, h: usize, out: &mut FitOutput<P>) {
+    if out.status == FitStatus::Converged && model.at_bound(&out.theta, w, h) {
+        out.status = FitStatus::AtBound;
+    }
+}
+
+/// Where a fit's position (px, ROI coordinates) must converge:
+/// x ∈ [x0, x1], y ∈ [y0, y1].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionBox {
+    pub x0: f64,
+    pub x1: f64,
+    pub y0: f64,
+    pub y1: f64,
+}
+
+impl PositionBox {
+    /// The ROI itself: [0, w] × [0, h].
+    pub fn roi(w: usize, h: usize) -> Self {
+        PositionBox {
+            x0: 0.0,
+            x1: w as f64,
+            y0: 0.0,
+            y1: h as f64,
+        }
+    }
+
+    /// The ROI, extended by `margin_px` beyond each side where the frame
+    /// edge clipped it (`clipped`: left, right, top, bottom): an emitter
+    /// just outside the frame still puts photons into it, and calling its
+    /// fit failed would bias the survivors inward.
+    pub fn clipped(w: usize, h: usize, clipped: [bool; 4], margin_px: f64) -> Self {
+        let m = |c: bool| if c { margin_px } else { 0.0 };
+        PositionBox {
+            x0: -m(clipped[0]),
+            x1: w as f64 + m(clipped[1]),
+            y0: -m(clipped[2]),
+            y1: h as f64 + m(clipped[3]),
+        }
+    }
+
+    fn contains(&self, x: f64, y: f64) -> bool {
+        x >= self.x0 && x <= self.x1 && y >= self.y0 && y <= self.y1
     }
 }
 
@@ -216,15 +286,19 @@ pub struct LmLane<const P: usize> {
     dof: usize,
     /// Indices of x and y (px) in θ.
     xy: (usize, usize),
+    /// Where the position must converge.
+    bounds: PositionBox,
 }
 
 impl<const P: usize> LmLane<P> {
     /// A fit of a ROI of `n` pixels from `start` (projected by `constrain`;
-    /// x, y at indices `xy`); returns it with its first evaluation.
+    /// x, y at indices `xy`, to converge inside `bounds`); returns it with
+    /// its first evaluation.
     pub fn new(
         start: [f64; P],
         n: usize,
         xy: (usize, usize),
+        bounds: PositionBox,
         mut constrain: impl FnMut(&mut [f64; P]),
     ) -> (Self, EvalRequest<P>) {
         let mut theta = start;
@@ -243,20 +317,19 @@ impl<const P: usize> LmLane<P> {
             phase: Phase::Start,
             dof: n.saturating_sub(P),
             xy,
+            bounds,
         };
         (lane, EvalRequest { theta, fisher: false })
     }
 
     /// Takes the requested evaluation's result (None: the estimator
     /// rejected the model there) and says what comes next. `scale_chi2`:
-    /// the estimator's [`Estimator::SCALE_BY_REDUCED_CHI2`]; `w`, `h`: the ROI size (px).
+    /// the estimator's [`Estimator::SCALE_BY_REDUCED_CHI2`].
     pub fn feed(
         &mut self,
         res: Option<NormalEq<P>>,
         cfg: &LmConfig,
         scale_chi2: bool,
-        w: usize,
-        h: usize,
         constrain: impl FnMut(&mut [f64; P]),
     ) -> Step<P> {
         match self.phase {
@@ -309,7 +382,7 @@ impl<const P: usize> LmLane<P> {
                 let mut status = self.status;
                 if status == FitStatus::Converged {
                     let (x, y) = (self.theta[self.xy.0], self.theta[self.xy.1]);
-                    if !(x >= 0.0 && x <= w as f64 && y >= 0.0 && y <= h as f64) {
+                    if !self.bounds.contains(x, y) {
                         status = FitStatus::LeftRoi;
                     }
                 }
@@ -380,8 +453,13 @@ impl<const P: usize> LmLane<P> {
     /// The iterations are over: the errors from the normal matrix, then the
     /// Fisher information at θ.
     fn finish_iterating(&mut self, scale_chi2: bool) -> Step<P> {
+        // The reduced χ² absorbs a noise model that understates the scatter
+        // (model mismatch, a misestimated gain); it never shrinks the errors:
+        // at low background eq. 9's "+1" and max(d, 0) overstate the noise,
+        // χ²/dof falls to 0.6–0.8, and scaling by it would report errors
+        // below the Cramér–Rao bound.
         let scale = if scale_chi2 && self.dof > 0 {
-            self.cost / self.dof as f64
+            (self.cost / self.dof as f64).max(1.0)
         } else {
             1.0
         };

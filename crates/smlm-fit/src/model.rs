@@ -42,6 +42,14 @@ pub trait PsfModel<const P: usize> {
     /// Projects parameters onto their valid range.
     fn constrain(&self, theta: &mut [f64; P], roi: &Roi);
 
+    /// Whether θ sits on a bound that [`PsfModel::constrain`] enforces for a
+    /// `w`×`h` ROI where the fit is not trustworthy (the unconstrained
+    /// minimum lies outside the model's range). A background at 0 is not
+    /// such a bound (a dark sample is valid).
+    fn at_bound(&self, _theta: &[f64; P], _w: usize, _h: usize) -> bool {
+        false
+    }
+
     /// Calls `visit(pixel, μ, ∂μ/∂θ)` for every pixel of a `w`×`h` ROI in
     /// row-major order; μ is the expected signal (e⁻).
     fn eval<F: FnMut(usize, f64, &[f64; P])>(&mut self, theta: &[f64; P], w: usize, h: usize, visit: F);

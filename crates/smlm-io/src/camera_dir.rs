@@ -47,6 +47,11 @@ pub struct CameraToml {
     /// Sensor height (px).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub height: Option<usize>,
+    /// Raw level (ADU) at which the camera clips; pixels at or above it are
+    /// censored in fits. Absent: the movie's integer maximum (65535 for
+    /// uint16), none for float movies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saturation: Option<f64>,
     /// Camera serial number.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub serial: Option<String>,
@@ -56,7 +61,7 @@ pub struct CameraToml {
 }
 
 /// Comment written at the top of camera.toml.
-const TOML_HEADER: &str = "# smlm camera directory: gain in e⁻/ADU, offset in ADU, read_noise in e⁻ rms,\n# width and height in px. Maps: offset.tif (ADU), variance.tif (e⁻²),\n# flatfield.tif (multiplier, mean 1), blemish.tif (non-zero = bad pixel).\n";
+const TOML_HEADER: &str = "# smlm camera directory: gain in e⁻/ADU, offset in ADU, read_noise in e⁻ rms,\n# width and height in px, saturation (optional) in ADU. Maps: offset.tif (ADU), variance.tif (e⁻²),\n# flatfield.tif (multiplier, mean 1), blemish.tif (non-zero = bad pixel).\n";
 
 fn dir_err(dir: &Path, detail: String) -> IoError {
     IoError::CameraDir {
@@ -109,6 +114,9 @@ fn validate(t: &CameraToml) -> Result<(), String> {
     }
     if let Some(r) = t.read_noise.filter(|r| !(r.is_finite() && *r >= 0.0)) {
         return Err(format!("read_noise must be a non-negative number of e⁻ rms, got {r}"));
+    }
+    if let Some(s) = t.saturation.filter(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(format!("saturation must be a positive number of ADU, got {s}"));
     }
     match (t.width, t.height) {
         (Some(w), Some(h)) => check_size(w, h)?,
@@ -189,7 +197,10 @@ fn read_optional(dir: &Path, name: &'static str) -> Result<Option<Map>, IoError>
 /// has per-pixel maps (plus flatfield.tif and blemish.tif if present);
 /// without them it is uniform, from camera.toml's `offset` and `read_noise`,
 /// with the sensor size from camera.toml or else `sensor_hint` (width,
-/// height in px, e.g. the movie's size).
+/// height in px, e.g. the movie's size). Pixels whose map values cannot be
+/// used (variance 0 or non-finite, non-finite offset or flat field) become
+/// blemishes rather than errors; their number is the camera's
+/// `unusable_px`, for the caller to report.
 pub fn load_camera(dir: &Path, sensor_hint: Option<(usize, usize)>) -> Result<Camera, IoError> {
     let t = read_camera_toml(dir)?;
     let offset = read_optional(dir, OFFSET_TIF)?;

@@ -8,12 +8,12 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
-use smlm_core::{LocSink, Localization, TruthRow};
+use smlm_core::{LocSink, LocStatus, Localization, TruthRow};
 
 use crate::{AtomicFile, IoError};
 
 /// The header of a localization table (one line, no newline).
-pub const LOC_HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","converged""#;
+pub const LOC_HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
 
 /// The header of a ground-truth table (one line, no newline).
 pub const TRUTH_HEADER: &str = r#""frame","x [nm]","y [nm]","photons","background""#;
@@ -160,7 +160,11 @@ impl LocSink for CsvLocWriter {
         put_uint(b, loc.dof as u64);
         b.push(b',');
         put_uint(b, u64::from(loc.iterations));
-        b.extend_from_slice(if loc.converged { b",1\n" } else { b",0\n" });
+        b.push(b',');
+        put_uint(b, u64::from(loc.status.code()));
+        b.push(b',');
+        put_uint(b, u64::from(loc.saturated_px));
+        b.push(b'\n');
         if let Some(out) = self.out.as_mut() {
             if let Err(e) = out.write_all(&self.line) {
                 return Err(out.write_err(e));
@@ -406,7 +410,8 @@ fn required(r: &CsvReader, cols: &Columns<'_>, name: &str) -> Result<usize, IoEr
 /// ThunderSTORM. Columns are found by name, in any order; `frame`, `x [nm]`
 /// and `y [nm]` are required. Absent float columns read as NaN (an absent
 /// `uncertainty_x/_y [nm]` falls back to `uncertainty [nm]`), absent `dof`
-/// and `iterations` as 0, absent `converged` as true.
+/// `iterations` and `saturated_px` as 0, absent `status` as ok (a table of
+/// an earlier release: its `converged` column 0 reads as the iteration cap).
 pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
     let mut r = CsvReader::open(path)?;
     let names = r.header()?;
@@ -428,6 +433,8 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
     let chi2 = c.find(&["chi2"]);
     let dof = c.find(&["dof"]);
     let iterations = c.find(&["iterations"]);
+    let status = c.find(&["status"]);
+    let saturated = c.find(&["saturated_px"]);
     let converged = c.find(&["converged"]);
 
     let mut locs = Vec::new();
@@ -449,7 +456,8 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
             chi2: parse_f64(&r, chi2, "chi2")?,
             dof: 0,
             iterations: 0,
-            converged: true,
+            status: LocStatus::Ok,
+            saturated_px: 0,
             snr: parse_f64(&r, snr, "snr")?,
         };
         if unc_x.is_some() {
@@ -465,10 +473,23 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
             let n = parse_count(&r, i, "iterations", 0.0)?;
             loc.iterations = u32::try_from(n).map_err(|_| r.err(format!("column \"iterations\": {n} is too large")))?;
         }
-        if let Some(i) = converged {
-            loc.converged = match r.field(i).trim() {
-                "1" | "1.0" | "true" | "True" | "TRUE" => true,
-                "0" | "0.0" | "false" | "False" | "FALSE" => false,
+        if let Some(i) = saturated {
+            let n = parse_count(&r, i, "saturated_px", 0.0)?;
+            loc.saturated_px =
+                u32::try_from(n).map_err(|_| r.err(format!("column \"saturated_px\": {n} is too large")))?;
+        }
+        if let Some(i) = status {
+            let n = parse_count(&r, i, "status", 0.0)?;
+            loc.status = u8::try_from(n).ok().and_then(LocStatus::from_code).ok_or_else(|| {
+                r.err(format!(
+                    "column \"status\": expected a code from 0 to {}, got {n}",
+                    LocStatus::ALL.len() - 1
+                ))
+            })?;
+        } else if let Some(i) = converged {
+            loc.status = match r.field(i).trim() {
+                "1" | "1.0" | "true" | "True" | "TRUE" => LocStatus::Ok,
+                "0" | "0.0" | "false" | "False" | "FALSE" => LocStatus::MaxIterations,
                 s => return Err(r.err(format!("column \"converged\": expected 1 or 0, got \"{s}\""))),
             };
         }

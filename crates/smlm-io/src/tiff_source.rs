@@ -101,6 +101,8 @@ pub struct TiffSource {
     order: Order,
     big: bool,
     imagej_big: bool,
+    /// ImageJ hyperstack dimensions, where page 0's description gives them.
+    hyperstack: Option<Hyperstack>,
     /// Shared with this source's forks.
     pages: std::sync::Arc<[Page]>,
     raw: Option<Raw>,
@@ -380,10 +382,37 @@ impl TiffSource {
             order,
             big,
             imagej_big,
+            hyperstack: imagej_hyperstack(&description),
             pages: pages.into(),
             raw,
             coded,
         })
+    }
+
+    /// The ImageJ hyperstack dimensions (channels, z slices, time frames)
+    /// from page 0's description, when it has more than one channel or
+    /// slice: its pages interleave them (channel fastest, then slice).
+    pub fn hyperstack(&self) -> Option<Hyperstack> {
+        self.hyperstack.filter(|h| h.channels > 1 || h.slices > 1)
+    }
+
+    /// The largest value the file's integer samples can hold (ADU): a
+    /// camera's ADC clips there. None for float samples.
+    pub fn sample_max_adu(&self) -> Option<f32> {
+        match self.sample {
+            Sample::U8 => Some(u8::MAX as f32),
+            Sample::I8 => Some(i8::MAX as f32),
+            Sample::U16 => Some(u16::MAX as f32),
+            Sample::I16 => Some(i16::MAX as f32),
+            Sample::U32 => Some(u32::MAX as f32),
+            Sample::I32 => Some(i32::MAX as f32),
+            Sample::F32 | Sample::F64 => None,
+        }
+    }
+
+    /// Whether samples are floating point (possibly already processed).
+    pub fn is_float(&self) -> bool {
+        matches!(self.sample, Sample::F32 | Sample::F64)
     }
 
     /// The file this source reads.
@@ -578,6 +607,7 @@ impl FrameSource for TiffSource {
             order: self.order,
             big: self.big,
             imagej_big: self.imagej_big,
+            hyperstack: self.hyperstack,
             pages: self.pages.clone(),
             raw,
             coded,
@@ -708,6 +738,34 @@ impl Dest for [u16] {
             }
         }
     }
+}
+
+/// An ImageJ hyperstack's dimensions (`channels=`, `slices=`, `frames=` of
+/// its description; 1 where absent).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Hyperstack {
+    pub channels: usize,
+    pub slices: usize,
+    pub frames: usize,
+}
+
+fn imagej_hyperstack(desc: &[u8]) -> Option<Hyperstack> {
+    let text = std::str::from_utf8(desc.split(|&b| b == 0).next()?).ok()?;
+    if !text.starts_with("ImageJ=") {
+        return None;
+    }
+    let get = |key: &str| {
+        text.lines()
+            .find_map(|l| l.trim().strip_prefix(key))
+            .and_then(|v| v.trim().parse::<usize>().ok())
+            .filter(|&v| v > 0)
+    };
+    let (c, z, t) = (get("channels="), get("slices="), get("frames="));
+    (c.is_some() || z.is_some() || t.is_some()).then(|| Hyperstack {
+        channels: c.unwrap_or(1),
+        slices: z.unwrap_or(1),
+        frames: t.unwrap_or(1),
+    })
 }
 
 /// `images=N` from an ImageJ ImageDescription ("ImageJ=1.x\nimages=N\n…").

@@ -84,6 +84,7 @@ fn camera_toml_round_trip_skips_none() {
         read_noise: None,
         width: Some(2048),
         height: Some(2048),
+        saturation: Some(4095.0),
         serial: None,
         notes: Some("a \"quoted\" note".into()),
     };
@@ -222,28 +223,24 @@ fn maps_of_different_sizes_name_both_files() {
 }
 
 #[test]
-fn nan_maps_are_camera_errors() {
+fn nan_maps_are_blemishes_and_negative_ones_errors() {
     let d = tmp();
     toml(d.path(), "gain = 1\n");
-    write_map_f32(&d.path().join("offset.tif"), 2, 1, &[1.0, f32::NAN]).unwrap();
-    write_map_f32(&d.path().join("variance.tif"), 2, 1, &[1.0, 1.0]).unwrap();
-    let e = load_camera(d.path(), None).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            IoError::Camera {
-                err: CameraError::NonFinite { name: "offset", .. },
-                ..
-            }
-        ),
-        "{e}"
-    );
-    assert!(e
-        .to_string()
-        .starts_with(&format!("invalid camera in {}: ", d.path().display())));
+    // A NaN offset (an unmeasured pixel) and a zero variance (a dead one)
+    // make those pixels blemishes, counted; the others stay as they are.
+    write_map_f32(&d.path().join("offset.tif"), 3, 1, &[1.0, f32::NAN, 1.0]).unwrap();
+    write_map_f32(&d.path().join("variance.tif"), 3, 1, &[1.0, 1.0, 0.0]).unwrap();
+    let cam = load_camera(d.path(), None).unwrap();
+    assert_eq!(cam.unusable_px, 2);
+    assert_eq!(cam.blemish, vec![false, true, true]);
+    assert!(cam.offset_adu.iter().all(|v| v.is_finite()));
 
     write_map_f32(&d.path().join("offset.tif"), 2, 1, &[1.0, 1.0]).unwrap();
     write_map_f32(&d.path().join("variance.tif"), 2, 1, &[1.0, -3.0]).unwrap();
+    let e = load_camera(d.path(), None).unwrap_err();
+    assert!(e
+        .to_string()
+        .starts_with(&format!("invalid camera in {}: ", d.path().display())));
     assert!(matches!(
         load_camera(d.path(), None),
         Err(IoError::Camera {

@@ -31,7 +31,8 @@ fn csv_rows_per_second() {
             chi2: 121.77,
             dof: 116,
             iterations: 6,
-            converged: true,
+            status: Default::default(),
+            saturated_px: 0,
             snr: 25.3,
         };
         w.push(&l).unwrap();

@@ -1,13 +1,13 @@
 use std::fs;
 
-use smlm_core::{LocSink, Localization, TruthRow};
+use smlm_core::{LocSink, LocStatus, Localization, TruthRow};
 use smlm_io::{read_locs_csv, read_truth_csv, write_truth_csv, CsvLocWriter, IoError};
 
 fn tmp() -> tempfile::TempDir {
     tempfile::tempdir().unwrap()
 }
 
-const HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","converged""#;
+const HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
 
 fn loc(k: usize) -> Localization {
     Localization {
@@ -26,7 +26,8 @@ fn loc(k: usize) -> Localization {
         chi2: 118.1234,
         dof: 116,
         iterations: 7 + k as u32,
-        converged: k & 1 == 0,
+        status: LocStatus::ALL[k % LocStatus::ALL.len()],
+        saturated_px: (k % 4) as u32,
         snr: 21.4321,
     }
 }
@@ -60,7 +61,7 @@ fn locs_round_trip() {
     assert_eq!(lines[0], HEADER);
     assert_eq!(
         lines[1],
-        "1,1,1234.500,987.250,130.000,1500.000,12.500,3.750,10.875,10.500,11.250,9.875,10.000,45.500,21.4321,118.1234,116,7,1"
+        "1,1,1234.500,987.250,130.000,1500.000,12.500,3.750,10.875,10.500,11.250,9.875,10.000,45.500,21.4321,118.1234,116,7,0,0"
     );
     assert!(lines[5].contains(",NaN,"), "{}", lines[5]);
     let back = read_locs_csv(&p).unwrap();
@@ -84,7 +85,10 @@ fn locs_round_trip() {
             assert!((x - y).abs() <= 5e-4, "{x} vs {y}");
         }
         assert!((a.snr - b.snr).abs() <= 5e-5 || (a.snr.is_nan() && b.snr.is_nan()));
-        assert_eq!((a.dof, a.iterations, a.converged), (b.dof, b.iterations, b.converged));
+        assert_eq!(
+            (a.dof, a.iterations, a.status, a.saturated_px),
+            (b.dof, b.iterations, b.status, b.saturated_px)
+        );
     }
 }
 
@@ -106,7 +110,18 @@ fn thunderstorm_files_and_any_column_order() {
     assert_eq!(locs[0].unc_x_nm, 12.0);
     assert_eq!(locs[0].unc_y_nm, 12.0);
     assert!(locs[0].crlb_x_nm.is_nan());
-    assert!(locs[0].converged);
+    assert_eq!(locs[0].status, LocStatus::Ok);
+
+    // An earlier release's table: `converged` 0/1 instead of `status`.
+    fs::write(&p, "frame,x [nm],y [nm],converged\n1,5,6,1\n2,5,6,0\n").unwrap();
+    let locs = read_locs_csv(&p).unwrap();
+    assert_eq!(
+        (locs[0].status, locs[1].status),
+        (LocStatus::Ok, LocStatus::MaxIterations)
+    );
+    fs::write(&p, "frame,x [nm],y [nm],status\n1,5,6,9\n").unwrap();
+    let e = read_locs_csv(&p).unwrap_err().to_string();
+    assert!(e.contains("status") && e.contains("0 to 6"), "{e}");
 
     fs::write(&p, "y [nm],frame,x [nm]\n5,2,7\n").unwrap();
     let locs = read_locs_csv(&p).unwrap();

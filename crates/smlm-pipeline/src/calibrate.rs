@@ -4,7 +4,12 @@ use crate::PipelineError;
 use smlm_core::calibrate::{local_flat_field, BlemishRule, DarkCalibration, PixelStats};
 use smlm_core::FrameSource;
 
-/// Per-pixel offset (ADU) and variance (e⁻²) of a dark series.
+/// Per-pixel offset (ADU) and variance (e⁻²) of a dark series, with dead or
+/// stuck pixels (variance implausibly low, see
+/// [`smlm_core::calibrate::dead_threshold_e2`]) and those of `rule` flagged
+/// as blemishes. Series shorter than
+/// [`MIN_DARK_FRAMES`](smlm_core::calibrate::MIN_DARK_FRAMES) work but are
+/// noisy: see [`DarkCalibration::warnings`].
 pub fn dark_series<S: FrameSource>(
     src: &mut S,
     gain_e_per_adu: f64,

@@ -133,7 +133,7 @@ pub fn run_arms(
             arm,
             detection,
             errors,
-            converged: locs.iter().filter(|l| l.converged).count(),
+            converged: locs.iter().filter(|l| l.converged()).count(),
             seconds,
         });
     }

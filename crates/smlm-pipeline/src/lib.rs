@@ -10,9 +10,10 @@
 // `!(a > b)` comparisons deliberately reject NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod background;
 pub mod calibrate;
 pub mod demo;
 pub mod eval;
 pub mod localize;
 
-pub use localize::{localize, FrameWorker, LocalizeConfig, PipelineError, StageTimes, Summary};
+pub use localize::{localize, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError, StageTimes, Summary};

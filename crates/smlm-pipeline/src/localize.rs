@@ -7,9 +7,12 @@
 use std::collections::BTreeMap;
 
 use crossbeam_channel::bounded;
-use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, Localization};
+use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, LocStatus, Localization};
 use smlm_detect::{Candidate, DetectConfig, Detector};
-use smlm_fit::{fit, Estimator, EstimatorKind, FitBatch, FitOutput, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
+use smlm_fit::{
+    fit_within, Estimator, EstimatorKind, FitBatch, FitOutput, FitStatus, Gauss2d, Gauss2dPlane, LmConfig, Mle,
+    PositionBox, PsfModel, Roi, Wls,
+};
 use thiserror::Error;
 
 #[derive(Debug, Error)]
@@ -26,6 +29,33 @@ pub enum PipelineError {
     Config(String),
     #[error("interrupted")]
     Interrupted,
+}
+
+/// How the background under an emitter is modelled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BackgroundMode {
+    /// A constant b per ROI (the paper's model).
+    #[default]
+    Constant,
+    /// A tilted plane b + bₓ·x + b_y·y per ROI: two more fit parameters,
+    /// for background gradients (cell edges, uneven illumination).
+    Plane,
+    /// Each pixel's background from the median of its values over the
+    /// frames within ±`half_window` of the frame (static structure under
+    /// blinking emitters, as PYME and ThunderSTORM do); detection runs on
+    /// the frame minus it and the fit puts the emitter on top of it, with
+    /// the median's own noise in the weights.
+    Temporal { half_window: usize },
+}
+
+impl BackgroundMode {
+    pub fn name(&self) -> String {
+        match self {
+            BackgroundMode::Constant => "constant".into(),
+            BackgroundMode::Plane => "plane".into(),
+            BackgroundMode::Temporal { half_window } => format!("temporal:{half_window}"),
+        }
+    }
 }
 
 /// Localization settings (defaults: the paper's conditions).
@@ -45,6 +75,11 @@ pub struct LocalizeConfig {
     pub lm: LmConfig,
     /// Worker threads (≥ 1).
     pub threads: usize,
+    /// Write every fit, failed ones too (with NaN errors); by default only
+    /// trusted fits ([`LocStatus::trusted`]) reach the sink and the others
+    /// are counted by status in the [`Summary`].
+    pub keep_failed: bool,
+    pub background: BackgroundMode,
 }
 
 impl Default for LocalizeConfig {
@@ -55,9 +90,11 @@ impl Default for LocalizeConfig {
             roi_half_size: 5,
             threshold_snr: 5.0,
             min_distance_px: 3,
-            estimator: EstimatorKind::Wls,
+            estimator: EstimatorKind::default(),
             lm: LmConfig::default(),
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            keep_failed: false,
+            background: BackgroundMode::Constant,
         }
     }
 }
@@ -80,7 +117,12 @@ impl LocalizeConfig {
         let s = self.psf_sigma_px();
         if !(0.3..=12.0).contains(&s) {
             return bad(format!(
-                "the PSF would be {s:.3} px wide (σ = FWHM/2.355 over the pixel size); expected 0.3–12 px: check --pixel-size and --psf-fwhm"
+                "the PSF would be {s:.3} px wide (σ = FWHM/2.355 over the pixel size); expected 0.3–12 px: check --pixel-size and --psf-fwhm{}",
+                if self.pixel_size_nm < 1.0 {
+                    format!(" (both are in nm: a pixel size of {} nm looks like µm, {} nm?)", self.pixel_size_nm, self.pixel_size_nm * 1000.0)
+                } else {
+                    String::new()
+                }
             ));
         }
         let max = smlm_fit::gauss2d::MAX_SIDE / 2 - 1;
@@ -95,6 +137,16 @@ impl LocalizeConfig {
         }
         if self.threads == 0 {
             return bad("threads must be at least 1".into());
+        }
+        if let BackgroundMode::Temporal { half_window } = self.background {
+            if !(1..=1000).contains(&half_window) {
+                return bad(format!(
+                    "the temporal background's half window must be 1 to 1000 frames, got {half_window}"
+                ));
+            }
+        }
+        if self.lm.max_iter == 0 {
+            return bad("the iteration cap must be at least 1 (every fit would fail)".into());
         }
         Ok(())
     }
@@ -117,6 +169,23 @@ pub struct StageTimes {
     pub write: f64,
 }
 
+impl Summary {
+    /// Fits of status `s`.
+    pub fn count(&self, s: LocStatus) -> usize {
+        self.by_status[s.code() as usize]
+    }
+
+    /// The untrusted fits by reason, e.g. "12 at_bound, 3 left_roi" (empty if none).
+    pub fn dropped_by_reason(&self) -> String {
+        LocStatus::ALL
+            .iter()
+            .filter(|s| !s.trusted() && self.count(**s) > 0)
+            .map(|s| format!("{} {}", self.count(*s), s.name()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
 impl StageTimes {
     fn add(&mut self, o: &StageTimes) {
         self.read += o.read;
@@ -131,8 +200,15 @@ impl StageTimes {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Summary {
     pub frames: usize,
+    /// Candidates fitted.
     pub localizations: usize,
+    /// Fits that can be trusted ([`LocStatus::trusted`]).
     pub converged: usize,
+    /// Rows written to the sink (the trusted fits, or every fit with
+    /// [`LocalizeConfig::keep_failed`]).
+    pub written: usize,
+    /// Fits by status, indexed by [`LocStatus::code`].
+    pub by_status: [usize; LocStatus::ALL.len()],
     /// Wall-clock seconds.
     pub seconds: f64,
     pub stages: StageTimes,
@@ -144,6 +220,8 @@ pub struct FrameWorker<'a> {
     cfg: LocalizeConfig,
     detector: Detector,
     model: Gauss2d,
+    /// The model with a tilted-plane background (`BackgroundMode::Plane`).
+    plane: Option<Gauss2dPlane>,
     /// Rings of corrected rows (e⁻) and their noise (e⁻²): only the rows in
     /// use are held, so they stay in cache for any frame size.
     d: Vec<f32>,
@@ -181,6 +259,7 @@ impl<'a> FrameWorker<'a> {
                 ..DetectConfig::default()
             }),
             model: Gauss2d::new(s),
+            plane: (cfg.background == BackgroundMode::Plane).then(|| Gauss2dPlane::new(s)),
             d: Vec::new(),
             noise: Vec::new(),
             ring_rows: 1,
@@ -210,7 +289,7 @@ impl<'a> FrameWorker<'a> {
 
     fn process_one(&mut self, frame: usize, raw: Raw, out: &mut Vec<Localization>) {
         let mut got = |_: usize, locs: Vec<Localization>| out.extend(locs);
-        self.feed_raw(frame, raw, &mut got);
+        self.feed_raw(frame, raw, None, &mut got);
         self.finish(&mut got);
     }
 
@@ -219,12 +298,32 @@ impl<'a> FrameWorker<'a> {
     /// or the frame before's (the batched fits of a frame finish while the
     /// next is detected). Call [`finish`](Self::finish) after the last frame.
     pub fn feed(&mut self, frame: usize, raw_adu: &[f32], done: &mut impl FnMut(usize, Vec<Localization>)) {
-        self.feed_raw(frame, Raw::F32(raw_adu), done);
+        self.feed_raw(frame, Raw::F32(raw_adu), None, done);
     }
 
     /// [`feed`](Self::feed) for a uint16 frame's own counts (ADU).
     pub fn feed_u16(&mut self, frame: usize, raw_adu: &[u16], done: &mut impl FnMut(usize, Vec<Localization>)) {
-        self.feed_raw(frame, Raw::U16(raw_adu), done);
+        self.feed_raw(frame, Raw::U16(raw_adu), None, done);
+    }
+
+    /// [`feed`](Self::feed) on top of a known per-pixel background `bg_e`
+    /// (e⁻/px, e.g. [`crate::background`]'s temporal median) whose estimate
+    /// has variance `bg_var_e2` (e⁻²): detection sees the frame minus it, and
+    /// the fit models the emitter plus a constant on top of it.
+    pub fn feed_on_background(
+        &mut self,
+        frame: usize,
+        raw_adu: &[f32],
+        bg_e: &[f32],
+        bg_var_e2: &[f32],
+        done: &mut impl FnMut(usize, Vec<Localization>),
+    ) {
+        let n = self.cam.width * self.cam.height;
+        assert!(
+            bg_e.len() == n && bg_var_e2.len() == n,
+            "background of the frame's size"
+        );
+        self.feed_raw(frame, Raw::F32(raw_adu), Some((bg_e, bg_var_e2)), done);
     }
 
     /// Completes the fits still in flight and hands over their tables.
@@ -238,13 +337,13 @@ impl<'a> FrameWorker<'a> {
         self.emit(done);
     }
 
-    fn feed_raw(&mut self, frame: usize, raw: Raw, done: &mut impl FnMut(usize, Vec<Localization>)) {
+    fn feed_raw(&mut self, frame: usize, raw: Raw, bg: Background, done: &mut impl FnMut(usize, Vec<Localization>)) {
         let t1 = std::time::Instant::now();
         // The frame is corrected (eq. 3, 9) a few rows ahead of the DoG into
         // rings of rows, blemish pixels are filled for detection as soon as
         // their neighbours are corrected, and each candidate's fit ROI is
         // copied out (with the blemishes' own values) as soon as it is found.
-        let (mut correct_s, bad) = self.detect_streamed(raw, &self.cam.blemish, &self.cam.blemish_idx);
+        let (mut correct_s, bad) = self.detect_streamed(raw, bg, &self.cam.blemish, &self.cam.blemish_idx);
         if let (Some(bad), Raw::F32(raw_adu)) = (bad, raw) {
             if bad > 0 {
                 // NaN/Inf pixels of this frame are blemishes for detection too
@@ -262,7 +361,7 @@ impl<'a> FrameWorker<'a> {
                     .filter(|(_, &b)| b)
                     .map(|(i, _)| i)
                     .collect::<Vec<usize>>();
-                correct_s += self.detect_streamed(raw, &mask, &idx).0;
+                correct_s += self.detect_streamed(raw, bg, &mask, &idx).0;
             }
         }
         let t2 = std::time::Instant::now();
@@ -281,7 +380,13 @@ impl<'a> FrameWorker<'a> {
     /// Streamed detection of the frame `raw` with these blemishes; fills
     /// `cands` and `rois`. Returns the seconds spent correcting and the
     /// NaN/Inf pixels met (None where the raw type has none).
-    fn detect_streamed(&mut self, raw: Raw, blemish: &[bool], blemish_idx: &[usize]) -> (f64, Option<usize>) {
+    fn detect_streamed(
+        &mut self,
+        raw: Raw,
+        bg: Background,
+        blemish: &[bool],
+        blemish_idx: &[usize],
+    ) -> (f64, Option<usize>) {
         let (w, h) = (self.cam.width, self.cam.height);
         // The ring also holds the rows corrected ahead of the filter's need.
         self.ring_rows = (self.detector.source_ring_rows(self.cfg.roi_half_size) + AHEAD_ROWS).min(h.max(1));
@@ -291,6 +396,7 @@ impl<'a> FrameWorker<'a> {
         self.rois.clear();
         self.saved.clear();
         let mut src = Streamed {
+            bg,
             cam: self.cam,
             raw,
             d: &mut self.d,
@@ -329,12 +435,24 @@ impl<'a> FrameWorker<'a> {
         let side = self.batch.as_ref().map(|b| b.size());
         for k in 0..n {
             let (c, m) = (self.cands[k], self.rois.meta[k]);
+            if let Some(plane) = self.plane.as_mut() {
+                // Seven parameters: fitted one by one (no batched evaluation yet).
+                let roi = self.rois.roi(k);
+                let start = plane.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
+                let o = fit_within::<_, E, 7>(plane, &roi, start, &self.cfg.lm, m.bounds());
+                let f = self.pending.back_mut().expect("this frame is pending");
+                let bg = Gauss2dPlane::background_at(&o.theta, m.w, m.h, o.theta[0], o.theta[1]);
+                f.locs[k] = localization(p, frame, &c, &m, &o, bg);
+                f.left -= 1;
+                continue;
+            }
             let batched = self.batch.is_some() && side == Some((m.w, m.h));
             while batched && self.batch.as_ref().is_some_and(|b| !b.has_room()) {
                 self.step::<E>();
             }
             let roi = self.rois.roi(k);
             let start = self.model.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
+            let bounds = m.bounds();
             if batched {
                 let job = match self.jobs.iter().position(|j| j.is_none()) {
                     Some(i) => i,
@@ -345,12 +463,12 @@ impl<'a> FrameWorker<'a> {
                 };
                 self.jobs[job] = Some(Job { frame, k, c, m });
                 if let Some(b) = self.batch.as_mut() {
-                    b.push(job, &self.model, &roi, start);
+                    b.push(job, &self.model, &roi, start, bounds);
                 }
             } else {
-                let o = fit::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm);
+                let o = fit_within::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm, bounds);
                 let f = self.pending.back_mut().expect("this frame is pending");
-                f.locs[k] = localization(p, frame, &c, &m, &o);
+                f.locs[k] = localization(p, frame, &c, &m, &o, o.theta[3] + m.bg_shift);
                 f.left -= 1;
             }
         }
@@ -376,7 +494,7 @@ impl<'a> FrameWorker<'a> {
         b.step::<E>(&self.model, &self.cfg.lm, |job, o| {
             let Some(j) = jobs[job].take() else { return };
             if let Some(f) = pending.iter_mut().find(|f| f.frame == j.frame) {
-                f.locs[j.k] = localization(p, j.frame, &j.c, &j.m, &o);
+                f.locs[j.k] = localization(p, j.frame, &j.c, &j.m, &o, o.theta[3] + j.m.bg_shift);
                 f.left -= 1;
             }
         });
@@ -422,6 +540,27 @@ struct RoiMeta {
     rn_mean: f64,
     /// Offset of its pixels in the store.
     at: usize,
+    /// Sides the frame edge clipped: left, right, top, bottom.
+    clipped: [bool; 4],
+    /// Saturated (censored) pixels in the ROI.
+    saturated: u32,
+    /// Known background (e⁻/px) taken out of the ROI's data at the
+    /// candidate's pixel beyond the fitted b (which holds the ROI's darkest
+    /// level): b + this is the background under the emitter (0 without one).
+    bg_shift: f64,
+}
+
+/// How far (px) a fit's position may converge beyond a side of its ROI that
+/// the frame edge clipped: an emitter just outside the frame still puts
+/// photons into it (0.3 px from a corner, calling such fits failed flagged
+/// 22 % of them and biased the rest inward by −7 nm).
+const CLIPPED_EDGE_MARGIN_PX: f64 = 1.0;
+
+impl RoiMeta {
+    /// Where the fit's position must converge.
+    fn bounds(&self) -> PositionBox {
+        PositionBox::clipped(self.w, self.h, self.clipped, CLIPPED_EDGE_MARGIN_PX)
+    }
 }
 
 /// The fit ROIs of one frame's candidates: data (e⁻), WLS weights 1/ε²
@@ -455,27 +594,49 @@ impl RoiStore {
     }
 }
 
-/// A fit of candidate `c` in the ROI `m` as a table row (pixel size `p` nm).
-fn localization(p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>) -> Localization {
+/// A fit of candidate `c` in the ROI `m` as a table row (pixel size `p` nm),
+/// with the background under the emitter `bg` (e⁻/px). The first five
+/// parameters of every model are x, y, N, b, σ. A failed fit keeps its last
+/// parameters (where it ended) but has no errors: they are NaN.
+fn localization<const P: usize>(
+    p: f64,
+    frame: usize,
+    c: &Candidate,
+    m: &RoiMeta,
+    o: &FitOutput<P>,
+    bg: f64,
+) -> Localization {
     let (c0, r0, rn_mean) = (m.c0, m.r0, m.rn_mean);
     let t = o.theta;
+    let status = match o.status {
+        FitStatus::Converged if m.saturated > 0 => LocStatus::Saturated,
+        FitStatus::Converged => LocStatus::Ok,
+        FitStatus::AtBound => LocStatus::AtBound,
+        FitStatus::MaxIterations => LocStatus::MaxIterations,
+        FitStatus::Singular => LocStatus::Singular,
+        FitStatus::LeftRoi => LocStatus::LeftRoi,
+        FitStatus::BadStart => LocStatus::BadStart,
+    };
+    let failed = status >= LocStatus::MaxIterations;
+    let err = |v: f64| if failed { f64::NAN } else { v };
     Localization {
         frame,
         x_nm: (c0 as f64 + t[0]) * p,
         y_nm: (r0 as f64 + t[1]) * p,
         sigma_nm: t[4] * p,
         photons: t[2],
-        background: t[3],
-        bkgstd: (t[3].max(0.0) + rn_mean).sqrt(),
-        unc_x_nm: o.var[0].sqrt() * p,
-        unc_y_nm: o.var[1].sqrt() * p,
-        crlb_x_nm: o.crlb_var[0].sqrt() * p,
-        crlb_y_nm: o.crlb_var[1].sqrt() * p,
-        unc_photons: o.var[2].sqrt(),
+        background: bg,
+        bkgstd: (bg.max(0.0) + rn_mean).sqrt(),
+        unc_x_nm: err(o.var[0].sqrt() * p),
+        unc_y_nm: err(o.var[1].sqrt() * p),
+        crlb_x_nm: err(o.crlb_var[0].sqrt() * p),
+        crlb_y_nm: err(o.crlb_var[1].sqrt() * p),
+        unc_photons: err(o.var[2].sqrt()),
         chi2: o.cost,
         dof: o.dof,
         iterations: o.iterations,
-        converged: o.converged(),
+        status,
+        saturated_px: m.saturated,
         snr: c.snr,
     }
 }
@@ -495,6 +656,9 @@ enum Raw<'a> {
     U16(&'a [u16]),
 }
 
+/// A known background of the frame: e⁻/px and the variance of its estimate (e⁻²).
+type Background<'a> = Option<(&'a [f32], &'a [f32])>;
+
 /// Rows the streamed source corrects beyond what the filter asks for.
 const AHEAD_ROWS: usize = 12;
 
@@ -504,6 +668,9 @@ const AHEAD_ROWS: usize = 12;
 /// `saved`), and each candidate's fit ROI copied out when it is found.
 struct Streamed<'a, 'b> {
     cam: &'a CameraRoi,
+    /// A known background (e⁻/px) and its variance (e⁻²), subtracted for
+    /// detection and modelled in the fit ([`FrameWorker::feed_on_background`]).
+    bg: Option<(&'b [f32], &'b [f32])>,
     raw: Raw<'b>,
     d: &'b mut [f32],
     noise: &'b mut [f32],
@@ -551,9 +718,15 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
             );
             let px = y * w..(y + n) * w;
             self.non_finite += match self.raw {
-                Raw::F32(r) => self.cam.correct_into(r, px, d, e),
-                Raw::U16(r) => self.cam.correct_into(r, px, d, e),
+                Raw::F32(r) => self.cam.correct_into(r, px.clone(), d, e),
+                Raw::U16(r) => self.cam.correct_into(r, px.clone(), d, e),
             };
+            if let Some((bg, var)) = self.bg {
+                for ((dv, ev), (b, v)) in d.iter_mut().zip(e.iter_mut()).zip(bg[px.clone()].iter().zip(&var[px])) {
+                    *dv -= b;
+                    *ev += v;
+                }
+            }
             self.corrected += n;
         }
         while blemish_due(self.next_blemish) {
@@ -584,13 +757,34 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
         let (c0, r0, c1, r1) = smlm_core::clipped_window(c.col, c.row, self.roi_half, w, h);
         let st = &mut *self.rois;
         let at = st.d.len();
+        // With a known background the fit sees d − (B − B_min): the ROI's
+        // structure is taken out and its darkest level stays for b. Under the
+        // MLE's shifted Poisson that is exact when B − B_min joins σ²_RN:
+        // (d − S) + (σ² + S) = d + σ², so the emitter is fitted on top of B.
+        let bg_min = self.bg.map(|(bg, _)| {
+            (r0..r1)
+                .flat_map(|r| r * w + c0..r * w + c1)
+                .filter(|&i| !self.cam.blemish[i])
+                .map(|i| bg[i])
+                .fold(f32::INFINITY, f32::min)
+        });
+        let bg_min = bg_min.filter(|m| m.is_finite());
         let (mut rn_sum, mut rn_n) = (0.0f64, 0usize);
+        let mut saturated = 0u32;
+        let sat = self.cam.saturation_adu;
         for r in r0..r1 {
             let slot = (r % self.ring.rows()) * w;
             st.d.extend_from_slice(&self.d[slot + c0..slot + c1]);
             st.w.extend(self.noise[slot + c0..slot + c1].iter().map(|&e| 1.0 / e));
             let row = r * w;
             st.rn.extend_from_slice(&self.cam.var_e2[row + c0..row + c1]);
+            if let (Some((bg, _)), Some(m)) = (self.bg, bg_min) {
+                let base = at + (r - r0) * (c1 - c0);
+                for (j, i) in (row + c0..row + c1).enumerate() {
+                    st.d[base + j] += m;
+                    st.rn[base + j] += bg[i] - m;
+                }
+            }
             for i in row + c0..row + c1 {
                 if !self.cam.blemish[i] {
                     rn_sum += self.cam.var_e2[i] as f64;
@@ -607,6 +801,27 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
                 let k = at + (r - r0) * (c1 - c0) + i - row - c0;
                 st.d[k] = v;
                 st.w[k] = 1.0 / e;
+                // A pixel without data in this frame (NaN/Inf in a float
+                // movie): the MLE must not weight it by its read noise.
+                st.rn[k] = st.rn[k].max(e.min(smlm_core::BLEMISH_VARIANCE_E2));
+            }
+            // Saturated pixels are censored: the clipped value says only
+            // that the signal was at least this high, so they get the
+            // blemish noise (no weight, WLS and MLE alike). Blemishes are
+            // censored already.
+            if sat.is_finite() {
+                let base = at + (r - r0) * (c1 - c0);
+                for (j, i) in (row + c0..row + c1).enumerate() {
+                    let v: f32 = match self.raw {
+                        Raw::F32(raw) => raw[i],
+                        Raw::U16(raw) => raw[i].into(),
+                    };
+                    if v >= sat && !self.cam.blemish[i] {
+                        saturated += 1;
+                        st.w[base + j] = 1.0 / smlm_core::BLEMISH_VARIANCE_E2;
+                        st.rn[base + j] = smlm_core::BLEMISH_VARIANCE_E2;
+                    }
+                }
             }
         }
         st.meta.push(RoiMeta {
@@ -616,7 +831,61 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
             h: r1 - r0,
             rn_mean: if rn_n > 0 { rn_sum / rn_n as f64 } else { 0.0 },
             at,
+            clipped: [
+                c.col < self.roi_half,
+                c.col + self.roi_half + 1 > w,
+                c.row < self.roi_half,
+                c.row + self.roi_half + 1 > h,
+            ],
+            saturated,
+            bg_shift: match (self.bg, bg_min) {
+                (Some((bg, _)), Some(m)) => (bg[c.row * w + c.col] - m) as f64,
+                _ => 0.0,
+            },
         });
+    }
+}
+
+/// Frames a worker takes at a time with a temporal background: its window
+/// slides within a block and is refilled (2F frames read again) at the next.
+const TEMPORAL_BLOCK: usize = 256;
+
+/// A worker's temporal background: the sliding window and the background of
+/// the frame it is at.
+struct Temporal {
+    median: crate::background::TemporalMedian,
+    half: usize,
+    med: Vec<f32>,
+    bg_e: Vec<f32>,
+    bg_var_e2: Vec<f32>,
+}
+
+impl Temporal {
+    fn new(npx: usize, half: usize) -> Self {
+        Temporal {
+            median: crate::background::TemporalMedian::new(npx, half),
+            half,
+            med: vec![0.0; npx],
+            bg_e: vec![0.0; npx],
+            bg_var_e2: vec![0.0; npx],
+        }
+    }
+
+    /// Moves the window to frame `i` of an `n`-frame movie and computes
+    /// its background; a read error names its frame.
+    fn prepare<F: FrameSource + ?Sized>(
+        &mut self,
+        cam: &CameraRoi,
+        src: &mut F,
+        i: usize,
+        n: usize,
+    ) -> Result<(), (usize, FrameError)> {
+        let (lo, hi) = (i.saturating_sub(self.half), (i + self.half + 1).min(n));
+        self.median
+            .move_to(lo, hi, |k, buf| src.read(k, buf).map_err(|e| (k, e)))?;
+        self.median.median_into(&mut self.med);
+        crate::background::background_e(cam, &self.med, self.median.len(), &mut self.bg_e, &mut self.bg_var_e2);
+        Ok(())
     }
 }
 
@@ -684,6 +953,10 @@ where
     forks.push(None); // the last worker reads the source itself
     let shared = std::sync::Mutex::new(source);
     let next_frame = std::sync::atomic::AtomicUsize::new(0);
+    let temporal_half = match cfg.background {
+        BackgroundMode::Temporal { half_window } => Some(half_window),
+        _ => None,
+    };
     let mut summary = Summary::default();
     let mut first_error: Option<PipelineError> = None;
     std::thread::scope(|scope| {
@@ -700,16 +973,53 @@ where
                 let mut read = 0.0;
                 let mut failure = None;
                 let (mut outbox, mut outbox_locs) = (Vec::new(), 0);
+                // A temporal background slides over consecutive frames, so
+                // workers take blocks of frames; otherwise one at a time.
+                let mut temporal = temporal_half.map(|half| Temporal::new(w * h, half));
+                let block = if temporal.is_some() { TEMPORAL_BLOCK } else { 1 };
+                let (mut i, mut block_end) = (0usize, 0usize);
                 loop {
                     if smlm_core::cancel::requested() {
                         failure = Some(PipelineError::Interrupted);
                         break;
                     }
-                    let i = next_frame.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    i += 1;
+                    if i >= block_end {
+                        i = next_frame.fetch_add(block, std::sync::atomic::Ordering::Relaxed);
+                        block_end = (i + block).min(n);
+                    }
                     if i >= n {
                         break;
                     }
                     let t = std::time::Instant::now();
+                    if let Some(tb) = temporal.as_mut() {
+                        let got = match own.as_deref_mut() {
+                            Some(src) => tb.prepare(cam, src, i, n),
+                            None => match shared.lock() {
+                                Ok(mut src) => tb.prepare(cam, &mut **src, i, n),
+                                Err(_) => break,
+                            },
+                        };
+                        if let Err((k, e)) = got {
+                            next_frame.store(n, std::sync::atomic::Ordering::Relaxed);
+                            failure = Some(PipelineError::Frame { index: k, err: e });
+                            break;
+                        }
+                        read += t.elapsed().as_secs_f64();
+                        let mut done = |k: usize, locs: Vec<Localization>| {
+                            outbox_locs += locs.len();
+                            outbox.push((k, locs));
+                        };
+                        let frame = tb.median.frame(i).expect("the window holds its frame");
+                        worker.feed_on_background(i, frame, &tb.bg_e, &tb.bg_var_e2, &mut done);
+                        if outbox.len() >= OUTBOX_FRAMES || outbox_locs >= OUTBOX_LOCS {
+                            outbox_locs = 0;
+                            if res_tx.send(std::mem::take(&mut outbox)).is_err() {
+                                break;
+                            }
+                        }
+                        continue;
+                    }
                     let got = match own.as_deref_mut() {
                         Some(src) => acquire(src, i, (w, h), &mut buf16, &mut buf),
                         None => match shared.lock() {
@@ -763,12 +1073,18 @@ where
             while let Some(locs) = pending.remove(&next) {
                 let tw = std::time::Instant::now();
                 for l in &locs {
+                    summary.by_status[l.status.code() as usize] += 1;
+                    let trusted = l.status.trusted();
+                    summary.converged += trusted as usize;
+                    if !(trusted || cfg.keep_failed) {
+                        continue;
+                    }
+                    summary.written += 1;
                     if first_error.is_none() {
                         if let Err(e) = sink.push(l) {
                             first_error = Some(PipelineError::Sink(e.to_string()));
                         }
                     }
-                    summary.converged += l.converged as usize;
                 }
                 summary.localizations += locs.len();
                 summary.stages.write += tw.elapsed().as_secs_f64();

@@ -4,9 +4,11 @@
 use smlm_pipeline::demo::{demo_cases, format_table, run_arms, Arm};
 use smlm_pipeline::LocalizeConfig;
 
+/// The paper's estimator (WLS, eq. 10): its §4 numbers are for it.
 fn cfg() -> LocalizeConfig {
     LocalizeConfig {
         threads: 2,
+        estimator: smlm_fit::EstimatorKind::Wls,
         ..LocalizeConfig::default()
     }
 }
@@ -99,16 +101,25 @@ fn a_failing_sink_stops_the_run_with_its_error() {
 /// weight, so a spot next to one lands where it lands without it.
 #[test]
 fn nan_pixels_are_frame_blemishes() {
+    for est in [smlm_fit::EstimatorKind::Wls, smlm_fit::EstimatorKind::Mle] {
+        nan_pixels_with(LocalizeConfig {
+            estimator: est,
+            ..cfg()
+        });
+    }
+}
+
+fn nan_pixels_with(cfg: LocalizeConfig) {
     use smlm_core::Localization;
     let (_, cam, scene) = demo_cases(40, 5).remove(0);
     let movie = smlm_pipeline::demo::simulate(&cam, &scene).unwrap();
     let c = movie.sensor.measured().for_roi(0, 0, 128, 128).unwrap();
     let mut clean: Vec<Localization> = Vec::new();
-    smlm_pipeline::localize(&mut movie.source.clone(), &c, &cfg(), &mut clean, |_, _| {}).unwrap();
+    smlm_pipeline::localize(&mut movie.source.clone(), &c, &cfg, &mut clean, |_, _| {}).unwrap();
     assert!(clean.len() > 100, "{} localizations", clean.len());
     // A NaN two pixels right of every 5th spot, in its frame.
     let mut src = movie.source.clone();
-    let p = cfg().pixel_size_nm;
+    let p = cfg.pixel_size_nm;
     let mut hit = Vec::new();
     for l in clean.iter().step_by(5) {
         let (x, y) = ((l.x_nm / p) as usize + 2, (l.y_nm / p) as usize);
@@ -118,7 +129,7 @@ fn nan_pixels_are_frame_blemishes() {
         }
     }
     let mut got: Vec<Localization> = Vec::new();
-    smlm_pipeline::localize(&mut src, &c, &cfg(), &mut got, |_, _| {}).unwrap();
+    smlm_pipeline::localize(&mut src, &c, &cfg, &mut got, |_, _| {}).unwrap();
     assert_eq!(got.len(), clean.len());
     assert!(got.iter().all(|l| l.x_nm.is_finite() && l.unc_x_nm.is_finite()));
     // Moves in units of the fit's own error. Losing one pixel two pixels
@@ -140,7 +151,8 @@ fn nan_pixels_are_frame_blemishes() {
     let max = ratios.iter().copied().fold(0.0, f64::max);
     assert!(
         ratios.len() > 50 && rms < 0.5 && max < 2.5,
-        "{} spots: rms {rms:.3} σ, max {max:.3} σ",
+        "{:?}: {} spots: rms {rms:.3} σ, max {max:.3} σ",
+        cfg.estimator,
         ratios.len()
     );
 }

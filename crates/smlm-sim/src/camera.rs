@@ -29,6 +29,11 @@ pub struct CameraSpec {
     /// Fraction of hot pixels and the mean of their excess offset (ADU; exponential above 50 ADU).
     pub hot_fraction: f64,
     pub hot_excess_mean_adu: f64,
+    /// Fraction of dead pixels: no response and no noise, stuck at 0 ADU,
+    /// at 65535 ADU or at their offset (each equally likely; see
+    /// [`SimCamera::make_dead`]). Drawn from their own random stream, so 0
+    /// (the default) leaves every other pixel and frame as it was.
+    pub dead_fraction: f64,
     /// A uniform sensor: every pixel at the median values, no tail, no hot pixels, flat = 1.
     pub uniform: bool,
     pub seed: u64,
@@ -50,6 +55,7 @@ impl Default for CameraSpec {
             flat_sd: 0.004,
             hot_fraction: 1e-4,
             hot_excess_mean_adu: 150.0,
+            dead_fraction: 0.0,
             uniform: false,
             seed: 1,
         }
@@ -69,7 +75,19 @@ pub struct SimCamera {
     /// Dark signal per frame (e⁻), Poisson: hot pixels.
     pub dark_e: Vec<f32>,
     /// Sensitivity s (relative response); the flat field is f = 1/s.
+    /// 0 for a dead pixel (which also has no read noise nor dark signal).
     pub sensitivity: Vec<f32>,
+}
+
+/// The raw value a dead pixel is stuck at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stuck {
+    /// 0 ADU (an open pixel).
+    Zero,
+    /// 65535 ADU, the uint16 maximum (a shorted pixel).
+    Max,
+    /// Its own offset, rounded (a pixel that reads but never changes).
+    Offset,
 }
 
 impl SimCamera {
@@ -109,12 +127,37 @@ impl SimCamera {
                 cam.dark_e[i] = (excess_adu * spec.gain_e_per_adu) as f32;
             }
         }
+        if spec.dead_fraction > 0.0 {
+            let mut rng = crate::stream(spec.seed, 6, 0);
+            for i in 0..n {
+                if rng.random::<f64>() < spec.dead_fraction {
+                    let kind = [Stuck::Zero, Stuck::Max, Stuck::Offset][rng.random_range(0..3usize)];
+                    cam.make_dead(i, kind);
+                }
+            }
+        }
         cam
+    }
+
+    /// Makes pixel `i` dead: no response to light (sensitivity 0), no read
+    /// noise nor dark signal, and a raw value stuck at `stuck` in every
+    /// frame, dark or lit.
+    pub fn make_dead(&mut self, i: usize, stuck: Stuck) {
+        self.sensitivity[i] = 0.0;
+        self.read_var_e2[i] = 0.0;
+        self.dark_e[i] = 0.0;
+        self.base_offset_adu[i] = match stuck {
+            Stuck::Zero => 0.0,
+            Stuck::Max => 65535.0,
+            Stuck::Offset => self.base_offset_adu[i].round(),
+        };
     }
 
     /// The camera as a user would measure it from a long dark series and a
     /// perfect flat: offset = base + dark/g (ADU), variance = σ²_RN + dark (e⁻²),
-    /// flat f = 1/s.
+    /// flat f = 1/s (1 where s = 0, as a flat calibration sets pixels
+    /// without signal). No blemish mask: a dead pixel's variance of 0 is
+    /// what a dark series measures (`Camera::from_maps` then flags it).
     pub fn measured(&self) -> Camera {
         let g = self.gain_e_per_adu as f32;
         let offset = self
@@ -124,7 +167,11 @@ impl SimCamera {
             .map(|(o, d)| o + d / g)
             .collect();
         let var = self.read_var_e2.iter().zip(&self.dark_e).map(|(v, d)| v + d).collect();
-        let flat = self.sensitivity.iter().map(|s| 1.0 / s).collect();
+        let flat = self
+            .sensitivity
+            .iter()
+            .map(|&s| if s > 0.0 { 1.0 / s } else { 1.0 })
+            .collect();
         Camera::from_maps(
             self.width,
             self.height,
@@ -158,5 +205,71 @@ pub fn poisson(lam: f64, rng: &mut impl rand::Rng) -> f64 {
         Poisson::new(lam).map(|p| p.sample(rng)).unwrap_or(lam)
     } else {
         0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Dead pixels read their stuck value in every frame, dark or lit, and
+    /// come in the asked fraction (within 4 binomial standard errors); the
+    /// other pixels are the sensor without dead pixels.
+    #[test]
+    fn dead_pixels_are_stuck_and_seeded() {
+        let spec = CameraSpec {
+            width: 64,
+            height: 64,
+            dead_fraction: 0.02,
+            ..CameraSpec::default()
+        };
+        let cam = SimCamera::new(&spec);
+        let clean = SimCamera::new(&CameraSpec {
+            dead_fraction: 0.0,
+            ..spec.clone()
+        });
+        let n = 64 * 64;
+        let dead: Vec<usize> = (0..n).filter(|&i| cam.sensitivity[i] == 0.0).collect();
+        let p = spec.dead_fraction;
+        let se = (n as f64 * p * (1.0 - p)).sqrt();
+        assert!(
+            (dead.len() as f64 - n as f64 * p).abs() < 4.0 * se,
+            "{} dead",
+            dead.len()
+        );
+        let levels = |i: usize| cam.base_offset_adu[i];
+        assert!(dead.iter().any(|&i| levels(i) == 0.0));
+        assert!(dead.iter().any(|&i| levels(i) == 65535.0));
+        assert!(dead.iter().any(|&i| levels(i) > 50.0 && levels(i) < 150.0));
+        for i in (0..n).filter(|i| !dead.contains(i)) {
+            assert_eq!(
+                (
+                    cam.base_offset_adu[i],
+                    cam.read_var_e2[i],
+                    cam.dark_e[i],
+                    cam.sensitivity[i]
+                ),
+                (
+                    clean.base_offset_adu[i],
+                    clean.read_var_e2[i],
+                    clean.dark_e[i],
+                    clean.sensitivity[i]
+                )
+            );
+        }
+        let mut rng = crate::stream(3, 9, 0);
+        let (mut a, mut b) = (vec![0u16; n], vec![0u16; n]);
+        cam.expose(&vec![0.0; n], &mut rng, &mut a);
+        cam.expose(&vec![500.0; n], &mut rng, &mut b);
+        for &i in &dead {
+            let v = levels(i) as u16;
+            assert_eq!((a[i], b[i]), (v, v), "pixel {i}");
+        }
+        // The maps a user measures: offset at the stuck value, variance 0 (a blemish), flat 1.
+        let m = cam.measured();
+        assert!(dead
+            .iter()
+            .all(|&i| m.variance_e2[i] == 0.0 && m.flat[i] == 1.0 && m.blemish[i]));
+        assert_eq!(m.unusable_px, dead.len());
     }
 }

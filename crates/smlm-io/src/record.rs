@@ -1,0 +1,241 @@
+//! The record of a run: a YAML file beside every table or movie smlm
+//! writes (`locs.csv` → `locs.yaml`, `movie.tif` → `movie.yaml`), as
+//! Picasso keeps its metadata beside its HDF5 files. It says what made the
+//! file: smlm's version, the command line, the options, the camera (and a
+//! hash of its maps), the pixel size under Picasso's key `Pixelsize` (nm),
+//! and what the run did. `localize` reads a movie's record for its pixel size.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::{AtomicFile, IoError};
+
+/// A value of the record.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    Str(String),
+    Num(f64),
+    Int(u64),
+    Bool(bool),
+    /// A nested mapping, in order.
+    Map(Vec<(String, Value)>),
+}
+
+impl From<&str> for Value {
+    fn from(s: &str) -> Self {
+        Value::Str(s.to_string())
+    }
+}
+impl From<String> for Value {
+    fn from(s: String) -> Self {
+        Value::Str(s)
+    }
+}
+impl From<f64> for Value {
+    fn from(v: f64) -> Self {
+        Value::Num(v)
+    }
+}
+impl From<usize> for Value {
+    fn from(v: usize) -> Self {
+        Value::Int(v as u64)
+    }
+}
+impl From<u64> for Value {
+    fn from(v: u64) -> Self {
+        Value::Int(v)
+    }
+}
+impl From<bool> for Value {
+    fn from(v: bool) -> Self {
+        Value::Bool(v)
+    }
+}
+
+/// An ordered set of keys and values, written as one YAML document.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Record {
+    pub entries: Vec<(String, Value)>,
+}
+
+impl Record {
+    pub fn new() -> Self {
+        Record::default()
+    }
+
+    /// Appends `key: value`.
+    pub fn set(&mut self, key: &str, value: impl Into<Value>) -> &mut Self {
+        self.entries.push((key.to_string(), value.into()));
+        self
+    }
+
+    /// The record as YAML (strings double-quoted and escaped, so any text
+    /// round-trips; NaN and infinities as YAML's .nan / .inf).
+    pub fn to_yaml(&self) -> String {
+        let mut out = String::new();
+        write_map(&mut out, &self.entries, 0);
+        out
+    }
+
+    /// Writes the record to `path` atomically.
+    pub fn write(&self, path: &Path) -> Result<(), IoError> {
+        let mut f = AtomicFile::create(path)?;
+        f.write_all(self.to_yaml().as_bytes()).map_err(|e| f.write_err(e))?;
+        f.commit()
+    }
+}
+
+fn write_map(out: &mut String, entries: &[(String, Value)], indent: usize) {
+    for (k, v) in entries {
+        out.push_str(&" ".repeat(indent));
+        out.push_str(&key(k));
+        out.push(':');
+        match v {
+            Value::Map(m) if m.is_empty() => out.push_str(" {}\n"),
+            Value::Map(m) => {
+                out.push('\n');
+                write_map(out, m, indent + 2);
+            }
+            v => {
+                out.push(' ');
+                out.push_str(&scalar(v));
+                out.push('\n');
+            }
+        }
+    }
+}
+
+/// A plain key where it is safe (letters, digits, `_`, `-`, `.`), else quoted.
+fn key(k: &str) -> String {
+    let plain = !k.is_empty()
+        && k.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+        && k.starts_with(|c: char| c.is_ascii_alphabetic());
+    if plain {
+        k.to_string()
+    } else {
+        quote(k)
+    }
+}
+
+fn scalar(v: &Value) -> String {
+    match v {
+        Value::Str(s) => quote(s),
+        Value::Int(i) => i.to_string(),
+        Value::Bool(b) => b.to_string(),
+        Value::Num(x) if x.is_nan() => ".nan".into(),
+        Value::Num(x) if x.is_infinite() => if *x > 0.0 { ".inf" } else { "-.inf" }.into(),
+        Value::Num(x) => {
+            // Shortest text that reads back as the same f64; always a float.
+            let s = format!("{x:?}");
+            s.replace("inf", ".inf")
+        }
+        Value::Map(_) => String::new(),
+    }
+}
+
+fn quote(s: &str) -> String {
+    let mut q = String::with_capacity(s.len() + 2);
+    q.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => q.push_str("\\\""),
+            '\\' => q.push_str("\\\\"),
+            '\n' => q.push_str("\\n"),
+            '\t' => q.push_str("\\t"),
+            '\r' => q.push_str("\\r"),
+            c if (c as u32) < 0x20 || c == '\u{7f}' => q.push_str(&format!("\\x{:02x}", c as u32)),
+            c => q.push(c),
+        }
+    }
+    q.push('"');
+    q
+}
+
+/// The record beside a file: the same stem with `.yaml`.
+pub fn sidecar_path(file: &Path) -> PathBuf {
+    file.with_extension("yaml")
+}
+
+/// The pixel size (nm) of a record's top-level `Pixelsize` key, or None if
+/// the record has none. A record that cannot be read is an error.
+pub fn read_pixel_size(path: &Path) -> Result<Option<f64>, IoError> {
+    let text = std::fs::read_to_string(path).map_err(|err| IoError::Read {
+        path: path.to_path_buf(),
+        err,
+    })?;
+    for line in text.lines() {
+        let Some(v) = line.strip_prefix("Pixelsize:") else {
+            continue;
+        };
+        let v = v.split('#').next().unwrap_or("").trim().trim_matches('"');
+        return match v.parse::<f64>() {
+            Ok(p) if p > 0.0 && p.is_finite() => Ok(Some(p)),
+            _ => Err(IoError::BadInput {
+                path: path.to_path_buf(),
+                detail: format!("Pixelsize must be a positive number of nm, got \"{v}\""),
+            }),
+        };
+    }
+    Ok(None)
+}
+
+/// A 64-bit FNV-1a hash (hex) of the files that exist among `paths`, in
+/// order, each with its name: it changes when any map changes.
+pub fn hash_files(paths: &[PathBuf]) -> Result<String, IoError> {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    for p in paths {
+        if !p.exists() {
+            continue;
+        }
+        let bytes = std::fs::read(p).map_err(|err| IoError::Read { path: p.clone(), err })?;
+        eat(p.file_name().map(|n| n.as_encoded_bytes()).unwrap_or_default());
+        eat(&bytes);
+    }
+    Ok(format!("fnv1a64:{h:016x}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn yaml_quotes_strings_and_nests_maps() {
+        let mut r = Record::new();
+        r.set("smlm", "0.1.0")
+            .set("command", "smlm localize \"a b.tif\" --out x\\y")
+            .set("Pixelsize", 70.0)
+            .set("frames", 12usize)
+            .set("keep_failed", false)
+            .set("nan", f64::NAN)
+            .set("dropped", Value::Map(vec![("at_bound".into(), Value::Int(3))]))
+            .set("empty", Value::Map(vec![]));
+        let y = r.to_yaml();
+        assert_eq!(
+            y,
+            "smlm: \"0.1.0\"\ncommand: \"smlm localize \\\"a b.tif\\\" --out x\\\\y\"\nPixelsize: 70.0\nframes: 12\n\
+             keep_failed: false\nnan: .nan\ndropped:\n  at_bound: 3\nempty: {}\n"
+        );
+    }
+
+    #[test]
+    fn pixel_size_reads_back_and_bad_values_are_errors() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("movie.yaml");
+        let mut r = Record::new();
+        r.set("Frames", 3usize).set("Pixelsize", 108.5);
+        r.write(&p).unwrap();
+        assert_eq!(read_pixel_size(&p).unwrap(), Some(108.5));
+        std::fs::write(&p, "Frames: 3\n").unwrap();
+        assert_eq!(read_pixel_size(&p).unwrap(), None);
+        std::fs::write(&p, "Pixelsize: -4\n").unwrap();
+        assert!(read_pixel_size(&p).unwrap_err().to_string().contains("Pixelsize"));
+        assert_eq!(sidecar_path(Path::new("a/locs.csv")), Path::new("a/locs.yaml"));
+    }
+}

@@ -1,0 +1,196 @@
+//! The 2-D core at its limits, end to end on simulated movies with fixed
+//! seeds: saturated spots and emitters at the frame's corners.
+
+use smlm_core::{LocStatus, Localization};
+use smlm_fit::EstimatorKind;
+use smlm_pipeline::demo::simulate;
+use smlm_pipeline::eval::{error_stats, match_locs};
+use smlm_pipeline::LocalizeConfig;
+use smlm_sim::{CameraSpec, Layout, SceneSpec};
+
+fn cfg(estimator: EstimatorKind) -> LocalizeConfig {
+    LocalizeConfig {
+        threads: 2,
+        estimator,
+        ..LocalizeConfig::default()
+    }
+}
+
+/// Photon bias (fraction), observed/reported x error, mean saturated pixels
+/// per fit and the fraction of emitters found, for bright emitters on a
+/// 16-bit camera of gain 0.46 e⁻/ADU (65535 ADU = 30 100 e⁻).
+fn bright(photons: f64, estimator: EstimatorKind, censor: bool) -> (f64, f64, f64, f64) {
+    let camera = CameraSpec {
+        width: 96,
+        height: 96,
+        gain_e_per_adu: 0.46,
+        seed: 41,
+        ..CameraSpec::default()
+    };
+    let scene = SceneSpec {
+        frames: 60,
+        photons: (photons, photons),
+        background: (20.0, 20.0),
+        layout: Layout::Grid { spacing_px: 16.0 },
+        seed: 42,
+        ..SceneSpec::default()
+    };
+    let mut m = simulate(&camera, &scene).unwrap();
+    let mut roi = m.sensor.measured().for_roi(0, 0, 96, 96).unwrap();
+    if censor {
+        roi.saturation_adu = 65535.0;
+    }
+    let c = cfg(estimator);
+    let mut locs: Vec<Localization> = Vec::new();
+    smlm_pipeline::localize(&mut m.source, &roi, &c, &mut locs, |_, _| {}).unwrap();
+    let (pairs, det) = match_locs(&m.truth, &locs, 2.0 * c.pixel_size_nm);
+    let e = error_stats(&m.truth, &locs, &pairs, None);
+    let k = pairs.len() as f64;
+    let n_bias = pairs
+        .iter()
+        .map(|&(i, j)| locs[j].photons / m.truth[i].photons - 1.0)
+        .sum::<f64>()
+        / k;
+    let reported = (pairs.iter().map(|&(_, j)| locs[j].unc_x_nm.powi(2)).sum::<f64>() / k).sqrt();
+    let sat = pairs.iter().map(|&(_, j)| locs[j].saturated_px as f64).sum::<f64>() / k;
+    if censor {
+        let flagged = pairs
+            .iter()
+            .filter(|&&(_, j)| locs[j].status == LocStatus::Saturated)
+            .count();
+        assert_eq!(
+            flagged,
+            pairs.iter().filter(|&&(_, j)| locs[j].saturated_px > 0).count(),
+            "a fit with saturated pixels has the saturated status"
+        );
+    }
+    (n_bias, e.rmse_x_nm / reported, sat, det.recall())
+}
+
+/// Saturated pixels are censored: photons unbiased to < 3 % and errors
+/// honest (observed/reported 0.85–1.2) with 4–10 clipped pixels per spot,
+/// where fitting the clipped values as data loses 15–50 % of the photons.
+#[test]
+fn saturated_pixels_are_censored() {
+    for photons in [4e5, 6e5, 1e6] {
+        let (nb, pull, sat, recall) = bright(photons, EstimatorKind::default(), true);
+        eprintln!(
+            "censored, {photons:e} photons: photon bias {:+.2} %, observed/reported {pull:.3}, {sat:.1} saturated px per fit, recall {recall:.3}",
+            100.0 * nb
+        );
+        assert!(recall >= 0.99, "recall {recall}");
+        assert!(sat >= 0.5, "the case must saturate: {sat} px per fit");
+        assert!(nb.abs() < 0.03, "photon bias {nb}");
+        assert!((0.85..=1.2).contains(&pull), "observed/reported {pull}");
+        let (nb_wls, pull_wls, _, _) = bright(photons, EstimatorKind::Wls, true);
+        eprintln!(
+            "censored WLS, {photons:e} photons: photon bias {:+.2} %, observed/reported {pull_wls:.3}",
+            100.0 * nb_wls
+        );
+        assert!(nb_wls.abs() < 0.03, "WLS photon bias {nb_wls}");
+    }
+    // Without censoring the clipped values pull the photons down: the test
+    // above could fail.
+    let (nb, pull, _, _) = bright(1e6, EstimatorKind::default(), false);
+    eprintln!(
+        "not censored, 1e6 photons: photon bias {:+.2} %, observed/reported {pull:.3}",
+        100.0 * nb
+    );
+    assert!(nb < -0.1, "uncensored photon bias {nb}");
+}
+
+/// Emitters `d` px from each corner of the frame (ROIs clipped on two
+/// sides), `photons` each on 20 e⁻/px: inward bias ± its standard error
+/// (nm), the fraction of fits dropped, and the recall.
+fn corners(photons: f64, d: f64) -> (f64, f64, f64, f64) {
+    use rand::SeedableRng;
+    let (w, h, frames) = (40usize, 40usize, 400usize);
+    let c = cfg(EstimatorKind::default());
+    let s_px = c.psf_sigma_px();
+    let cam = smlm_sim::SimCamera::new(&CameraSpec {
+        width: w,
+        height: h,
+        uniform: true,
+        seed: 5,
+        ..CameraSpec::default()
+    });
+    let corners = [
+        (d, d),
+        (w as f64 - d, d),
+        (d, h as f64 - d),
+        (w as f64 - d, h as f64 - d),
+    ];
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(9);
+    let mut model = smlm_fit::Gauss2d::exact(s_px);
+    let bg = 20.0;
+    let (mut mu, mut spot, mut raw) = (vec![0.0f64; w * h], vec![0.0f64; w * h], vec![0u16; w * h]);
+    let (mut movie, mut truth) = (Vec::new(), Vec::new());
+    for f in 0..frames {
+        mu.iter_mut().for_each(|v| *v = bg);
+        for &(x, y) in &corners {
+            model.render(&[x, y, photons, 0.0, s_px], w, h, &mut spot);
+            mu.iter_mut().zip(&spot).for_each(|(m, s)| *m += s);
+            truth.push(smlm_core::TruthRow {
+                frame: f,
+                x_nm: x * c.pixel_size_nm,
+                y_nm: y * c.pixel_size_nm,
+                photons,
+                background: bg,
+            });
+        }
+        cam.expose(&mu, &mut rng, &mut raw);
+        movie.push(raw.iter().map(|&v| v as f32).collect());
+    }
+    let mut src = smlm_core::MemorySource {
+        width: w,
+        height: h,
+        frames: movie,
+    };
+    let roi = cam.measured().for_roi(0, 0, w, h).unwrap();
+    let mut locs: Vec<Localization> = Vec::new();
+    let s = smlm_pipeline::localize(&mut src, &roi, &c, &mut locs, |_, _| {}).unwrap();
+    let (pairs, det) = match_locs(&truth, &locs, 2.0 * c.pixel_size_nm);
+    // Inward error: positive towards the frame's centre.
+    let (cx, cy) = (0.5 * w as f64 * c.pixel_size_nm, 0.5 * h as f64 * c.pixel_size_nm);
+    let inward: Vec<f64> = pairs
+        .iter()
+        .flat_map(|&(i, j)| {
+            let (t, l) = (&truth[i], &locs[j]);
+            [
+                (l.x_nm - t.x_nm) * (cx - t.x_nm).signum(),
+                (l.y_nm - t.y_nm) * (cy - t.y_nm).signum(),
+            ]
+        })
+        .collect();
+    let n = inward.len() as f64;
+    let mean = inward.iter().sum::<f64>() / n;
+    let sd = (inward.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    let dropped = 1.0 - s.converged as f64 / truth.len() as f64;
+    eprintln!(
+        "corners, {photons} photons {d} px: inward bias {mean:+.2} ± {:.2} nm (sd {sd:.1} nm), dropped {:.2} %, recall {:.3}, by status {:?}",
+        sd / n.sqrt(),
+        100.0 * dropped,
+        det.recall(),
+        s.by_status
+    );
+    (mean, sd / n.sqrt(), dropped, det.recall())
+}
+
+/// Near the frame's corners a fit may end up to a pixel beyond the clipped
+/// edges: almost none is dropped (before: 22 % at 0.3 px, which biased the
+/// survivors inward). What bias remains at 1000 photons is the estimator's
+/// own at so little of the PSF (it falls as 1/N: tested at 5000 photons).
+#[test]
+fn corner_emitters_are_kept() {
+    for (photons, d) in [(1000.0, 0.3), (1000.0, 0.6), (5000.0, 0.6)] {
+        let (bias, se, dropped, recall) = corners(photons, d);
+        assert!(dropped < 0.05, "{photons} photons, {d} px: dropped {dropped}");
+        assert!(recall >= 0.98, "{photons} photons, {d} px: recall {recall}");
+        if photons >= 5000.0 {
+            assert!(
+                bias.abs() < 1.5 && bias.abs() < 4.0 * se.max(0.25),
+                "bias {bias} ± {se} nm"
+            );
+        }
+    }
+}
