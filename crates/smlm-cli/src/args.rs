@@ -184,9 +184,10 @@ pub struct LocalizeArgs {
     /// for fewer false positives, lower it for dimmer emitters).
     #[arg(long, default_value_t = 5.0)]
     pub threshold: f64,
-    /// Fit ROI half size (px): ROIs are (2·N+1)² pixels.
-    #[arg(long, default_value_t = 5)]
-    pub roi_half_size: usize,
+    /// Fit ROI half size (px): ROIs are (2·N+1)² pixels; default ⌈3σ⌉ of the
+    /// PSF (5 at 70 nm pixels and FWHM 230 nm, 3 at 100 nm).
+    #[arg(long)]
+    pub roi_half_size: Option<usize>,
     /// Minimum distance between candidates (px).
     #[arg(long, default_value_t = 3)]
     pub min_distance: usize,

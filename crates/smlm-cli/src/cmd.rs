@@ -317,10 +317,13 @@ fn check_offset_level(src: &mut dyn FrameSource, roi: &smlm_core::CameraRoi, mov
 fn localize(a: LocalizeArgs) -> Result<()> {
     check_output(&a.out, &a.movie, &a.camera)?;
     let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
+    let psf_sigma_nm = a.psf_fwhm / 2.354_820_045;
     let cfg = LocalizeConfig {
         pixel_size_nm,
-        psf_sigma_nm: a.psf_fwhm / 2.354_820_045,
-        roi_half_size: a.roi_half_size,
+        psf_sigma_nm,
+        roi_half_size: a
+            .roi_half_size
+            .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(psf_sigma_nm / pixel_size_nm)),
         threshold_snr: a.threshold,
         min_distance_px: a.min_distance,
         estimator: match a.estimator {

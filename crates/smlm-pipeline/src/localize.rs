@@ -154,6 +154,15 @@ impl LocalizeConfig {
     pub fn psf_sigma_px(&self) -> f64 {
         self.psf_sigma_nm / self.pixel_size_nm
     }
+
+    /// The default fit ROI half size (px) for a PSF of σ `sigma_px`: ⌈3σ⌉
+    /// (at least 2), which holds > 99 % of the spot's photons. 5 (11×11) at
+    /// the paper's 70 nm pixels; 3 (7×7) at 100 nm, where 11×11 ROIs held
+    /// neighbours 4 px away and their one-emitter fits merged.
+    pub fn auto_roi_half_size(sigma_px: f64) -> usize {
+        let max = smlm_fit::gauss2d::MAX_SIDE / 2 - 1;
+        ((3.0 * sigma_px).ceil() as usize).clamp(2, max)
+    }
 }
 
 /// CPU seconds per stage, summed over threads.

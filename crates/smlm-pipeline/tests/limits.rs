@@ -194,3 +194,104 @@ fn corner_emitters_are_kept() {
         }
     }
 }
+
+/// Pairs of emitters 4 px apart along a diagonal (100 nm pixels, FWHM
+/// 230 nm: two clear peaks) are both detected with the default minimum
+/// distance of 3 px: it is a disc, not a square (a square of half width 3
+/// suppressed one of each such pair). Fitting such a pair one emitter at a
+/// time is another matter (the multi-emitter fit's): reported, not asserted.
+#[test]
+fn diagonal_pairs_4_px_apart_are_both_detected() {
+    use rand::{RngExt, SeedableRng};
+    use smlm_detect::{DetectConfig, DetectInput, Detector};
+    let (w, h, frames) = (64usize, 64usize, 100usize);
+    let mut c = LocalizeConfig {
+        pixel_size_nm: 100.0,
+        ..cfg(EstimatorKind::default())
+    };
+    let s_px = c.psf_sigma_px();
+    c.roi_half_size = LocalizeConfig::auto_roi_half_size(s_px);
+    let cam = smlm_sim::SimCamera::new(&CameraSpec {
+        width: w,
+        height: h,
+        uniform: true,
+        seed: 8,
+        ..CameraSpec::default()
+    });
+    let roi = cam.measured().for_roi(0, 0, w, h).unwrap();
+    let mut det = Detector::new(DetectConfig {
+        psf_sigma_px: s_px,
+        threshold_snr: c.threshold_snr,
+        min_distance_px: c.min_distance_px,
+        ..DetectConfig::default()
+    });
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(10);
+    let mut model = smlm_fit::Gauss2d::exact(s_px);
+    let d = 4.0 / std::f64::consts::SQRT_2;
+    let (mut mu, mut spot, mut raw) = (vec![0.0f64; w * h], vec![0.0f64; w * h], vec![0u16; w * h]);
+    let (mut de, mut ne, mut cands) = (vec![0.0f32; w * h], vec![0.0f32; w * h], Vec::new());
+    let (mut movie, mut truth) = (Vec::new(), Vec::new());
+    let (mut found, mut pairs) = (0usize, 0usize);
+    for f in 0..frames {
+        mu.iter_mut().for_each(|v| *v = 20.0);
+        let mut here = Vec::new();
+        // Four pairs per frame at random sub-pixel positions, both diagonals.
+        for (k, (x0, y0)) in [(12.0, 12.0), (40.0, 12.0), (12.0, 40.0), (40.0, 40.0)]
+            .into_iter()
+            .enumerate()
+        {
+            let (x, y) = (x0 + rng.random::<f64>(), y0 + rng.random::<f64>());
+            let sy = if k % 2 == 0 { d } else { -d };
+            for (ex, ey) in [(x, y), (x + d, y + sy)] {
+                model.render(&[ex, ey, 2000.0, 0.0, s_px], w, h, &mut spot);
+                mu.iter_mut().zip(&spot).for_each(|(m, s)| *m += s);
+                here.push((ex, ey));
+                truth.push(smlm_core::TruthRow {
+                    frame: f,
+                    x_nm: ex * c.pixel_size_nm,
+                    y_nm: ey * c.pixel_size_nm,
+                    photons: 2000.0,
+                    background: 20.0,
+                });
+            }
+        }
+        cam.expose(&mu, &mut rng, &mut raw);
+        let frame: Vec<f32> = raw.iter().map(|&v| v as f32).collect();
+        roi.correct_and_noise(&frame, &mut de, &mut ne);
+        det.detect(
+            &DetectInput {
+                width: w,
+                height: h,
+                d_e: &de,
+                noise_e2: &ne,
+                blemish_idx: &roi.blemish_idx,
+                blemish: &roi.blemish,
+                fill_var_e2: roi.median_var_e2,
+                min_noise_e2: roi.min_var_e2 + 1.0,
+            },
+            &mut cands,
+        );
+        // Each emitter has a candidate within a pixel of it.
+        for p in here.chunks(2) {
+            pairs += 1;
+            let near = |(x, y): (f64, f64)| cands.iter().any(|q| (q.x_px - x).hypot(q.y_px - y) < 1.0);
+            found += (near(p[0]) && near(p[1])) as usize;
+        }
+        movie.push(frame);
+    }
+    let recall = found as f64 / pairs as f64;
+    let side = 2 * c.roi_half_size + 1;
+    let mut src = smlm_core::MemorySource {
+        width: w,
+        height: h,
+        frames: movie,
+    };
+    let mut locs: Vec<Localization> = Vec::new();
+    smlm_pipeline::localize(&mut src, &roi, &c, &mut locs, |_, _| {}).unwrap();
+    let (_, fitted) = match_locs(&truth, &locs, c.pixel_size_nm);
+    eprintln!(
+        "diagonal pairs 4 px apart: both detected in {recall:.3} of pairs; one-emitter fits ({side}×{side} px ROIs) within 1 px: recall {:.3}",
+        fitted.recall()
+    );
+    assert!(recall >= 0.98, "pairs with both emitters detected: {recall}");
+}
