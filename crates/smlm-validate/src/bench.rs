@@ -2,7 +2,7 @@
 //! threads, reporting speed per stage, peak memory, detection and
 //! RMSE/CRLB, so that speed never hides a loss of precision.
 
-use smlm_core::{FrameSource, LocSink};
+use smlm_core::FrameSource;
 use smlm_io::{CameraToml, CsvLocWriter, StackWriter, TiffSource};
 use smlm_pipeline::eval::{error_stats, match_locs, truth_crlb, DetectionScore};
 use smlm_pipeline::{localize, LocalizeConfig, Summary};
@@ -118,6 +118,18 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
     )
     .map_err(|e| e.to_string())?;
     smlm_io::write_truth_csv(&spec.dir.join("truth.csv"), &truth).map_err(|e| e.to_string())?;
+    // The movie's record: `smlm localize` takes its pixel size from it.
+    let mut rec = smlm_io::Record::new();
+    rec.set("smlm", env!("CARGO_PKG_VERSION"))
+        .set("simulated", true)
+        .set("source", "smlm bench")
+        .set("Pixelsize", LocalizeConfig::default().pixel_size_nm)
+        .set("Width", w)
+        .set("Height", h)
+        .set("Frames", spec.frames)
+        .set("seed", spec.seed);
+    rec.write(&smlm_io::record::sidecar_path(&movie))
+        .map_err(|e| e.to_string())?;
     let sim_seconds = t0.elapsed().as_secs_f64();
     let movie_bytes = std::fs::metadata(&movie).map(|m| m.len()).unwrap_or(0);
     let roi = measured.for_roi(0, 0, w, h).map_err(|e| e.to_string())?;
@@ -137,9 +149,21 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
             "localized with {t} thread(s): {:.0} loc/s",
             s.localizations as f64 / s.seconds
         ));
+        let mut rec = smlm_io::Record::new();
+        rec.set("smlm", env!("CARGO_PKG_VERSION"))
+            .set("source", "smlm bench")
+            .set("movie", movie.display().to_string())
+            .set("Pixelsize", cfg.pixel_size_nm)
+            .set("estimator", cfg.estimator.name())
+            .set("threads", t)
+            .set("Frames", s.frames)
+            .set("candidates", s.localizations)
+            .set("localizations_written", s.written)
+            .set("seconds", s.seconds);
+        rec.write(&smlm_io::record::sidecar_path(&out))
+            .map_err(|e| e.to_string())?;
         runs.push(BenchRun { threads: t, summary: s });
         let _ = src.len();
-        let _ = sink.finish();
     }
     let locs = smlm_io::read_locs_csv(&out).map_err(|e| e.to_string())?;
     let cfg = LocalizeConfig::default();
