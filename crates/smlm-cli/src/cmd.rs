@@ -229,14 +229,12 @@ fn pixel_size(a: &LocalizeArgs) -> Result<(f64, &'static str)> {
             return Ok((p, "the movie's record"));
         }
     }
+    if rec.exists() {
+        bail!("--pixel-size (nm) is required: {} has no Pixelsize", rec.display())
+    }
     bail!(
-        "--pixel-size (nm) is required: {} gives none",
-        if rec.exists() {
-            format!("{} has no Pixelsize and", rec.display())
-        } else {
-            format!("there is no {} and", rec.display())
-        }
-        .trim_end_matches(" and")
+        "--pixel-size (nm) is required: there is no {} (the movie's record) to take it from",
+        rec.display()
     )
 }
 

@@ -18,8 +18,8 @@ pub struct TemporalMedian {
     cap: usize,
     /// The window's frames (raw ADU), oldest first, with their indices.
     frames: VecDeque<(usize, Vec<f32>)>,
-    /// Each pixel's window values, sorted (total order: NaN last), in
-    /// `cap` slots per pixel of which the first `frames.len()` are used.
+    /// Each pixel's window values, sorted (NaN as +∞), in `cap` slots per
+    /// pixel of which the first `frames.len()` are used; the rest hold +∞.
     sorted: Vec<f32>,
     /// Frame buffers no longer in the window, for reuse.
     spare: Vec<Vec<f32>>,
@@ -33,7 +33,7 @@ impl TemporalMedian {
             npx,
             cap,
             frames: VecDeque::with_capacity(cap),
-            sorted: vec![0.0; npx * cap],
+            sorted: vec![f32::INFINITY; npx * cap],
             spare: Vec::new(),
         }
     }
@@ -79,10 +79,13 @@ impl TemporalMedian {
     }
 
     fn push_back(&mut self, index: usize, frame: Vec<f32>) {
-        let n = self.frames.len();
+        let (n, cap) = (self.frames.len(), self.cap);
         for (p, &v) in frame.iter().enumerate() {
-            let s = &mut self.sorted[p * self.cap..p * self.cap + n + 1];
-            let at = s[..n].partition_point(|x| x.total_cmp(&v).is_lt());
+            let s = &mut self.sorted[p * cap..(p + 1) * cap];
+            let v = key(v);
+            // Slots past the window hold +∞, so counting over all of them
+            // (branch-free, vectorized) gives the insertion point.
+            let at = count_below(s, v);
             s.copy_within(at..n, at + 1);
             s[at] = v;
         }
@@ -93,11 +96,13 @@ impl TemporalMedian {
         let Some((_, frame)) = self.frames.pop_front() else {
             return;
         };
-        let n = self.frames.len() + 1;
+        let (n, cap) = (self.frames.len() + 1, self.cap);
         for (p, &v) in frame.iter().enumerate() {
-            let s = &mut self.sorted[p * self.cap..p * self.cap + n];
-            let at = s.partition_point(|x| x.total_cmp(&v).is_lt());
+            let s = &mut self.sorted[p * cap..(p + 1) * cap];
+            // The first slot equal to the value leaving.
+            let at = count_below(s, key(v));
             s.copy_within(at + 1..n, at);
+            s[n - 1] = f32::INFINITY;
         }
         self.spare.push(frame);
     }
@@ -127,6 +132,23 @@ impl TemporalMedian {
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
     }
+}
+
+/// The sort key of a raw value: NaN (a float movie's missing pixel) sorts
+/// with +∞, above every value.
+#[inline(always)]
+fn key(v: f32) -> f32 {
+    if v.is_nan() {
+        f32::INFINITY
+    } else {
+        v
+    }
+}
+
+/// How many of `s` are below `v` (no branch per element).
+#[inline(always)]
+fn count_below(s: &[f32], v: f32) -> usize {
+    s.iter().map(|&x| (x < v) as usize).sum()
 }
 
 /// The background (e⁻/px, eq. 3 applied to the median `median_adu`) and the
@@ -180,7 +202,10 @@ mod tests {
             assert_eq!(bits(tm.frame(i).unwrap()), bits(&frames[i]));
             tm.median_into(&mut got);
             for p in 0..npx {
-                let mut v: Vec<f32> = (lo..hi).map(|k| frames[k][p]).collect();
+                let mut v: Vec<f32> = (lo..hi)
+                    .map(|k| frames[k][p])
+                    .map(|x| if x.is_nan() { f32::INFINITY } else { x })
+                    .collect();
                 v.sort_by(|a, b| a.total_cmp(b));
                 let n = v.len();
                 let want = if n % 2 == 1 {
@@ -190,6 +215,7 @@ mod tests {
                 };
                 assert!(
                     want.to_bits() == got[p].to_bits() || (want.is_nan() && got[p].is_nan()),
+                    // (a NaN counts as +∞: a window mostly without data has no finite median)
                     "frame {i} pixel {p}: {} vs {want}",
                     got[p]
                 );
