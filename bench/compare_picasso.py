@@ -387,8 +387,13 @@ def run_smlm(smlm: Path, sim: Path, out_csv: Path, pixel_nm, threads, estimator)
 
 
 def read_smlm_csv(path: Path) -> pd.DataFrame:
-    return pd.read_csv(path, usecols=["frame", "x [nm]", "y [nm]",
-                                      "converged", "crlb_x [nm]"])
+    """smlm's table; `status` 0/1 are trusted fits (tables of releases
+    before it had `converged` 0/1 instead)."""
+    head = pd.read_csv(path, nrows=0).columns
+    flag = "status" if "status" in head else "converged"
+    df = pd.read_csv(path, usecols=["frame", "x [nm]", "y [nm]", flag, "crlb_x [nm]"])
+    df["trusted"] = df[flag] <= 1 if flag == "status" else df[flag] == 1
+    return df
 
 
 # --------------------------------------------------------------------------
@@ -621,7 +626,7 @@ def main():
             "e2e_s": best, "e2e_all_s": smlm_walls[name], "identify_s": None,
             "fit_s": None, "locs_per_s": len(locs) / best,
             "frames_per_s": n_frames / best,
-            "n_not_converged": int((locs["converged"] == 0).sum()),
+            "n_not_converged": int((~locs["trusted"]).sum()),
             "peak_rss_mib": max(smlm_rss[name]), "summary": smlm_summary[name],
             "csv": str(out_csv), "score": s,
         })
@@ -645,7 +650,7 @@ def main():
         f"smlm {smlm_version} (sha256 {smlm_sha}): e2e = wall clock of `smlm "
         "localize` (process start, TIFF read, detect, fit, CSV write); peak RSS "
         + ", ".join(f"{r['method'][5:]} {r['peak_rss_mib']:.0f} MiB" for r in sm)
-        + "; not converged (kept, scored) "
+        + "; untrusted rows in the table (scored; 0 unless --keep-failed) "
         + ", ".join(f"{r['method'][5:]} {r['n_not_converged']}" for r in sm),
         "CRLB x nm: sqrt(mean CRLB_x²) of each method's own matched truths, "
         "pixel-integrated Gaussian at the true parameters, x/y/N/b/σ free, "

@@ -194,8 +194,9 @@ pub struct LocalizeArgs {
     /// Expected PSF full width at half maximum (nm): detection filter and fit start.
     #[arg(long, value_name = "NM", default_value_t = 230.0)]
     pub psf_fwhm: f64,
-    /// Estimator: mle (default; unbiased, errors within 10 % of the observed
-    /// scatter at any background) or wls (the paper's eq. 10).
+    /// Estimator: mle (default; unbiased, reported errors within 3–8 % of the
+    /// observed scatter from 100 to 10 000 photons on 0–200 e⁻/px) or wls
+    /// (the paper's eq. 10).
     #[arg(long, value_enum, default_value_t = EstimatorArg::Mle)]
     pub estimator: EstimatorArg,
     /// Background model: constant (per ROI, the paper's), plane (a tilted
@@ -204,9 +205,9 @@ pub struct LocalizeArgs {
     /// blinking emitters).
     #[arg(long, value_name = "MODEL", value_parser = parse_background, default_value = "constant")]
     pub background: smlm_pipeline::BackgroundMode,
-    /// Also write failed and untrusted fits (iteration cap, singular, left
-    /// their ROI, σ or photons at a bound), with NaN errors; by default they
-    /// are only counted, by reason, in the summary and the run record.
+    /// Also write untrusted fits (σ or photons at a bound) and failed ones
+    /// (iteration cap, singular, left their ROI: with NaN errors); by default
+    /// they are only counted, by reason, in the summary and the run record.
     #[arg(long)]
     pub keep_failed: bool,
     /// Iteration cap of the Levenberg–Marquardt solver.

@@ -112,8 +112,12 @@ fn calibrate_dark(a: DarkArgs) -> Result<()> {
             kept_flat = true;
         }
     }
+    // A saturation level set by hand is a property of the camera, not of
+    // the dark series: keep it.
+    let saturation = smlm_io::read_camera_toml(&a.out).ok().and_then(|t| t.saturation);
     let meta = CameraToml {
         gain: a.gain,
+        saturation,
         serial: a.serial,
         notes: Some(format!(
             "dark calibration from {} ({} frames)",

@@ -840,3 +840,31 @@ fn a_short_dark_series_is_warned_about() {
     let enough = run("100");
     assert!(enough.is_empty(), "{enough:?}");
 }
+
+/// A saturation level written into camera.toml by hand survives a new dark
+/// calibration (it is the camera's, not the series').
+#[test]
+fn recalibrating_keeps_the_saturation_level() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "32x32",
+            "--frames",
+            "1",
+            "--dark-frames",
+            "100",
+            "--seed",
+            "2",
+        ],
+    );
+    let cam = t.path().join("cam");
+    calibrate_dark(&sim, &cam, &[]);
+    let toml = cam.join("camera.toml");
+    let text = std::fs::read_to_string(&toml).unwrap();
+    std::fs::write(&toml, format!("{text}saturation = 4000.0\n")).unwrap();
+    calibrate_dark(&sim, &cam, &[]);
+    assert_eq!(smlm_io::read_camera_toml(&cam).unwrap().saturation, Some(4000.0));
+}
