@@ -10,8 +10,8 @@ use crossbeam_channel::bounded;
 use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, LocStatus, Localization};
 use smlm_detect::{Candidate, DetectConfig, Detector};
 use smlm_fit::{
-    fit_within, Estimator, EstimatorKind, FitBatch, FitOutput, FitStatus, Gauss2d, Gauss2dPlane, LmConfig, Mle,
-    PositionBox, PsfModel, Roi, Wls,
+    fit_within, Estimator, EstimatorKind, FitBatch, FitOutput, FitStatus, Gauss2d, Gauss2dFixedSigma, Gauss2dPlane,
+    LmConfig, Mle, PositionBox, PsfModel, Roi, Wls,
 };
 use thiserror::Error;
 
@@ -218,6 +218,9 @@ pub struct Summary {
     pub written: usize,
     /// Fits by status, indexed by [`LocStatus::code`].
     pub by_status: [usize; LocStatus::ALL.len()],
+    /// σ (px) that fits within [`EDGE_PX`] of the frame edge were given
+    /// (None: σ was free there).
+    pub edge_sigma_px: Option<f64>,
     /// Wall-clock seconds.
     pub seconds: f64,
     pub stages: StageTimes,
@@ -231,6 +234,9 @@ pub struct FrameWorker<'a> {
     model: Gauss2d,
     /// The model with a tilted-plane background (`BackgroundMode::Plane`).
     plane: Option<Gauss2dPlane>,
+    /// The model for candidates within [`EDGE_PX`] of the frame edge: σ
+    /// fixed at the movie's measured PSF width (see [`edge_sigma_px`]).
+    edge: Option<Gauss2dFixedSigma>,
     /// Rings of corrected rows (e⁻) and their noise (e⁻²): only the rows in
     /// use are held, so they stay in cache for any frame size.
     d: Vec<f32>,
@@ -269,6 +275,7 @@ impl<'a> FrameWorker<'a> {
             }),
             model: Gauss2d::new(s),
             plane: (cfg.background == BackgroundMode::Plane).then(|| Gauss2dPlane::new(s)),
+            edge: None,
             d: Vec::new(),
             noise: Vec::new(),
             ring_rows: 1,
@@ -283,6 +290,13 @@ impl<'a> FrameWorker<'a> {
             jobs: Vec::new(),
             times: StageTimes::default(),
         }
+    }
+
+    /// Fits candidates within [`EDGE_PX`] of the frame edge with σ fixed at
+    /// `sigma_px` (the PSF's width measured on full ROIs, [`edge_sigma_px`]),
+    /// or free (None, the default).
+    pub fn set_edge_sigma(&mut self, sigma_px: Option<f64>) {
+        self.edge = sigma_px.map(Gauss2dFixedSigma::new);
     }
 
     /// Localizes one raw frame (ADU) into `out` (after the tables of any
@@ -455,6 +469,22 @@ impl<'a> FrameWorker<'a> {
                 f.left -= 1;
                 continue;
             }
+            if let Some(edge) = self
+                .edge
+                .as_mut()
+                .filter(|_| near_edge(&c, self.cam.width, self.cam.height))
+            {
+                let roi = self.rois.roi(k);
+                let start = edge.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
+                let o = with_sigma(
+                    &fit_within::<_, E, 4>(edge, &roi, start, &self.cfg.lm, m.bounds()),
+                    edge.sigma_px(),
+                );
+                let f = self.pending.back_mut().expect("this frame is pending");
+                f.locs[k] = localization(p, frame, &c, &m, &o, o.theta[3] + m.bg_shift);
+                f.left -= 1;
+                continue;
+            }
             let batched = self.batch.is_some() && side == Some((m.w, m.h));
             while batched && self.batch.as_ref().is_some_and(|b| !b.has_room()) {
                 self.step::<E>();
@@ -601,6 +631,78 @@ impl RoiStore {
             rn_var_e2: &self.rn[px],
         }
     }
+}
+
+/// Candidates this close to the frame edge (px) are fitted with σ fixed
+/// where the movie's PSF width is known: their ROIs lose a side of the spot.
+pub const EDGE_PX: usize = 2;
+
+fn near_edge(c: &Candidate, w: usize, h: usize) -> bool {
+    c.col < EDGE_PX || c.col + EDGE_PX >= w || c.row < EDGE_PX || c.row + EDGE_PX >= h
+}
+
+/// A fixed-σ fit as a fit of the 5-parameter Gaussian with σ = `sigma_px`
+/// (its variance and bound 0: it was not fitted).
+fn with_sigma(o: &FitOutput<4>, sigma_px: f64) -> FitOutput<5> {
+    let ext = |v: &[f64; 4], last: f64| [v[0], v[1], v[2], v[3], last];
+    FitOutput {
+        theta: ext(&o.theta, sigma_px),
+        var: ext(&o.var, 0.0),
+        crlb_var: ext(&o.crlb_var, 0.0),
+        cost: o.cost,
+        dof: o.dof,
+        iterations: o.iterations,
+        status: o.status,
+    }
+}
+
+/// At most this many frames are read to measure the PSF's width ([`edge_sigma_px`]),
+const EDGE_SIGMA_FRAMES: usize = 64;
+/// until this many full-ROI fits are in: their median σ then scatters by
+/// ~0.2 % (a σ 1 % off biases a fit 0.6 px from a corner by ~1 nm);
+const EDGE_SIGMA_ENOUGH: usize = 200;
+/// fewer than this many, and edge fits keep σ free.
+const EDGE_SIGMA_FITS: usize = 20;
+
+/// The PSF's width (px) as the median σ of trusted fits of full ROIs in
+/// frames spread over the movie (see the constants above); None if there
+/// are too few. Deterministic: every worker then fits the edges alike.
+pub fn edge_sigma_px<S: FrameSource + ?Sized>(
+    source: &mut S,
+    cam: &CameraRoi,
+    cfg: &LocalizeConfig,
+) -> Result<Option<f64>, PipelineError> {
+    let (w, h, n) = (source.width(), source.height(), source.len());
+    if n == 0 {
+        return Ok(None);
+    }
+    let mut worker = FrameWorker::new(cam, *cfg);
+    let (mut buf, mut locs) = (vec![0.0f32; w * h], Vec::new());
+    let (p, half) = (cfg.pixel_size_nm, cfg.roi_half_size as f64);
+    let inside = |v: f64, size: usize| v >= half + 1.0 && v <= size as f64 - half - 1.0;
+    let mut s: Vec<f64> = Vec::new();
+    let k = EDGE_SIGMA_FRAMES.min(n);
+    for j in 0..k {
+        if s.len() >= EDGE_SIGMA_ENOUGH {
+            break;
+        }
+        let i = j * n / k;
+        source
+            .read(i, &mut buf)
+            .map_err(|err| PipelineError::Frame { index: i, err })?;
+        locs.clear();
+        worker.process(i, &buf, &mut locs);
+        s.extend(
+            locs.iter()
+                .filter(|l| l.status == LocStatus::Ok && inside(l.x_nm / p, w) && inside(l.y_nm / p, h))
+                .map(|l| l.sigma_nm / p),
+        );
+    }
+    if s.len() < EDGE_SIGMA_FITS {
+        return Ok(None);
+    }
+    let m = s.len() / 2;
+    Ok(Some(*s.select_nth_unstable_by(m, |a, b| a.total_cmp(b)).1))
 }
 
 /// A fit of candidate `c` in the ROI `m` as a table row (pixel size `p` nm),
@@ -949,6 +1051,13 @@ where
         )));
     }
     let t0 = std::time::Instant::now();
+    // Edge fits need the PSF's width: measured first, on a few frames, for
+    // the constant-background model (the others keep σ free at the edges).
+    let edge_sigma = if cfg.background == BackgroundMode::Constant {
+        edge_sigma_px(source, cam, cfg)?
+    } else {
+        None
+    };
     let workers = cfg.threads.max(1);
     // Tables travel in batches of frames: one message per frame woke the
     // writer (and spun in the channel) ~10⁴ times a second on small frames.
@@ -976,6 +1085,7 @@ where
             let cfg = *cfg;
             handles.push(scope.spawn(move || -> (StageTimes, Option<PipelineError>) {
                 let mut worker = FrameWorker::new(cam, cfg);
+                worker.set_edge_sigma(edge_sigma);
                 // Sized on first use: a memory-mapped uint16 movie needs neither.
                 let mut buf = Vec::new();
                 let mut buf16 = Vec::new();
@@ -1132,6 +1242,7 @@ where
         )));
     }
     sink.finish().map_err(|e| PipelineError::Sink(e.to_string()))?;
+    summary.edge_sigma_px = edge_sigma;
     summary.seconds = t0.elapsed().as_secs_f64();
     Ok(summary)
 }

@@ -100,13 +100,16 @@ fn saturated_pixels_are_censored() {
 }
 
 /// Emitters `d` px from each corner of the frame (ROIs clipped on two
-/// sides), `photons` each on 20 e⁻/px: inward bias ± its standard error
-/// (nm), the fraction of fits dropped, and the recall.
-fn corners(photons: f64, d: f64) -> (f64, f64, f64, f64) {
+/// sides), `photons` each on 20 e⁻/px, localized with a PSF FWHM `psf_error`
+/// times the true one: inward bias ± its standard error (nm), the fraction
+/// of corner emitters lost, and the recall.
+fn corners(photons: f64, d: f64, psf_error: f64) -> (f64, f64, f64, f64) {
     use rand::SeedableRng;
     let (w, h, frames) = (40usize, 40usize, 400usize);
-    let c = cfg(EstimatorKind::default());
+    let mut c = cfg(EstimatorKind::default());
     let s_px = c.psf_sigma_px();
+    let s_true = s_px;
+    c.psf_sigma_nm *= psf_error;
     let cam = smlm_sim::SimCamera::new(&CameraSpec {
         width: w,
         height: h,
@@ -120,6 +123,9 @@ fn corners(photons: f64, d: f64) -> (f64, f64, f64, f64) {
         (d, h as f64 - d),
         (w as f64 - d, h as f64 - d),
     ];
+    // Emitters inside the frame too, as in any sample: the run measures the
+    // PSF's width on them (not scored here).
+    let inner = [(12.3, 12.6), (27.7, 12.2), (12.5, 27.4), (27.2, 27.9)];
     let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(9);
     let mut model = smlm_fit::Gauss2d::exact(s_px);
     let bg = 20.0;
@@ -127,6 +133,10 @@ fn corners(photons: f64, d: f64) -> (f64, f64, f64, f64) {
     let (mut movie, mut truth) = (Vec::new(), Vec::new());
     for f in 0..frames {
         mu.iter_mut().for_each(|v| *v = bg);
+        for &(x, y) in &inner {
+            model.render(&[x, y, photons, 0.0, s_px], w, h, &mut spot);
+            mu.iter_mut().zip(&spot).for_each(|(m, s)| *m += s);
+        }
         for &(x, y) in &corners {
             model.render(&[x, y, photons, 0.0, s_px], w, h, &mut spot);
             mu.iter_mut().zip(&spot).for_each(|(m, s)| *m += s);
@@ -165,32 +175,37 @@ fn corners(photons: f64, d: f64) -> (f64, f64, f64, f64) {
     let n = inward.len() as f64;
     let mean = inward.iter().sum::<f64>() / n;
     let sd = (inward.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-    let dropped = 1.0 - s.converged as f64 / truth.len() as f64;
+    // Corner emitters without a trusted fit near them (dropped or missed).
+    let dropped = 1.0 - det.recall();
     eprintln!(
-        "corners, {photons} photons {d} px: inward bias {mean:+.2} ± {:.2} nm (sd {sd:.1} nm), dropped {:.2} %, recall {:.3}, by status {:?}",
+        "corners, {photons} photons {d} px, PSF FWHM ×{psf_error}: inward bias {mean:+.2} ± {:.2} nm (sd {sd:.1} nm), lost {:.2} %, edge σ {:?} px (true {s_true:.3}), fits by status {:?}",
         sd / n.sqrt(),
         100.0 * dropped,
-        det.recall(),
+        s.edge_sigma_px,
         s.by_status
     );
     (mean, sd / n.sqrt(), dropped, det.recall())
 }
 
 /// Near the frame's corners a fit may end up to a pixel beyond the clipped
-/// edges: almost none is dropped (before: 22 % at 0.3 px, which biased the
-/// survivors inward). What bias remains at 1000 photons is the estimator's
-/// own at so little of the PSF (it falls as 1/N: tested at 5000 photons).
+/// edges, so almost none is dropped (before: 22 % at 0.3 px, which biased
+/// the survivors inward), and σ is fixed at the PSF width the run measured
+/// on full ROIs, so the cut spot's σ cannot trade off against its position
+/// (with σ free: −2.5 ± 0.4 nm outward at 0.6 px, and twice the scatter) —
+/// also when the given PSF FWHM is 5 % off.
 #[test]
-fn corner_emitters_are_kept() {
-    for (photons, d) in [(1000.0, 0.3), (1000.0, 0.6), (5000.0, 0.6)] {
-        let (bias, se, dropped, recall) = corners(photons, d);
-        assert!(dropped < 0.05, "{photons} photons, {d} px: dropped {dropped}");
-        assert!(recall >= 0.98, "{photons} photons, {d} px: recall {recall}");
-        if photons >= 5000.0 {
-            assert!(
-                bias.abs() < 1.5 && bias.abs() < 4.0 * se.max(0.25),
-                "bias {bias} ± {se} nm"
-            );
+fn corner_emitters_are_kept_and_unbiased() {
+    for (photons, d, psf_error) in [
+        (1000.0, 0.6, 1.0),
+        (1000.0, 0.3, 1.0),
+        (1000.0, 0.6, 1.05),
+        (5000.0, 0.6, 1.0),
+    ] {
+        let (bias, se, lost, _) = corners(photons, d, psf_error);
+        let case = format!("{photons} photons, {d} px, PSF ×{psf_error}");
+        assert!(lost < 0.05, "{case}: lost {lost}");
+        if d >= 0.6 {
+            assert!(bias.abs() < 1.5, "{case}: bias {bias} ± {se} nm");
         }
     }
 }

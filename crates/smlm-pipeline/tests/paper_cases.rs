@@ -164,14 +164,17 @@ fn nan_pixels_with(cfg: LocalizeConfig) {
 fn workers_read_through_their_own_forks_with_the_same_result() {
     use smlm_core::{FrameError, FrameSource, Localization, MemorySource};
     use std::sync::{Arc, Condvar, Mutex};
-    /// Counts each reader's reads; each reader's first read waits (up to
-    /// 20 s) until every reader has started, so a fork left unused fails.
+    /// Counts each reader's reads once the workers read (from the first
+    /// fork on: the run first measures the PSF's width on a few frames);
+    /// each reader's first counted read waits (up to 20 s) until every
+    /// reader has started, so a fork left unused fails.
     #[derive(Clone)]
     struct Forking {
         inner: MemorySource,
         id: usize,
         forks: bool,
         reads: Arc<(Mutex<Vec<usize>>, Condvar)>,
+        armed: Arc<std::sync::atomic::AtomicBool>,
     }
     impl FrameSource for Forking {
         fn len(&self) -> usize {
@@ -184,6 +187,9 @@ fn workers_read_through_their_own_forks_with_the_same_result() {
             self.inner.height()
         }
         fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+            if self.forks && !self.armed.load(std::sync::atomic::Ordering::SeqCst) {
+                return self.inner.read(index, out);
+            }
             let (m, cv) = &*self.reads;
             let mut r = m.lock().unwrap();
             r[self.id] += 1;
@@ -196,6 +202,7 @@ fn workers_read_through_their_own_forks_with_the_same_result() {
             self.inner.read(index, out)
         }
         fn fork(&self) -> Option<Box<dyn FrameSource>> {
+            self.armed.store(true, std::sync::atomic::Ordering::SeqCst);
             self.forks
                 .then(|| Box::new(Forking { id: 1, ..self.clone() }) as Box<dyn FrameSource>)
         }
@@ -209,6 +216,7 @@ fn workers_read_through_their_own_forks_with_the_same_result() {
             id: 0,
             forks,
             reads: Arc::new((Mutex::new(vec![0, 0]), Condvar::new())),
+            armed: Arc::new(std::sync::atomic::AtomicBool::new(false)),
         };
         let cfg = LocalizeConfig { threads, ..cfg() };
         let mut out: Vec<Localization> = Vec::new();
