@@ -86,13 +86,12 @@ fn fit_11x11_batched_256(bencher: divan::Bencher, est: &str) {
                     weight: &set.noise[next],
                     rn_var_e2: &set.rn,
                 };
-                batch.push(
-                    next,
-                    &m,
-                    &roi,
-                    m.start(&roi, 5.5, 5.5),
-                    smlm_fit::PositionBox::roi(roi.width, roi.height),
-                );
+                let (start, bounds) = (m.start(&roi, 5.5, 5.5), smlm_fit::PositionBox::roi(11, 11));
+                if est == "wls" {
+                    batch.push::<Wls>(next, &m, &roi, start, bounds);
+                } else {
+                    batch.push::<Mle>(next, &m, &roi, start, bounds);
+                }
                 next += 1;
             }
             if batch.is_empty() {

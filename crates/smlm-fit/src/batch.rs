@@ -37,7 +37,8 @@ pub struct FitBatch {
     w: usize,
     h: usize,
     lanes: [Option<Busy>; LANES],
-    /// ROI data, weights and read-noise variance, pixel-major: [pixel][lane].
+    /// ROI data, weights and read-noise variance as the estimator prepared
+    /// them ([`Estimator::prepare`]), pixel-major: [pixel][lane].
     d: Vec<V>,
     wt: Vec<V>,
     rn: Vec<V>,
@@ -52,6 +53,51 @@ pub struct FitBatch {
     /// One row's log terms of the MLE cost, [column][lane].
     log_coef: Vec<V>,
     log_arg: Vec<V>,
+    /// A pushed ROI's prepared terms, the three one after another.
+    prep: Vec<f64>,
+}
+
+/// `E::prepare` of every pixel of `roi` into `out` (three runs of the ROI's
+/// length), on the widest vector unit the CPU has.
+fn prepare<E: Estimator>(roi: &Roi, out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked just above).
+            return unsafe { prepare_avx512::<E>(roi, out) };
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+            return unsafe { prepare_avx2::<E>(roi, out) };
+        }
+    }
+    prepare_any::<E>(roi, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn prepare_avx512<E: Estimator>(roi: &Roi, out: &mut [f64]) {
+    prepare_any::<E>(roi, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn prepare_avx2<E: Estimator>(roi: &Roi, out: &mut [f64]) {
+    prepare_any::<E>(roi, out)
+}
+
+#[inline(always)]
+fn prepare_any<E: Estimator>(roi: &Roi, out: &mut [f64]) {
+    let n = roi.len();
+    let (qa, rest) = out.split_at_mut(n);
+    let (qb, qc) = rest.split_at_mut(n);
+    let (d, w, rn) = (&roi.data[..n], &roi.weight[..n], &roi.rn_var_e2[..n]);
+    for i in 0..n {
+        let [a, b, c] = E::prepare(d[i] as f64, w[i] as f64, rn[i] as f64);
+        qa[i] = a;
+        qb[i] = b;
+        qc[i] = c;
+    }
 }
 
 impl FitBatch {
@@ -74,6 +120,7 @@ impl FitBatch {
             ps: vec![ZERO; w + h],
             log_coef: vec![ZERO; w.next_multiple_of(8)],
             log_arg: vec![[1.0; LANES]; w.next_multiple_of(8)],
+            prep: Vec::new(),
         }
     }
 
@@ -105,19 +152,27 @@ impl FitBatch {
     }
 
     /// Starts fitting `roi` (this batch's size) from `start` in a free lane,
-    /// as job `job`, its position to converge inside `bounds`. Panics if no
-    /// lane is free or the size differs.
-    pub fn push(&mut self, job: usize, model: &Gauss2d, roi: &Roi, start: [f64; 5], bounds: PositionBox) {
+    /// as job `job`, its position to converge inside `bounds`, under
+    /// estimator `E` (the one [`step`](Self::step) is then called with).
+    /// Panics if no lane is free or the size differs.
+    pub fn push<E: Estimator>(&mut self, job: usize, model: &Gauss2d, roi: &Roi, start: [f64; 5], bounds: PositionBox) {
         assert_eq!(
             (roi.width, roi.height),
             (self.w, self.h),
             "ROI size differs from the batch's"
         );
         let l = self.lanes.iter().position(|l| l.is_none()).expect("a free lane");
-        for i in 0..self.w * self.h {
-            self.d[i][l] = roi.data[i] as f64;
-            self.wt[i][l] = roi.weight[i] as f64;
-            self.rn[i][l] = roi.rn_var_e2[i] as f64;
+        // The estimator's per-pixel terms, once per fit (E::prepare), in
+        // contiguous rows (vectorized), then into the lane.
+        let n = self.w * self.h;
+        self.prep.resize(3 * n, 0.0);
+        prepare::<E>(roi, &mut self.prep);
+        let (qa, rest) = self.prep.split_at(n);
+        let (qb, qc) = rest.split_at(n);
+        for i in 0..n {
+            self.d[i][l] = qa[i];
+            self.wt[i][l] = qb[i];
+            self.rn[i][l] = qc[i];
         }
         let xy = (<Gauss2d as PsfModel<5>>::X, <Gauss2d as PsfModel<5>>::Y);
         let (lm, req) = LmLane::new(start, roi.len(), xy, bounds, |t| model.constrain(t, roi));
@@ -314,7 +369,7 @@ impl FitBatch {
                     // Both weightings, then a per-lane choice (no branch, so
                     // the lanes vectorize); a rejected model gives NaN, and
                     // the lane's evaluation is None below, as in the single fit.
-                    let (ec, eh, er, co, ar) = E::pixel_lane(di[l], mu, wi[l], ri[l]);
+                    let (ec, eh, er, co, ar) = E::pixel_lane([di[l], wi[l], ri[l]], mu);
                     let (cc, hh, rr, co, ar) = if ANY_FISHER && fisher[l] {
                         let (fc, fh, fr) = FisherWeights::pixel(di[l], mu, wi[l], ri[l]).unwrap_or((0.0, 0.0, 0.0));
                         (fc, fh, fr, 0.0, 1.0)

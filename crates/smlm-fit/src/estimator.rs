@@ -18,18 +18,29 @@ pub trait Estimator {
     /// vectorized batch instead of one libm call per pixel.
     const SPLIT_LOG: bool = false;
 
-    /// As [`Estimator::pixel`] with the cost split as rest + coef·ln(arg)
-    /// (arg > 0): `(rest, h, r, coef, arg)`.
+    /// What [`Estimator::pixel_split`] and [`Estimator::pixel_lane`] take
+    /// of a pixel instead of its data d, weight and σ²_RN: the terms that do
+    /// not depend on the model, so that a fit computes them once per ROI,
+    /// not at every evaluation. The third stays σ²_RN (the CRLB's weights
+    /// read it). Default: (d, w, σ²_RN) as they are.
     #[inline(always)]
-    fn pixel_split(d: f64, mu: f64, weight: f64, rn_var_e2: f64) -> Option<(f64, f64, f64, f64, f64)> {
-        Self::pixel(d, mu, weight, rn_var_e2).map(|(c, h, r)| (c, h, r, 0.0, 1.0))
+    fn prepare(d: f64, weight: f64, rn_var_e2: f64) -> [f64; 3] {
+        [d, weight, rn_var_e2]
+    }
+
+    /// As [`Estimator::pixel`] with the cost split as rest + coef·ln(arg)
+    /// (arg > 0): `(rest, h, r, coef, arg)`, from a pixel's
+    /// [`Estimator::prepare`]d terms `q`.
+    #[inline(always)]
+    fn pixel_split(q: [f64; 3], mu: f64) -> Option<(f64, f64, f64, f64, f64)> {
+        Self::pixel(q[0], mu, q[1], q[2]).map(|(c, h, r)| (c, h, r, 0.0, 1.0))
     }
 
     /// [`Estimator::pixel_split`] without a branch, for SIMD lanes: an
     /// invalid model gives a NaN cost (and coef 0, arg 1) instead of None.
     #[inline(always)]
-    fn pixel_lane(d: f64, mu: f64, weight: f64, rn_var_e2: f64) -> (f64, f64, f64, f64, f64) {
-        Self::pixel_split(d, mu, weight, rn_var_e2).unwrap_or((f64::NAN, f64::NAN, f64::NAN, 0.0, 1.0))
+    fn pixel_lane(q: [f64; 3], mu: f64) -> (f64, f64, f64, f64, f64) {
+        Self::pixel_split(q, mu).unwrap_or((f64::NAN, f64::NAN, f64::NAN, 0.0, 1.0))
     }
 }
 
@@ -80,33 +91,45 @@ impl Estimator for Mle {
 
     const SPLIT_LOG: bool = true;
 
-    /// The deviance as 2(μ' − d') + (−2d')·ln(μ'/d') (the log term is 0 where d' = 0).
+    /// d' = max(d + σ²_RN, 0) and the data's part of the deviance,
+    /// 2d'·ln d' − 2d' (0 where d' = 0): per ROI, not per evaluation.
     #[inline(always)]
-    fn pixel_split(d: f64, mu: f64, _w: f64, rn: f64) -> Option<(f64, f64, f64, f64, f64)> {
+    fn prepare(d: f64, _w: f64, rn: f64) -> [f64; 3] {
+        let dd = (d + rn).max(0.0);
+        // Both sides computed, then chosen (vectorizes; ln(0) is finite here).
+        let k = 2.0 * dd * crate::fastmath::ln(dd);
+        let k = if dd > 0.0 { k } else { 0.0 };
+        [dd, k, rn]
+    }
+
+    /// The deviance 2(μ' − d') − 2d'·ln(μ'/d') as the rest
+    /// 2(μ' − d') + 2d'·ln d' plus the log term (−2d')·ln μ', from the
+    /// [`Mle::prepare`]d d', its constant and σ²_RN: one logarithm and one
+    /// division per pixel and evaluation (the ratio μ'/d' is not formed).
+    #[inline(always)]
+    fn pixel_split(q: [f64; 3], mu: f64) -> Option<(f64, f64, f64, f64, f64)> {
+        let [dd, k, rn] = q;
         let m = mu + rn;
         if !(m > 0.0) {
             return None;
         }
         let m = m.max(1e-6);
-        let dd = (d + rn).max(0.0);
-        let arg = if dd > 0.0 { m / dd } else { 1.0 };
         let inv = 1.0 / m;
-        Some((2.0 * (m - dd), inv, (dd - m) * inv, -2.0 * dd, arg))
+        Some((2.0 * (m - dd) + k, inv, (dd - m) * inv, -2.0 * dd, m))
     }
 
     /// The same arithmetic as [`Mle::pixel_split`], every operation done
     /// and the invalid case selected at the end (vectorizes).
     #[inline(always)]
-    fn pixel_lane(d: f64, mu: f64, _w: f64, rn: f64) -> (f64, f64, f64, f64, f64) {
+    fn pixel_lane(q: [f64; 3], mu: f64) -> (f64, f64, f64, f64, f64) {
+        let [dd, k, rn] = q;
         let m0 = mu + rn;
         let valid = m0 > 0.0;
         let m = m0.max(1e-6);
-        let dd = (d + rn).max(0.0);
-        let arg = if dd > 0.0 { m / dd } else { 1.0 };
         let inv = 1.0 / m;
-        let rest = 2.0 * (m - dd);
+        let rest = 2.0 * (m - dd) + k;
         if valid {
-            (rest, inv, (dd - m) * inv, -2.0 * dd, arg)
+            (rest, inv, (dd - m) * inv, -2.0 * dd, m)
         } else {
             (f64::NAN, f64::NAN, f64::NAN, 0.0, 1.0)
         }
@@ -161,13 +184,17 @@ mod tests {
             (2.0, 1e-9, 0.0),
         ] {
             let (c, h, r) = Mle::pixel(d, mu, 0.0, rn).unwrap();
-            let (rest, h2, r2, coef, arg) = Mle::pixel_split(d, mu, 0.0, rn).unwrap();
+            let q = Mle::prepare(d, 0.0, rn);
+            let (rest, h2, r2, coef, arg) = Mle::pixel_split(q, mu).unwrap();
             let c2 = rest + coef * arg.ln();
-            assert!((c - c2).abs() < 1e-9 * c.abs().max(1.0), "{d} {mu} {rn}: {c} vs {c2}");
+            // The split cost is a difference of terms up to ~2d'·ln d'.
+            let scale = 1.0 + 2.0 * q[0] * q[0].max(1.0).ln();
+            assert!((c - c2).abs() < 1e-12 * scale, "{d} {mu} {rn}: {c} vs {c2}");
             assert_eq!((h, r), (h2, r2));
+            assert_eq!(Mle::pixel_lane(q, mu), Mle::pixel_split(q, mu).unwrap());
         }
-        assert!(Mle::pixel_split(1.0, -3.0, 0.0, 2.0).is_none());
-        let (c, h, r, coef, arg) = Wls::pixel_split(10.0, 7.0, 0.25, 0.0).unwrap();
+        assert!(Mle::pixel_split(Mle::prepare(1.0, 0.0, 2.0), -3.0).is_none());
+        let (c, h, r, coef, arg) = Wls::pixel_split(Wls::prepare(10.0, 0.25, 0.0), 7.0).unwrap();
         assert_eq!((c, h, r, coef, arg), (9.0 / 4.0, 0.25, 0.75, 0.0, 1.0));
     }
 

@@ -49,7 +49,7 @@ pub(crate) fn erfcc_poly(t: f64) -> f64 {
 /// Σ coef·ln(arg) over the first `n` slots, in 8-lane chunks (the slots
 /// past `n` must hold coef 0, arg 1; MAX_SIDE is a multiple of 8).
 #[inline(always)]
-fn log_sum(coef: &[f64; MAX_SIDE], arg: &[f64; MAX_SIDE], n: usize) -> f64 {
+pub(crate) fn log_sum(coef: &[f64; MAX_SIDE], arg: &[f64; MAX_SIDE], n: usize) -> f64 {
     let mut acc = [0.0f64; 8];
     for c0 in (0..n).step_by(8) {
         let (c, a) = (&coef[c0..c0 + 8], &arg[c0..c0 + 8]);
@@ -313,7 +313,7 @@ impl Gauss2d {
                 let i = row + c;
                 let (di, mu, wi, ri) = (d[i] as f64, ney * ex + b, wt[i] as f64, rn[i] as f64);
                 let (cc, hh, rr) = if E::SPLIT_LOG {
-                    let (cc, hh, rr, co, ar) = E::pixel_split(di, mu, wi, ri)?;
+                    let (cc, hh, rr, co, ar) = E::pixel_split(E::prepare(di, wi, ri), mu)?;
                     self.log_coef[c] = co;
                     self.log_arg[c] = ar;
                     (cc, hh, rr)

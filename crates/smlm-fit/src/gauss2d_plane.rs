@@ -16,8 +16,7 @@
 //! the plane, its start values, its constraint and row-factored normal
 //! equations.
 
-use crate::fastmath;
-use crate::gauss2d::{Gauss2d, MAX_SIDE};
+use crate::gauss2d::{log_sum, Gauss2d, MAX_SIDE};
 use crate::model::{NormalEq, PsfModel, Roi};
 use crate::Estimator;
 
@@ -191,7 +190,7 @@ impl Gauss2dPlane {
             let mu = mu_g + (b + bx * u + by * v);
             let (di, wi, ri) = (d[i] as f64, wt[i] as f64, rn[i] as f64);
             let res = if E::SPLIT_LOG {
-                E::pixel_split(di, mu, wi, ri).map(|(cc, hh, rr, co, ar)| {
+                E::pixel_split(E::prepare(di, wi, ri), mu).map(|(cc, hh, rr, co, ar)| {
                     log_coef[c] = co;
                     log_arg[c] = ar;
                     (cc, hh, rr)
@@ -285,20 +284,6 @@ impl Gauss2dPlane {
         }
         Some((cost, a, g))
     }
-}
-
-/// Σ coef·ln(arg) over the first `n` slots, in 8-lane chunks (the slots past
-/// `n` up to the next multiple of 8 hold coef 0, arg 1).
-#[inline(always)]
-fn log_sum(coef: &[f64; MAX_SIDE], arg: &[f64; MAX_SIDE], n: usize) -> f64 {
-    let mut acc = [0.0f64; 8];
-    for c0 in (0..n).step_by(8) {
-        let (c, a) = (&coef[c0..c0 + 8], &arg[c0..c0 + 8]);
-        for l in 0..8 {
-            acc[l] += c[l] * fastmath::ln(a[l]);
-        }
-    }
-    acc.iter().sum()
 }
 
 impl PsfModel<7> for Gauss2dPlane {

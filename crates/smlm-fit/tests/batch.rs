@@ -70,7 +70,7 @@ fn check<E: Estimator>(w: usize, h: usize) {
     let mut next = 0;
     loop {
         while batch.has_room() && next < set.len() {
-            batch.push(next, &model, &roi(next), set[next].3, smlm_fit::PositionBox::roi(w, h));
+            batch.push::<E>(next, &model, &roi(next), set[next].3, smlm_fit::PositionBox::roi(w, h));
             next += 1;
         }
         if batch.is_empty() {

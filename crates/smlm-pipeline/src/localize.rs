@@ -502,7 +502,7 @@ impl<'a> FrameWorker<'a> {
                 };
                 self.jobs[job] = Some(Job { frame, k, c, m });
                 if let Some(b) = self.batch.as_mut() {
-                    b.push(job, &self.model, &roi, start, bounds);
+                    b.push::<E>(job, &self.model, &roi, start, bounds);
                 }
             } else {
                 let o = fit_within::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm, bounds);
