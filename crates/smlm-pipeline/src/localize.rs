@@ -1111,47 +1111,29 @@ where
                         break;
                     }
                     let t = std::time::Instant::now();
-                    if let Some(tb) = temporal.as_mut() {
-                        let got = match own.as_deref_mut() {
-                            Some(src) => tb.prepare(cam, src, i, n),
+                    // The frame: lent or read (Some), or, with a temporal
+                    // background, the window moved to it (None).
+                    let got = {
+                        let mut get = |src: &mut dyn FrameSource| match temporal.as_mut() {
+                            Some(tb) => tb.prepare(cam, src, i, n).map(|()| None),
+                            None => acquire(src, i, (w, h), &mut buf16, &mut buf)
+                                .map(Some)
+                                .map_err(|e| (i, e)),
+                        };
+                        match own.as_deref_mut() {
+                            Some(src) => get(src),
                             None => match shared.lock() {
-                                Ok(mut src) => tb.prepare(cam, &mut **src, i, n),
+                                Ok(mut src) => get(&mut **src),
                                 Err(_) => break,
                             },
-                        };
-                        if let Err((k, e)) = got {
-                            next_frame.store(n, std::sync::atomic::Ordering::Relaxed);
-                            failure = Some(PipelineError::Frame { index: k, err: e });
-                            break;
                         }
-                        read += t.elapsed().as_secs_f64();
-                        let mut done = |k: usize, locs: Vec<Localization>| {
-                            outbox_locs += locs.len();
-                            outbox.push((k, locs));
-                        };
-                        let frame = tb.median.frame(i).expect("the window holds its frame");
-                        worker.feed_on_background(i, frame, &tb.bg_e, &tb.bg_var_e2, &mut done);
-                        if outbox.len() >= OUTBOX_FRAMES || outbox_locs >= OUTBOX_LOCS {
-                            outbox_locs = 0;
-                            if res_tx.send(std::mem::take(&mut outbox)).is_err() {
-                                break;
-                            }
-                        }
-                        continue;
-                    }
-                    let got = match own.as_deref_mut() {
-                        Some(src) => acquire(src, i, (w, h), &mut buf16, &mut buf),
-                        None => match shared.lock() {
-                            Ok(mut src) => acquire(&mut **src, i, (w, h), &mut buf16, &mut buf),
-                            Err(_) => break,
-                        },
                     };
                     let frame = match got {
                         Ok(v) => v,
-                        Err(e) => {
+                        Err((k, e)) => {
                             // The others stop too.
                             next_frame.store(n, std::sync::atomic::Ordering::Relaxed);
-                            failure = Some(PipelineError::Frame { index: i, err: e });
+                            failure = Some(PipelineError::Frame { index: k, err: e });
                             break;
                         }
                     };
@@ -1161,10 +1143,15 @@ where
                         outbox_locs += locs.len();
                         outbox.push((k, locs));
                     };
-                    match &frame {
-                        Frame::Mapped(m) => worker.feed_u16(i, m.samples(), &mut done),
-                        Frame::U16 => worker.feed_u16(i, &buf16, &mut done),
-                        Frame::F32 => worker.feed(i, &buf, &mut done),
+                    match (&frame, temporal.as_ref()) {
+                        (Some(Frame::Mapped(m)), _) => worker.feed_u16(i, m.samples(), &mut done),
+                        (Some(Frame::U16), _) => worker.feed_u16(i, &buf16, &mut done),
+                        (Some(Frame::F32), _) => worker.feed(i, &buf, &mut done),
+                        (None, Some(tb)) => {
+                            let raw = tb.median.frame(i).expect("the window holds its frame");
+                            worker.feed_on_background(i, raw, &tb.bg_e, &tb.bg_var_e2, &mut done)
+                        }
+                        (None, None) => unreachable!("a frame is read unless the window holds it"),
                     }
                     drop(frame);
                     if outbox.len() >= OUTBOX_FRAMES || outbox_locs >= OUTBOX_LOCS {
