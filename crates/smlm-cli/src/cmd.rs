@@ -508,10 +508,7 @@ fn run_record(
                 ),
             ]),
         )
-        .set(
-            "edge_sigma_px",
-            Value::Num(s.edge_sigma_px.unwrap_or(f64::NAN)),
-        )
+        .set("edge_sigma_px", Value::Num(s.edge_sigma_px.unwrap_or(f64::NAN)))
         .set("candidates", s.localizations)
         .set("localizations_written", s.written)
         .set("fits_by_status", Value::Map(by_status))

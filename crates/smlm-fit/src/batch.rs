@@ -176,6 +176,7 @@ impl FitBatch {
         }
         let xy = (<Gauss2d as PsfModel<5>>::X, <Gauss2d as PsfModel<5>>::Y);
         let (lm, req) = LmLane::new(start, roi.len(), xy, bounds, |t| model.constrain(t, roi));
+        let lm = lm.with_fisher_curvature(E::FISHER_CURVATURE);
         self.lanes[l] = Some(Busy { job, lm, req });
     }
 

@@ -11,6 +11,10 @@ pub trait Estimator {
     /// Whether the covariance at convergence is scaled by the reduced cost
     /// (WLS, as PYME does: it absorbs a misestimated noise model).
     const SCALE_BY_REDUCED_CHI2: bool;
+    /// Whether the curvature h of [`Estimator::pixel`] is the Fisher
+    /// information's weight 1/(μ + σ²_RN) (Fisher scoring): then the normal
+    /// matrix at convergence is the Fisher information and gives the CRLB.
+    const FISHER_CURVATURE: bool = false;
     fn pixel(d: f64, mu: f64, weight: f64, rn_var_e2: f64) -> Option<(f64, f64, f64)>;
 
     /// Whether [`Estimator::pixel_split`] returns a logarithmic cost term
@@ -70,6 +74,9 @@ pub struct Mle;
 impl Estimator for Mle {
     const NAME: &'static str = "mle";
     const SCALE_BY_REDUCED_CHI2: bool = false;
+    /// h = 1/μ' (μ' = μ + σ²_RN, floored at 10⁻⁶ e⁻ where the Fisher
+    /// weights floor μ at 0: the same wherever μ ≥ 0 and μ' ≥ 10⁻⁶).
+    const FISHER_CURVATURE: bool = true;
     #[inline(always)]
     fn pixel(d: f64, mu: f64, _w: f64, rn: f64) -> Option<(f64, f64, f64)> {
         let m = mu + rn;

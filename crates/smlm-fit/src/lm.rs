@@ -178,7 +178,8 @@ where
     M: PsfModel<P>,
     E: Estimator,
 {
-    let (mut lane, mut req) = LmLane::new(start, roi.len(), (M::X, M::Y), bounds, |t| model.constrain(t, roi));
+    let (lane, mut req) = LmLane::new(start, roi.len(), (M::X, M::Y), bounds, |t| model.constrain(t, roi));
+    let mut lane = lane.with_fisher_curvature(E::FISHER_CURVATURE);
     loop {
         let res = if req.fisher {
             model.normal_equations::<FisherWeights>(&req.theta, roi)
@@ -288,6 +289,8 @@ pub struct LmLane<const P: usize> {
     xy: (usize, usize),
     /// Where the position must converge.
     bounds: PositionBox,
+    /// The normal matrix is the Fisher information ([`Estimator::FISHER_CURVATURE`]).
+    fisher_curvature: bool,
 }
 
 impl<const P: usize> LmLane<P> {
@@ -318,8 +321,17 @@ impl<const P: usize> LmLane<P> {
             dof: n.saturating_sub(P),
             xy,
             bounds,
+            fisher_curvature: false,
         };
         (lane, EvalRequest { theta, fisher: false })
+    }
+
+    /// Marks the lane's estimator as one whose curvature is the Fisher
+    /// information ([`Estimator::FISHER_CURVATURE`]): the CRLB then comes
+    /// from the normal matrix at convergence, with no extra evaluation.
+    pub fn with_fisher_curvature(mut self, yes: bool) -> Self {
+        self.fisher_curvature = yes;
+        self
     }
 
     /// Takes the requested evaluation's result (None: the estimator
@@ -379,22 +391,7 @@ impl<const P: usize> LmLane<P> {
                     Some((_, f, _)) => diag_of_inverse(&f, 1.0),
                     None => [f64::NAN; P],
                 };
-                let mut status = self.status;
-                if status == FitStatus::Converged {
-                    let (x, y) = (self.theta[self.xy.0], self.theta[self.xy.1]);
-                    if !self.bounds.contains(x, y) {
-                        status = FitStatus::LeftRoi;
-                    }
-                }
-                return Step::Done(FitOutput {
-                    theta: self.theta,
-                    var: self.var,
-                    crlb_var,
-                    cost: self.cost,
-                    dof: self.dof,
-                    iterations: self.it,
-                    status,
-                });
+                return self.done(crlb_var);
             }
         }
         self.iterate(cfg, scale_chi2, constrain)
@@ -450,8 +447,31 @@ impl<const P: usize> LmLane<P> {
         self.finish_iterating(scale_chi2)
     }
 
+    /// The fit's result with Cramér–Rao variances `crlb_var`; a converged
+    /// position outside its box is [`FitStatus::LeftRoi`].
+    fn done(&self, crlb_var: [f64; P]) -> Step<P> {
+        let mut status = self.status;
+        if status == FitStatus::Converged {
+            let (x, y) = (self.theta[self.xy.0], self.theta[self.xy.1]);
+            if !self.bounds.contains(x, y) {
+                status = FitStatus::LeftRoi;
+            }
+        }
+        Step::Done(FitOutput {
+            theta: self.theta,
+            var: self.var,
+            crlb_var,
+            cost: self.cost,
+            dof: self.dof,
+            iterations: self.it,
+            status,
+        })
+    }
+
     /// The iterations are over: the errors from the normal matrix, then the
-    /// Fisher information at θ.
+    /// Fisher information at θ — which an estimator whose curvature is the
+    /// Fisher information (the MLE's scoring) already has in its normal
+    /// matrix: its fit ends here, one evaluation earlier.
     fn finish_iterating(&mut self, scale_chi2: bool) -> Step<P> {
         // The reduced χ² absorbs a noise model that understates the scatter
         // (model mismatch, a misestimated gain); it never shrinks the errors:
@@ -464,6 +484,9 @@ impl<const P: usize> LmLane<P> {
             1.0
         };
         self.var = diag_of_inverse(&self.a, scale);
+        if self.fisher_curvature {
+            return self.done(diag_of_inverse(&self.a, 1.0));
+        }
         self.phase = Phase::Fisher;
         Step::Eval(EvalRequest {
             theta: self.theta,
