@@ -647,7 +647,9 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         .set("gain_e_per_adu", a.gain)
         .set("read_noise_median_e", a.read_noise)
         .set("seed", a.seed);
+    // The same record beside the movie and beside its truth table.
     rec.write(&smlm_io::record::sidecar_path(&movie))?;
+    rec.write(&smlm_io::record::sidecar_path(&a.out.join("truth.csv")))?;
     let measured = sensor.measured();
     let meta = CameraToml {
         gain: a.gain,

@@ -184,7 +184,15 @@ fn localize_writes_thunderstorm_csv_with_the_pixel_centre_convention() {
         p(&csv),
     ]);
     assert!(out.contains("localized") && out.contains("wrote"), "{out}");
-    // Its run record, beside it: the pixel size under Picasso's key.
+    // Its run record, beside it: the pixel size under Picasso's key; the
+    // simulation's record is beside its movie and its truth table.
+    for f in ["movie.yaml", "truth.yaml"] {
+        let r = std::fs::read_to_string(sim.join(f)).unwrap();
+        assert!(
+            r.contains("Pixelsize: 70.0") && r.contains("simulated: true"),
+            "{f}: {r}"
+        );
+    }
     let rec = std::fs::read_to_string(t.path().join("locs.yaml")).unwrap();
     assert!(
         rec.contains("Pixelsize: 70.0") && rec.contains("estimator: \"mle\""),

@@ -169,4 +169,33 @@ fn a_temporal_background_removes_the_bias_of_a_static_blob() {
     assert!(trec >= 0.98, "recall {trec}");
     assert!(tx.abs() < 2.0 && ty.abs() < 2.0, "temporal bias {tx} {ty}");
     assert!(cx > 2.0 + 3.0 * cse, "constant bias {cx}");
+
+    // On a flat background the temporal median costs only its own noise
+    // where emitters are on in few frames (here 5 %): each pixel's variance
+    // grows by at most (π/2)/21 (a median of 21 frames), so the RMSE by at
+    // most √(1 + π/42) ≈ 1.037, plus the ratio's sampling error (~1/√(2n)
+    // each); no bias. An emitter on in a quarter of the frames raises the
+    // median under itself and costs more precision (reported, not asserted).
+    for on_p in [0.05, 0.25] {
+        let flat = movie((w, h, 600), &pos, on_p, 1000.0, |_, _| 10.0, 6);
+        let (fx, fy, fse, frmse_c, _) = run(&flat, BackgroundMode::Constant);
+        let (gx, gy, gse, frmse_t, grec) = run(&flat, BackgroundMode::Temporal { half_window: 10 });
+        eprintln!(
+            "flat, emitters on in {on_p} of the frames: constant bias {fx:+.2} {fy:+.2} ± {fse:.2}, rmse {frmse_c:.2}; temporal bias {gx:+.2} {gy:+.2} ± {gse:.2}, rmse {frmse_t:.2} (×{:.3}), recall {grec:.3}",
+            frmse_t / frmse_c
+        );
+        assert!(grec >= 0.98, "recall {grec}");
+        assert!(
+            gx.abs() < 3.0 * gse + 0.3 && gy.abs() < 3.0 * gse + 0.3,
+            "temporal bias on flat background {gx} {gy}"
+        );
+        if on_p <= 0.05 {
+            let n = flat.truth.len() as f64;
+            let bound = (1.0 + std::f64::consts::PI / 42.0).sqrt() * (1.0 + 3.0 * (1.0 / n).sqrt());
+            assert!(
+                frmse_t <= bound * frmse_c,
+                "flat rmse {frmse_t} vs {frmse_c} (bound ×{bound:.3})"
+            );
+        }
+    }
 }

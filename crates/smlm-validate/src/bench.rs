@@ -128,8 +128,10 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
         .set("Height", h)
         .set("Frames", spec.frames)
         .set("seed", spec.seed);
-    rec.write(&smlm_io::record::sidecar_path(&movie))
-        .map_err(|e| e.to_string())?;
+    for f in [movie.clone(), spec.dir.join("truth.csv")] {
+        rec.write(&smlm_io::record::sidecar_path(&f))
+            .map_err(|e| e.to_string())?;
+    }
     let sim_seconds = t0.elapsed().as_secs_f64();
     let movie_bytes = std::fs::metadata(&movie).map(|m| m.len()).unwrap_or(0);
     let roi = measured.for_roi(0, 0, w, h).map_err(|e| e.to_string())?;
