@@ -21,10 +21,7 @@ fn run<E: Estimator>(photons: f64, bg: f64, rn_e: f64, n: usize, seed: u64) -> (
         let y = 5.0 + rng.next_f64();
         let t = [x, y, photons, bg, s];
         m.render(&t, w, h, &mut mu);
-        for i in 0..w * h {
-            d[i] = (rng.poisson(mu[i]) + rn_e * rng.normal()) as f32;
-            ne[i] = 1.0 / (rn[i] + d[i].max(0.0) + 1.0);
-        }
+        common::expose(&mut rng, &mu, rn_e, &rn, &mut d, &mut ne);
         let roi = Roi {
             width: w,
             height: h,

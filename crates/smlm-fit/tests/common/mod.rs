@@ -31,3 +31,13 @@ impl Rng {
         (mu + mu.sqrt() * self.normal()).round().max(0.0)
     }
 }
+
+/// A noisy ROI of expected signal `mu` (e⁻): Poisson shot noise plus
+/// Gaussian read noise of `rn_e` e⁻ rms into `d`, and the paper's eq. 9
+/// weights 1/(σ²_RN + max(d, 0) + 1) into `wt` (σ²_RN from `rn_var_e2`).
+pub fn expose(rng: &mut Rng, mu: &[f64], rn_e: f64, rn_var_e2: &[f32], d: &mut [f32], wt: &mut [f32]) {
+    for i in 0..mu.len() {
+        d[i] = (rng.poisson(mu[i]) + rn_e * rng.normal()) as f32;
+        wt[i] = 1.0 / (rn_var_e2[i] + d[i].max(0.0) + 1.0);
+    }
+}
