@@ -182,6 +182,22 @@ fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
     if same(out, movie) {
         bail!("--out {} is the input movie; choose another file", out.display());
     }
+    // The table's run record goes beside it as <stem>.yaml.
+    let record = smlm_io::record::sidecar_path(out);
+    if record == out {
+        bail!(
+            "--out {} would be replaced by its own run record ({}); give the table another extension, e.g. .csv",
+            out.display(),
+            record.display()
+        );
+    }
+    if record == smlm_io::record::sidecar_path(movie) || same(&record, &smlm_io::record::sidecar_path(movie)) {
+        bail!(
+            "--out {}: its run record {} would replace the movie's record; choose another name",
+            out.display(),
+            record.display()
+        );
+    }
     for name in [
         "camera.toml",
         "offset.tif",
@@ -269,8 +285,8 @@ fn select_pages(src: TiffSource, a: &LocalizeArgs) -> Result<Box<dyn FrameSource
     };
     let c = pick("channel", "--channel", hs.channels, a.channel)?;
     let z = pick("slice", "--slice", hs.slices, a.slice)?;
-    let per_frame = hs.channels * hs.slices;
-    if src.len() != per_frame * hs.frames {
+    let per_frame = hs.channels.saturating_mul(hs.slices);
+    if per_frame.checked_mul(hs.frames) != Some(src.len()) {
         bail!(
             "{} announces {} channels × {} slices × {} frames but has {} pages",
             a.movie.display(),

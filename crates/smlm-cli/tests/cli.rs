@@ -353,6 +353,43 @@ fn inputs_that_would_silently_go_wrong_get_an_error_or_a_warning() {
 
     // Options that cannot work, with a hint at the likely mistake.
     fails(&with(&["--pixel-size", "70", "--max-iterations", "0"]), "iteration cap");
+    fails(
+        &with(&["--pixel-size", "70", "--min-distance", "1000000"]),
+        "at most 100",
+    );
+    fails(
+        &with(&["--pixel-size", "70", "--background", "temporal:10"]),
+        "needs at least 21 frames",
+    );
+    // The run record must not replace the table or the movie's record.
+    let y = t.path().join("l.yaml");
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&cam),
+            "--pixel-size",
+            "70",
+            "--out",
+            p(&y),
+        ],
+        "run record",
+    );
+    let m_csv = sim.join("movie.csv");
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&cam),
+            "--pixel-size",
+            "70",
+            "--out",
+            p(&m_csv),
+        ],
+        "movie's record",
+    );
     fails(&with(&["--pixel-size", "0.07"]), "µm");
     // A usage error points to the subcommand's help.
     fails(&with(&["--bogus"]), "smlm localize --help");

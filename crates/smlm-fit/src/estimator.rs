@@ -100,6 +100,9 @@ impl Estimator for Mle {
 
     /// d' = max(d + σ²_RN, 0) and the data's part of the deviance,
     /// 2d'·ln d' − 2d' (0 where d' = 0): per ROI, not per evaluation.
+    /// (The deviance is then a difference of terms up to ~4·10⁹ at a
+    /// blemish's σ²_RN of 10⁸; their rounding, ~10⁻⁶ per pixel, is far below
+    /// the solver's tolerance of 10⁻⁵ of the cost.)
     #[inline(always)]
     fn prepare(d: f64, _w: f64, rn: f64) -> [f64; 3] {
         let dd = (d + rn).max(0.0);

@@ -457,11 +457,13 @@ impl PsfModel<5> for Gauss2d {
         t[4] = t[4].clamp(s0, s1);
     }
 
-    /// σ pinned at either end of its range, or photons at their floor.
+    /// σ pinned at either end of its range, photons at their floor, or the
+    /// position on its clamp (a pixel beyond the ROI).
     fn at_bound(&self, t: &[f64; 5], w: usize, h: usize) -> bool {
         let (s0, s1) = sigma_range_px(w, h);
-        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b;
-        near(t[4], s0) || near(t[4], s1) || t[2] <= MIN_PHOTONS * (1.0 + 1e-9)
+        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
+        let clamped = |v: f64, n: usize| near(v, -1.0) || near(v, n as f64 + 1.0);
+        near(t[4], s0) || near(t[4], s1) || t[2] <= MIN_PHOTONS * (1.0 + 1e-9) || clamped(t[0], w) || clamped(t[1], h)
     }
 
     #[inline]
@@ -699,6 +701,23 @@ mod tests {
         fn pixel(_d: f64, mu: f64, _w: f64, rn: f64) -> Option<(f64, f64, f64)> {
             Some((0.0, 1.0 / (mu.max(0.0) + rn).max(1e-12), 0.0))
         }
+    }
+
+    #[test]
+    fn at_bound_covers_sigma_photons_and_the_position_clamp() {
+        let m = Gauss2d::new(1.4);
+        let (w, h) = (7, 6);
+        let ok = [3.2, 2.9, 500.0, 10.0, 1.4];
+        assert!(!m.at_bound(&ok, w, h));
+        for (p, v) in [(4, 0.25), (4, 3.5), (2, 1.0), (0, -1.0), (0, 8.0), (1, -1.0), (1, 7.0)] {
+            let mut t = ok;
+            t[p] = v;
+            assert!(m.at_bound(&t, w, h), "parameter {p} = {v}");
+        }
+        // Inside the clamp is not a bound: a clipped ROI's fit may end there.
+        let mut t = ok;
+        t[0] = -0.5;
+        assert!(!m.at_bound(&t, w, h));
     }
 
     #[test]

@@ -390,10 +390,14 @@ impl TiffSource {
     }
 
     /// The ImageJ hyperstack dimensions (channels, z slices, time frames)
-    /// from page 0's description, when it has more than one channel or
-    /// slice: its pages interleave them (channel fastest, then slice).
+    /// from page 0's description, when it has more than one channel, or
+    /// more than one slice and more than one frame: its pages interleave
+    /// them (channel fastest, then slice). A plain stack (ImageJ writes
+    /// `slices=N` alone for a stack that was never made a hyperstack) is a
+    /// series of frames, not a hyperstack.
     pub fn hyperstack(&self) -> Option<Hyperstack> {
-        self.hyperstack.filter(|h| h.channels > 1 || h.slices > 1)
+        self.hyperstack
+            .filter(|h| h.channels > 1 || (h.slices > 1 && h.frames > 1))
     }
 
     /// The largest value the file's integer samples can hold (ADU): a

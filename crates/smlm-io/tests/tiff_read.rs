@@ -294,6 +294,34 @@ fn imagej_big_stack_with_one_ifd_is_read_via_mmap() {
         desc.starts_with("5 frames of 8×3 px, uint16, classic TIFF, big-endian"),
         "{desc}"
     );
+    // `slices=5` alone is how ImageJ saves a plain stack: frames, not a hyperstack.
+    assert_eq!(smlm_io::TiffSource::open(&p).unwrap().hyperstack(), None);
+    // With channels, or slices and frames, its pages interleave.
+    for (desc, want) in [
+        (
+            "channels=2
+frames=3
+",
+            (2, 1, 3),
+        ),
+        (
+            "slices=2
+frames=3
+",
+            (1, 2, 3),
+        ),
+    ] {
+        let six = u16_frames(6, w as usize, h as usize);
+        let mut page = Page::gray(w, h, 16, 1, u16_bytes(&six[0], true));
+        page.description = Some(format!("ImageJ=1.54f\nimages=6\n{desc}"));
+        page.after_data = six[1..].iter().flat_map(|f| u16_bytes(f, true)).collect();
+        std::fs::write(&p, build(true, false, &[page])).unwrap();
+        let hs = smlm_io::TiffSource::open(&p)
+            .unwrap()
+            .hyperstack()
+            .expect("a hyperstack");
+        assert_eq!((hs.channels, hs.slices, hs.frames), want);
+    }
 
     // Fewer bytes than the announced frames need: truncated.
     first.description = Some("ImageJ=1.54f\nimages=50\n".into());

@@ -50,8 +50,9 @@ impl TemporalMedian {
     }
 
     /// Moves the window to frames [lo, hi) (at most 2F + 1 of them), reading
-    /// the frames it lacks with `read(index, buf)`. A window that does not
-    /// overlap the new one is emptied first.
+    /// the frames it lacks with `read(index, buf)`. A window that cannot
+    /// slide forward into the new one (no overlap, or it starts later or
+    /// ends later) is emptied first.
     pub fn move_to<E>(
         &mut self,
         lo: usize,
@@ -59,7 +60,10 @@ impl TemporalMedian {
         mut read: impl FnMut(usize, &mut [f32]) -> Result<(), E>,
     ) -> Result<(), E> {
         debug_assert!(hi > lo && hi - lo <= self.cap);
-        if self.window().is_some_and(|(l, h)| h <= lo || l >= hi || l > lo) {
+        if self
+            .window()
+            .is_some_and(|(l, h)| h <= lo || l >= hi || l > lo || h > hi)
+        {
             while !self.frames.is_empty() {
                 self.pop_front();
             }

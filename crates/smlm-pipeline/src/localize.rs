@@ -31,6 +31,9 @@ pub enum PipelineError {
     Interrupted,
 }
 
+/// Largest minimum distance between candidates (px) a run accepts.
+pub const MAX_MIN_DISTANCE_PX: usize = 100;
+
 /// How the background under an emitter is modelled.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BackgroundMode {
@@ -144,6 +147,12 @@ impl LocalizeConfig {
                     "the temporal background's half window must be 1 to 1000 frames, got {half_window}"
                 ));
             }
+        }
+        if self.min_distance_px > MAX_MIN_DISTANCE_PX {
+            return bad(format!(
+                "the minimum distance must be at most {MAX_MIN_DISTANCE_PX} px, got {}",
+                self.min_distance_px
+            ));
         }
         if self.lm.max_iter == 0 {
             return bad("the iteration cap must be at least 1 (every fit would fail)".into());
@@ -957,6 +966,14 @@ impl smlm_detect::RowSource for Streamed<'_, '_> {
     }
 }
 
+/// Memory the system can give (bytes), where it says (Linux: MemAvailable).
+fn available_memory_bytes() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
+}
+
 /// Frames a worker takes at a time with a temporal background: its window
 /// slides within a block and is refilled (2F frames read again) at the next.
 const TEMPORAL_BLOCK: usize = 256;
@@ -1049,6 +1066,26 @@ where
             "camera region is {}×{} px but the movie is {w}×{h} px",
             cam.width, cam.height
         )));
+    }
+    if let BackgroundMode::Temporal { half_window } = cfg.background {
+        let window = 2 * half_window + 1;
+        if n < window {
+            return Err(PipelineError::Config(format!(
+                "a temporal background over ±{half_window} frames needs at least {window} frames, but the movie has {n}: choose temporal:F with 2F + 1 ≤ {n}, or another background"
+            )));
+        }
+        // Each worker holds its window's frames and their sorted values.
+        let bytes = 2.0 * window as f64 * (w * h) as f64 * 4.0 * cfg.threads.max(1) as f64;
+        if let Some(avail) = available_memory_bytes() {
+            if bytes > 0.8 * avail {
+                return Err(PipelineError::Config(format!(
+                    "a temporal background over ±{half_window} frames of {w}×{h} px needs {:.1} GB with {} threads but {:.1} GB are available: use a smaller window or fewer --threads",
+                    bytes / 1e9,
+                    cfg.threads,
+                    avail / 1e9
+                )));
+            }
+        }
     }
     let t0 = std::time::Instant::now();
     // Edge fits need the PSF's width: measured first, on a few frames, for
