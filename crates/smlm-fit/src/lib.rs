@@ -12,6 +12,7 @@
 // Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod astig;
 pub mod batch;
 pub mod estimator;
 pub mod fastmath;
@@ -22,6 +23,7 @@ pub mod linalg;
 pub mod lm;
 pub mod model;
 
+pub use astig::{Astig3d, DefocusCurve};
 pub use batch::FitBatch;
 pub use estimator::{Estimator, EstimatorKind, Mle, Wls};
 pub use gauss2d::Gauss2d;
