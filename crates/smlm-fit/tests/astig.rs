@@ -3,6 +3,9 @@
 //! for both estimators. The RMSE ratio's relative standard error over n fits
 //! is ≈ 1/√(2n); a mean's is sd/√n.
 
+// `!(a <= b)` comparisons deliberately catch NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use smlm_fit::{crlb, fit, Astig3d, DefocusCurve, Estimator, LmConfig, Mle, PsfModel, Roi, Wls};
 
 mod common;
