@@ -345,6 +345,13 @@ pub struct CrlbArgs {
     /// PSF σ (nm), instead of --psf-fwhm.
     #[arg(long, value_name = "NM")]
     pub sigma: Option<f64>,
+    /// A 3-D PSF calibration file (smlm-psf TOML, model "astigmatic"): the
+    /// bound of x, y and z at --z.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["sigma"])]
+    pub psf: Option<PathBuf>,
+    /// Emitter z (nm) for --psf, on the calibration's axis.
+    #[arg(long, value_name = "NM", requires = "psf")]
+    pub z: Option<f64>,
     /// Read noise (e⁻ rms) of every pixel.
     #[arg(long, value_name = "E", default_value_t = 0.0)]
     pub read_noise: f64,

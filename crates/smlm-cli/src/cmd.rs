@@ -728,6 +728,9 @@ fn crlb(a: CrlbArgs) -> Result<()> {
         bail!("--roi-half-size must be 1 to {max} px, got {}", a.roi_half_size);
     }
     let side = 2 * a.roi_half_size + 1;
+    if let Some(path) = &a.psf {
+        return crlb_3d(&a, path, side);
+    }
     let sigma_nm = match a.sigma {
         Some(s) => {
             check_numbers(&[("--sigma", s, f64::MIN_POSITIVE)], 1e9)?;
@@ -767,6 +770,73 @@ fn crlb(a: CrlbArgs) -> Result<()> {
     outln!("  photons:     {:.2} e⁻", v[2].sqrt());
     outln!("  background:  {:.3} e⁻/px", v[3].sqrt());
     outln!("  σ:           {:.3} nm", v[4].sqrt() * p);
+    Ok(())
+}
+
+/// The astigmatic model of a PSF calibration file at pixel size
+/// `pixel_size_nm` (the file's own; a different one is an error).
+fn astig_model(path: &Path, pixel_size_nm: f64) -> Result<smlm_fit::Astig3d> {
+    let psf = smlm_io::read_psf(path)?;
+    if (psf.pixel_size_nm - pixel_size_nm).abs() > 1e-6 * pixel_size_nm {
+        bail!(
+            "{} was calibrated at {} nm pixels but --pixel-size is {pixel_size_nm} nm",
+            path.display(),
+            psf.pixel_size_nm
+        );
+    }
+    let Some(c) = psf.astigmatic else {
+        bail!("{} holds no astigmatic model", path.display());
+    };
+    let curve = |k: smlm_io::psf_file::AxisCurve| smlm_fit::DefocusCurve {
+        sigma0_px: k.sigma0_px,
+        c_nm: k.c_nm,
+        d_nm: k.d_nm,
+        a: k.a,
+        b: k.b,
+    };
+    Ok(smlm_fit::Astig3d::new(
+        curve(c.x),
+        curve(c.y),
+        (psf.z_range_nm[0], psf.z_range_nm[1]),
+    ))
+}
+
+/// `smlm crlb --psf FILE --z NM`: the 3-D bound of the astigmatic model.
+fn crlb_3d(a: &CrlbArgs, path: &Path, side: usize) -> Result<()> {
+    let mut m = astig_model(path, a.pixel_size)?;
+    let z =
+        a.z.context("--psf needs --z NM (the emitter's z on the calibration's axis)")?;
+    let (z0, z1) = m.z_range_nm;
+    if !(z >= z0 && z <= z1) {
+        bail!(
+            "--z {z} nm is outside the calibrated range {z0} to {z1} nm of {}",
+            path.display()
+        );
+    }
+    let rn = vec![(a.read_noise * a.read_noise).max(1e-12) as f32; side * side];
+    let zero = vec![0.0f32; side * side];
+    let roi = Roi {
+        width: side,
+        height: side,
+        data: &zero,
+        weight: &zero,
+        rn_var_e2: &rn,
+    };
+    let c = a.roi_half_size as f64 + 0.5;
+    let v = smlm_fit::crlb(&mut m, &roi, &[c, c, a.photons, a.background, z]);
+    let (sx, sy) = m.sigmas(z);
+    let p = a.pixel_size;
+    outln!(
+        "CRLB of the astigmatic Gaussian at z = {z} nm (σx {:.1} nm, σy {:.1} nm; x, y, z, photons, background free; {side}×{side} px ROI, emitter at the centre of the central pixel; Poisson + {} e⁻ read noise):",
+        sx * p,
+        sy * p,
+        a.read_noise
+    );
+    outln!("  x:           {:.3} nm", v[0].sqrt() * p);
+    outln!("  y:           {:.3} nm", v[1].sqrt() * p);
+    outln!("  z:           {:.3} nm", v[4].sqrt());
+    outln!("  photons:     {:.2} e⁻", v[2].sqrt());
+    outln!("  background:  {:.3} e⁻/px", v[3].sqrt());
     Ok(())
 }
 

@@ -913,3 +913,61 @@ fn recalibrating_keeps_the_saturation_level() {
     calibrate_dark(&sim, &cam, &[]);
     assert_eq!(smlm_io::read_camera_toml(&cam).unwrap().saturation, Some(4000.0));
 }
+
+/// `smlm crlb --psf FILE --z NM`: the 3-D bound of an astigmatic
+/// calibration; z outside its range, another pixel size and a broken file
+/// are one-line errors.
+#[test]
+fn crlb_of_an_astigmatic_calibration() {
+    use smlm_io::psf_file::{Astigmatic, AxisCurve};
+    let t = tempfile::tempdir().unwrap();
+    let psf = t.path().join("psf.toml");
+    let c = |c_nm| AxisCurve {
+        sigma0_px: 1.2,
+        c_nm,
+        d_nm: 400.0,
+        a: 0.0,
+        b: 0.0,
+    };
+    let curves = Astigmatic {
+        x: c(-200.0),
+        y: c(200.0),
+    };
+    smlm_io::write_psf(&psf, &smlm_io::PsfFile::astigmatic(70.0, [-600.0, 600.0], curves)).unwrap();
+    let base = [
+        "crlb",
+        "--psf",
+        p(&psf),
+        "--photons",
+        "1000",
+        "--background",
+        "10",
+        "--pixel-size",
+        "70",
+    ];
+    let at = |z: &str| {
+        let mut a = base.to_vec();
+        a.extend(["--z", z, "--roi-half-size", "7"]);
+        ok(&a)
+    };
+    let num = |out: &str, key: &str| -> f64 {
+        let l = out.lines().find(|l| l.trim_start().starts_with(key)).unwrap();
+        l.split_whitespace().nth(1).unwrap().parse().unwrap()
+    };
+    let (below, focus, above) = (at("-300"), at("0"), at("300"));
+    // Mirror-image curves: x below focus is y above it, and z is resolved.
+    assert!((num(&below, "x:") - num(&above, "y:")).abs() < 1e-3, "{below}\n{above}");
+    let zf = num(&focus, "z:");
+    assert!(zf > 5.0 && zf < 200.0, "{focus}");
+    let mut a = base.to_vec();
+    a.extend(["--z", "900"]);
+    fails(&a, "outside the calibrated range");
+    let mut a = base.to_vec();
+    a[8] = "100";
+    a.extend(["--z", "0"]);
+    fails(&a, "calibrated at 70 nm pixels");
+    std::fs::write(&psf, "format = \"smlm-psf\"\nversion = 9\n").unwrap();
+    let mut a = base.to_vec();
+    a.extend(["--z", "0"]);
+    fails(&a, "psf.toml");
+}

@@ -85,7 +85,7 @@ fn check_dir(dir: &Path) -> Result<(), IoError> {
 }
 
 /// A one-line message for a toml error: "line L, column C: message".
-fn toml_message(e: &toml::de::Error, text: &str) -> String {
+pub(crate) fn toml_message(e: &toml::de::Error, text: &str) -> String {
     let msg = e.message().trim().replace('\n', "; ");
     match e.span().and_then(|s| text.get(..s.start)) {
         Some(before) => {
