@@ -170,6 +170,10 @@ pub struct LocalizeArgs {
     /// the movie is smaller than the camera maps).
     #[arg(long, value_name = "X,Y", value_parser = parse_origin)]
     pub roi_origin: Option<(usize, usize)>,
+    /// A 3-D PSF calibration (smlm-psf TOML, model "astigmatic"): fits give z
+    /// too, and the table has z columns; instead of --psf-fwhm.
+    #[arg(long, value_name = "FILE", conflicts_with = "psf_fwhm")]
+    pub psf: Option<PathBuf>,
     /// Channel (1-based) of an ImageJ hyperstack with several channels.
     #[arg(long, value_name = "N")]
     pub channel: Option<usize>,

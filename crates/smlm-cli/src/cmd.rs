@@ -335,13 +335,38 @@ fn check_offset_level(src: &mut dyn FrameSource, roi: &smlm_core::CameraRoi, mov
 fn localize(a: LocalizeArgs) -> Result<()> {
     check_output(&a.out, &a.movie, &a.camera)?;
     let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
-    let psf_sigma_nm = a.psf_fwhm / 2.354_820_045;
+    // A 3-D calibration gives the PSF's width: detection and start at the
+    // middle of its range, ROIs for its widest spot.
+    let astig = match &a.psf {
+        Some(f) => {
+            let m = astig_model(f, pixel_size_nm)?;
+            Some(smlm_fit::AstigCalibration {
+                x: m.x_curve,
+                y: m.y_curve,
+                z_range_nm: m.z_range_nm,
+            })
+        }
+        None => None,
+    };
+    let (psf_sigma_nm, widest_px) = match &astig {
+        Some(c) => {
+            let (sx, sy) = (
+                c.x.sigma(0.5 * (c.z_range_nm.0 + c.z_range_nm.1)).0,
+                c.y.sigma(0.5 * (c.z_range_nm.0 + c.z_range_nm.1)).0,
+            );
+            ((sx * sy).sqrt() * pixel_size_nm, c.max_sigma_px())
+        }
+        None => {
+            let s = a.psf_fwhm / 2.354_820_045;
+            (s, s / pixel_size_nm)
+        }
+    };
     let cfg = LocalizeConfig {
         pixel_size_nm,
         psf_sigma_nm,
         roi_half_size: a
             .roi_half_size
-            .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(psf_sigma_nm / pixel_size_nm)),
+            .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(widest_px)),
         threshold_snr: a.threshold,
         min_distance_px: a.min_distance,
         estimator: match a.estimator {
@@ -355,6 +380,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         threads: a.threads.unwrap_or(LocalizeConfig::default().threads),
         keep_failed: a.keep_failed,
         background: a.background,
+        astig,
     };
     cfg.validate()?;
     let tiff = open_movie(&a.movie)?;
@@ -394,7 +420,11 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     }
     // Create the output first: an unwritable path fails before any work.
     create_parent(&a.out)?;
-    let mut sink = CsvLocWriter::create(&a.out)?;
+    let mut sink = if cfg.astig.is_some() {
+        CsvLocWriter::create_3d(&a.out)?
+    } else {
+        CsvLocWriter::create(&a.out)?
+    };
     let pb = bar(n, "frames");
     let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut sink, |f, l| {
         pb.set_position(f as u64);
@@ -498,10 +528,17 @@ fn run_record(
         .set("Frames", n)
         .set(
             "psf",
-            Value::Map(vec![
-                ("model".into(), "gauss2d".into()),
-                ("fwhm_nm".into(), Value::Num(a.psf_fwhm)),
-            ]),
+            match &a.psf {
+                Some(f) => Value::Map(vec![
+                    ("model".into(), "astigmatic".into()),
+                    ("file".into(), f.display().to_string().into()),
+                    ("file_hash".into(), hash_files(std::slice::from_ref(f))?.into()),
+                ]),
+                None => Value::Map(vec![
+                    ("model".into(), "gauss2d".into()),
+                    ("fwhm_nm".into(), Value::Num(a.psf_fwhm)),
+                ]),
+            },
         )
         .set("estimator", cfg.estimator.name())
         .set("background", cfg.background.name())

@@ -345,10 +345,10 @@ fn inputs_that_would_silently_go_wrong_get_an_error_or_a_warning() {
     let mut a = hs_args.to_vec();
     a.extend(["--channel", "2"]);
     ok(&a);
-    let from_hs = smlm_io::read_locs_csv(&out).unwrap();
+    let from_hs = std::fs::read_to_string(&out).unwrap();
     ok(&with(&["--pixel-size", "70"]));
-    let direct = smlm_io::read_locs_csv(&out).unwrap();
-    assert!(!direct.is_empty());
+    let direct = std::fs::read_to_string(&out).unwrap();
+    assert!(direct.lines().count() > 1);
     assert_eq!(from_hs, direct, "channel 2 of the hyperstack is the movie");
 
     // Options that cannot work, with a hint at the likely mistake.
@@ -970,4 +970,91 @@ fn crlb_of_an_astigmatic_calibration() {
     let mut a = base.to_vec();
     a.extend(["--z", "0"]);
     fails(&a, "psf.toml");
+}
+
+/// `localize --psf FILE` fits in 3-D: the table has z columns, its z lies
+/// near the truth on a noiseless movie, the record names the model, and a
+/// calibration of another pixel size is refused.
+#[test]
+fn localize_with_an_astigmatic_calibration_gives_z() {
+    use smlm_fit::{Astig3d, DefocusCurve};
+    use smlm_io::psf_file::{Astigmatic, AxisCurve};
+    let t = tempfile::tempdir().unwrap();
+    let (w, h) = (48usize, 48usize);
+    let curve = |c_nm| AxisCurve {
+        sigma0_px: 1.2,
+        c_nm,
+        d_nm: 400.0,
+        a: 0.0,
+        b: 0.0,
+    };
+    let psf = t.path().join("psf.toml");
+    let cal = Astigmatic {
+        x: curve(-200.0),
+        y: curve(200.0),
+    };
+    smlm_io::write_psf(&psf, &smlm_io::PsfFile::astigmatic(70.0, [-600.0, 600.0], cal)).unwrap();
+    let dc = |c: AxisCurve| DefocusCurve {
+        sigma0_px: c.sigma0_px,
+        c_nm: c.c_nm,
+        d_nm: c.d_nm,
+        a: c.a,
+        b: c.b,
+    };
+    let mut m = Astig3d::exact(dc(cal.x), dc(cal.y), (-600.0, 600.0));
+    // A uniform camera: offset 100 ADU, gain 0.5 e⁻/ADU; four emitters.
+    let cam = t.path().join("cam");
+    std::fs::create_dir(&cam).unwrap();
+    std::fs::write(cam.join("camera.toml"), "gain = 0.5\noffset = 100\nread_noise = 1.5\n").unwrap();
+    let zs = [-300.0, -100.0, 150.0, 350.0];
+    let mut mu = vec![10.0; w * h];
+    let mut spot = vec![0.0; 15 * 15];
+    for (k, &z) in zs.iter().enumerate() {
+        let (x, y) = (12.3 + 22.0 * (k % 2) as f64, 12.6 + 22.0 * (k / 2) as f64);
+        let (c0, r0) = (x as usize - 7, y as usize - 7);
+        m.render(&[x - c0 as f64, y - r0 as f64, 20_000.0, 0.0, z], 15, 15, &mut spot);
+        for r in 0..15 {
+            for c in 0..15 {
+                mu[(r0 + r) * w + c0 + c] += spot[r * 15 + c];
+            }
+        }
+    }
+    let frame: Vec<u16> = mu.iter().map(|&v| (100.0 + v / 0.5).round() as u16).collect();
+    let movie = t.path().join("m.tif");
+    let mut wr = smlm_io::StackWriter::create(&movie, w, h, 2).unwrap();
+    wr.push_u16(&frame).unwrap();
+    wr.push_u16(&frame).unwrap();
+    wr.finish().unwrap();
+    let out = t.path().join("l.csv");
+    let args = [
+        "localize",
+        p(&movie),
+        "--camera",
+        p(&cam),
+        "--pixel-size",
+        "70",
+        "--psf",
+        p(&psf),
+        "--out",
+        p(&out),
+    ];
+    ok(&args);
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        text.starts_with(smlm_io::table::LOC_HEADER_3D),
+        "{}",
+        text.lines().next().unwrap()
+    );
+    let locs = smlm_io::read_locs_csv(&out).unwrap();
+    assert_eq!(locs.len(), 8, "{text}");
+    let mut got: Vec<f64> = locs.iter().filter(|l| l.frame == 0).map(|l| l.z_nm).collect();
+    got.sort_by(f64::total_cmp);
+    for (g, z) in got.iter().zip(zs) {
+        assert!((g - z).abs() < 15.0, "z {z}: got {g}");
+    }
+    let rec = std::fs::read_to_string(t.path().join("l.yaml")).unwrap();
+    assert!(rec.contains("model: \"astigmatic\""), "{rec}");
+    let mut a = args.to_vec();
+    a[5] = "100";
+    fails(&a, "calibrated at 70 nm pixels");
 }

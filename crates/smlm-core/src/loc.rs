@@ -7,7 +7,12 @@ pub struct Localization {
     pub frame: usize,
     pub x_nm: f64,
     pub y_nm: f64,
-    /// PSF σ (nm).
+    /// Axial position (nm, on the PSF calibration's axis), its uncertainty
+    /// and Cramér–Rao bound (nm); NaN for 2-D fits.
+    pub z_nm: f64,
+    pub unc_z_nm: f64,
+    pub crlb_z_nm: f64,
+    /// PSF σ (nm); for an astigmatic fit √(σₓσ_y) at its z.
     pub sigma_nm: f64,
     /// Emitter photons N (e⁻).
     pub photons: f64,

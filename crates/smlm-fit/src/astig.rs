@@ -38,6 +38,27 @@ impl DefocusCurve {
     }
 }
 
+/// An astigmatic calibration: both defocus curves and the z range (nm)
+/// they hold over.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AstigCalibration {
+    pub x: DefocusCurve,
+    pub y: DefocusCurve,
+    pub z_range_nm: (f64, f64),
+}
+
+impl AstigCalibration {
+    /// The widest σ (px) of either axis over the range (scanned in 5 nm steps).
+    pub fn max_sigma_px(&self) -> f64 {
+        let (z0, z1) = self.z_range_nm;
+        let steps = ((z1 - z0) / Z_START_STEP_NM).ceil().max(1.0) as usize;
+        (0..=steps)
+            .map(|k| (z0 + k as f64 * Z_START_STEP_NM).min(z1))
+            .map(|z| self.x.sigma(z).0.max(self.y.sigma(z).0))
+            .fold(0.0, f64::max)
+    }
+}
+
 /// One axis's pixel profiles: fraction of the spot per pixel, and its
 /// derivatives by the centre and by σ.
 #[derive(Debug, Clone)]
@@ -118,6 +139,11 @@ impl Astig3d {
             px: Box::new(Profile::new()),
             py: Box::new(Profile::new()),
         }
+    }
+
+    /// The model of a calibration.
+    pub fn from_calibration(c: &AstigCalibration) -> Self {
+        Self::new(c.x, c.y, c.z_range_nm)
     }
 
     /// The model with libm's erf (simulation ground truth).

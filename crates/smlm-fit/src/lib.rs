@@ -23,7 +23,7 @@ pub mod linalg;
 pub mod lm;
 pub mod model;
 
-pub use astig::{Astig3d, DefocusCurve};
+pub use astig::{Astig3d, AstigCalibration, DefocusCurve};
 pub use batch::FitBatch;
 pub use estimator::{Estimator, EstimatorKind, Mle, Wls};
 pub use gauss2d::Gauss2d;

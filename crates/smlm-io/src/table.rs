@@ -15,6 +15,11 @@ use crate::{AtomicFile, IoError};
 /// The header of a localization table (one line, no newline).
 pub const LOC_HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
 
+/// The header of a 3-D localization table: `z [nm]` after `y [nm]` (as
+/// ThunderSTORM writes 3-D tables), its uncertainty and CRLB after the
+/// lateral ones.
+pub const LOC_HEADER_3D: &str = r#""id","frame","x [nm]","y [nm]","z [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","uncertainty_z [nm]","crlb_x [nm]","crlb_y [nm]","crlb_z [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
+
 /// The header of a ground-truth table (one line, no newline).
 pub const TRUTH_HEADER: &str = r#""frame","x [nm]","y [nm]","photons","background""#;
 
@@ -95,13 +100,25 @@ pub struct CsvLocWriter {
     path: PathBuf,
     line: Vec<u8>,
     rows: u64,
+    /// 3-D columns ([`LOC_HEADER_3D`]).
+    three_d: bool,
 }
 
 impl CsvLocWriter {
     /// Creates the (temporary) output and writes the header.
     pub fn create(path: &Path) -> Result<Self, IoError> {
+        Self::create_with(path, false)
+    }
+
+    /// [`create`](Self::create) for 3-D localizations (`z [nm]` and its errors).
+    pub fn create_3d(path: &Path) -> Result<Self, IoError> {
+        Self::create_with(path, true)
+    }
+
+    fn create_with(path: &Path, three_d: bool) -> Result<Self, IoError> {
         let mut out = AtomicFile::create(path)?;
-        out.write_all(LOC_HEADER.as_bytes())
+        let header = if three_d { LOC_HEADER_3D } else { LOC_HEADER };
+        out.write_all(header.as_bytes())
             .and_then(|_| out.write_all(b"\n"))
             .map_err(|e| out.write_err(e))?;
         Ok(CsvLocWriter {
@@ -109,6 +126,7 @@ impl CsvLocWriter {
             path: path.to_path_buf(),
             line: Vec::with_capacity(256),
             rows: 0,
+            three_d,
         })
     }
 
@@ -137,24 +155,31 @@ impl LocSink for CsvLocWriter {
         put_uint(b, self.rows + 1);
         b.push(b',');
         put_uint(b, loc.frame as u64 + 1);
-        for (v, d) in [
-            (loc.x_nm, NM_DECIMALS),
-            (loc.y_nm, NM_DECIMALS),
-            (loc.sigma_nm, NM_DECIMALS),
-            (loc.photons, NM_DECIMALS),
-            (loc.background, NM_DECIMALS),
-            (loc.bkgstd, NM_DECIMALS),
-            (loc.uncertainty_nm(), NM_DECIMALS),
-            (loc.unc_x_nm, NM_DECIMALS),
-            (loc.unc_y_nm, NM_DECIMALS),
-            (loc.crlb_x_nm, NM_DECIMALS),
-            (loc.crlb_y_nm, NM_DECIMALS),
-            (loc.unc_photons, NM_DECIMALS),
-            (loc.snr, STAT_DECIMALS),
-            (loc.chi2, STAT_DECIMALS),
+        // 3-D tables add z after y and its errors after the lateral ones.
+        let z = self.three_d;
+        for (v, d, on) in [
+            (loc.x_nm, NM_DECIMALS, true),
+            (loc.y_nm, NM_DECIMALS, true),
+            (loc.z_nm, NM_DECIMALS, z),
+            (loc.sigma_nm, NM_DECIMALS, true),
+            (loc.photons, NM_DECIMALS, true),
+            (loc.background, NM_DECIMALS, true),
+            (loc.bkgstd, NM_DECIMALS, true),
+            (loc.uncertainty_nm(), NM_DECIMALS, true),
+            (loc.unc_x_nm, NM_DECIMALS, true),
+            (loc.unc_y_nm, NM_DECIMALS, true),
+            (loc.unc_z_nm, NM_DECIMALS, z),
+            (loc.crlb_x_nm, NM_DECIMALS, true),
+            (loc.crlb_y_nm, NM_DECIMALS, true),
+            (loc.crlb_z_nm, NM_DECIMALS, z),
+            (loc.unc_photons, NM_DECIMALS, true),
+            (loc.snr, STAT_DECIMALS, true),
+            (loc.chi2, STAT_DECIMALS, true),
         ] {
-            b.push(b',');
-            put_fixed(b, v, d);
+            if on {
+                b.push(b',');
+                put_fixed(b, v, d);
+            }
         }
         b.push(b',');
         put_uint(b, loc.dof as u64);
@@ -428,6 +453,9 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
     let unc_y = c.find(&["uncertainty_y [nm]"]);
     let crlb_x = c.find(&["crlb_x [nm]"]);
     let crlb_y = c.find(&["crlb_y [nm]"]);
+    let z = c.find(&["z [nm]"]);
+    let unc_z = c.find(&["uncertainty_z [nm]"]);
+    let crlb_z = c.find(&["crlb_z [nm]"]);
     let unc_n = c.find(&["intensity_err [photon]"]);
     let snr = c.find(&["snr"]);
     let chi2 = c.find(&["chi2"]);
@@ -452,6 +480,9 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
             unc_y_nm: u,
             crlb_x_nm: parse_f64(&r, crlb_x, "crlb_x [nm]")?,
             crlb_y_nm: parse_f64(&r, crlb_y, "crlb_y [nm]")?,
+            z_nm: parse_f64(&r, z, "z [nm]")?,
+            unc_z_nm: parse_f64(&r, unc_z, "uncertainty_z [nm]")?,
+            crlb_z_nm: parse_f64(&r, crlb_z, "crlb_z [nm]")?,
             unc_photons: parse_f64(&r, unc_n, "intensity_err [photon]")?,
             chi2: parse_f64(&r, chi2, "chi2")?,
             dof: 0,

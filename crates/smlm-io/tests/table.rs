@@ -14,6 +14,9 @@ fn loc(k: usize) -> Localization {
         frame: k / 3,
         x_nm: 1234.5 + k as f64 * 10.125,
         y_nm: 987.25 - k as f64 * 3.5,
+        z_nm: -250.5 + k as f64,
+        unc_z_nm: 30.25,
+        crlb_z_nm: 29.5,
         sigma_nm: 130.0 + k as f64 * 0.001,
         photons: 1500.0 + k as f64,
         background: 12.5,
@@ -65,6 +68,10 @@ fn locs_round_trip() {
     );
     assert!(lines[5].contains(",NaN,"), "{}", lines[5]);
     let back = read_locs_csv(&p).unwrap();
+    // A 2-D table has no z columns: z reads back as NaN.
+    assert!(back
+        .iter()
+        .all(|l| l.z_nm.is_nan() && l.unc_z_nm.is_nan() && l.crlb_z_nm.is_nan()));
     assert_eq!(back.len(), locs.len());
     for (a, b) in back.iter().zip(&locs) {
         assert_eq!(a.frame, b.frame);
@@ -89,6 +96,30 @@ fn locs_round_trip() {
             (a.dof, a.iterations, a.status, a.saturated_px),
             (b.dof, b.iterations, b.status, b.saturated_px)
         );
+    }
+}
+
+#[test]
+fn three_d_tables_carry_z_and_read_it_back() {
+    let d = tmp();
+    let p = d.path().join("locs3d.csv");
+    let mut w = CsvLocWriter::create_3d(&p).unwrap();
+    let locs: Vec<Localization> = (0..4).map(loc).collect();
+    for l in &locs {
+        w.push(l).unwrap();
+    }
+    w.finish().unwrap();
+    let text = fs::read_to_string(&p).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), smlm_io::table::LOC_HEADER_3D);
+    assert!(lines
+        .next()
+        .unwrap()
+        .starts_with("1,1,1234.500,987.250,-250.500,130.000,"));
+    let back = read_locs_csv(&p).unwrap();
+    for (a, b) in back.iter().zip(&locs) {
+        assert_eq!((a.z_nm, a.unc_z_nm, a.crlb_z_nm), (b.z_nm, b.unc_z_nm, b.crlb_z_nm));
+        assert_eq!((a.x_nm, a.photons, a.status), (b.x_nm, b.photons, b.status));
     }
 }
 

@@ -10,8 +10,8 @@ use crossbeam_channel::bounded;
 use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, LocStatus, Localization};
 use smlm_detect::{Candidate, DetectConfig, Detector};
 use smlm_fit::{
-    fit_within, Estimator, EstimatorKind, FitBatch, FitOutput, FitStatus, Gauss2d, Gauss2dFixedSigma, Gauss2dPlane,
-    LmConfig, Mle, PositionBox, PsfModel, Roi, Wls,
+    fit_within, Astig3d, AstigCalibration, Estimator, EstimatorKind, FitBatch, FitOutput, FitStatus, Gauss2d,
+    Gauss2dFixedSigma, Gauss2dPlane, LmConfig, Mle, PositionBox, PsfModel, Roi, Wls,
 };
 use thiserror::Error;
 
@@ -83,6 +83,8 @@ pub struct LocalizeConfig {
     /// are counted by status in the [`Summary`].
     pub keep_failed: bool,
     pub background: BackgroundMode,
+    /// A 3-D astigmatic PSF: fits give z (nm) too; σ comes from z. None: 2-D.
+    pub astig: Option<AstigCalibration>,
 }
 
 impl Default for LocalizeConfig {
@@ -98,6 +100,7 @@ impl Default for LocalizeConfig {
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             keep_failed: false,
             background: BackgroundMode::Constant,
+            astig: None,
         }
     }
 }
@@ -147,6 +150,9 @@ impl LocalizeConfig {
                     "the temporal background's half window must be 1 to 1000 frames, got {half_window}"
                 ));
             }
+        }
+        if self.astig.is_some() && self.background != BackgroundMode::Constant {
+            return bad("a 3-D (astigmatic) PSF is fitted with a constant background only, so far".into());
         }
         if self.min_distance_px > MAX_MIN_DISTANCE_PX {
             return bad(format!(
@@ -243,6 +249,8 @@ pub struct FrameWorker<'a> {
     model: Gauss2d,
     /// The model with a tilted-plane background (`BackgroundMode::Plane`).
     plane: Option<Gauss2dPlane>,
+    /// The astigmatic 3-D model (`LocalizeConfig::astig`).
+    astig: Option<Astig3d>,
     /// The model for candidates within [`EDGE_PX`] of the frame edge: σ
     /// fixed at the movie's measured PSF width (see [`edge_sigma_px`]).
     edge: Option<Gauss2dFixedSigma>,
@@ -284,6 +292,7 @@ impl<'a> FrameWorker<'a> {
             }),
             model: Gauss2d::new(s),
             plane: (cfg.background == BackgroundMode::Plane).then(|| Gauss2dPlane::new(s)),
+            astig: cfg.astig.as_ref().map(Astig3d::from_calibration),
             edge: None,
             d: Vec::new(),
             noise: Vec::new(),
@@ -467,6 +476,22 @@ impl<'a> FrameWorker<'a> {
         let side = self.batch.as_ref().map(|b| b.size());
         for k in 0..n {
             let (c, m) = (self.cands[k], self.rois.meta[k]);
+            if let Some(astig) = self.astig.as_mut() {
+                // x, y, N, b, z: fitted one by one (no batched evaluation yet).
+                let roi = self.rois.roi(k);
+                let start = astig.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
+                let o = fit_within::<_, E, 5>(astig, &roi, start, &self.cfg.lm, m.bounds());
+                let (sx, sy) = astig.sigmas(o.theta[4]);
+                let mut l = localization(p, frame, &c, &m, &with_z(&o, (sx * sy).sqrt()), o.theta[3]);
+                l.z_nm = o.theta[4];
+                if l.status < LocStatus::MaxIterations {
+                    (l.unc_z_nm, l.crlb_z_nm) = (o.var[4].sqrt(), o.crlb_var[4].sqrt());
+                }
+                let f = self.pending.back_mut().expect("this frame is pending");
+                f.locs[k] = l;
+                f.left -= 1;
+                continue;
+            }
             if let Some(plane) = self.plane.as_mut() {
                 // Seven parameters: fitted one by one (no batched evaluation yet).
                 let roi = self.rois.roi(k);
@@ -665,6 +690,16 @@ fn with_sigma(o: &FitOutput<4>, sigma_px: f64) -> FitOutput<5> {
     }
 }
 
+/// An astigmatic fit (x, y, N, b, z) as a row of the 2-D layout, with σ =
+/// `sigma_px` (its value at the fitted z; not a fitted parameter) in z's
+/// slot; the caller fills in z.
+fn with_z(o: &FitOutput<5>, sigma_px: f64) -> FitOutput<5> {
+    let mut r = *o;
+    r.theta[4] = sigma_px;
+    (r.var[4], r.crlb_var[4]) = (0.0, 0.0);
+    r
+}
+
 /// At most this many frames are read to measure the PSF's width ([`edge_sigma_px`]),
 const EDGE_SIGMA_FRAMES: usize = 64;
 /// until this many full-ROI fits are in: their median σ then scatters by
@@ -743,6 +778,9 @@ fn localization<const P: usize>(
         frame,
         x_nm: (c0 as f64 + t[0]) * p,
         y_nm: (r0 as f64 + t[1]) * p,
+        z_nm: f64::NAN,
+        unc_z_nm: f64::NAN,
+        crlb_z_nm: f64::NAN,
         sigma_nm: t[4] * p,
         photons: t[2],
         background: bg,
@@ -1090,7 +1128,7 @@ where
     let t0 = std::time::Instant::now();
     // Edge fits need the PSF's width: measured first, on a few frames, for
     // the constant-background model (the others keep σ free at the edges).
-    let edge_sigma = if cfg.background == BackgroundMode::Constant {
+    let edge_sigma = if cfg.background == BackgroundMode::Constant && cfg.astig.is_none() {
         edge_sigma_px(source, cam, cfg)?
     } else {
         None

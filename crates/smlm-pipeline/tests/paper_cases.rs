@@ -228,8 +228,8 @@ fn workers_read_through_their_own_forks_with_the_same_result() {
     let (shared, _) = run(2, false);
     let (forked, reads) = run(2, true);
     assert!(one.len() > 100, "{} localizations", one.len());
-    assert_eq!(shared, one);
-    assert_eq!(forked, one);
+    assert_eq!(bits(&shared), bits(&one));
+    assert_eq!(bits(&forked), bits(&one));
     assert_eq!(reads.iter().sum::<usize>(), 40, "{reads:?}");
     assert!(reads.iter().all(|&k| k > 0), "both readers read frames: {reads:?}");
 }
@@ -281,6 +281,13 @@ fn streamed_worker_tables_equal_per_frame_tables() {
     let total: usize = alone.iter().map(|t| t.len()).sum();
     assert!(total > 100, "{total} localizations");
     for (_, k, locs) in &got {
-        assert_eq!(locs, &alone[*k], "frame {k}");
+        assert_eq!(bits(locs), bits(&alone[*k]), "frame {k}");
     }
+}
+
+/// A table as text that is equal exactly when every value is equal bit for
+/// bit (Debug prints each f64 so that it reads back the same; NaN, the
+/// z of 2-D rows, equals itself here).
+fn bits(locs: &[smlm_core::Localization]) -> Vec<String> {
+    locs.iter().map(|l| format!("{l:?}")).collect()
 }
