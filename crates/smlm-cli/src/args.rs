@@ -228,6 +228,9 @@ pub enum PsfArg {
     Gaussian,
     /// High-NA scalar PSF (Debye integral): a model mismatch, as in real data.
     Scalar,
+    /// Astigmatic 3-D Gaussian of a calibration (--psf-file, or a typical
+    /// cylindrical-lens one written as psf.toml), emitters at z in --z-range.
+    Astigmatic,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -260,6 +263,14 @@ pub struct SimulateArgs {
     /// (NA and wavelength below; its width follows from them, not --psf-fwhm).
     #[arg(long, value_enum, default_value_t = PsfArg::Gaussian)]
     pub psf: PsfArg,
+    /// PSF calibration for --psf astigmatic (smlm-psf TOML); default: a
+    /// typical one (σ₀ 1.2 px, foci at ∓200 nm, depth 400 nm), written as
+    /// OUT/psf.toml either way.
+    #[arg(long, value_name = "FILE")]
+    pub psf_file: Option<PathBuf>,
+    /// z range (nm) of the emitters for --psf astigmatic, LO:HI.
+    #[arg(long, value_name = "LO:HI", value_parser = parse_range, default_value = "-400:400", allow_hyphen_values = true)]
+    pub z_range: (f64, f64),
     /// Numerical aperture of the scalar PSF (oil immersion, n = 1.518).
     #[arg(long, default_value_t = 1.47)]
     pub na: f64,

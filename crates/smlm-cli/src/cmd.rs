@@ -569,6 +569,39 @@ fn run_record(
     Ok(r)
 }
 
+/// The calibration of a 3-D simulation, written into OUT/psf.toml: the
+/// user's (--psf-file) or a typical cylindrical-lens one at --pixel-size.
+fn sim_psf_file(a: &SimulateArgs) -> Result<std::path::PathBuf> {
+    use smlm_io::psf_file::{Astigmatic, AxisCurve};
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let out = a.out.join("psf.toml");
+    let psf = match &a.psf_file {
+        Some(f) => smlm_io::read_psf(f)?,
+        None => {
+            // σ₀ of 84 nm (1.2 px at 70 nm), foci 400 nm apart, depth 400 nm.
+            let c = |c_nm| AxisCurve {
+                sigma0_px: 84.0 / a.pixel_size,
+                c_nm,
+                d_nm: 400.0,
+                a: 0.0,
+                b: 0.0,
+            };
+            let mut p = smlm_io::PsfFile::astigmatic(
+                a.pixel_size,
+                [-600.0, 600.0],
+                Astigmatic {
+                    x: c(-200.0),
+                    y: c(200.0),
+                },
+            );
+            p.notes = Some("a typical astigmatic calibration, written by smlm simulate".into());
+            p
+        }
+    };
+    smlm_io::write_psf(&out, &psf)?;
+    Ok(out)
+}
+
 fn simulate(a: SimulateArgs) -> Result<()> {
     use smlm_sim::{BadPixel, CameraSpec, Layout, Psf, Scene, SceneSpec, SimCamera};
     if !(a.gain > 0.0 && a.gain.is_finite()) {
@@ -640,6 +673,26 @@ fn simulate(a: SimulateArgs) -> Result<()> {
                 }
                 Psf::Scalar(std::sync::Arc::new(smlm_sim::ScalarPsf::new(a.na, a.wavelength, 1.518)))
             }
+            PsfArg::Astigmatic => {
+                let m = astig_model(&sim_psf_file(&a)?, a.pixel_size)?;
+                let (lo, hi) = a.z_range;
+                if !(lo <= hi && lo >= m.z_range_nm.0 && hi <= m.z_range_nm.1) {
+                    bail!(
+                        "--z-range {lo}:{hi} must lie in the calibrated range {}:{} nm",
+                        m.z_range_nm.0,
+                        m.z_range_nm.1
+                    );
+                }
+                Psf::Astigmatic {
+                    cal: smlm_fit::AstigCalibration {
+                        x: m.x_curve,
+                        y: m.y_curve,
+                        z_range_nm: m.z_range_nm,
+                    },
+                    z_nm: a.z_range,
+                    pixel_size_nm: a.pixel_size,
+                }
+            }
         },
         photons: a.photons,
         background: a.background,
@@ -693,6 +746,12 @@ fn simulate(a: SimulateArgs) -> Result<()> {
             match a.psf {
                 PsfArg::Gaussian => format!("gaussian, FWHM {} nm", a.psf_fwhm),
                 PsfArg::Scalar => format!("scalar, NA {}, wavelength {} nm", a.na, a.wavelength),
+                PsfArg::Astigmatic => format!(
+                    "astigmatic, {} (z {}:{} nm)",
+                    a.out.join("psf.toml").display(),
+                    a.z_range.0,
+                    a.z_range.1
+                ),
             },
         )
         .set("photons", format!("{}:{}", a.photons.0, a.photons.1))
@@ -720,7 +779,7 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         })?;
     }
     outln!(
-        "simulated {} frames of {}×{} px, {} emitters on, {} nm pixels; wrote {} (movie.tif, truth.csv, camera/{}{})",
+        "simulated {} frames of {}×{} px, {} emitters on, {} nm pixels; wrote {} (movie.tif, truth.csv, camera/{}{}{})",
         a.frames,
         w,
         h,
@@ -728,7 +787,8 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         a.pixel_size,
         a.out.display(),
         if a.dark_frames > 0 { ", dark.tif" } else { "" },
-        if a.flat_frames > 0 { ", flat.tif" } else { "" }
+        if a.flat_frames > 0 { ", flat.tif" } else { "" },
+        if a.psf == PsfArg::Astigmatic { ", psf.toml" } else { "" }
     );
     Ok(())
 }

@@ -1058,3 +1058,59 @@ fn localize_with_an_astigmatic_calibration_gives_z() {
     a[5] = "100";
     fails(&a, "calibrated at 70 nm pixels");
 }
+
+/// A 3-D simulation (`--psf astigmatic`) writes its calibration and a truth
+/// table with z; localizing it with that calibration finds z at its CRLB.
+#[test]
+fn simulated_astigmatic_movies_localize_in_3d() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("s3");
+    simulate(
+        &sim,
+        &[
+            "--psf",
+            "astigmatic",
+            "--size",
+            "64x64",
+            "--frames",
+            "40",
+            "--photons",
+            "2000",
+            "--background",
+            "10",
+            "--seed",
+            "8",
+        ],
+    );
+    let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
+    assert!(truth
+        .iter()
+        .all(|r| r.z_nm.is_some_and(|z| (-400.0..=400.0).contains(&z))));
+    let out = t.path().join("l.csv");
+    ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--psf",
+        p(&sim.join("psf.toml")),
+        "--out",
+        p(&out),
+    ]);
+    let locs = smlm_io::read_locs_csv(&out).unwrap();
+    let (pairs, det) = smlm_pipeline::eval::match_locs(&truth, &locs, 70.0);
+    assert!(det.recall() >= 0.98, "recall {}", det.recall());
+    let n = pairs.len() as f64;
+    let e2: f64 = pairs
+        .iter()
+        .map(|&(i, j)| (locs[j].z_nm - truth[i].z_nm.unwrap()).powi(2))
+        .sum::<f64>()
+        / n;
+    let c2: f64 = pairs.iter().map(|&(_, j)| locs[j].crlb_z_nm.powi(2)).sum::<f64>() / n;
+    // RMSE over the rms CRLB; its relative standard error is ~1/√(2n).
+    let ratio = (e2 / c2).sqrt();
+    assert!(
+        ratio <= 1.10 * (1.0 + 3.0 / (2.0 * n).sqrt()),
+        "z RMSE/CRLB {ratio} over {n} fits"
+    );
+}

@@ -148,4 +148,6 @@ pub struct TruthRow {
     pub photons: f64,
     /// Background (e⁻ per pixel).
     pub background: f64,
+    /// Axial position (nm) of a 3-D emitter; None in 2-D scenes.
+    pub z_nm: Option<f64>,
 }

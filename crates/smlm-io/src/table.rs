@@ -20,6 +20,9 @@ pub const LOC_HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","int
 /// lateral ones.
 pub const LOC_HEADER_3D: &str = r#""id","frame","x [nm]","y [nm]","z [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","uncertainty_z [nm]","crlb_x [nm]","crlb_y [nm]","crlb_z [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
 
+/// The header of a 3-D ground-truth table (one line, no newline).
+pub const TRUTH_HEADER_3D: &str = r#""frame","x [nm]","y [nm]","z [nm]","photons","background""#;
+
 /// The header of a ground-truth table (one line, no newline).
 pub const TRUTH_HEADER: &str = r#""frame","x [nm]","y [nm]","photons","background""#;
 
@@ -212,13 +215,24 @@ impl LocSink for CsvLocWriter {
 pub fn write_truth_csv(path: &Path, rows: &[TruthRow]) -> Result<(), IoError> {
     let mut out = AtomicFile::create(path)?;
     let mut b = Vec::with_capacity(1 << 16);
-    b.extend_from_slice(TRUTH_HEADER.as_bytes());
+    // A 3-D scene's table has z after y.
+    let three_d = rows.iter().any(|r| r.z_nm.is_some());
+    b.extend_from_slice(if three_d { TRUTH_HEADER_3D } else { TRUTH_HEADER }.as_bytes());
     b.push(b'\n');
     for r in rows {
         put_uint(&mut b, r.frame as u64 + 1);
-        for v in [r.x_nm, r.y_nm, r.photons, r.background] {
-            b.push(b',');
-            put_fixed(&mut b, v, NM_DECIMALS);
+        let z = r.z_nm.unwrap_or(f64::NAN);
+        for (v, on) in [
+            (r.x_nm, true),
+            (r.y_nm, true),
+            (z, three_d),
+            (r.photons, true),
+            (r.background, true),
+        ] {
+            if on {
+                b.push(b',');
+                put_fixed(&mut b, v, NM_DECIMALS);
+            }
         }
         b.push(b'\n');
         if b.len() >= 1 << 16 {
@@ -540,6 +554,7 @@ pub fn read_truth_csv(path: &Path) -> Result<Vec<TruthRow>, IoError> {
     let y = required(&r, &c, "y [nm]")?;
     let photons = c.find(&["photons"]);
     let background = c.find(&["background"]);
+    let z = c.find(&["z [nm]"]);
     let mut rows = Vec::new();
     while r.next_record()? {
         rows.push(TruthRow {
@@ -548,6 +563,10 @@ pub fn read_truth_csv(path: &Path) -> Result<Vec<TruthRow>, IoError> {
             y_nm: parse_f64(&r, Some(y), "y [nm]")?,
             photons: parse_f64(&r, photons, "photons")?,
             background: parse_f64(&r, background, "background")?,
+            z_nm: match z {
+                Some(_) => Some(parse_f64(&r, z, "z [nm]")?).filter(|v| v.is_finite()),
+                None => None,
+            },
         });
     }
     Ok(rows)

@@ -211,6 +211,7 @@ fn truth_round_trip() {
             y_nm: 5000.0 - k as f64,
             photons: 2000.0 + k as f64 * 0.5,
             background: 10.0,
+            z_nm: None,
         })
         .collect();
     write_truth_csv(&p, &rows).unwrap();

@@ -70,6 +70,7 @@ fn astigmatic_movies_localize_in_3d_at_the_crlb() {
                         y_nm: y * 70.0,
                         photons: 2000.0,
                         background: 10.0,
+                        z_nm: Some(z),
                     },
                     z,
                 ));

@@ -65,6 +65,7 @@ fn movie(
                 y_nm: y * c.pixel_size_nm,
                 photons,
                 background: bg(x, y),
+                z_nm: None,
             });
         }
         cam.expose(&mu, &mut rng, &mut raw);

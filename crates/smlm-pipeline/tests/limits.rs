@@ -146,6 +146,7 @@ fn corners(photons: f64, d: f64, psf_error: f64) -> (f64, f64, f64, f64) {
                 y_nm: y * c.pixel_size_nm,
                 photons,
                 background: bg,
+                z_nm: None,
             });
         }
         cam.expose(&mu, &mut rng, &mut raw);
@@ -267,6 +268,7 @@ fn diagonal_pairs_4_px_apart_are_both_detected() {
                     y_nm: ey * c.pixel_size_nm,
                     photons: 2000.0,
                     background: 20.0,
+                    z_nm: None,
                 });
             }
         }

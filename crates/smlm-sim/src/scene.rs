@@ -23,6 +23,14 @@ pub enum Psf {
     Gaussian { sigma_nm: f64 },
     /// High-NA scalar PSF in focus (a model mismatch for Gaussian fits).
     Scalar(std::sync::Arc<crate::ScalarPsf>),
+    /// The astigmatic 3-D Gaussian of a calibration, emitters at z drawn
+    /// uniformly in `z_nm` (nm) every time they are on; `pixel_size_nm`
+    /// is the calibration's (its widths are in px).
+    Astigmatic {
+        cal: smlm_fit::AstigCalibration,
+        z_nm: (f64, f64),
+        pixel_size_nm: f64,
+    },
 }
 
 impl Psf {
@@ -31,6 +39,15 @@ impl Psf {
         match self {
             Psf::Gaussian { sigma_nm } => *sigma_nm,
             Psf::Scalar(p) => p.equivalent_sigma_nm(),
+            // The round width (geometric mean) in the middle of the z range.
+            Psf::Astigmatic {
+                cal,
+                z_nm,
+                pixel_size_nm,
+            } => {
+                let z = 0.5 * (z_nm.0 + z_nm.1);
+                (cal.x.sigma(z).0 * cal.y.sigma(z).0).sqrt() * pixel_size_nm
+            }
         }
     }
 
@@ -227,6 +244,7 @@ impl Scene {
             }
         };
         let mut on: Vec<(f64, f64, f64)> = Vec::new();
+        let mut zs: Vec<Option<f64>> = Vec::new();
         match self.spec.layout {
             Layout::Grid { .. } => {
                 for &(x, y) in &self.emitters {
@@ -253,7 +271,18 @@ impl Scene {
                 }
             }
         }
-        let sigma = self.sigma_px();
+        // 3-D emitters' z, drawn after their positions (2-D scenes draw the
+        // same numbers as before).
+        for _ in &on {
+            zs.push(match &self.spec.psf {
+                Psf::Astigmatic { z_nm: (lo, hi), .. } => Some(lo + (hi - lo) * rng.random::<f64>()),
+                _ => None,
+            });
+        }
+        let sigma = match &self.spec.psf {
+            Psf::Astigmatic { cal, .. } => cal.max_sigma_px(),
+            _ => self.sigma_px(),
+        };
         // The scalar PSF has rings: render it over a wider window.
         let reach = if matches!(self.spec.psf, Psf::Scalar(_)) {
             8.0
@@ -261,7 +290,7 @@ impl Scene {
             4.0
         };
         let half = ((reach * sigma).ceil() as usize + 1).min(smlm_fit::gauss2d::MAX_SIDE / 2 - 1);
-        for &(x, y, n) in &on {
+        for (&(x, y, n), &z) in on.iter().zip(&zs) {
             let c0 = (x.floor() as isize - half as isize).max(0) as usize;
             let r0 = (y.floor() as isize - half as isize).max(0) as usize;
             let c1 = ((x.floor() as usize) + half + 1).min(w);
@@ -283,6 +312,15 @@ impl Scene {
                     hh,
                     &mut s.win,
                 ),
+                Psf::Astigmatic { cal, .. } => {
+                    let z = z.unwrap_or(0.0);
+                    smlm_fit::Astig3d::exact(cal.x, cal.y, cal.z_range_nm).render(
+                        &[x - c0 as f64, y - r0 as f64, n, 0.0, z],
+                        ww,
+                        hh,
+                        &mut s.win,
+                    )
+                }
             }
             for r in 0..hh {
                 for c in 0..ww {
@@ -295,6 +333,7 @@ impl Scene {
                 y_nm: y * self.spec.pixel_size_nm,
                 photons: n,
                 background: bg,
+                z_nm: z,
             });
         }
         cam.expose(&s.mu, &mut rng, out);
