@@ -3,7 +3,9 @@
 
 use rand::RngExt;
 use smlm_core::Camera;
-use smlm_fit::{crlb, fit, Estimator, EstimatorKind, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
+use smlm_fit::{
+    crlb, fit, Astig3d, AstigCalibration, Estimator, EstimatorKind, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls,
+};
 use smlm_sim::{ScalarPsf, SimCamera};
 use std::sync::Arc;
 
@@ -14,6 +16,9 @@ pub enum TruePsf {
     Gaussian { sigma_nm: f64 },
     /// High-NA scalar PSF: the Gaussian fit is a model mismatch.
     Scalar(Arc<ScalarPsf>),
+    /// The astigmatic 3-D Gaussian of a calibration, the emitter at `z_nm`;
+    /// fitted with the same model (x, y, N, b, z).
+    Astigmatic { cal: AstigCalibration, z_nm: f64 },
 }
 
 impl TruePsf {
@@ -22,6 +27,8 @@ impl TruePsf {
         match self {
             TruePsf::Gaussian { sigma_nm } => *sigma_nm,
             TruePsf::Scalar(p) => p.equivalent_sigma_nm(),
+            // Not used by the 3-D fit (its widths come from z).
+            TruePsf::Astigmatic { .. } => f64::NAN,
         }
     }
 }
@@ -115,6 +122,11 @@ pub struct Outcome {
     pub site_bias_x_nm: f64,
     /// √(mean CRLB) of x at the true parameters (NaN for a mismatched PSF).
     pub crlb_x_nm: f64,
+    /// 3-D conditions: sd and mean of the z errors and √(mean CRLB) of z
+    /// (nm); NaN in 2-D.
+    pub sd_z_nm: f64,
+    pub bias_z_nm: f64,
+    pub crlb_z_nm: f64,
 }
 
 impl Outcome {
@@ -133,6 +145,9 @@ pub fn run_condition(c: &Condition, corr: Correction) -> Outcome {
 }
 
 fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
+    if let TruePsf::Astigmatic { cal, z_nm } = c.psf {
+        return run_astig::<E>(c, corr, &cal, z_nm);
+    }
     let hs = c.roi_half;
     let s = 2 * hs + 1;
     let n = s * s;
@@ -150,18 +165,7 @@ fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
     for site in 0..c.sites.max(1) {
         let sensor = make_sensor(c, corr, site as u64);
         let measured = sensor.measured();
-        let fit_cam: Camera = match corr {
-            Correction::Uniform | Correction::Maps => measured.clone(),
-            Correction::Medians => measured.medians(),
-            Correction::Blemish => {
-                let mut m = measured.medians();
-                if let Some((dx, dy, _, _)) = c.bad_pixel {
-                    let i = ((hs as i64 + dy) * s as i64 + hs as i64 + dx) as usize;
-                    m.blemish[i] = true;
-                }
-                m
-            }
-        };
+        let fit_cam = fit_camera(c, corr, &measured);
         let roi_cam = fit_cam.for_roi(0, 0, s, s).expect("sizes match");
         let true_cam = measured.for_roi(0, 0, s, s).expect("sizes match");
         let mut rng = smlm_sim::stream(c.seed, 100 + site as u64, corr as u64);
@@ -177,6 +181,7 @@ fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
                     mu.iter_mut().zip(&tmp[..n]).for_each(|(m, t)| *m += t);
                 }
                 TruePsf::Scalar(psf) => psf.render_add(x, y, c.photons, p, s, s, &mut mu),
+                TruePsf::Astigmatic { .. } => unreachable!("3-D conditions run in run_astig"),
             }
             sensor.expose(&mu, &mut rng, &mut raw);
             let rawf: Vec<f32> = raw.iter().map(|&v| v as f32).collect();
@@ -248,6 +253,102 @@ fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
         } else {
             f64::NAN
         },
+        sd_z_nm: f64::NAN,
+        bias_z_nm: f64::NAN,
+        crlb_z_nm: f64::NAN,
+    }
+}
+
+/// The fitting camera of a correction (the blemish arm flags the bad pixel).
+fn fit_camera(c: &Condition, corr: Correction, measured: &Camera) -> Camera {
+    let s = 2 * c.roi_half + 1;
+    match corr {
+        Correction::Uniform | Correction::Maps => measured.clone(),
+        Correction::Medians => measured.medians(),
+        Correction::Blemish => {
+            let mut m = measured.medians();
+            if let Some((dx, dy, _, _)) = c.bad_pixel {
+                let i = ((c.roi_half as i64 + dy) * s as i64 + c.roi_half as i64 + dx) as usize;
+                m.blemish[i] = true;
+            }
+            m
+        }
+    }
+}
+
+/// A 3-D condition: the astigmatic emitter at `z_nm` fitted in x, y, N, b
+/// and z; x and z statistics, CRLBs at the truth with the true read noise.
+fn run_astig<E: Estimator>(c: &Condition, corr: Correction, cal: &AstigCalibration, z_nm: f64) -> Outcome {
+    let hs = c.roi_half;
+    let s = 2 * hs + 1;
+    let n = s * s;
+    let p = c.pixel_size_nm;
+    let mut model = Astig3d::from_calibration(cal);
+    let mut truth_model = Astig3d::exact(cal.x, cal.y, cal.z_range_nm);
+    let lm = LmConfig::default();
+    let (mut mu, mut raw, mut d, mut wgt) = (vec![0.0f64; n], vec![0u16; n], vec![0.0f32; n], vec![0.0f32; n]);
+    let (mut ex, mut ez) = (Vec::new(), Vec::new());
+    let (mut cx, mut cz, mut cn) = (0.0, 0.0, 0usize);
+    let mut converged = 0;
+    for site in 0..c.sites.max(1) {
+        let sensor = make_sensor(c, corr, site as u64);
+        let measured = sensor.measured();
+        let roi_cam = fit_camera(c, corr, &measured).for_roi(0, 0, s, s).expect("sizes match");
+        let true_cam = measured.for_roi(0, 0, s, s).expect("sizes match");
+        let mut rng = smlm_sim::stream(c.seed, 100 + site as u64, corr as u64);
+        for _ in 0..c.frames {
+            let x = hs as f64 + 0.5 + (rng.random::<f64>() - 0.5);
+            let y = hs as f64 + 0.5 + (rng.random::<f64>() - 0.5);
+            let t = [x, y, c.photons, c.background, z_nm];
+            truth_model.render(&t, s, s, &mut mu);
+            sensor.expose(&mu, &mut rng, &mut raw);
+            let rawf: Vec<f32> = raw.iter().map(|&v| v as f32).collect();
+            roi_cam.correct(&rawf, &mut d);
+            roi_cam.noise(&d, &mut wgt);
+            wgt.iter_mut().for_each(|e| *e = 1.0 / *e);
+            let roi = Roi {
+                width: s,
+                height: s,
+                data: &d,
+                weight: &wgt,
+                rn_var_e2: &roi_cam.var_e2,
+            };
+            let start = model.start(&roi, hs as f64 + 0.5, hs as f64 + 0.5);
+            let o = fit::<_, E, 5>(&mut model, &roi, start, &lm);
+            if o.converged() && !model.at_bound(&o.theta, s, s) {
+                converged += 1;
+                ex.push((o.theta[0] - x) * p);
+                ez.push(o.theta[4] - z_nm);
+            }
+            let troi = Roi {
+                rn_var_e2: &true_cam.var_e2,
+                ..roi
+            };
+            let v = crlb(&mut truth_model, &troi, &t);
+            (cx, cz, cn) = (cx + v[0], cz + v[4], cn + 1);
+        }
+    }
+    let k = ex.len();
+    if k < 2 {
+        return Outcome {
+            n: k,
+            converged,
+            ..Outcome::default()
+        };
+    }
+    Outcome {
+        n: k,
+        converged,
+        sd_x_nm: var(&ex).sqrt(),
+        sd_y_nm: f64::NAN,
+        bias_x_nm: mean(&ex),
+        bias_y_nm: f64::NAN,
+        rmse_x_nm: (ex.iter().map(|v| v * v).sum::<f64>() / k as f64).sqrt(),
+        site_bias_x_nm: f64::NAN,
+        crlb_x_nm: (cx / cn as f64).sqrt() * p,
+        sd_z_nm: var(&ez).sqrt(),
+        bias_z_nm: mean(&ez),
+        crlb_z_nm: (cz / cn as f64).sqrt(),
     }
 }
 

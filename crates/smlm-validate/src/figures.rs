@@ -1,4 +1,4 @@
-//! The paper's Figs 2–6 as simulation studies with checks.
+//! The paper's Figs 2–7 as simulation studies with checks.
 
 use crate::experiment::{par_map, run_condition, Condition, Correction, Outcome, TruePsf};
 use smlm_fit::EstimatorKind;
@@ -81,12 +81,13 @@ fn info(name: impl Into<String>, passed: bool, detail: impl Into<String>) -> Che
 pub fn run_all(scale: Scale, threads: usize, progress: &mut dyn FnMut(&str)) -> Vec<Figure> {
     let mut out = Vec::new();
     type FigFn = fn(Scale, usize) -> Figure;
-    let figs: [(&str, FigFn); 5] = [
+    let figs: [(&str, FigFn); 6] = [
         ("Fig. 2", fig2),
         ("Fig. 3", fig3),
         ("Fig. 4", fig4),
         ("Fig. 5", fig5),
         ("Fig. 6", fig6),
+        ("Fig. 7", fig7),
     ];
     for (name, f) in figs {
         progress(&format!("{name}: simulating…"));
@@ -933,6 +934,180 @@ pub fn fig6(scale: Scale, threads: usize) -> Figure {
             Plot::Line("fig6_precision_vs_pixel_size.png".into(), LinePlot { title: "Fig. 6a: precision vs pixel size (1000 photons, 50 e⁻ per 10⁴ nm²)".into(), x_label: "pixel size (nm)".into(), y_label: "σx (nm)".into(), series: sd, ..Default::default() }),
             Plot::Line("fig6_bias_vs_pixel_size.png".into(), LinePlot { title: "Fig. 6b: bias vs pixel size".into(), x_label: "pixel size (nm)".into(), y_label: "bias x (nm)".into(), series: bias, ..Default::default() }),
         ],
+        checks,
+        seconds: 0.0,
+    }
+}
+
+/// The astigmatic calibration of Fig. 7 (70 nm pixels): x in focus 200 nm
+/// below, y 200 nm above the plane where the spot is round.
+fn fig7_calibration() -> smlm_fit::AstigCalibration {
+    let c = |c_nm| smlm_fit::DefocusCurve {
+        sigma0_px: 1.2,
+        c_nm,
+        d_nm: 400.0,
+        a: 0.05,
+        b: 0.02,
+    };
+    smlm_fit::AstigCalibration {
+        x: c(-200.0),
+        y: c(200.0),
+        z_range_nm: (-600.0, 600.0),
+    }
+}
+
+/// Fig. 7: 3-D (astigmatic) localization of a 1000-photon emitter on
+/// background 10 e⁻ over ±400 nm, a 25 e⁻ read-noise pixel 2 px left of it:
+/// corrected against uncorrected against a uniform sensor, in z.
+pub fn fig7(scale: Scale, threads: usize) -> Figure {
+    let q = scale == Scale::Quick;
+    let frames = if q { 800 } else { 3000 };
+    let step = if q { 200 } else { 50 };
+    let zs: Vec<f64> = (-400..=400).step_by(step).map(f64::from).collect();
+    let cal = fig7_calibration();
+    let corrs = [Correction::Medians, Correction::Maps, Correction::Uniform];
+    let jobs: Vec<(f64, Correction)> = zs.iter().flat_map(|&z| corrs.map(|c| (z, c))).collect();
+    let res: Vec<Outcome> = par_map(&jobs, threads, |&(z, corr)| {
+        let c = Condition {
+            psf: TruePsf::Astigmatic { cal, z_nm: z },
+            photons: 1000.0,
+            background: 10.0,
+            roi_half: 7,
+            bad_pixel: Some((-2, 0, 25.0, 0.0)),
+            frames,
+            estimator: EstimatorKind::Wls,
+            seed: 7000 + (z + 1000.0) as u64,
+            ..Condition::default()
+        };
+        run_condition(&c, corr)
+    });
+    let mut table = Table {
+        file: "fig7_3d.csv".into(),
+        columns: [
+            "z [nm]",
+            "uncorrected_sd_z [nm]",
+            "corrected_sd_z [nm]",
+            "uniform_sd_z [nm]",
+            "uncorrected_bias_z [nm]",
+            "corrected_bias_z [nm]",
+            "uniform_bias_z [nm]",
+            "crlb_z [nm]",
+            "uncorrected_sd_x [nm]",
+            "corrected_sd_x [nm]",
+            "uniform_sd_x [nm]",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows: Vec::new(),
+    };
+    let style = |c: &Correction| {
+        if *c == Correction::Uniform {
+            Style::Dashed
+        } else {
+            Style::LinePoints
+        }
+    };
+    let mut sd: Vec<Series> = corrs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| Series::new(c.label(), Vec::new(), style(c)).with_color(i))
+        .collect();
+    sd.push(Series::new("CRLB", Vec::new(), Style::Dashed).with_color(3));
+    let mut bias: Vec<Series> = corrs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| Series::new(c.label(), Vec::new(), style(c)).with_color(i))
+        .collect();
+    // Means over z of precision and |bias| per arm, and corrected/uniform.
+    let (mut m_sd, mut m_bias) = ([0.0; 3], [0.0; 3]);
+    let mut worst = (1.0f64, f64::NAN);
+    for (i, &z) in zs.iter().enumerate() {
+        let o = [res[3 * i], res[3 * i + 1], res[3 * i + 2]];
+        table.rows.push(vec![
+            z,
+            o[0].sd_z_nm,
+            o[1].sd_z_nm,
+            o[2].sd_z_nm,
+            o[0].bias_z_nm,
+            o[1].bias_z_nm,
+            o[2].bias_z_nm,
+            o[1].crlb_z_nm,
+            o[0].sd_x_nm,
+            o[1].sd_x_nm,
+            o[2].sd_x_nm,
+        ]);
+        for k in 0..3 {
+            sd[k].points.push((z, o[k].sd_z_nm));
+            bias[k].points.push((z, o[k].bias_z_nm));
+            m_sd[k] += o[k].sd_z_nm / zs.len() as f64;
+            m_bias[k] += o[k].bias_z_nm.abs() / zs.len() as f64;
+        }
+        sd[3].points.push((z, o[1].crlb_z_nm));
+        let r = o[1].sd_z_nm / o[2].sd_z_nm;
+        if (r - 1.0).abs() > (worst.0 - 1.0).abs() {
+            worst = (r, z);
+        }
+    }
+    let plots = vec![
+        Plot::Line(
+            "fig7_axial_precision.png".into(),
+            LinePlot {
+                title: "Fig. 7: axial precision vs z (1000 photons, bg 10 e⁻, 25 e⁻ pixel 2 px left)".into(),
+                x_label: "z (nm)".into(),
+                y_label: "sd of z (nm)".into(),
+                series: sd,
+                ..Default::default()
+            },
+        ),
+        Plot::Line(
+            "fig7_axial_bias.png".into(),
+            LinePlot {
+                title: "Fig. 7: axial bias vs z".into(),
+                x_label: "z (nm)".into(),
+                y_label: "bias of z (nm)".into(),
+                series: bias,
+                ..Default::default()
+            },
+        ),
+    ];
+    // A precision ratio from n fits each has a relative SE of ~√2/√(2n);
+    // the mean over z points averages it down further.
+    let se = 3.0 * (1.0 / frames as f64).sqrt();
+    let ratio = m_sd[1] / m_sd[2];
+    let checks = vec![
+        check(
+            "corrected axial precision within 10 % of the uniform sensor (mean over z)",
+            (ratio - 1.0).abs() <= 0.10 + se,
+            format!(
+                "corrected/uniform sd z = {ratio:.3} (mean {:.1} vs {:.1} nm); worst z point {:.3} at {} nm",
+                m_sd[1], m_sd[2], worst.0, worst.1
+            ),
+        ),
+        check(
+            "uncorrected axial precision clearly worse than corrected (mean over z)",
+            m_sd[0] > 1.1 * m_sd[1],
+            format!("uncorrected {:.1} nm vs corrected {:.1} nm (×{:.2})", m_sd[0], m_sd[1], m_sd[0] / m_sd[1]),
+        ),
+        check(
+            "corrected axial bias small (mean absolute bias over z < 3 nm)",
+            m_bias[1] < 3.0,
+            format!("mean absolute bias of z: corrected {:.2} nm, uncorrected {:.2} nm, uniform {:.2} nm", m_bias[1], m_bias[0], m_bias[2]),
+        ),
+        info(
+            "paper: axial precision 60.0 → 27.7 nm and bias 17.8 → 0.3 nm with correction (interpolated PSF)",
+            m_sd[0] > m_sd[1],
+            format!(
+                "this run (astigmatic Gaussian, one 25 e⁻ pixel): precision {:.1} → {:.1} nm, mean absolute bias {:.1} → {:.2} nm",
+                m_sd[0], m_sd[1], m_bias[0], m_bias[1]
+            ),
+        ),
+    ];
+    Figure {
+        id: "fig7",
+        title: "Fig. 7 — 3-D (astigmatic) localization, a 25 e⁻ pixel 2 px left of the emitter".into(),
+        paper: "With map correction the axial precision improves from 60.0 to 27.7 nm and the axial bias from 17.8 to 0.3 nm (1000 photons, background 10 e⁻, ±400 nm), and corrected data localize in 3-D as well as on a uniform sensor.".into(),
+        tables: vec![table],
+        plots,
         checks,
         seconds: 0.0,
     }

@@ -7,7 +7,7 @@ use smlm_validate::{run_all, Scale};
 #[test]
 fn quick_validation_passes_its_checks_and_writes_the_report() {
     let figs = run_all(Scale::Quick, 2, &mut |m| eprintln!("{m}"));
-    assert_eq!(figs.len(), 5);
+    assert_eq!(figs.len(), 6);
     let mut failed = Vec::new();
     for f in &figs {
         assert!(!f.checks.is_empty(), "{} has no checks", f.id);
@@ -28,12 +28,14 @@ fn quick_validation_passes_its_checks_and_writes_the_report() {
     let dir = tempfile::tempdir().unwrap();
     smlm_validate::report::write(dir.path(), &figs, "test run").unwrap();
     let index = std::fs::read_to_string(dir.path().join("index.md")).unwrap();
-    assert!(index.contains("fig2_precision.png") && index.contains("Fig. 6"));
+    assert!(index.contains("fig2_precision.png") && index.contains("Fig. 6") && index.contains("Fig. 7"));
     for f in [
         "fig2_wls_mle_vs_crlb.csv",
         "fig3e_uncorrected_loss.png",
         "fig5_bias_vs_offset.png",
         "fig6_pixel_size.csv",
+        "fig7_3d.csv",
+        "fig7_axial_precision.png",
     ] {
         assert!(dir.path().join(f).exists(), "{f} missing");
     }
