@@ -6,7 +6,7 @@
 //! u = (z − c)/d. Parameters [x (px), y (px), N (e⁻), b (e⁻/px), z (nm)].
 
 use crate::fastmath;
-use crate::gauss2d::{erfcc_poly, Gauss2d, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS, SQRT_2};
+use crate::gauss2d::{erfcc_poly, pixel_profile, Gauss2d, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS, SQRT_2};
 use crate::model::{PsfModel, Roi};
 
 /// One axis's width against z: σ(z) = σ₀·√(1 + u² + A·u³ + B·u⁴),
@@ -94,19 +94,11 @@ impl Profile {
                 (t, g, tt * g * fastmath::exp(erfcc_poly(tt)))
             }
         };
-        let (mut t0, mut g0, mut q0) = edge(0);
+        let mut lo = edge(0);
         for i in 0..n {
-            let (t1, g1, q1) = edge(i + 1);
-            self.e[i] = if t0 >= 0.0 {
-                0.5 * (q0 - q1)
-            } else if t1 <= 0.0 {
-                0.5 * (q1 - q0)
-            } else {
-                1.0 - 0.5 * (q0 + q1)
-            };
-            self.de[i] = a * (g0 - g1);
-            self.ds[i] = a / sigma * (t0 * g0 - t1 * g1);
-            (t0, g0, q0) = (t1, g1, q1);
+            let hi = edge(i + 1);
+            (self.e[i], self.de[i], self.ds[i]) = pixel_profile(lo, hi, a, sigma);
+            lo = hi;
         }
     }
 }

@@ -168,20 +168,31 @@ impl Edges {
             let (t0, t1) = (self.t[first + i], self.t[first + i + 1]);
             let (g0, g1) = (self.g[first + i], self.g[first + i + 1]);
             let (q0, q1) = (self.q[first + i], self.q[first + i + 1]);
-            // Each edge keeps erfc(|u|) and the sign of u, so a pixel on one
-            // side of the centre is a difference of small numbers: tail
-            // pixels stay positive and relatively accurate.
-            ax.e[i] = if t0 >= 0.0 {
-                0.5 * (q0 - q1)
-            } else if t1 <= 0.0 {
-                0.5 * (q1 - q0)
-            } else {
-                1.0 - 0.5 * (q0 + q1)
-            };
-            ax.de[i] = a * (g0 - g1);
-            ax.ds[i] = a / sigma * (t0 * g0 - t1 * g1);
+            (ax.e[i], ax.de[i], ax.ds[i]) = pixel_profile((t0, g0, q0), (t1, g1, q1), a, sigma);
         }
     }
+}
+
+/// One pixel of an axis between its edges (offset from the centre t (px),
+/// exp(−u²), erfc(|u|)), with a = 1/(√(2π)σ): the fraction of the spot in
+/// it and its derivatives by the centre and by σ. Each edge keeps erfc(|u|)
+/// and the sign of u, so a pixel on one side of the centre is a difference
+/// of small numbers: tail pixels stay positive and relatively accurate.
+#[inline(always)]
+pub(crate) fn pixel_profile(
+    (t0, g0, q0): (f64, f64, f64),
+    (t1, g1, q1): (f64, f64, f64),
+    a: f64,
+    sigma: f64,
+) -> (f64, f64, f64) {
+    let e = if t0 >= 0.0 {
+        0.5 * (q0 - q1)
+    } else if t1 <= 0.0 {
+        0.5 * (q1 - q0)
+    } else {
+        1.0 - 0.5 * (q0 + q1)
+    };
+    (e, a * (g0 - g1), a / sigma * (t0 * g0 - t1 * g1))
 }
 
 impl Axis {
