@@ -846,18 +846,7 @@ fn crlb(a: CrlbArgs) -> Result<()> {
             }
         );
     }
-    let rn = vec![(a.read_noise * a.read_noise).max(1e-12) as f32; side * side];
-    let z = vec![0.0f32; side * side];
-    let roi = Roi {
-        width: side,
-        height: side,
-        data: &z,
-        weight: &z,
-        rn_var_e2: &rn,
-    };
-    let c = a.roi_half_size as f64 + 0.5;
-    let theta = [c, c, a.photons, a.background, s_px];
-    let v = smlm_fit::crlb(&mut Gauss2d::new(s_px), &roi, &theta);
+    let v = crlb_at_centre(&mut Gauss2d::new(s_px), &a, side, s_px);
     let p = a.pixel_size;
     outln!(
         "CRLB of the pixel-integrated Gaussian (x, y, photons, background, σ free; {side}×{side} px ROI, emitter at the centre of the central pixel; Poisson + {} e⁻ read noise):",
@@ -898,6 +887,23 @@ fn astig_model(path: &Path, pixel_size_nm: f64) -> Result<smlm_fit::Astig3d> {
     ))
 }
 
+/// Cramér–Rao variances of a 5-parameter model [x, y, N, b, `last`] (σ or
+/// z) for an emitter at the centre of the central pixel of a `side`² ROI,
+/// every pixel with read noise `--read-noise`.
+fn crlb_at_centre<M: smlm_fit::PsfModel<5>>(m: &mut M, a: &CrlbArgs, side: usize, last: f64) -> [f64; 5] {
+    let rn = vec![(a.read_noise * a.read_noise).max(1e-12) as f32; side * side];
+    let zero = vec![0.0f32; side * side];
+    let roi = Roi {
+        width: side,
+        height: side,
+        data: &zero,
+        weight: &zero,
+        rn_var_e2: &rn,
+    };
+    let c = a.roi_half_size as f64 + 0.5;
+    smlm_fit::crlb(m, &roi, &[c, c, a.photons, a.background, last])
+}
+
 /// `smlm crlb --psf FILE --z NM`: the 3-D bound of the astigmatic model.
 fn crlb_3d(a: &CrlbArgs, path: &Path, side: usize) -> Result<()> {
     let mut m = astig_model(path, a.pixel_size)?;
@@ -910,17 +916,7 @@ fn crlb_3d(a: &CrlbArgs, path: &Path, side: usize) -> Result<()> {
             path.display()
         );
     }
-    let rn = vec![(a.read_noise * a.read_noise).max(1e-12) as f32; side * side];
-    let zero = vec![0.0f32; side * side];
-    let roi = Roi {
-        width: side,
-        height: side,
-        data: &zero,
-        weight: &zero,
-        rn_var_e2: &rn,
-    };
-    let c = a.roi_half_size as f64 + 0.5;
-    let v = smlm_fit::crlb(&mut m, &roi, &[c, c, a.photons, a.background, z]);
+    let v = crlb_at_centre(&mut m, a, side, z);
     let (sx, sy) = m.sigmas(z);
     let p = a.pixel_size;
     outln!(

@@ -5,8 +5,7 @@
 //! and each axis's defocus curve σ(z) = σ₀·√(1 + u² + A·u³ + B·u⁴),
 //! u = (z − c)/d. Parameters [x (px), y (px), N (e⁻), b (e⁻/px), z (nm)].
 
-use crate::fastmath;
-use crate::gauss2d::{erfcc_poly, pixel_profile, Gauss2d, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS, SQRT_2};
+use crate::gauss2d::{edge, pixel_profile, Gauss2d, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS, SQRT_2};
 use crate::model::{PsfModel, Roi};
 
 /// One axis's width against z: σ(z) = σ₀·√(1 + u² + A·u³ + B·u⁴),
@@ -83,20 +82,10 @@ impl Profile {
     fn fill(&mut self, c: f64, n: usize, sigma: f64, exact: bool) {
         let k = 1.0 / (SQRT_2 * sigma);
         let a = INV_SQRT_2PI / sigma;
-        let edge = |i: usize| {
-            let t = i as f64 - c;
-            let u = t * k;
-            if exact {
-                (t, (-u * u).exp(), libm::erfc(u.abs()))
-            } else {
-                let g = fastmath::exp(-u * u);
-                let tt = 1.0 / (1.0 + 0.5 * u.abs());
-                (t, g, tt * g * fastmath::exp(erfcc_poly(tt)))
-            }
-        };
-        let mut lo = edge(0);
+        let at = |i: usize| edge(i as f64 - c, k, exact);
+        let mut lo = at(0);
         for i in 0..n {
-            let hi = edge(i + 1);
+            let hi = at(i + 1);
             (self.e[i], self.de[i], self.ds[i]) = pixel_profile(lo, hi, a, sigma);
             lo = hi;
         }

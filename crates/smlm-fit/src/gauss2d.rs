@@ -153,10 +153,7 @@ impl Edges {
             } else {
                 (i - nx - 1) as f64 - cy
             };
-            let u = t * k;
-            self.t[i] = t;
-            self.g[i] = (-u * u).exp();
-            self.q[i] = libm::erfc(u.abs());
+            (self.t[i], self.g[i], self.q[i]) = edge(t, k, true);
         }
     }
 
@@ -170,6 +167,22 @@ impl Edges {
             let (q0, q1) = (self.q[first + i], self.q[first + i + 1]);
             (ax.e[i], ax.de[i], ax.ds[i]) = pixel_profile((t0, g0, q0), (t1, g1, q1), a, sigma);
         }
+    }
+}
+
+/// A pixel edge at offset `t` (px) from the spot's centre, k = 1/(√2σ):
+/// (t, exp(−u²), erfc(|u|)) with u = t·k; `exact`: libm's erfc and exp,
+/// else the fast ones of [`erfc_abs_with_exp`] ([`Edges::compute`]'s
+/// vectorized loop is the same arithmetic).
+#[inline(always)]
+pub(crate) fn edge(t: f64, k: f64, exact: bool) -> (f64, f64, f64) {
+    let u = t * k;
+    if exact {
+        (t, (-u * u).exp(), libm::erfc(u.abs()))
+    } else {
+        let g = fastmath::exp(-u * u);
+        let tt = 1.0 / (1.0 + 0.5 * u.abs());
+        (t, g, tt * g * fastmath::exp(erfcc_poly(tt)))
     }
 }
 

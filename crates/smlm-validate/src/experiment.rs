@@ -183,11 +183,7 @@ fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
                 TruePsf::Scalar(psf) => psf.render_add(x, y, c.photons, p, s, s, &mut mu),
                 TruePsf::Astigmatic { .. } => unreachable!("3-D conditions run in run_astig"),
             }
-            sensor.expose(&mu, &mut rng, &mut raw);
-            let rawf: Vec<f32> = raw.iter().map(|&v| v as f32).collect();
-            roi_cam.correct(&rawf, &mut d);
-            roi_cam.noise(&d, &mut wgt);
-            wgt.iter_mut().for_each(|e| *e = 1.0 / *e);
+            expose_and_correct(&sensor, &roi_cam, &mu, &mut rng, &mut raw, &mut d, &mut wgt);
             let roi = Roi {
                 width: s,
                 height: s,
@@ -259,6 +255,25 @@ fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
     }
 }
 
+/// One frame of expected signal `mu` (e⁻) through the sensor (`raw`,
+/// ADU), corrected with the fitting camera into data `d` (e⁻, eq. 3) and
+/// WLS weights `wgt` = 1/ε² (eq. 9).
+fn expose_and_correct(
+    sensor: &SimCamera,
+    roi_cam: &smlm_core::CameraRoi,
+    mu: &[f64],
+    rng: &mut impl rand::Rng,
+    raw: &mut [u16],
+    d: &mut [f32],
+    wgt: &mut [f32],
+) {
+    sensor.expose(mu, rng, raw);
+    let rawf: Vec<f32> = raw.iter().map(|&v| v as f32).collect();
+    roi_cam.correct(&rawf, d);
+    roi_cam.noise(d, wgt);
+    wgt.iter_mut().for_each(|e| *e = 1.0 / *e);
+}
+
 /// The fitting camera of a correction (the blemish arm flags the bad pixel).
 fn fit_camera(c: &Condition, corr: Correction, measured: &Camera) -> Camera {
     let s = 2 * c.roi_half + 1;
@@ -301,11 +316,7 @@ fn run_astig<E: Estimator>(c: &Condition, corr: Correction, cal: &AstigCalibrati
             let y = hs as f64 + 0.5 + (rng.random::<f64>() - 0.5);
             let t = [x, y, c.photons, c.background, z_nm];
             truth_model.render(&t, s, s, &mut mu);
-            sensor.expose(&mu, &mut rng, &mut raw);
-            let rawf: Vec<f32> = raw.iter().map(|&v| v as f32).collect();
-            roi_cam.correct(&rawf, &mut d);
-            roi_cam.noise(&d, &mut wgt);
-            wgt.iter_mut().for_each(|e| *e = 1.0 / *e);
+            expose_and_correct(&sensor, &roi_cam, &mu, &mut rng, &mut raw, &mut d, &mut wgt);
             let roi = Roi {
                 width: s,
                 height: s,
