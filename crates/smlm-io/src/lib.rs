@@ -24,7 +24,7 @@ pub mod tiff_write;
 pub use atomic::AtomicFile;
 pub use camera_dir::{load_camera, read_camera_toml, write_camera, write_camera_toml, CameraToml};
 pub use error::IoError;
-pub use psf_file::{read_psf, write_psf, PsfFile};
+pub use psf_file::{read_psf, write_psf, PsfFile, SplineSamples};
 pub use record::{Record, Value};
 pub use table::{read_locs_csv, read_truth_csv, write_truth_csv, CsvLocWriter};
 pub use tiff_source::{Hyperstack, TiffSource};
