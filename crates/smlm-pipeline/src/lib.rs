@@ -15,5 +15,6 @@ pub mod calibrate;
 pub mod demo;
 pub mod eval;
 pub mod localize;
+pub mod psf_calibrate;
 
 pub use localize::{localize, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError, StageTimes, Summary};

@@ -1,0 +1,183 @@
+//! PSF calibration from a simulated, noisy bead z-stack on an sCMOS camera
+//! whose PSF is the astigmatic Gaussian itself: the calibration must give
+//! back its curves, the beads' heights, a spline that is the same PSF, and
+//! reject the pair and the aggregate planted among the beads.
+
+use rand::{RngExt, SeedableRng};
+use smlm_core::MemorySource;
+use smlm_fit::{Astig3d, DefocusCurve};
+use smlm_pipeline::psf_calibrate::{calibrate_beads, BeadCalibConfig, Rejection};
+use smlm_sim::{CameraSpec, SimCamera};
+
+const PX_NM: f64 = 100.0;
+
+fn curves() -> (DefocusCurve, DefocusCurve) {
+    let c = |c_nm| DefocusCurve {
+        sigma0_px: 1.3,
+        c_nm,
+        d_nm: 400.0,
+        a: 0.0,
+        b: 0.02,
+    };
+    (c(-250.0), c(250.0))
+}
+
+struct Stack {
+    frames: Vec<Vec<f32>>,
+    w: usize,
+    h: usize,
+    /// Each single bead's height (nm, mean 0) and position (px).
+    beads: Vec<(f64, f64, f64)>,
+    cam: SimCamera,
+}
+
+/// 16 single beads on a 4×4 grid, a pair 2.5 px apart and an aggregate
+/// (3× as bright); 20 000 photons a bead a plane, background 20 e⁻/px;
+/// planes from −800 to +800 nm in 25 nm steps.
+fn bead_stack(seed: u64) -> Stack {
+    let (w, h) = (170usize, 150usize);
+    let cam = SimCamera::new(&CameraSpec {
+        width: w,
+        height: h,
+        seed,
+        ..CameraSpec::default()
+    });
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed + 1);
+    let mut beads = Vec::new();
+    for gy in 0..4 {
+        for gx in 0..4 {
+            beads.push((
+                20.0 * (rng.random::<f64>() - 0.5),
+                20.0 + 30.0 * gx as f64 + rng.random::<f64>(),
+                20.0 + 30.0 * gy as f64 + rng.random::<f64>(),
+            ));
+        }
+    }
+    let mean_h = beads.iter().map(|b| b.0).sum::<f64>() / beads.len() as f64;
+    beads.iter_mut().for_each(|b| b.0 -= mean_h);
+    let (cx, cy) = curves();
+    let mut m = Astig3d::exact(cx, cy, (-2000.0, 2000.0));
+    const R: usize = 12;
+    let side = 2 * R + 1;
+    let mut spot = vec![0.0; side * side];
+    let mut frames = Vec::new();
+    let mut raw = vec![0u16; w * h];
+    for k in 0..65 {
+        let z = -800.0 + 25.0 * k as f64;
+        let mut mu = vec![20.0; w * h];
+        let mut put = |x: f64, y: f64, n: f64, dz: f64, mu: &mut Vec<f64>| {
+            let (c0, r0) = (x as usize - R, y as usize - R);
+            m.render(&[x - c0 as f64, y - r0 as f64, n, 0.0, dz], side, side, &mut spot);
+            for r in 0..side {
+                for c in 0..side {
+                    mu[(r0 + r) * w + c0 + c] += spot[r * side + c];
+                }
+            }
+        };
+        for &(hb, x, y) in &beads {
+            put(x, y, 20000.0, z - hb, &mut mu);
+        }
+        // The pair and the aggregate, in the grid's free column.
+        put(140.3, 30.6, 20000.0, z, &mut mu);
+        put(142.8, 30.6, 20000.0, z, &mut mu);
+        put(140.5, 90.5, 60000.0, z, &mut mu);
+        cam.expose(&mu, &mut rng, &mut raw);
+        frames.push(raw.iter().map(|&v| v as f32).collect());
+    }
+    Stack {
+        frames,
+        w,
+        h,
+        beads,
+        cam,
+    }
+}
+
+#[test]
+fn a_bead_stack_gives_back_its_psf() {
+    let s = bead_stack(41);
+    let roi = s.cam.measured().for_roi(0, 0, s.w, s.h).unwrap();
+    let mut src = MemorySource {
+        width: s.w,
+        height: s.h,
+        frames: s.frames.clone(),
+    };
+    let cfg = BeadCalibConfig {
+        z_step_nm: 25.0,
+        z_first_nm: Some(-800.0),
+        ..BeadCalibConfig::default()
+    };
+    let cal = calibrate_beads(&mut src, &roi, PX_NM, &cfg, |_, _, _| {}).unwrap();
+    // Every single bead used; the pair and the aggregate left out.
+    assert_eq!(cal.beads.len(), 18, "{:?}", cal.beads);
+    let singles: Vec<_> = cal.beads.iter().filter(|b| b.x_px < 130.0).collect();
+    assert_eq!(singles.len(), 16);
+    assert!(singles.iter().all(|b| b.rejected.is_none()), "{singles:?}");
+    let odd: Vec<_> = cal.beads.iter().filter(|b| b.x_px > 130.0).collect();
+    assert_eq!(odd.len(), 2, "{odd:?}");
+    let aggregate = odd.iter().find(|b| b.y_px > 60.0).unwrap();
+    assert_eq!(aggregate.rejected, Some(Rejection::Brightness));
+    let pair = odd.iter().find(|b| b.y_px < 60.0).unwrap();
+    assert!(pair.rejected.is_some(), "{pair:?}");
+    // Heights: each bead's focus relative to the mean, to a few nm (at
+    // 20 000 photons one plane's widths carry ~1 nm of z information).
+    for b in &singles {
+        let t = s
+            .beads
+            .iter()
+            .min_by(|p, q| {
+                ((p.1 - b.x_px).abs() + (p.2 - b.y_px).abs()).total_cmp(&((q.1 - b.x_px).abs() + (q.2 - b.y_px).abs()))
+            })
+            .unwrap();
+        assert!(
+            (b.z_offset_nm - t.0).abs() < 5.0,
+            "bead at {:.1},{:.1}: {} vs {}",
+            b.x_px,
+            b.y_px,
+            b.z_offset_nm,
+            t.0
+        );
+        assert!(
+            (b.x_px - t.1).abs() < 0.02 && (b.y_px - t.2).abs() < 0.02,
+            "{b:?} vs {t:?}"
+        );
+    }
+    // The curves, over the calibrated range.
+    let (tx, ty) = curves();
+    let (z0, z1) = cal.astig.z_range_nm;
+    assert!(z0 <= -700.0 && z1 >= 700.0, "range {z0}..{z1}");
+    for k in 0..=28 {
+        let z = -700.0 + 50.0 * k as f64;
+        let (ex, ey) = (
+            cal.astig.x.sigma(z).0 - tx.sigma(z).0,
+            cal.astig.y.sigma(z).0 - ty.sigma(z).0,
+        );
+        assert!(
+            ex.abs() < 0.02 && ey.abs() < 0.02,
+            "z {z}: σ errors {ex:.4}, {ey:.4} px"
+        );
+    }
+    assert!(cal.curve_residual_rms_nm < 5.0, "{}", cal.curve_residual_rms_nm);
+    // The spline's samples: the PSF at the pixel centres, per photon.
+    let sp = &cal.spline;
+    let (cx, cy) = curves();
+    let mut m = Astig3d::exact(cx, cy, (-2000.0, 2000.0));
+    let hs = (sp.nx - 1) / 2;
+    let mut truth = vec![0.0; sp.nx * sp.ny];
+    let (mut worst, mut peak) = (0.0f64, 0.0f64);
+    for k in 0..sp.nz {
+        let z = sp.z0_nm + k as f64 * sp.z_step_nm;
+        m.render(
+            &[hs as f64 + 0.5, hs as f64 + 0.5, 1.0, 0.0, z],
+            sp.nx,
+            sp.ny,
+            &mut truth,
+        );
+        let plane = &sp.data[k * sp.nx * sp.ny..(k + 1) * sp.nx * sp.ny];
+        for (a, b) in plane.iter().zip(&truth) {
+            worst = worst.max((*a as f64 - b).abs());
+            peak = peak.max(*b);
+        }
+    }
+    assert!(worst < 0.02 * peak, "spline off by {worst:.2e} (peak {peak:.2e})");
+}
