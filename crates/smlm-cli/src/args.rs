@@ -103,6 +103,66 @@ pub enum Calibrate {
     /// Local flat field (eq. 1–2, Gaussian σ = 9 px) from a smooth illumination
     /// series; writes flatfield.tif into the camera directory.
     Flat(FlatArgs),
+    /// 3-D PSF from a bead z-stack: astigmatic defocus curves and a
+    /// cubic-spline PSF in one smlm-psf file, with plots beside it.
+    Psf(PsfCalArgs),
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct PsfCalArgs {
+    /// Bead z-stack (multi-page TIFF): sub-resolution beads, several per
+    /// field, one frame per z step, z increasing with frame order.
+    pub beads: PathBuf,
+    /// Distance between the stack's planes (nm).
+    #[arg(long, value_name = "NM")]
+    pub z_step: f64,
+    /// Pixel size in the sample (nm).
+    #[arg(long, value_name = "NM")]
+    pub pixel_size: f64,
+    /// Camera directory (camera.toml and maps) the stack was taken with.
+    #[arg(long)]
+    pub camera: PathBuf,
+    /// The PSF file to write (smlm-psf TOML); plots go beside it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Sensor position of the stack's top-left pixel, column,row (needed
+    /// when the stack is smaller than the camera maps).
+    #[arg(long, value_name = "X,Y", value_parser = parse_origin)]
+    pub roi_origin: Option<(usize, usize)>,
+    /// z (nm) of the stack's first frame; default: z = 0 where σx = σy
+    /// (the beads' mean astigmatic focus).
+    #[arg(long, value_name = "NM")]
+    pub z0: Option<f64>,
+    /// Calibrate only this z range (nm), LOW:HIGH; default: all that every bead covers.
+    #[arg(long, value_name = "LO:HI", value_parser = parse_range)]
+    pub z_range: Option<(f64, f64)>,
+    /// Half side of the spline's window (px): (2·N+1)² pixels.
+    #[arg(long, value_name = "N", default_value_t = 8)]
+    pub half: usize,
+    /// Smoothing of the spline along z: a Gaussian of this σ in planes (0: none).
+    #[arg(long, value_name = "PLANES", default_value_t = 1.0)]
+    pub z_smooth: f64,
+    /// The model `localize --psf` uses when it is not told (--model).
+    #[arg(long, value_enum, default_value_t = ModelArg::Spline)]
+    pub default_model: ModelArg,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum ModelArg {
+    /// The astigmatic Gaussian (defocus curves σx(z), σy(z)).
+    Astig,
+    /// The cubic spline of the measured PSF.
+    Spline,
+}
+
+impl ModelArg {
+    pub fn file_name(self) -> &'static str {
+        match self {
+            ModelArg::Astig => "astigmatic",
+            ModelArg::Spline => "spline",
+        }
+    }
 }
 
 #[derive(Debug, Args)]

@@ -29,6 +29,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Command::Calibrate(Calibrate::Dark(a)) => calibrate_dark(a),
         Command::Calibrate(Calibrate::Flat(a)) => calibrate_flat(a),
+        Command::Calibrate(Calibrate::Psf(a)) => calibrate_psf(a),
         Command::Localize(a) => localize(a),
         Command::Simulate(a) => simulate(a),
         Command::Crlb(a) => crlb(a),
@@ -169,6 +170,127 @@ fn calibrate_flat(a: FlatArgs) -> Result<()> {
         }
     );
     outln!("wrote {}", a.camera.join("flatfield.tif").display());
+    Ok(())
+}
+
+fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
+    use smlm_pipeline::psf_calibrate::{calibrate_beads, summary_of_rejections, BeadCalibConfig};
+    if !(a.pixel_size.is_finite() && a.pixel_size > 0.0) {
+        bail!("--pixel-size must be a positive number of nm, got {}", a.pixel_size);
+    }
+    if a.out.extension().is_none_or(|e| e != "toml") {
+        bail!("--out {} must name a .toml file (the smlm-psf format)", a.out.display());
+    }
+    let same =
+        |x: &Path, y: &Path| matches!((std::fs::canonicalize(x), std::fs::canonicalize(y)), (Ok(p), Ok(q)) if p == q);
+    if same(&a.out, &a.beads) {
+        bail!("--out {} is the bead stack; choose another file", a.out.display());
+    }
+    let tiff = open_movie(&a.beads)?;
+    let saturation_default = tiff.sample_max_adu();
+    let mut src = tiff;
+    let (w, h) = (src.width(), src.height());
+    let (_, roi) = camera_region(&a.camera, (w, h), a.roi_origin, false, saturation_default, "stack")?;
+    create_parent(&a.out)?;
+    let cfg = BeadCalibConfig {
+        z_step_nm: a.z_step,
+        z_first_nm: a.z0,
+        z_range_nm: a.z_range,
+        half_px: a.half,
+        z_smooth_planes: a.z_smooth,
+    };
+    let pb = bar(src.len(), "planes");
+    let cal = calibrate_beads(&mut src, &roi, a.pixel_size, &cfg, |what, i, n| {
+        if pb.length() != Some(n as u64) {
+            pb.set_length(n as u64);
+            pb.set_message(what.to_string());
+        }
+        pb.set_position(i as u64);
+    })?;
+    pb.finish_and_clear();
+    use smlm_io::psf_file::{Astigmatic, AxisCurve, CalibrationInfo, PsfFile, SplineSamples};
+    let axis = |c: smlm_fit::DefocusCurve| AxisCurve {
+        sigma0_px: c.sigma0_px,
+        c_nm: c.c_nm,
+        d_nm: c.d_nm,
+        a: c.a,
+        b: c.b,
+    };
+    let sp = &cal.spline;
+    let used = cal.used();
+    let psf = PsfFile {
+        model: a.default_model.file_name().into(),
+        pixel_size_nm: a.pixel_size,
+        z_range_nm: [cal.astig.z_range_nm.0, cal.astig.z_range_nm.1],
+        astigmatic: Some(Astigmatic {
+            x: axis(cal.astig.x),
+            y: axis(cal.astig.y),
+        }),
+        spline: Some(SplineSamples {
+            nx: sp.nx,
+            ny: sp.ny,
+            nz: sp.nz,
+            z0_nm: sp.z0_nm,
+            z_step_nm: sp.z_step_nm,
+            samples: sp.data.clone(),
+        }),
+        calibration: Some(CalibrationInfo {
+            beads_used: Some(used as u32),
+            beads_rejected: Some((cal.beads.len() - used) as u32),
+            curve_residual_rms_nm: Some(cal.curve_residual_rms_nm),
+            spline_residual_rms: Some(cal.spline_residual_rms),
+            z_step_nm: Some(a.z_step),
+            source: Some(a.beads.display().to_string()),
+        }),
+        notes: Some(format!(
+            "smlm calibrate psf: z of the first frame {:.1} nm, z increasing with frame order",
+            cal.z_first_nm
+        )),
+    };
+    smlm_io::write_psf(&a.out, &psf)?;
+    let plots = smlm_validate::psf_plots::write(&a.out, &cal, a.pixel_size)?;
+    let (z0, z1) = cal.astig.z_range_nm;
+    outln!(
+        "beads: {} found, {used} used ({})",
+        cal.beads.len(),
+        summary_of_rejections(&cal.beads)
+    );
+    outln!(
+        "z: {z0:.0} to {z1:.0} nm ({} planes of {} nm); the first frame is at z = {:.1} nm{}",
+        sp.nz,
+        sp.z_step_nm,
+        cal.z_first_nm,
+        if a.z0.is_some() {
+            " (--z0)"
+        } else {
+            ", z = 0 where σx = σy"
+        }
+    );
+    outln!(
+        "astigmatic: x in focus at {:.0} nm (σ₀ {:.2} px), y at {:.0} nm (σ₀ {:.2} px); widths about the curves {:.1} nm rms",
+        cal.astig.x.c_nm,
+        cal.astig.x.sigma0_px,
+        cal.astig.y.c_nm,
+        cal.astig.y.sigma0_px,
+        cal.curve_residual_rms_nm
+    );
+    outln!(
+        "spline: {}×{} px × {} planes; the beads about their average {:.2} % of its peak (rms)",
+        sp.nx,
+        sp.ny,
+        sp.nz,
+        100.0 * cal.spline_residual_rms
+    );
+    outln!(
+        "wrote {} (default model {}) and {}",
+        a.out.display(),
+        a.default_model.file_name(),
+        plots
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     Ok(())
 }
 
@@ -332,6 +454,45 @@ fn check_offset_level(src: &mut dyn FrameSource, roi: &smlm_core::CameraRoi, mov
     Ok(())
 }
 
+/// The camera maps for a movie (or stack) of `w`×`h` px at `origin` on the
+/// sensor (required when the movie is smaller than the maps), as medians
+/// with `uncorrected`, with the saturation level of camera.toml or else the
+/// sample type's maximum.
+fn camera_region(
+    camera: &Path,
+    (w, h): (usize, usize),
+    origin: Option<(usize, usize)>,
+    uncorrected: bool,
+    saturation_default: Option<f32>,
+    what: &str,
+) -> Result<(Camera, smlm_core::CameraRoi)> {
+    let toml = smlm_io::read_camera_toml(camera)?;
+    let mut cam = smlm_io::load_camera(camera, Some((w, h)))?;
+    note_unusable(&cam);
+    let (x0, y0) = match origin {
+        Some(o) => o,
+        None if !cam.uniform && w <= cam.width && h <= cam.height && (cam.width, cam.height) != (w, h) => bail!(
+            "the {what} is {w}×{h} px but the camera maps are {}×{} px: give the {what}'s top-left pixel on the sensor with --roi-origin X,Y (column,row)",
+            cam.width,
+            cam.height
+        ),
+        None => (0, 0),
+    };
+    if origin.is_some() {
+        cam = smlm_io::load_camera(camera, Some((x0 + w, y0 + h)))?;
+    }
+    if uncorrected {
+        cam = cam.medians();
+    }
+    let mut roi = cam.for_roi(x0, y0, w, h)?;
+    roi.saturation_adu = toml
+        .saturation
+        .map(|s| s as f32)
+        .or(saturation_default)
+        .unwrap_or(f32::INFINITY);
+    Ok((cam, roi))
+}
+
 fn localize(a: LocalizeArgs) -> Result<()> {
     check_output(&a.out, &a.movie, &a.camera)?;
     let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
@@ -391,30 +552,14 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     if n == 0 {
         bail!("{} has no frames in the chosen channel/slice", a.movie.display());
     }
-    let toml = smlm_io::read_camera_toml(&a.camera)?;
-    let mut cam = smlm_io::load_camera(&a.camera, Some((w, h)))?;
-    note_unusable(&cam);
-    let (x0, y0) = match a.roi_origin {
-        Some(o) => o,
-        None if !cam.uniform && w <= cam.width && h <= cam.height && (cam.width, cam.height) != (w, h) => bail!(
-            "the movie is {w}×{h} px but the camera maps are {}×{} px: give the movie's top-left pixel on the sensor with --roi-origin X,Y (column,row)",
-            cam.width,
-            cam.height
-        ),
-        None => (0, 0),
-    };
-    if a.roi_origin.is_some() {
-        cam = smlm_io::load_camera(&a.camera, Some((x0 + w, y0 + h)))?;
-    }
-    if a.uncorrected {
-        cam = cam.medians();
-    }
-    let mut roi = cam.for_roi(x0, y0, w, h)?;
-    roi.saturation_adu = toml
-        .saturation
-        .map(|s| s as f32)
-        .or(saturation_default)
-        .unwrap_or(f32::INFINITY);
+    let (cam, roi) = camera_region(
+        &a.camera,
+        (w, h),
+        a.roi_origin,
+        a.uncorrected,
+        saturation_default,
+        "movie",
+    )?;
     if is_float {
         check_offset_level(&mut *src, &roi, &a.movie)?;
     }

@@ -13,6 +13,7 @@ pub mod advise;
 pub mod bench;
 pub mod experiment;
 pub mod figures;
+pub mod psf_plots;
 pub mod report;
 
 pub use experiment::{run_condition, Condition, Correction, Outcome, TruePsf};
