@@ -7,6 +7,13 @@
 //! dark signal, plus Gaussian read noise, converted to ADU by the gain and
 //! rounded to uint16. Every frame has its own random stream derived from
 //! (seed, frame), so any frame can be made on its own, in any order.
+//!
+//! PSFs: the pixel-integrated Gaussian, the in-focus high-NA scalar PSF
+//! ([`ScalarPsf`]), the astigmatic Gaussian of a calibration, and a scalar
+//! pupil-function PSF with exact defocus, astigmatism and spherical
+//! aberration ([`PupilPsf`]), a 3-D ground truth that is neither a
+//! Gaussian nor a spline; with it, simulated bead z-stacks for PSF
+//! calibration ([`BeadStack`]).
 
 // Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
 #![allow(
@@ -15,11 +22,15 @@
     clippy::nonminimal_bool
 )]
 
+pub mod beads;
 pub mod camera;
+pub mod pupil;
 pub mod scalar;
 pub mod scene;
 
+pub use beads::{BeadStack, BeadStackSpec, BeadTruth};
 pub use camera::{CameraSpec, SimCamera};
+pub use pupil::{PupilPsf, PupilSpec};
 pub use scalar::ScalarPsf;
 pub use scene::{BadPixel, Layout, Psf, Scene, SceneSpec};
 
