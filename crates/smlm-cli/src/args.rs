@@ -291,6 +291,10 @@ pub enum PsfArg {
     /// Astigmatic 3-D Gaussian of a calibration (--psf-file, or a typical
     /// cylindrical-lens one written as psf.toml), emitters at z in --z-range.
     Astigmatic,
+    /// Scalar pupil-function PSF with exact defocus and astigmatism
+    /// (--astigmatism, --na, --wavelength): neither a Gaussian nor a
+    /// spline, emitters at z in --z-range; the ground truth for calibrations.
+    Pupil,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -331,6 +335,27 @@ pub struct SimulateArgs {
     /// z range (nm) of the emitters for --psf astigmatic, LO:HI.
     #[arg(long, value_name = "LO:HI", value_parser = parse_range, default_value = "-400:400", allow_hyphen_values = true)]
     pub z_range: (f64, f64),
+    /// Astigmatism of the pupil PSF: the Zernike Z₂² coefficient as an RMS
+    /// wavefront error (nm); 80 puts the x and y foci ≈ ±230 nm apart.
+    #[arg(long, value_name = "NM", default_value_t = 80.0)]
+    pub astigmatism: f64,
+    /// Also write a bead z-stack (beads.tif, beads.csv) for `calibrate psf`,
+    /// with this many isolated beads (and --bead-pairs close pairs), imaged
+    /// with --psf pupil's optics on the same camera; 0: none.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub beads: usize,
+    /// Close bead pairs (2–3 px apart) among the beads, which a calibration must reject.
+    #[arg(long, value_name = "N", default_value_t = 2)]
+    pub bead_pairs: usize,
+    /// z of the bead stack's planes (nm), LO:HI, one frame per --bead-z-step.
+    #[arg(long, value_name = "LO:HI", value_parser = parse_range, default_value = "-1000:1000", allow_hyphen_values = true)]
+    pub bead_z_range: (f64, f64),
+    /// Distance between the bead stack's planes (nm).
+    #[arg(long, value_name = "NM", default_value_t = 20.0)]
+    pub bead_z_step: f64,
+    /// Photons per bead per plane (e⁻).
+    #[arg(long, default_value_t = 10000.0)]
+    pub bead_photons: f64,
     /// Numerical aperture of the scalar PSF (oil immersion, n = 1.518).
     #[arg(long, default_value_t = 1.47)]
     pub na: f64,

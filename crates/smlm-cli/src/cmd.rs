@@ -747,6 +747,103 @@ fn sim_psf_file(a: &SimulateArgs) -> Result<std::path::PathBuf> {
     Ok(out)
 }
 
+/// The pupil-function PSF of --na, --wavelength and --astigmatism at --pixel-size.
+fn pupil_psf(a: &SimulateArgs) -> Result<smlm_sim::PupilPsf> {
+    if !(a.astigmatism.is_finite() && a.astigmatism.abs() <= 1000.0) {
+        bail!(
+            "--astigmatism must be between -1000 and 1000 nm rms, got {}",
+            a.astigmatism
+        );
+    }
+    smlm_sim::PupilPsf::new(&smlm_sim::PupilSpec {
+        na: a.na,
+        wavelength_nm: a.wavelength,
+        n_immersion: 1.518,
+        pixel_nm: a.pixel_size,
+        astig_rms_nm: a.astigmatism,
+        ..smlm_sim::PupilSpec::default()
+    })
+    .map_err(anyhow::Error::msg)
+}
+
+/// OUT/beads.tif (a bead z-stack on the simulated camera, the pupil PSF)
+/// and OUT/beads.csv (each bead's position and height); returns the planes.
+fn write_bead_stack(a: &SimulateArgs, sensor: &smlm_sim::SimCamera) -> Result<usize> {
+    let (lo, hi) = a.bead_z_range;
+    if !(a.bead_z_step > 0.0 && a.bead_z_step.is_finite() && hi > lo) {
+        bail!(
+            "--bead-z-step must be positive and --bead-z-range LO:HI with LO < HI, got {} and {lo}:{hi}",
+            a.bead_z_step
+        );
+    }
+    let planes = ((hi - lo) / a.bead_z_step + 1e-9).floor() as usize + 1;
+    if planes > 10_000 {
+        bail!("the bead stack would have {planes} planes; use a larger --bead-z-step");
+    }
+    let psf = pupil_psf(a)?;
+    let (w, h) = a.size;
+    let stack = smlm_sim::BeadStack::new(smlm_sim::BeadStackSpec {
+        width: w,
+        height: h,
+        n_beads: a.beads,
+        n_pairs: a.bead_pairs,
+        photons: a.bead_photons,
+        background_e: a.background.0,
+        z_start_nm: lo,
+        z_step_nm: a.bead_z_step,
+        n_frames: planes,
+        seed: a.seed.wrapping_add(7),
+        ..smlm_sim::BeadStackSpec::default()
+    })
+    .map_err(anyhow::Error::msg)?;
+    let path = a.out.join("beads.tif");
+    let mut wr = StackWriter::create(&path, w, h, planes)?;
+    let mut buf = vec![0u16; w * h];
+    let pb = bar(planes, "bead planes");
+    for k in 0..planes {
+        if smlm_core::cancel::requested() {
+            bail!("interrupted");
+        }
+        stack
+            .render_frame(&psf, sensor, k, &mut buf)
+            .map_err(anyhow::Error::msg)?;
+        wr.push_u16(&buf)?;
+        pb.set_position(k as u64 + 1);
+    }
+    wr.finish()?;
+    pb.finish_and_clear();
+    let mut csv = String::from("\"x [nm]\",\"y [nm]\",\"z_offset [nm]\",paired\n");
+    for b in &stack.beads {
+        csv += &format!(
+            "{},{},{},{}\n",
+            b.x_px * a.pixel_size,
+            b.y_px * a.pixel_size,
+            b.z_offset_nm,
+            u8::from(b.is_paired())
+        );
+    }
+    let mut f = smlm_io::AtomicFile::create(&a.out.join("beads.csv"))?;
+    use std::io::Write;
+    f.write_all(csv.as_bytes()).map_err(|e| f.write_err(e))?;
+    f.commit()?;
+    let mut rec = smlm_io::Record::new();
+    rec.set("smlm", env!("CARGO_PKG_VERSION"))
+        .set("command", command_line())
+        .set("simulated", true)
+        .set("Pixelsize", a.pixel_size)
+        .set("z_step_nm", a.bead_z_step)
+        .set("z_first_nm", lo)
+        .set(
+            "psf",
+            format!(
+                "pupil, NA {}, wavelength {} nm, astigmatism {} nm rms",
+                a.na, a.wavelength, a.astigmatism
+            ),
+        );
+    rec.write(&smlm_io::record::sidecar_path(&path))?;
+    Ok(planes)
+}
+
 fn simulate(a: SimulateArgs) -> Result<()> {
     use smlm_sim::{BadPixel, CameraSpec, Layout, Psf, Scene, SceneSpec, SimCamera};
     if !(a.gain > 0.0 && a.gain.is_finite()) {
@@ -838,6 +935,10 @@ fn simulate(a: SimulateArgs) -> Result<()> {
                     pixel_size_nm: a.pixel_size,
                 }
             }
+            PsfArg::Pupil => Psf::Pupil {
+                psf: std::sync::Arc::new(pupil_psf(&a)?),
+                z_nm: a.z_range,
+            },
         },
         photons: a.photons,
         background: a.background,
@@ -897,6 +998,10 @@ fn simulate(a: SimulateArgs) -> Result<()> {
                     a.z_range.0,
                     a.z_range.1
                 ),
+                PsfArg::Pupil => format!(
+                    "pupil, NA {}, wavelength {} nm, astigmatism {} nm rms (z {}:{} nm)",
+                    a.na, a.wavelength, a.astigmatism, a.z_range.0, a.z_range.1
+                ),
             },
         )
         .set("photons", format!("{}:{}", a.photons.0, a.photons.1))
@@ -922,6 +1027,17 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         write_series("flat.tif", a.flat_frames, &|i, b| {
             sensor.flat_frame(a.seed, i, a.flat_level, b)
         })?;
+    }
+    if a.beads > 0 {
+        let n = write_bead_stack(&a, &sensor)?;
+        outln!(
+            "bead stack: {n} planes of {} beads ({} in close pairs), z {}:{} nm in {} nm steps; wrote beads.tif, beads.csv",
+            a.beads + 2 * a.bead_pairs,
+            2 * a.bead_pairs,
+            a.bead_z_range.0,
+            a.bead_z_range.1,
+            a.bead_z_step
+        );
     }
     outln!(
         "simulated {} frames of {}×{} px, {} emitters on, {} nm pixels; wrote {} (movie.tif, truth.csv, camera/{}{}{})",

@@ -92,7 +92,7 @@ impl AtomicFile {
     }
 
     /// Turns an `io::Error` into an [`IoError::Write`] naming the final path.
-    pub(crate) fn write_err(&self, err: io::Error) -> IoError {
+    pub fn write_err(&self, err: io::Error) -> IoError {
         IoError::Write {
             path: self.dest.clone(),
             err,

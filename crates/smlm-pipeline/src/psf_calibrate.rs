@@ -95,8 +95,10 @@ pub struct Bead {
     pub y_px: f64,
     /// Its focus (σₓ = σ_y) relative to the beads' mean focus (nm).
     pub z_offset_nm: f64,
-    /// Photons per frame (e⁻) near focus.
+    /// Photons per frame (e⁻) in its window near focus.
     pub photons: f64,
+    /// Background (e⁻/px) around it.
+    pub background_e: f64,
     pub rejected: Option<Rejection>,
 }
 
@@ -287,7 +289,37 @@ pub fn calibrate_beads<S: FrameSource>(
         }
         b.x_px = b.x_px.floor() - big as f64 + xr;
         b.y_px = b.y_px.floor() - big as f64 + yr;
-        b.photons = med(2);
+        // Background: the median of the window's border pixels in the
+        // planes near focus, where the spot is compact (a Gaussian's fitted
+        // background takes in the wings of a real PSF). Photons: the
+        // window's light above it near focus — not the Gaussian's N.
+        let (c0, r0) = (b.x_px.floor() as usize - big, b.y_px.floor() as usize - big);
+        let near_focus = |k: usize, r: f64| (k as f64 - focus_frame[i]).abs() <= r;
+        let mut border = Vec::new();
+        for k in (0..nf).filter(|&k| near_focus(k, 5.0)) {
+            for r in 0..side {
+                for c in 0..side {
+                    if r == 0 || c == 0 || r == side - 1 || c == side - 1 {
+                        border.push(stack.at(k, c0 + c, r0 + r));
+                    }
+                }
+            }
+        }
+        let bg = median(border);
+        b.background_e = bg;
+        let sums: Vec<f64> = (0..nf)
+            .filter(|&k| near_focus(k, 3.0))
+            .map(|k| {
+                let mut sum = 0.0;
+                for r in 0..side {
+                    for c in 0..side {
+                        sum += stack.at(k, c0 + c, r0 + r) - bg;
+                    }
+                }
+                sum
+            })
+            .collect();
+        b.photons = median(sums);
     }
     // Aggregates and specks: brightness far from the median bead's.
     let used = |beads: &[Bead]| -> Vec<usize> { (0..beads.len()).filter(|&i| beads[i].rejected.is_none()).collect() };
@@ -557,6 +589,7 @@ fn find_beads(s: &Stack, big: usize) -> Vec<Bead> {
                 y_px: y as f64 + 0.5,
                 z_offset_nm: 0.0,
                 photons: f64::NAN,
+                background_e: f64::NAN,
                 rejected: if edge {
                     Some(Rejection::Edge)
                 } else if near {
@@ -701,6 +734,10 @@ fn z_extent(
         }
         lo = a;
         hi = b;
+    } else {
+        // Planes on whole multiples of the step (z = 0 among them).
+        lo = (lo / step - 1e-9).ceil() * step;
+        hi = (hi / step + 1e-9).floor() * step;
     }
     if !(hi > lo) {
         return Err(PipelineError::Config("the beads' z ranges do not overlap".into()));
@@ -712,19 +749,10 @@ fn z_extent(
 /// resampled at the `planes` (nm) and with the bead on the centre of a
 /// (2·hs + 1)² window: [plane][row][col].
 #[allow(clippy::too_many_arguments)]
-fn resample_bead(
-    s: &Stack,
-    b: &Bead,
-    fits: &[Option<[f64; 6]>],
-    big: usize,
-    hs: usize,
-    planes: &[f64],
-    z_first: f64,
-    step: f64,
-) -> Vec<f64> {
+fn resample_bead(s: &Stack, b: &Bead, big: usize, hs: usize, planes: &[f64], z_first: f64, step: f64) -> Vec<f64> {
     let side = 2 * big + 1;
     let (c0, r0) = (b.x_px.floor() as usize - big, b.y_px.floor() as usize - big);
-    let bg = median(fits.iter().filter_map(|f| f.map(|t| t[3])).collect());
+    let bg = b.background_e;
     // z first: each window pixel's series over the planes.
     let mut zs = vec![0.0; planes.len() * side * side];
     let mut series = vec![0.0; s.nf];

@@ -31,6 +31,13 @@ pub enum Psf {
         z_nm: (f64, f64),
         pixel_size_nm: f64,
     },
+    /// The scalar pupil-function PSF with defocus and astigmatism
+    /// ([`crate::PupilPsf`], neither a Gaussian nor a spline: real data's
+    /// model mismatch), emitters at z drawn uniformly in `z_nm` (nm).
+    Pupil {
+        psf: std::sync::Arc<crate::PupilPsf>,
+        z_nm: (f64, f64),
+    },
 }
 
 impl Psf {
@@ -47,6 +54,10 @@ impl Psf {
             } => {
                 let z = 0.5 * (z_nm.0 + z_nm.1);
                 (cal.x.sigma(z).0 * cal.y.sigma(z).0).sqrt() * pixel_size_nm
+            }
+            Psf::Pupil { psf, z_nm } => {
+                let (sx, sy) = psf.widths_px(0.5 * (z_nm.0 + z_nm.1)).unwrap_or((1.0, 1.0));
+                (sx * sy).sqrt() * psf.spec().pixel_nm
             }
         }
     }
@@ -143,6 +154,27 @@ impl Scene {
                 "the frame ({w}×{h} px) is too small for a {} px margin",
                 spec.margin_px
             ));
+        }
+        if let Psf::Pupil { psf, z_nm } = &spec.psf {
+            if (psf.spec().pixel_nm - spec.pixel_size_nm).abs() > 1e-9 * spec.pixel_size_nm {
+                return Err(format!(
+                    "the pupil PSF is sampled at {} nm pixels but the scene's are {} nm",
+                    psf.spec().pixel_nm,
+                    spec.pixel_size_nm
+                ));
+            }
+            if !(z_nm.0 <= z_nm.1 && z_nm.0.is_finite() && z_nm.1.is_finite()) {
+                return Err(format!(
+                    "the z range must be LO:HI with LO ≤ HI, got {}:{}",
+                    z_nm.0, z_nm.1
+                ));
+            }
+            if psf.max_window_px() < smlm_fit::gauss2d::MAX_SIDE {
+                return Err(format!(
+                    "the pupil PSF repeats every {:.0} px: sample the pupil more finely",
+                    psf.alias_period_px()
+                ));
+            }
         }
         let mut emitters = Vec::new();
         let mut rng = crate::stream(spec.seed, 2, 0);
@@ -275,12 +307,19 @@ impl Scene {
         // same numbers as before).
         for _ in &on {
             zs.push(match &self.spec.psf {
-                Psf::Astigmatic { z_nm: (lo, hi), .. } => Some(lo + (hi - lo) * rng.random::<f64>()),
+                Psf::Astigmatic { z_nm: (lo, hi), .. } | Psf::Pupil { z_nm: (lo, hi), .. } => {
+                    Some(lo + (hi - lo) * rng.random::<f64>())
+                }
                 _ => None,
             });
         }
         let sigma = match &self.spec.psf {
             Psf::Astigmatic { cal, .. } => cal.max_sigma_px(),
+            // The widest spot over the range (the wings carry on beyond).
+            Psf::Pupil { psf, z_nm } => {
+                let w = |z: f64| psf.widths_px(z).map(|(a, b)| a.max(b)).unwrap_or(2.0);
+                w(z_nm.0).max(w(z_nm.1)).max(w(0.5 * (z_nm.0 + z_nm.1)))
+            }
             _ => self.sigma_px(),
         };
         // The scalar PSF has rings: render it over a wider window.
@@ -312,6 +351,10 @@ impl Scene {
                     hh,
                     &mut s.win,
                 ),
+                Psf::Pupil { psf, .. } => {
+                    // The window lies inside the PSF's alias period (checked in Scene::new).
+                    let _ = psf.render_add(x - c0 as f64, y - r0 as f64, z.unwrap_or(0.0), n, ww, hh, &mut s.win);
+                }
                 Psf::Astigmatic { cal, .. } => {
                     let z = z.unwrap_or(0.0);
                     smlm_fit::Astig3d::exact(cal.x, cal.y, cal.z_range_nm).render(

@@ -91,7 +91,8 @@ pub fn write(out: &Path, cal: &BeadCalibration, pixel_nm: f64) -> Result<Vec<Pat
             y_label: yl.into(),
             x_values: xv,
             y_values: yv,
-            z: cells.iter().map(|&(i, j, k)| at(i, j, k)).collect(),
+            // Noise leaves a few samples of the tails just below 0: shown as 0.
+            z: cells.iter().map(|&(i, j, k)| at(i, j, k).max(0.0)).collect(),
             z_label: "fraction of the photons".into(),
             annotate: false,
         };
