@@ -397,9 +397,7 @@ pub fn calibrate_beads<S: FrameSource>(
     let hs = cfg.half_px;
     let mut per_bead: Vec<Option<Vec<f64>>> = vec![None; beads.len()];
     for &i in &used(&beads) {
-        per_bead[i] = Some(resample_bead(
-            &stack, &beads[i], &fits[i], big, hs, &planes, z_first, step,
-        ));
+        per_bead[i] = Some(resample_bead(&stack, &beads[i], big, hs, &planes, z_first, step));
     }
     let mut spline_rms = 0.0;
     let mut avg = Vec::new();
