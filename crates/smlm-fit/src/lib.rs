@@ -8,6 +8,8 @@
 //! - [`fit`]: Levenberg–Marquardt with no heap allocation per fit;
 //!   [`FitBatch`]: the same fits of the Gaussian, eight at a time in SIMD lanes.
 //! - [`fisher`]/[`crlb`]: Cramér–Rao bounds under Poisson + per-pixel read noise.
+//! - [`Spline3d`]: the 3-D PSF of a bead calibration as an interpolating cubic
+//!   spline ([`SplinePsf`] of a [`PsfVolume`]; Babcock & Zhuang 2017, Li et al. 2018).
 
 // Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
@@ -22,6 +24,7 @@ pub mod gauss2d_plane;
 pub mod linalg;
 pub mod lm;
 pub mod model;
+pub mod spline;
 
 pub use astig::{Astig3d, AstigCalibration, DefocusCurve};
 pub use batch::FitBatch;
@@ -31,3 +34,4 @@ pub use gauss2d_fixed::Gauss2dFixedSigma;
 pub use gauss2d_plane::Gauss2dPlane;
 pub use lm::{crlb, fisher, fit, fit_within, FitOutput, FitStatus, LmConfig, PositionBox};
 pub use model::{NormalEq, PsfModel, Roi};
+pub use spline::{PsfVolume, Spline3d, SplinePsf};
