@@ -35,8 +35,9 @@
 //! of the peak; tests/spline.rs, an astigmatic PSF); 20 nm planes add
 //! < 10⁻⁵ rms in z. Speed: one evaluation of value and Jacobian on an 11×11
 //! ROI is a separable contraction of ~5 400 multiply-adds in 8-lane chunks;
-//! a WLS fit from [`PsfModel::start`] costs 1.2–1.6× a [`crate::Gauss2d`]
-//! fit (AVX-512 or AVX2; tests/spline.rs `timing_against_gauss2d`).
+//! a WLS fit from [`PsfModel::start`] costs 1.1–1.35× a [`crate::Gauss2d`]
+//! fit with AVX-512, ≤ 1.6× on the AVX2 path (tests/spline.rs
+//! `timing_against_gauss2d`).
 
 use std::sync::Arc;
 
@@ -132,8 +133,9 @@ pub struct SplinePsf {
     /// [plane][row][column], column fastest.
     coef: Vec<f64>,
     /// The start's scan: the lateral coefficients of the spline at the
-    /// [`Z_SCAN`] planes (z contracted), [row][column] of lane vectors.
-    scan: Vec<[f64; Z_SCAN]>,
+    /// [`Z_SCAN`] planes (z contracted), [row][column] of lane vectors, in
+    /// f32 (one AVX-512 vector; a start value needs no more).
+    scan: Vec<[f32; Z_SCAN]>,
 }
 
 /// The four cubic B-spline weights (and their derivatives) of coefficients
@@ -268,6 +270,16 @@ fn ma<const F: bool>(a: f64, b: f64, c: f64) -> f64 {
     }
 }
 
+/// [`ma`] in f32.
+#[inline(always)]
+fn maf<const F: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if F {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
 /// Σ w[q]·x[q] over four taps.
 #[inline(always)]
 fn dot4<const F: bool>(w: &[f64; 4], x0: f64, x1: f64, x2: f64, x3: f64) -> f64 {
@@ -343,7 +355,7 @@ impl SplinePsf {
             let tz = psf.taps_z(psf.scan_z_nm(k));
             for p in 0..plane {
                 let c = |q: usize| psf.coef[(tz.first as usize + q) * plane + p];
-                psf.scan[p][k] = dot4::<false>(&tz.w, c(0), c(1), c(2), c(3));
+                psf.scan[p][k] = dot4::<false>(&tz.w, c(0), c(1), c(2), c(3)) as f32;
             }
         }
         Ok(psf)
@@ -847,35 +859,54 @@ impl Spline3d {
         let lo = tx.first.clamp(0, gx);
         let hi = (tx.first + n as i64).clamp(lo, gx);
         let (o0, o1) = ((lo - tx.first) as usize, (hi - tx.first) as usize);
-        // y-contracted row; columns outside the grid stay 0.
-        let mut brow = [[0.0f64; Z]; ROW];
+        // y-contracted row (f32); columns outside the grid stay 0. Rows
+        // outside it are read clamped, with weight 0 (no branch per column).
+        let mut brow = [[0.0f32; Z]; MAX_SIDE + 3];
         let (mut ds, mut ss) = ([0.0f64; Z], [0.0f64; Z]);
+        let wx = tx.w.map(|v| v as f32);
         for r in 0..h {
             let gj = ty.first + r as i64;
+            let mut wy = [0.0f32; 4];
+            let mut rowp = [0usize; 4];
+            for b in 0..4 {
+                let j = gj + b as i64;
+                let inside = j >= 0 && j < gy;
+                wy[b] = if inside { ty.w[b] as f32 } else { 0.0 };
+                rowp[b] = j.clamp(0, gy - 1) as usize * psf.gx;
+            }
             for ii in o0..o1 {
                 let gi = (tx.first + ii as i64) as usize;
-                let mut acc = [0.0f64; Z];
-                for b in 0..4 {
-                    let j = gj + b as i64;
-                    if j < 0 || j >= gy {
-                        continue;
-                    }
-                    let v = &psf.scan[j as usize * psf.gx + gi];
-                    for k in 0..Z {
-                        acc[k] = ma::<F>(ty.w[b], v[k], acc[k]);
-                    }
+                let v = |b: usize| &psf.scan[rowp[b] + gi];
+                let (v0, v1, v2, v3) = (v(0), v(1), v(2), v(3));
+                let mut acc = [0.0f32; Z];
+                for k in 0..Z {
+                    acc[k] = maf::<F>(
+                        wy[3],
+                        v3[k],
+                        maf::<F>(wy[2], v2[k], maf::<F>(wy[1], v1[k], wy[0] * v0[k])),
+                    );
                 }
                 brow[ii] = acc;
             }
+            // A row's sums in f32 (≤ 64 terms), the rows' in f64.
+            let (mut rds, mut rss) = ([0.0f32; Z], [0.0f32; Z]);
             let d = &roi.data[r * w..r * w + w];
             for c in 0..w {
-                let dv = d[c] as f64 - b0;
+                let dv = (d[c] as f64 - b0) as f32;
                 let (q0, q1, q2, q3) = (&brow[c], &brow[c + 1], &brow[c + 2], &brow[c + 3]);
                 for k in 0..Z {
-                    let sv = dot4::<F>(&tx.w, q0[k], q1[k], q2[k], q3[k]);
-                    ds[k] = ma::<F>(dv, sv, ds[k]);
-                    ss[k] = ma::<F>(sv, sv, ss[k]);
+                    let sv = maf::<F>(
+                        wx[3],
+                        q3[k],
+                        maf::<F>(wx[2], q2[k], maf::<F>(wx[1], q1[k], wx[0] * q0[k])),
+                    );
+                    rds[k] = maf::<F>(dv, sv, rds[k]);
+                    rss[k] = maf::<F>(sv, sv, rss[k]);
                 }
+            }
+            for k in 0..Z {
+                ds[k] += rds[k] as f64;
+                ss[k] += rss[k] as f64;
             }
         }
         // Σ(d − b0 − n·s)² less the Σ(d − b0)² all planes share.

@@ -316,5 +316,41 @@ fn timing_against_gauss2d() {
             ms / mg,
             fs / fg
         );
+        // The parts: a start, and one evaluation of the WLS normal equations
+        // at the start (fastest of the rounds, per ROI).
+        let fastest = |f: &mut dyn FnMut(&Roi) -> f64| {
+            let mut best = f64::INFINITY;
+            let mut acc = 0.0;
+            for _ in 0..ROUNDS {
+                let t0 = Instant::now();
+                for i in 0..rois.len() {
+                    acc += f(&roi(i));
+                }
+                best = best.min(t0.elapsed().as_secs_f64() / rois.len() as f64);
+            }
+            (best * 1e6, acc)
+        };
+        let (gs, a) = fastest(&mut |r| g.start(r, 5.5, 5.5)[2]);
+        let (ss, b) = fastest(&mut |r| s.start(r, 5.5, 5.5)[4]);
+        let (gstarts, sstarts): (Vec<_>, Vec<_>) = (0..rois.len())
+            .map(|i| (g.start(&roi(i), 5.5, 5.5), s.start(&roi(i), 5.5, 5.5)))
+            .unzip();
+        let mut k = 0;
+        let (ge, c) = fastest(&mut |r| {
+            k += 1;
+            g.normal_equations::<Wls>(&gstarts[k % rois.len()], r)
+                .map_or(0.0, |v| v.0)
+        });
+        let (se, d) = fastest(&mut |r| {
+            k += 1;
+            s.normal_equations::<Wls>(&sstarts[k % rois.len()], r)
+                .map_or(0.0, |v| v.0)
+        });
+        eprintln!(
+            "    start: Gauss2d {gs:.2} µs, spline {ss:.2} µs; one evaluation: Gauss2d {ge:.3} µs, spline {se:.3} µs \
+             ({:.2}×) [{:.0}]",
+            se / ge,
+            a + b + c + d
+        );
     }
 }
