@@ -446,6 +446,38 @@ impl PupilPsf {
         }
     }
 
+    /// The PSF as a spline model's samples ([`smlm_fit::PsfVolume`]): a
+    /// (2·`half_px` + 1)² window of pixel-integrated fractions of one
+    /// photon, the emitter on the centre pixel's centre, at `nz` planes
+    /// z = `z0_nm` + k·`z_step_nm` — a perfect calibration of this PSF.
+    pub fn sample_volume(
+        &self,
+        half_px: usize,
+        z0_nm: f64,
+        z_step_nm: f64,
+        nz: usize,
+    ) -> Result<smlm_fit::PsfVolume, String> {
+        let side = 2 * half_px + 1;
+        let mut data = Vec::with_capacity(side * side * nz);
+        let mut plane = vec![0.0; side * side];
+        for k in 0..nz {
+            plane.iter_mut().for_each(|v| *v = 0.0);
+            let c = half_px as f64 + 0.5;
+            self.render_add(c, c, z0_nm + k as f64 * z_step_nm, 1.0, side, side, &mut plane)?;
+            data.extend(plane.iter().map(|&v| v as f32));
+        }
+        let v = smlm_fit::PsfVolume {
+            nx: side,
+            ny: side,
+            nz,
+            z0_nm,
+            z_step_nm,
+            data,
+        };
+        v.validate()?;
+        Ok(v)
+    }
+
     /// Intensity per nm² (the emitter normalized to 1), before pixel
     /// integration, at points (`xs_nm[i]`, `ys_nm[j]`) relative to the emitter
     /// at defocus `z_nm`, row-major `[j·nx + i]`. For profiles and tests.

@@ -4,7 +4,8 @@
 use rand::RngExt;
 use smlm_core::Camera;
 use smlm_fit::{
-    crlb, fit, Astig3d, AstigCalibration, Estimator, EstimatorKind, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls,
+    crlb, fit, Astig3d, AstigCalibration, Estimator, EstimatorKind, Gauss2d, LmConfig, Mle, PsfModel, Roi, Spline3d,
+    SplinePsf, Wls,
 };
 use smlm_sim::{ScalarPsf, SimCamera};
 use std::sync::Arc;
@@ -19,6 +20,9 @@ pub enum TruePsf {
     /// The astigmatic 3-D Gaussian of a calibration, the emitter at `z_nm`;
     /// fitted with the same model (x, y, N, b, z).
     Astigmatic { cal: AstigCalibration, z_nm: f64 },
+    /// A cubic-spline PSF, the emitter at `z_nm`; fitted with the same
+    /// spline (x, y, N, b, z).
+    Spline { psf: Arc<SplinePsf>, z_nm: f64 },
 }
 
 impl TruePsf {
@@ -28,7 +32,7 @@ impl TruePsf {
             TruePsf::Gaussian { sigma_nm } => *sigma_nm,
             TruePsf::Scalar(p) => p.equivalent_sigma_nm(),
             // Not used by the 3-D fit (its widths come from z).
-            TruePsf::Astigmatic { .. } => f64::NAN,
+            TruePsf::Astigmatic { .. } | TruePsf::Spline { .. } => f64::NAN,
         }
     }
 }
@@ -145,8 +149,16 @@ pub fn run_condition(c: &Condition, corr: Correction) -> Outcome {
 }
 
 fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
-    if let TruePsf::Astigmatic { cal, z_nm } = c.psf {
-        return run_astig::<E>(c, corr, &cal, z_nm);
+    match &c.psf {
+        TruePsf::Astigmatic { cal, z_nm } => {
+            let truth = Astig3d::exact(cal.x, cal.y, cal.z_range_nm);
+            return run_3d::<E, _>(c, corr, Astig3d::from_calibration(cal), truth, *z_nm);
+        }
+        TruePsf::Spline { psf, z_nm } => {
+            let m = Spline3d::new(psf.clone());
+            return run_3d::<E, _>(c, corr, m.clone(), m, *z_nm);
+        }
+        _ => {}
     }
     let hs = c.roi_half;
     let s = 2 * hs + 1;
@@ -181,7 +193,7 @@ fn run_with<E: Estimator>(c: &Condition, corr: Correction) -> Outcome {
                     mu.iter_mut().zip(&tmp[..n]).for_each(|(m, t)| *m += t);
                 }
                 TruePsf::Scalar(psf) => psf.render_add(x, y, c.photons, p, s, s, &mut mu),
-                TruePsf::Astigmatic { .. } => unreachable!("3-D conditions run in run_astig"),
+                TruePsf::Astigmatic { .. } | TruePsf::Spline { .. } => unreachable!("3-D conditions run in run_3d"),
             }
             expose_and_correct(&sensor, &roi_cam, &mu, &mut rng, &mut raw, &mut d, &mut wgt);
             let roi = Roi {
@@ -291,15 +303,20 @@ fn fit_camera(c: &Condition, corr: Correction, measured: &Camera) -> Camera {
     }
 }
 
-/// A 3-D condition: the astigmatic emitter at `z_nm` fitted in x, y, N, b
-/// and z; x and z statistics, CRLBs at the truth with the true read noise.
-fn run_astig<E: Estimator>(c: &Condition, corr: Correction, cal: &AstigCalibration, z_nm: f64) -> Outcome {
+/// A 3-D condition: the emitter at `z_nm` drawn from `truth_model` and
+/// fitted with `model` in x, y, N, b and z (parameters in that order); x
+/// and z statistics, CRLBs at the truth with the true read noise.
+fn run_3d<E: Estimator, M: PsfModel<5>>(
+    c: &Condition,
+    corr: Correction,
+    mut model: M,
+    mut truth_model: M,
+    z_nm: f64,
+) -> Outcome {
     let hs = c.roi_half;
     let s = 2 * hs + 1;
     let n = s * s;
     let p = c.pixel_size_nm;
-    let mut model = Astig3d::from_calibration(cal);
-    let mut truth_model = Astig3d::exact(cal.x, cal.y, cal.z_range_nm);
     let lm = LmConfig::default();
     let (mut mu, mut raw, mut d, mut wgt) = (vec![0.0f64; n], vec![0u16; n], vec![0.0f32; n], vec![0.0f32; n]);
     let (mut ex, mut ez) = (Vec::new(), Vec::new());
@@ -315,7 +332,7 @@ fn run_astig<E: Estimator>(c: &Condition, corr: Correction, cal: &AstigCalibrati
             let x = hs as f64 + 0.5 + (rng.random::<f64>() - 0.5);
             let y = hs as f64 + 0.5 + (rng.random::<f64>() - 0.5);
             let t = [x, y, c.photons, c.background, z_nm];
-            truth_model.render(&t, s, s, &mut mu);
+            truth_model.eval(&t, s, s, |i, m, _| mu[i] = m);
             expose_and_correct(&sensor, &roi_cam, &mu, &mut rng, &mut raw, &mut d, &mut wgt);
             let roi = Roi {
                 width: s,

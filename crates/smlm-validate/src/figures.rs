@@ -956,20 +956,74 @@ fn fig7_calibration() -> smlm_fit::AstigCalibration {
     }
 }
 
-/// Fig. 7: 3-D (astigmatic) localization of a 1000-photon emitter on
-/// background 10 e⁻ over ±400 nm, a 25 e⁻ read-noise pixel 2 px left of it:
-/// corrected against uncorrected against a uniform sensor, in z.
+/// The spline PSF of Fig. 7: a pupil-function PSF (NA 1.45, 680 nm, 60 nm
+/// rms astigmatism) sampled at 70 nm pixels, ±600 nm in 20 nm planes.
+fn fig7_spline() -> std::sync::Arc<smlm_fit::SplinePsf> {
+    let pupil = smlm_sim::PupilPsf::new(&smlm_sim::PupilSpec {
+        pixel_nm: 70.0,
+        astig_rms_nm: 60.0,
+        ..smlm_sim::PupilSpec::default()
+    })
+    .expect("a valid pupil");
+    let v = pupil.sample_volume(10, -600.0, 20.0, 61).expect("a valid volume");
+    std::sync::Arc::new(smlm_fit::SplinePsf::from_volume(&v).expect("a valid spline"))
+}
+
+/// Fig. 7: 3-D localization of a 1000-photon emitter on background 10 e⁻
+/// over ±400 nm, a 25 e⁻ read-noise pixel 2 px left of it: corrected
+/// against uncorrected against a uniform sensor, in z, for the astigmatic
+/// Gaussian and for the cubic spline (each fitted to data of its own model).
 pub fn fig7(scale: Scale, threads: usize) -> Figure {
+    let cal = fig7_calibration();
+    let spline = fig7_spline();
+    let mut tables = Vec::new();
+    let mut plots = Vec::new();
+    let mut checks = Vec::new();
+    for (name, tag) in [("astigmatic Gaussian", ""), ("cubic spline", "_spline")] {
+        let psf = |z: f64| {
+            if tag.is_empty() {
+                TruePsf::Astigmatic { cal, z_nm: z }
+            } else {
+                TruePsf::Spline {
+                    psf: spline.clone(),
+                    z_nm: z,
+                }
+            }
+        };
+        let (t, p, c) = fig7_model(scale, threads, name, tag, &psf);
+        tables.push(t);
+        plots.extend(p);
+        checks.extend(c);
+    }
+    Figure {
+        id: "fig7",
+        title: "Fig. 7 — 3-D localization (astigmatic Gaussian and cubic spline), a 25 e⁻ pixel 2 px left of the emitter".into(),
+        paper: "With map correction the axial precision improves from 60.0 to 27.7 nm and the axial bias from 17.8 to 0.3 nm (1000 photons, background 10 e⁻, ±400 nm), and corrected data localize in 3-D as well as on a uniform sensor.".into(),
+        tables,
+        plots,
+        checks,
+        seconds: 0.0,
+    }
+}
+
+/// Fig. 7 for one 3-D model: its table, plots and checks (files and
+/// labels marked with `tag`).
+fn fig7_model(
+    scale: Scale,
+    threads: usize,
+    name: &str,
+    tag: &str,
+    psf: &(dyn Fn(f64) -> TruePsf + Sync),
+) -> (Table, Vec<Plot>, Vec<Check>) {
     let q = scale == Scale::Quick;
     let frames = if q { 800 } else { 3000 };
     let step = if q { 200 } else { 50 };
     let zs: Vec<f64> = (-400..=400).step_by(step).map(f64::from).collect();
-    let cal = fig7_calibration();
     let corrs = [Correction::Medians, Correction::Maps, Correction::Uniform];
     let jobs: Vec<(f64, Correction)> = zs.iter().flat_map(|&z| corrs.map(|c| (z, c))).collect();
     let res: Vec<Outcome> = par_map(&jobs, threads, |&(z, corr)| {
         let c = Condition {
-            psf: TruePsf::Astigmatic { cal, z_nm: z },
+            psf: psf(z),
             photons: 1000.0,
             background: 10.0,
             roi_half: 7,
@@ -982,7 +1036,7 @@ pub fn fig7(scale: Scale, threads: usize) -> Figure {
         run_condition(&c, corr)
     });
     let mut table = Table {
-        file: "fig7_3d.csv".into(),
+        file: format!("fig7_3d{tag}.csv"),
         columns: [
             "z [nm]",
             "uncorrected_sd_z [nm]",
@@ -995,6 +1049,7 @@ pub fn fig7(scale: Scale, threads: usize) -> Figure {
             "uncorrected_sd_x [nm]",
             "corrected_sd_x [nm]",
             "uniform_sd_x [nm]",
+            "crlb_x [nm]",
         ]
         .map(String::from)
         .to_vec(),
@@ -1021,6 +1076,7 @@ pub fn fig7(scale: Scale, threads: usize) -> Figure {
     // Means over z of precision and |bias| per arm, and corrected/uniform.
     let (mut m_sd, mut m_bias) = ([0.0; 3], [0.0; 3]);
     let mut worst = (1.0f64, f64::NAN);
+    let mut m_ratio = [0.0; 2];
     for (i, &z) in zs.iter().enumerate() {
         let o = [res[3 * i], res[3 * i + 1], res[3 * i + 2]];
         table.rows.push(vec![
@@ -1035,7 +1091,11 @@ pub fn fig7(scale: Scale, threads: usize) -> Figure {
             o[0].sd_x_nm,
             o[1].sd_x_nm,
             o[2].sd_x_nm,
+            o[1].crlb_x_nm,
         ]);
+        for k in 0..2 {
+            m_ratio[k] += [o[1].sd_x_nm / o[1].crlb_x_nm, o[1].sd_z_nm / o[1].crlb_z_nm][k] / zs.len() as f64;
+        }
         for k in 0..3 {
             sd[k].points.push((z, o[k].sd_z_nm));
             bias[k].points.push((z, o[k].bias_z_nm));
@@ -1050,9 +1110,9 @@ pub fn fig7(scale: Scale, threads: usize) -> Figure {
     }
     let plots = vec![
         Plot::Line(
-            "fig7_axial_precision.png".into(),
+            format!("fig7{tag}_axial_precision.png"),
             LinePlot {
-                title: "Fig. 7: axial precision vs z (1000 photons, bg 10 e⁻, 25 e⁻ pixel 2 px left)".into(),
+                title: format!("Fig. 7, {name}: axial precision vs z (1000 photons, bg 10 e⁻, 25 e⁻ pixel 2 px left)"),
                 x_label: "z (nm)".into(),
                 y_label: "sd of z (nm)".into(),
                 series: sd,
@@ -1060,9 +1120,9 @@ pub fn fig7(scale: Scale, threads: usize) -> Figure {
             },
         ),
         Plot::Line(
-            "fig7_axial_bias.png".into(),
+            format!("fig7{tag}_axial_bias.png"),
             LinePlot {
-                title: "Fig. 7: axial bias vs z".into(),
+                title: format!("Fig. 7, {name}: axial bias vs z"),
                 x_label: "z (nm)".into(),
                 y_label: "bias of z (nm)".into(),
                 series: bias,
@@ -1076,7 +1136,12 @@ pub fn fig7(scale: Scale, threads: usize) -> Figure {
     let ratio = m_sd[1] / m_sd[2];
     let checks = vec![
         check(
-            "corrected axial precision within 10 % of the uniform sensor (mean over z)",
+            &format!("{name}: corrected precision at the 3-D CRLB (mean over z of sd/CRLB ≤ 1.10 in x and z)"),
+            m_ratio[0] <= 1.10 + se && m_ratio[1] <= 1.10 + se,
+            format!("corrected sd/CRLB: x {:.3}, z {:.3}", m_ratio[0], m_ratio[1]),
+        ),
+        check(
+            &format!("{name}: corrected axial precision within 10 % of the uniform sensor (mean over z)"),
             (ratio - 1.0).abs() <= 0.10 + se,
             format!(
                 "corrected/uniform sd z = {ratio:.3} (mean {:.1} vs {:.1} nm); worst z point {:.3} at {} nm",
@@ -1084,31 +1149,23 @@ pub fn fig7(scale: Scale, threads: usize) -> Figure {
             ),
         ),
         check(
-            "uncorrected axial precision clearly worse than corrected (mean over z)",
+            &format!("{name}: uncorrected axial precision clearly worse than corrected (mean over z)"),
             m_sd[0] > 1.1 * m_sd[1],
             format!("uncorrected {:.1} nm vs corrected {:.1} nm (×{:.2})", m_sd[0], m_sd[1], m_sd[0] / m_sd[1]),
         ),
         check(
-            "corrected axial bias small (mean absolute bias over z < 3 nm)",
+            &format!("{name}: corrected axial bias small (mean absolute bias over z < 3 nm)"),
             m_bias[1] < 3.0,
             format!("mean absolute bias of z: corrected {:.2} nm, uncorrected {:.2} nm, uniform {:.2} nm", m_bias[1], m_bias[0], m_bias[2]),
         ),
         info(
-            "paper: axial precision 60.0 → 27.7 nm and bias 17.8 → 0.3 nm with correction (interpolated PSF)",
+            &format!("{name}: paper: axial precision 60.0 → 27.7 nm and bias 17.8 → 0.3 nm with correction (interpolated PSF)"),
             m_sd[0] > m_sd[1],
             format!(
-                "this run (astigmatic Gaussian, one 25 e⁻ pixel): precision {:.1} → {:.1} nm, mean absolute bias {:.1} → {:.2} nm",
+                "this run (one 25 e⁻ pixel): precision {:.1} → {:.1} nm, mean absolute bias {:.1} → {:.2} nm",
                 m_sd[0], m_sd[1], m_bias[0], m_bias[1]
             ),
         ),
     ];
-    Figure {
-        id: "fig7",
-        title: "Fig. 7 — 3-D (astigmatic) localization, a 25 e⁻ pixel 2 px left of the emitter".into(),
-        paper: "With map correction the axial precision improves from 60.0 to 27.7 nm and the axial bias from 17.8 to 0.3 nm (1000 photons, background 10 e⁻, ±400 nm), and corrected data localize in 3-D as well as on a uniform sensor.".into(),
-        tables: vec![table],
-        plots,
-        checks,
-        seconds: 0.0,
-    }
+    (table, plots, checks)
 }

@@ -36,6 +36,8 @@ fn quick_validation_passes_its_checks_and_writes_the_report() {
         "fig6_pixel_size.csv",
         "fig7_3d.csv",
         "fig7_axial_precision.png",
+        "fig7_3d_spline.csv",
+        "fig7_spline_axial_precision.png",
     ] {
         assert!(dir.path().join(f).exists(), "{f} missing");
     }
