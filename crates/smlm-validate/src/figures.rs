@@ -1136,12 +1136,12 @@ fn fig7_model(
     let ratio = m_sd[1] / m_sd[2];
     let checks = vec![
         check(
-            &format!("{name}: corrected precision at the 3-D CRLB (mean over z of sd/CRLB ≤ 1.10 in x and z)"),
+            format!("{name}: corrected precision at the 3-D CRLB (mean over z of sd/CRLB ≤ 1.10 in x and z)"),
             m_ratio[0] <= 1.10 + se && m_ratio[1] <= 1.10 + se,
             format!("corrected sd/CRLB: x {:.3}, z {:.3}", m_ratio[0], m_ratio[1]),
         ),
         check(
-            &format!("{name}: corrected axial precision within 10 % of the uniform sensor (mean over z)"),
+            format!("{name}: corrected axial precision within 10 % of the uniform sensor (mean over z)"),
             (ratio - 1.0).abs() <= 0.10 + se,
             format!(
                 "corrected/uniform sd z = {ratio:.3} (mean {:.1} vs {:.1} nm); worst z point {:.3} at {} nm",
@@ -1149,17 +1149,17 @@ fn fig7_model(
             ),
         ),
         check(
-            &format!("{name}: uncorrected axial precision clearly worse than corrected (mean over z)"),
+            format!("{name}: uncorrected axial precision clearly worse than corrected (mean over z)"),
             m_sd[0] > 1.1 * m_sd[1],
             format!("uncorrected {:.1} nm vs corrected {:.1} nm (×{:.2})", m_sd[0], m_sd[1], m_sd[0] / m_sd[1]),
         ),
         check(
-            &format!("{name}: corrected axial bias small (mean absolute bias over z < 3 nm)"),
+            format!("{name}: corrected axial bias small (mean absolute bias over z < 3 nm)"),
             m_bias[1] < 3.0,
             format!("mean absolute bias of z: corrected {:.2} nm, uncorrected {:.2} nm, uniform {:.2} nm", m_bias[1], m_bias[0], m_bias[2]),
         ),
         info(
-            &format!("{name}: paper: axial precision 60.0 → 27.7 nm and bias 17.8 → 0.3 nm with correction (interpolated PSF)"),
+            format!("{name}: paper: axial precision 60.0 → 27.7 nm and bias 17.8 → 0.3 nm with correction (interpolated PSF)"),
             m_sd[0] > m_sd[1],
             format!(
                 "this run (one 25 e⁻ pixel): precision {:.1} → {:.1} nm, mean absolute bias {:.1} → {:.2} nm",
