@@ -230,10 +230,14 @@ pub struct LocalizeArgs {
     /// the movie is smaller than the camera maps).
     #[arg(long, value_name = "X,Y", value_parser = parse_origin)]
     pub roi_origin: Option<(usize, usize)>,
-    /// A 3-D PSF calibration (smlm-psf TOML, model "astigmatic"): fits give z
-    /// too, and the table has z columns; instead of --psf-fwhm.
+    /// A 3-D PSF calibration (smlm-psf TOML, from `calibrate psf`): fits
+    /// give z too, and the table has z columns; instead of --psf-fwhm.
     #[arg(long, value_name = "FILE", conflicts_with = "psf_fwhm")]
     pub psf: Option<PathBuf>,
+    /// Which model of the --psf file: astig (the astigmatic Gaussian) or
+    /// spline (the measured PSF); default: the file's `model`.
+    #[arg(long, value_enum, requires = "psf")]
+    pub model: Option<ModelArg>,
     /// Channel (1-based) of an ImageJ hyperstack with several channels.
     #[arg(long, value_name = "N")]
     pub channel: Option<usize>,
@@ -445,13 +449,16 @@ pub struct CrlbArgs {
     /// PSF σ (nm), instead of --psf-fwhm.
     #[arg(long, value_name = "NM")]
     pub sigma: Option<f64>,
-    /// A 3-D PSF calibration file (smlm-psf TOML, model "astigmatic"): the
-    /// bound of x, y and z at --z.
+    /// A 3-D PSF calibration file (smlm-psf TOML): the bound of x, y and z
+    /// at --z for its model (--model).
     #[arg(long, value_name = "FILE", conflicts_with_all = ["sigma"])]
     pub psf: Option<PathBuf>,
     /// Emitter z (nm) for --psf, on the calibration's axis.
     #[arg(long, value_name = "NM", requires = "psf")]
     pub z: Option<f64>,
+    /// Which model of the --psf file: astig or spline (default: the file's `model`).
+    #[arg(long, value_enum, requires = "psf")]
+    pub model: Option<ModelArg>,
     /// Read noise (e⁻ rms) of every pixel.
     #[arg(long, value_name = "E", default_value_t = 0.0)]
     pub read_noise: f64,

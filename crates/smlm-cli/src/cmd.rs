@@ -1120,9 +1120,11 @@ fn crlb(a: CrlbArgs) -> Result<()> {
     Ok(())
 }
 
-/// The astigmatic model of a PSF calibration file at pixel size
-/// `pixel_size_nm` (the file's own; a different one is an error).
-fn astig_model(path: &Path, pixel_size_nm: f64) -> Result<smlm_fit::Astig3d> {
+/// The 3-D model (`model`, else the file's default) of a PSF calibration
+/// file at pixel size `pixel_size_nm` (the file's own; a different one is
+/// an error).
+fn psf3d_model(path: &Path, pixel_size_nm: f64, model: Option<ModelArg>) -> Result<smlm_pipeline::psf3d::Psf3d> {
+    use smlm_pipeline::psf3d::Psf3d;
     let psf = smlm_io::read_psf(path)?;
     if (psf.pixel_size_nm - pixel_size_nm).abs() > 1e-6 * pixel_size_nm {
         bail!(
@@ -1131,21 +1133,57 @@ fn astig_model(path: &Path, pixel_size_nm: f64) -> Result<smlm_fit::Astig3d> {
             psf.pixel_size_nm
         );
     }
-    let Some(c) = psf.astigmatic else {
-        bail!("{} holds no astigmatic model", path.display());
-    };
-    let curve = |k: smlm_io::psf_file::AxisCurve| smlm_fit::DefocusCurve {
-        sigma0_px: k.sigma0_px,
-        c_nm: k.c_nm,
-        d_nm: k.d_nm,
-        a: k.a,
-        b: k.b,
-    };
-    Ok(smlm_fit::Astig3d::new(
-        curve(c.x),
-        curve(c.y),
-        (psf.z_range_nm[0], psf.z_range_nm[1]),
-    ))
+    let name = model.map_or(psf.model.as_str(), |m| m.file_name());
+    let holds = || psf.models().join(" and ");
+    match name {
+        "spline" => {
+            let Some(s) = &psf.spline else {
+                bail!(
+                    "{} holds no spline model (it holds {}): use --model astig",
+                    path.display(),
+                    holds()
+                );
+            };
+            let v = smlm_fit::PsfVolume {
+                nx: s.nx,
+                ny: s.ny,
+                nz: s.nz,
+                z0_nm: s.z0_nm,
+                z_step_nm: s.z_step_nm,
+                data: s.samples.clone(),
+            };
+            Psf3d::spline(&v).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+        }
+        _ => {
+            let Some(c) = psf.astigmatic else {
+                bail!(
+                    "{} holds no astigmatic model (it holds {}): use --model spline",
+                    path.display(),
+                    holds()
+                );
+            };
+            let curve = |k: smlm_io::psf_file::AxisCurve| smlm_fit::DefocusCurve {
+                sigma0_px: k.sigma0_px,
+                c_nm: k.c_nm,
+                d_nm: k.d_nm,
+                a: k.a,
+                b: k.b,
+            };
+            Ok(Psf3d::Astig(smlm_fit::AstigCalibration {
+                x: curve(c.x),
+                y: curve(c.y),
+                z_range_nm: (psf.z_range_nm[0], psf.z_range_nm[1]),
+            }))
+        }
+    }
+}
+
+/// The astigmatic model of a PSF calibration file (see [`psf3d_model`]).
+fn astig_model(path: &Path, pixel_size_nm: f64) -> Result<smlm_fit::Astig3d> {
+    match psf3d_model(path, pixel_size_nm, Some(ModelArg::Astig))? {
+        smlm_pipeline::psf3d::Psf3d::Astig(c) => Ok(smlm_fit::Astig3d::from_calibration(&c)),
+        _ => unreachable!("asked for the astigmatic model"),
+    }
 }
 
 /// Cramér–Rao variances of a 5-parameter model [x, y, N, b, `last`] (σ or
@@ -1167,21 +1205,26 @@ fn crlb_at_centre<M: smlm_fit::PsfModel<5>>(m: &mut M, a: &CrlbArgs, side: usize
 
 /// `smlm crlb --psf FILE --z NM`: the 3-D bound of the astigmatic model.
 fn crlb_3d(a: &CrlbArgs, path: &Path, side: usize) -> Result<()> {
-    let mut m = astig_model(path, a.pixel_size)?;
+    use smlm_pipeline::psf3d::Psf3d;
+    let model = psf3d_model(path, a.pixel_size, a.model)?;
     let z =
         a.z.context("--psf needs --z NM (the emitter's z on the calibration's axis)")?;
-    let (z0, z1) = m.z_range_nm;
+    let (z0, z1) = model.z_range_nm();
     if !(z >= z0 && z <= z1) {
         bail!(
             "--z {z} nm is outside the calibrated range {z0} to {z1} nm of {}",
             path.display()
         );
     }
-    let v = crlb_at_centre(&mut m, a, side, z);
-    let (sx, sy) = m.sigmas(z);
+    let v = match &model {
+        Psf3d::Astig(c) => crlb_at_centre(&mut smlm_fit::Astig3d::from_calibration(c), a, side, z),
+        Psf3d::Spline(s) => crlb_at_centre(&mut smlm_fit::Spline3d::new(s.psf.clone()), a, side, z),
+    };
+    let (sx, sy) = model.widths_px(z);
     let p = a.pixel_size;
     outln!(
-        "CRLB of the astigmatic Gaussian at z = {z} nm (σx {:.1} nm, σy {:.1} nm; x, y, z, photons, background free; {side}×{side} px ROI, emitter at the centre of the central pixel; Poisson + {} e⁻ read noise):",
+        "CRLB of the {} model at z = {z} nm (σx {:.1} nm, σy {:.1} nm; x, y, z, photons, background free; {side}×{side} px ROI, emitter at the centre of the central pixel; Poisson + {} e⁻ read noise):",
+        model.name(),
         sx * p,
         sy * p,
         a.read_noise

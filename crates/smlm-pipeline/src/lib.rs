@@ -15,6 +15,7 @@ pub mod calibrate;
 pub mod demo;
 pub mod eval;
 pub mod localize;
+pub mod psf3d;
 pub mod psf_calibrate;
 
 pub use localize::{localize, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError, StageTimes, Summary};
