@@ -140,8 +140,9 @@ pub struct PsfCalArgs {
     /// Half side of the spline's window (px): (2·N+1)² pixels.
     #[arg(long, value_name = "N", default_value_t = 8)]
     pub half: usize,
-    /// Smoothing of the spline along z: a Gaussian of this σ in planes (0: none).
-    #[arg(long, value_name = "PLANES", default_value_t = 1.0)]
+    /// Smoothing of the spline along z: the width (nm) of a Whittaker
+    /// smoother (third differences; 0: none).
+    #[arg(long, value_name = "NM", default_value_t = 40.0)]
     pub z_smooth: f64,
     /// The model `localize --psf` uses when it is not told (--model).
     #[arg(long, value_enum, default_value_t = ModelArg::Spline)]

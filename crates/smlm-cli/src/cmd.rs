@@ -197,7 +197,7 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         z_first_nm: a.z0,
         z_range_nm: a.z_range,
         half_px: a.half,
-        z_smooth_planes: a.z_smooth,
+        z_smooth_nm: a.z_smooth,
     };
     let pb = bar(src.len(), "planes");
     let cal = calibrate_beads(&mut src, &roi, a.pixel_size, &cfg, |what, i, n| {

@@ -17,8 +17,8 @@
 //!    the bead sits on a pixel centre — by cubic B-spline interpolation,
 //!    scaled by the bead's photons, and averaged over the beads (Li et al.,
 //!    Nat. Methods 2018); beads that disagree with the average (a neighbour,
-//!    an aggregate) are left out and the average made again; a light
-//!    Gaussian smoothing along z. Each sample is then the fraction of an
+//!    an aggregate) are left out and the average made again; a Whittaker
+//!    smoother along z (about 40 nm wide). Each sample is then the fraction of an
 //!    emitter's photons in that pixel.
 
 use smlm_core::{CameraRoi, FrameSource};
@@ -38,8 +38,10 @@ pub struct BeadCalibConfig {
     pub z_range_nm: Option<(f64, f64)>,
     /// Half side of the spline's window (px): it is (2·half + 1)² pixels.
     pub half_px: usize,
-    /// Gaussian smoothing of the spline along z, σ in planes (0: none).
-    pub z_smooth_planes: f64,
+    /// Smoothing of the spline along z: the width (nm) of a Whittaker
+    /// smoother (0: none); the beads' photon noise in each plane would
+    /// otherwise make z jitter.
+    pub z_smooth_nm: f64,
 }
 
 impl Default for BeadCalibConfig {
@@ -49,7 +51,7 @@ impl Default for BeadCalibConfig {
             z_first_nm: None,
             z_range_nm: None,
             half_px: 8,
-            z_smooth_planes: 1.0,
+            z_smooth_nm: 40.0,
         }
     }
 }
@@ -166,11 +168,8 @@ pub fn calibrate_beads<S: FrameSource>(
             cfg.z_step_nm
         )));
     }
-    if !(cfg.z_smooth_planes.is_finite() && (0.0..=10.0).contains(&cfg.z_smooth_planes)) {
-        return Err(bad(format!(
-            "--z-smooth must be 0 to 10 planes, got {}",
-            cfg.z_smooth_planes
-        )));
+    if !(cfg.z_smooth_nm.is_finite() && (0.0..=500.0).contains(&cfg.z_smooth_nm)) {
+        return Err(bad(format!("--z-smooth must be 0 to 500 nm, got {}", cfg.z_smooth_nm)));
     }
     if !(3..=24).contains(&cfg.half_px) {
         return Err(bad(format!("--half must be 3 to 24 px, got {}", cfg.half_px)));
@@ -427,7 +426,7 @@ pub fn calibrate_beads<S: FrameSource>(
         }
     }
     let side_s = 2 * hs + 1;
-    smooth_z(&mut avg, side_s * side_s, nz, cfg.z_smooth_planes);
+    smooth_z(&mut avg, side_s * side_s, nz, cfg.z_smooth_nm / step);
     let spline = PsfSamples {
         nx: side_s,
         ny: side_s,
@@ -878,28 +877,66 @@ fn rms_diff(a: &[f64], b: &[f64]) -> f64 {
     (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.len().max(1) as f64).sqrt()
 }
 
-/// Gaussian smoothing along z (σ in planes) of `nz` planes of `plane` samples,
-/// the kernel renormalized at the ends.
-fn smooth_z(v: &mut [f64], plane: usize, nz: usize, sigma: f64) {
-    if sigma <= 0.0 {
+/// Smoothing along z of `nz` planes of `plane` samples by penalized least
+/// squares (the Whittaker smoother, Eilers, Anal. Chem. 2003): each pixel's
+/// profile f minimizes |y − f|² + λ|D₃f|², D₃ the third differences, with
+/// λ = `width`⁶ (a smoothing width of about `width` planes). The penalty
+/// leaves quadratic trends untouched, so a peak in z keeps its height and
+/// curvature better than under a Gaussian blur of the same noise reduction.
+fn smooth_z(v: &mut [f64], plane: usize, nz: usize, width: f64) {
+    if width <= 0.0 || nz < 4 {
         return;
     }
-    let r = (3.0 * sigma).ceil() as isize;
-    let k: Vec<f64> = (-r..=r)
-        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
-        .collect();
-    let src = v.to_vec();
-    for z in 0..nz as isize {
-        for p in 0..plane {
-            let (mut s, mut wsum) = (0.0, 0.0);
-            for (j, &kw) in k.iter().enumerate() {
-                let zz = z + j as isize - r;
-                if zz >= 0 && zz < nz as isize {
-                    s += kw * src[zz as usize * plane + p];
-                    wsum += kw;
-                }
+    let lambda = width.powi(6);
+    // A = I + λ·D₃ᵀD₃ (dense; nz is at most a few hundred planes).
+    let mut a = vec![0.0; nz * nz];
+    for i in 0..nz {
+        a[i * nz + i] = 1.0;
+    }
+    let d = [-1.0, 3.0, -3.0, 1.0];
+    for r in 0..nz - 3 {
+        for (p, &dp) in d.iter().enumerate() {
+            for (q, &dq) in d.iter().enumerate() {
+                a[(r + p) * nz + r + q] += lambda * dp * dq;
             }
-            v[z as usize * plane + p] = s / wsum;
+        }
+    }
+    // Cholesky A = L·Lᵀ, once for every pixel.
+    let mut l = vec![0.0; nz * nz];
+    for i in 0..nz {
+        for j in 0..=i {
+            let mut sum = a[i * nz + j];
+            for k in 0..j {
+                sum -= l[i * nz + k] * l[j * nz + k];
+            }
+            l[i * nz + j] = if i == j {
+                sum.max(1e-300).sqrt()
+            } else {
+                sum / l[j * nz + j]
+            };
+        }
+    }
+    let mut y = vec![0.0; nz];
+    for p in 0..plane {
+        for k in 0..nz {
+            y[k] = v[k * plane + p];
+        }
+        for i in 0..nz {
+            let mut sum = y[i];
+            for k in 0..i {
+                sum -= l[i * nz + k] * y[k];
+            }
+            y[i] = sum / l[i * nz + i];
+        }
+        for i in (0..nz).rev() {
+            let mut sum = y[i];
+            for k in i + 1..nz {
+                sum -= l[k * nz + i] * y[k];
+            }
+            y[i] = sum / l[i * nz + i];
+        }
+        for k in 0..nz {
+            v[k * plane + p] = y[k];
         }
     }
 }

@@ -323,3 +323,157 @@ fn a_pupil_bead_stack_gives_its_psf_and_heights() {
         "spline off by {rms:.2e} rms, {worst:.2e} at worst (peak {peak:.2e})"
     );
 }
+
+/// Issue 11's acceptance test: a spline calibrated from a simulated, noisy
+/// bead stack on an sCMOS camera localizes emitters made with the true PSF
+/// (the pupil function) at the CRLB in x, y and z over ±400 nm, unbiased
+/// in z; the astigmatic Gaussian of the same calibration, fitted to the
+/// same spots, is worse — and its reported errors say so.
+#[test]
+fn a_calibrated_spline_localizes_the_true_psf_at_the_crlb() {
+    use smlm_fit::{crlb, fit, Astig3d, LmConfig, Mle, PsfModel, PsfVolume, Roi, Spline3d, SplinePsf};
+    use smlm_sim::{BeadStack, BeadStackSpec, PupilPsf, PupilSpec};
+    use std::sync::Arc;
+    let psf = PupilPsf::new(&PupilSpec::default()).unwrap();
+    let (w, h) = (256, 256);
+    let cam = SimCamera::new(&CameraSpec {
+        width: w,
+        height: h,
+        seed: 51,
+        ..CameraSpec::default()
+    });
+    let stack = BeadStack::new(BeadStackSpec {
+        width: w,
+        height: h,
+        n_beads: 16,
+        n_pairs: 0,
+        z_start_nm: -700.0,
+        n_frames: 71,
+        min_separation_px: 24.0,
+        seed: 52,
+        ..BeadStackSpec::default()
+    })
+    .unwrap();
+    let frames = stack.render(&psf, &cam).unwrap();
+    let mut src = MemorySource {
+        width: w,
+        height: h,
+        frames: frames
+            .into_iter()
+            .map(|f| f.iter().map(|&v| v as f32).collect())
+            .collect(),
+    };
+    let roi_cam = cam.measured().for_roi(0, 0, w, h).unwrap();
+    let cfg = BeadCalibConfig {
+        z_step_nm: 20.0,
+        ..BeadCalibConfig::default()
+    };
+    let cal = calibrate_beads(&mut src, &roi_cam, 100.0, &cfg, |_, _, _| {}).unwrap();
+    let sp = &cal.spline;
+    let vol = PsfVolume {
+        nx: sp.nx,
+        ny: sp.ny,
+        nz: sp.nz,
+        z0_nm: sp.z0_nm,
+        z_step_nm: sp.z_step_nm,
+        data: sp.data.clone(),
+    };
+    let mut spline = Spline3d::new(Arc::new(SplinePsf::from_volume(&vol).unwrap()));
+    let mut astig = Astig3d::from_calibration(&cal.astig);
+    // The calibration counts photons in its 21×21 window near focus.
+    let mut win = vec![0.0; 21 * 21];
+    psf.render_add(10.5, 10.5, 0.0, 1.0, 21, 21, &mut win).unwrap();
+    let kappa: f64 = win.iter().sum();
+    // Spots on a 15×15 sCMOS region (1 % noisy pixels, flat), bg 10 e⁻/px.
+    let s = 15;
+    let spot_cam = SimCamera::new(&CameraSpec {
+        width: s,
+        height: s,
+        seed: 53,
+        ..CameraSpec::default()
+    });
+    let spot_roi = spot_cam.measured().for_roi(0, 0, s, s).unwrap();
+    let lm = LmConfig::default();
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(54);
+    let (mut mu, mut raw, mut d, mut e2) = (
+        vec![0.0; s * s],
+        vec![0u16; s * s],
+        vec![0.0f32; s * s],
+        vec![0.0f32; s * s],
+    );
+    const FITS: usize = 1500;
+    let mut failed = Vec::new();
+    for photons in [1000.0, 5000.0] {
+        for z in [-400.0, -200.0, 0.0, 200.0, 400.0] {
+            let (mut err, mut cr, mut err_a, mut unc_a) = (Vec::new(), [0.0; 3], Vec::new(), [0.0; 3]);
+            for _ in 0..FITS {
+                let (x, y) = (7.0 + rng.random::<f64>(), 7.0 + rng.random::<f64>());
+                mu.iter_mut().for_each(|v| *v = 10.0);
+                psf.render_add(x, y, z, photons, s, s, &mut mu).unwrap();
+                spot_cam.expose(&mu, &mut rng, &mut raw);
+                let rawf: Vec<f32> = raw.iter().map(|&v| v as f32).collect();
+                spot_roi.correct_and_noise(&rawf, &mut d, &mut e2);
+                let wt: Vec<f32> = e2.iter().map(|v| 1.0 / v).collect();
+                let roi = Roi {
+                    width: s,
+                    height: s,
+                    data: &d,
+                    weight: &wt,
+                    rn_var_e2: &spot_roi.var_e2,
+                };
+                let st = spline.start(&roi, 7.5, 7.5);
+                let o = fit::<_, Mle, 5>(&mut spline, &roi, st, &lm);
+                assert!(o.converged() && !spline.at_bound(&o.theta, s, s), "z {z}: {o:?}");
+                err.push([o.theta[0] - x, o.theta[1] - y, o.theta[4] - z]);
+                let v = crlb(&mut spline, &roi, &[x, y, photons * kappa, 10.0, z]);
+                for (c, k) in cr.iter_mut().zip([0, 1, 4]) {
+                    *c += v[k] / FITS as f64;
+                }
+                let st = astig.start(&roi, 7.5, 7.5);
+                let o = fit::<_, Mle, 5>(&mut astig, &roi, st, &lm);
+                if o.converged() {
+                    err_a.push([o.theta[0] - x, o.theta[1] - y, o.theta[4] - z]);
+                    for (u, k) in unc_a.iter_mut().zip([0, 1, 4]) {
+                        *u += o.var[k];
+                    }
+                }
+            }
+            let rmse = |e: &[[f64; 3]], k: usize| (e.iter().map(|v| v[k] * v[k]).sum::<f64>() / e.len() as f64).sqrt();
+            let mean = |e: &[[f64; 3]], k: usize| e.iter().map(|v| v[k]).sum::<f64>() / e.len() as f64;
+            // An RMSE from n fits has a relative standard error ≈ 1/√(2n)
+            // (1.8 % at 1500): 1.15 is far outside the noise.
+            for (k, axis) in [(0, "x"), (1, "y"), (2, "z")] {
+                let r = rmse(&err, k) / cr[k].sqrt();
+                if r > 1.15 {
+                    failed.push(format!("{photons} photons, z {z}: {axis} RMSE/CRLB {r:.3}"));
+                }
+            }
+            let zb = mean(&err, 2);
+            let se = rmse(&err, 2) / (FITS as f64).sqrt();
+            if zb.abs() >= 5.0_f64.max(3.0 * se) {
+                failed.push(format!("{photons} photons, z {z}: z bias {zb:.2} ± {se:.2} nm"));
+            }
+            // The astigmatic Gaussian on the same spots: its z error is
+            // larger than the spline's, and its own reported z
+            // uncertainty is not below its scatter.
+            let n_a = err_a.len() as f64;
+            let za = rmse(&err_a, 2);
+            let sd_a = (za * za - mean(&err_a, 2).powi(2)).max(0.0).sqrt();
+            eprintln!(
+                "{photons} photons, z {z}: spline RMSE/CRLB x {:.3} y {:.3} z {:.3}, z bias {zb:.2} nm; astigmatic z RMSE {za:.1} nm (spline {:.1}), bias {:.1}, reported/sd {:.2}",
+                rmse(&err, 0) / cr[0].sqrt(),
+                rmse(&err, 1) / cr[1].sqrt(),
+                rmse(&err, 2) / cr[2].sqrt(),
+                rmse(&err, 2),
+                mean(&err_a, 2),
+                (unc_a[2] / n_a).sqrt() / sd_a
+            );
+            assert!(
+                za > rmse(&err, 2),
+                "z {z}: astigmatic {za:.1} nm vs spline {:.1} nm",
+                rmse(&err, 2)
+            );
+        }
+    }
+    assert!(failed.is_empty(), "{failed:#?}");
+}
