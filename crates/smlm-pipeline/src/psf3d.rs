@@ -29,21 +29,45 @@ impl SplineModel {
         let (z0, _) = psf.z_range_nm();
         let step = psf.z_step_nm();
         let (hx, hy) = (((nx - 1) / 2) as isize, ((ny - 1) / 2) as isize);
+        // Gaussian-weighted second moments, the weight's width iterated
+        // to the measured width: exact for a Gaussian, and the core's width
+        // for a real PSF, whose faint wings would swamp plain moments.
         let widths_px = (0..nz)
             .map(|k| {
                 let z = z0 + k as f64 * step;
-                let (mut m0, mut mx, mut my) = (0.0, 0.0, 0.0);
+                let mut vals = Vec::with_capacity(nx * ny);
                 for j in -hy..=hy {
                     for i in -hx..=hx {
-                        let v = psf.value(i as f64, j as f64, z).max(0.0);
-                        m0 += v;
-                        mx += v * (i * i) as f64;
-                        my += v * (j * j) as f64;
+                        vals.push((i as f64, j as f64, psf.value(i as f64, j as f64, z).max(0.0)));
                     }
                 }
-                // A pixel's own width adds 1/12 px² to a second moment.
-                let w = |m: f64| (m / m0.max(1e-300) - 1.0 / 12.0).max(0.01).sqrt();
-                (w(mx), w(my))
+                let (mut sx, mut sy) = (1.5f64, 1.5f64);
+                for _ in 0..30 {
+                    let (mut m0, mut mx, mut my) = (0.0, 0.0, 0.0);
+                    for &(i, j, v) in &vals {
+                        let g = v * (-(i * i) / (2.0 * sx * sx) - (j * j) / (2.0 * sy * sy)).exp();
+                        m0 += g;
+                        mx += g * i * i;
+                        my += g * j * j;
+                    }
+                    // Weighted moment m of a Gaussian σ under a weight of width s:
+                    // m = σ²s²/(σ² + s²), so σ² = m·s²/(s² − m).
+                    let solve = |m: f64, s: f64| {
+                        let m = (m / m0.max(1e-300)).max(1e-6);
+                        if m < 0.95 * s * s {
+                            (m * s * s / (s * s - m)).sqrt()
+                        } else {
+                            2.0 * s
+                        }
+                    };
+                    let (nx_, ny_) = (solve(mx, sx).clamp(0.3, 20.0), solve(my, sy).clamp(0.3, 20.0));
+                    let done = (nx_ - sx).abs() < 1e-4 && (ny_ - sy).abs() < 1e-4;
+                    (sx, sy) = (nx_, ny_);
+                    if done {
+                        break;
+                    }
+                }
+                (sx, sy)
             })
             .collect();
         SplineModel { psf, widths_px }
