@@ -300,6 +300,9 @@ pub enum PsfArg {
     /// (--astigmatism, --na, --wavelength): neither a Gaussian nor a
     /// spline, emitters at z in --z-range; the ground truth for calibrations.
     Pupil,
+    /// The cubic-spline PSF of a calibration (--psf-file, from `calibrate
+    /// psf`), emitters at z in --z-range.
+    Spline,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -334,7 +337,7 @@ pub struct SimulateArgs {
     pub psf: PsfArg,
     /// PSF calibration for --psf astigmatic (smlm-psf TOML); default: a
     /// typical one (σ₀ 1.2 px, foci at ∓200 nm, depth 400 nm), written as
-    /// OUT/psf.toml either way.
+    /// OUT/psf.toml either way. Required for --psf spline.
     #[arg(long, value_name = "FILE")]
     pub psf_file: Option<PathBuf>,
     /// z range (nm) of the emitters for --psf astigmatic, LO:HI.

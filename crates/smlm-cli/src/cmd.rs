@@ -939,6 +939,31 @@ fn simulate(a: SimulateArgs) -> Result<()> {
                 psf: std::sync::Arc::new(pupil_psf(&a)?),
                 z_nm: a.z_range,
             },
+            PsfArg::Spline => {
+                let Some(f) = &a.psf_file else {
+                    bail!(
+                        "--psf spline needs --psf-file FILE (a calibration with a spline, from `smlm calibrate psf`)"
+                    );
+                };
+                let model = psf3d_model(f, a.pixel_size, Some(ModelArg::Spline))?;
+                let smlm_pipeline::psf3d::Psf3d::Spline(sp) = &model else {
+                    unreachable!("asked for the spline")
+                };
+                let (lo, hi) = a.z_range;
+                let (z0, z1) = model.z_range_nm();
+                if !(lo <= hi && lo >= z0 && hi <= z1) {
+                    bail!("--z-range {lo}:{hi} must lie in the calibrated range {z0}:{z1} nm");
+                }
+                // The calibration travels with the movie, as for --psf astigmatic.
+                std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+                smlm_io::write_psf(&a.out.join("psf.toml"), &smlm_io::read_psf(f)?)?;
+                Psf::Spline {
+                    psf: sp.psf.clone(),
+                    z_nm: a.z_range,
+                    pixel_size_nm: a.pixel_size,
+                    widest_px: model.max_sigma_px(),
+                }
+            }
         },
         photons: a.photons,
         background: a.background,
@@ -1002,6 +1027,12 @@ fn simulate(a: SimulateArgs) -> Result<()> {
                     "pupil, NA {}, wavelength {} nm, astigmatism {} nm rms (z {}:{} nm)",
                     a.na, a.wavelength, a.astigmatism, a.z_range.0, a.z_range.1
                 ),
+                PsfArg::Spline => format!(
+                    "spline, {} (z {}:{} nm)",
+                    a.out.join("psf.toml").display(),
+                    a.z_range.0,
+                    a.z_range.1
+                ),
             },
         )
         .set("photons", format!("{}:{}", a.photons.0, a.photons.1))
@@ -1049,7 +1080,11 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         a.out.display(),
         if a.dark_frames > 0 { ", dark.tif" } else { "" },
         if a.flat_frames > 0 { ", flat.tif" } else { "" },
-        if a.psf == PsfArg::Astigmatic { ", psf.toml" } else { "" }
+        if matches!(a.psf, PsfArg::Astigmatic | PsfArg::Spline) {
+            ", psf.toml"
+        } else {
+            ""
+        }
     );
     Ok(())
 }

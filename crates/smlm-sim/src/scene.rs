@@ -38,6 +38,14 @@ pub enum Psf {
         psf: std::sync::Arc<crate::PupilPsf>,
         z_nm: (f64, f64),
     },
+    /// A cubic-spline PSF (a calibration's), emitters at z drawn uniformly
+    /// in `z_nm` (nm); `widest_px` sizes the render window.
+    Spline {
+        psf: std::sync::Arc<smlm_fit::SplinePsf>,
+        z_nm: (f64, f64),
+        pixel_size_nm: f64,
+        widest_px: f64,
+    },
 }
 
 impl Psf {
@@ -59,6 +67,11 @@ impl Psf {
                 let (sx, sy) = psf.widths_px(0.5 * (z_nm.0 + z_nm.1)).unwrap_or((1.0, 1.0));
                 (sx * sy).sqrt() * psf.spec().pixel_nm
             }
+            Psf::Spline {
+                widest_px,
+                pixel_size_nm,
+                ..
+            } => widest_px * pixel_size_nm,
         }
     }
 
@@ -307,9 +320,9 @@ impl Scene {
         // same numbers as before).
         for _ in &on {
             zs.push(match &self.spec.psf {
-                Psf::Astigmatic { z_nm: (lo, hi), .. } | Psf::Pupil { z_nm: (lo, hi), .. } => {
-                    Some(lo + (hi - lo) * rng.random::<f64>())
-                }
+                Psf::Astigmatic { z_nm: (lo, hi), .. }
+                | Psf::Pupil { z_nm: (lo, hi), .. }
+                | Psf::Spline { z_nm: (lo, hi), .. } => Some(lo + (hi - lo) * rng.random::<f64>()),
                 _ => None,
             });
         }
@@ -320,6 +333,7 @@ impl Scene {
                 let w = |z: f64| psf.widths_px(z).map(|(a, b)| a.max(b)).unwrap_or(2.0);
                 w(z_nm.0).max(w(z_nm.1)).max(w(0.5 * (z_nm.0 + z_nm.1)))
             }
+            Psf::Spline { widest_px, .. } => *widest_px,
             _ => self.sigma_px(),
         };
         // The scalar PSF has rings: render it over a wider window.
@@ -355,6 +369,12 @@ impl Scene {
                     // The window lies inside the PSF's alias period (checked in Scene::new).
                     let _ = psf.render_add(x - c0 as f64, y - r0 as f64, z.unwrap_or(0.0), n, ww, hh, &mut s.win);
                 }
+                Psf::Spline { psf, .. } => smlm_fit::Spline3d::new(psf.clone()).render(
+                    &[x - c0 as f64, y - r0 as f64, n, 0.0, z.unwrap_or(0.0)],
+                    ww,
+                    hh,
+                    &mut s.win,
+                ),
                 Psf::Astigmatic { cal, .. } => {
                     let z = z.unwrap_or(0.0);
                     smlm_fit::Astig3d::exact(cal.x, cal.y, cal.z_range_nm).render(
