@@ -135,7 +135,7 @@ pub struct PsfCalArgs {
     #[arg(long, value_name = "NM")]
     pub z0: Option<f64>,
     /// Calibrate only this z range (nm), LOW:HIGH; default: all that every bead covers.
-    #[arg(long, value_name = "LO:HI", value_parser = parse_range)]
+    #[arg(long, value_name = "LO:HI", value_parser = parse_range, allow_hyphen_values = true)]
     pub z_range: Option<(f64, f64)>,
     /// Half side of the spline's window (px): (2·N+1)² pixels.
     #[arg(long, value_name = "N", default_value_t = 8)]

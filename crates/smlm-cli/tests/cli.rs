@@ -1114,3 +1114,114 @@ fn simulated_astigmatic_movies_localize_in_3d() {
         "z RMSE/CRLB {ratio} over {n} fits"
     );
 }
+
+/// `simulate --beads` + `calibrate psf`: a bead stack of the pupil PSF on a
+/// simulated camera gives one smlm-psf file with both models, its plots and
+/// a summary; `crlb` reads both models from it; bad requests are one line.
+#[test]
+fn calibrate_psf_from_a_simulated_bead_stack() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "160x160",
+            "--frames",
+            "1",
+            "--pixel-size",
+            "100",
+            "--beads",
+            "9",
+            "--bead-pairs",
+            "1",
+            "--bead-z-range",
+            "-700:700",
+        ],
+    );
+    let (beads, cam, out) = (sim.join("beads.tif"), sim.join("camera"), t.path().join("cal/psf.toml"));
+    let base = [
+        "calibrate",
+        "psf",
+        p(&beads),
+        "--z-step",
+        "20",
+        "--pixel-size",
+        "100",
+        "--camera",
+        p(&cam),
+        "--out",
+        p(&out),
+    ];
+    let said = ok(&base);
+    assert!(said.contains("beads: 10 found, 9 used"), "{said}");
+    assert!(said.contains("z = 0 where σx = σy"), "{said}");
+    let f = smlm_io::read_psf(&out).unwrap();
+    assert_eq!(f.model, "spline");
+    assert_eq!(f.models(), ["astigmatic", "spline"]);
+    let c = f.calibration.as_ref().unwrap();
+    assert_eq!((c.beads_used, c.beads_rejected), (Some(9), Some(1)));
+    for png in ["curves", "xz", "yz", "xy"] {
+        let path = t.path().join(format!("cal/psf.{png}.png"));
+        assert!(
+            std::fs::metadata(&path).map(|m| m.len() > 1000).unwrap_or(false),
+            "{png}"
+        );
+    }
+    // Both models give a 3-D bound; the spline's is the tighter in z at focus.
+    let crlb = |model: &str| -> f64 {
+        let o = ok(&[
+            "crlb",
+            "--psf",
+            p(&out),
+            "--model",
+            model,
+            "--z",
+            "0",
+            "--photons",
+            "2000",
+            "--background",
+            "10",
+            "--pixel-size",
+            "100",
+            "--roi-half-size",
+            "7",
+        ]);
+        let l = o.lines().find(|l| l.trim_start().starts_with("z:")).unwrap();
+        l.split_whitespace().nth(1).unwrap().parse().unwrap()
+    };
+    let (zs, za) = (crlb("spline"), crlb("astig"));
+    assert!(zs > 3.0 && zs < 40.0 && za > 3.0 && za < 40.0, "{zs} {za}");
+    // Faults.
+    let with = |k: usize, v: &'static str| {
+        let mut a = base.to_vec();
+        a[k] = v;
+        a
+    };
+    fails(&with(4, "-5"), "--z-step");
+    fails(&with(10, "psf.csv"), ".toml");
+    let mut a = base.to_vec();
+    a.extend(["--z-range", "-2000:0"]);
+    fails(&a, "reaches beyond");
+    let mut a = base.to_vec();
+    a.extend(["--roi-origin", "2,2"]);
+    fails(&a, "camera");
+    // A stack of dark frames has no beads.
+    simulate(
+        &t.path().join("dark"),
+        &[
+            "--size",
+            "160x160",
+            "--frames",
+            "10",
+            "--photons",
+            "1",
+            "--pixel-size",
+            "100",
+        ],
+    );
+    let mut a = base.to_vec();
+    let movie = t.path().join("dark/movie.tif");
+    a[2] = p(&movie);
+    fails(&a, "bead");
+}
