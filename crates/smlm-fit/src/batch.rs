@@ -1,10 +1,19 @@
-//! Batched fitting of the integrated Gaussian: up to [`LANES`] fits of
-//! equal-size ROIs advance together, one ROI per SIMD lane. Each fit is the
-//! same [`LmLane`] state machine that [`crate::fit`] drives, and each lane's
-//! evaluation is the same arithmetic as [`Gauss2d`]'s separable normal
-//! equations, in the same order, so a batched fit gives bit for bit what
-//! the single fit gives (tested). A lane whose fit ends takes the next ROI,
-//! so the lanes stay full while ROIs remain.
+//! Batched fitting: up to [`LANES`] fits of equal-size ROIs advance
+//! together, one ROI per SIMD lane, for any PSF model that says how to
+//! evaluate [`LANES`] parameter vectors at once ([`LaneModel`]). Each fit is
+//! the same [`LmLane`] state machine that [`crate::fit`] drives; a lane whose
+//! fit ends takes the next ROI, so the lanes stay full while ROIs remain.
+//!
+//! A model gets the batch through the generic lane path: it fills μ and
+//! ∂μ/∂θ of a row of pixels for every lane ([`LaneModel::lane_row`]), and
+//! [`lane_normal_equations_generic`] accumulates the normal equations,
+//! vectorized across lanes. A model may override
+//! [`LaneModel::lane_normal_equations`] with a structure-aware evaluation:
+//! the separable ones ([`crate::Gauss2d`], [`crate::Astig3d`]) use
+//! [`SeparableLanes`], the same arithmetic in the same order as their single
+//! fit's normal equations, so a batched fit gives bit for bit what the
+//! single fit gives (tested). Through the generic path the results agree with
+//! the single fit to rounding (the sums are taken in another order).
 //!
 //! Why: one 11×11 fit is a chain of dependent scalar multiply-adds (~4 µs);
 //! eight side by side fill the vector units. Used where the CPU has
@@ -13,46 +22,522 @@
 
 use crate::estimator::Estimator;
 use crate::fastmath;
-use crate::gauss2d::{erfcc_poly, Gauss2d, INV_SQRT_2PI, MAX_SIDE, SQRT_2};
+use crate::gauss2d::{erfcc_poly, Gauss2d, Width, MAX_SIDE};
 use crate::lm::{mark_at_bound, EvalRequest, FisherWeights, FitOutput, LmConfig, LmLane, PositionBox, Step};
 use crate::model::{NormalEq, PsfModel, Roi};
 
 /// Fits per batch (f64 lanes of one AVX-512 register).
 pub const LANES: usize = 8;
 
-type V = [f64; LANES];
-const ZERO: V = [0.0; LANES];
+/// One f64 per lane: lane l holds fit l's value.
+pub type Lanes = [f64; LANES];
+const ZERO: Lanes = [0.0; LANES];
+
+/// A PSF model that evaluates [`LANES`] parameter vectors at once on
+/// equal-size ROIs, for [`FitBatch`].
+///
+/// A new model implements [`lane_scratch`](Self::lane_scratch),
+/// [`lane_begin`](Self::lane_begin) and [`lane_row`](Self::lane_row) (μ and
+/// ∂μ/∂θ per pixel, lane-wise) and gets the generic accumulation of the
+/// normal equations; it may override
+/// [`lane_normal_equations`](Self::lane_normal_equations) where its structure
+/// gives the same sums faster. Every method is called from code compiled for
+/// AVX-512 or AVX2 + FMA and must be `#[inline(always)]` to run there (an
+/// out-of-line method runs, correct but scalar, without them). The model's
+/// [`PsfModel::constrain`] and [`PsfModel::at_bound`] may read only the
+/// ROI's size: the batch holds the ROIs' prepared terms, not the ROIs.
+pub trait LaneModel<const P: usize>: PsfModel<P> + Sized {
+    /// The lane evaluation's working memory for w×h ROIs, made once per
+    /// batch ([`FitBatch::new`]): nothing is allocated per evaluation.
+    type LaneScratch: Clone + std::fmt::Debug;
+
+    /// Scratch for w×h ROIs (panics where the model cannot fit that size).
+    fn lane_scratch(w: usize, h: usize) -> Self::LaneScratch;
+
+    /// Starts an evaluation of every lane l at θ = `th[·][l]` on w×h ROIs
+    /// (e.g. the per-axis profiles); [`lane_row`](Self::lane_row) follows
+    /// for each row.
+    fn lane_begin(&self, s: &mut Self::LaneScratch, th: &[Lanes; P], w: usize, h: usize);
+
+    /// μ (e⁻) and ∂μ/∂θ of row `r`'s pixels for every lane, after
+    /// [`lane_begin`](Self::lane_begin): `mu[c][l]`, `jac[c][p][l]` for the
+    /// row's columns c < w (`mu.len() == jac.len() == w`).
+    fn lane_row(&self, s: &Self::LaneScratch, th: &[Lanes; P], r: usize, mu: &mut [Lanes], jac: &mut [[Lanes; P]]);
+
+    /// The normal equations of every lane under estimator `E`, or under the
+    /// Fisher weights where `fisher[l]` (`ANY_FISHER`: some lane is); None
+    /// where the estimator rejects a lane's model. Default: the generic path
+    /// ([`lane_normal_equations_generic`]).
+    #[inline(always)]
+    fn lane_normal_equations<E: Estimator, const ANY_FISHER: bool>(
+        &self,
+        s: &mut Self::LaneScratch,
+        rois: &mut LaneRois<P>,
+        th: &[Lanes; P],
+        fisher: &[bool; LANES],
+    ) -> [Option<NormalEq<P>>; LANES] {
+        lane_normal_equations_generic::<Self, E, ANY_FISHER, P>(self, s, rois, th, fisher)
+    }
+}
+
+/// The batch's ROIs as an evaluation sees them: each pixel's three terms
+/// from [`Estimator::prepare`], pixel-major ([pixel][lane], row-major
+/// pixels), and working rows (one row of log terms, μ and ∂μ/∂θ).
+#[derive(Debug, Clone)]
+pub struct LaneRois<const P: usize> {
+    w: usize,
+    h: usize,
+    pub(crate) d: Vec<Lanes>,
+    pub(crate) wt: Vec<Lanes>,
+    pub(crate) rn: Vec<Lanes>,
+    /// One row's log terms of the MLE cost, [column][lane].
+    pub(crate) log_coef: Vec<Lanes>,
+    pub(crate) log_arg: Vec<Lanes>,
+    /// One row's μ and ∂μ/∂θ (the generic path), [column][lane].
+    mu: Vec<Lanes>,
+    jac: Vec<[Lanes; P]>,
+}
+
+impl<const P: usize> LaneRois<P> {
+    fn new(w: usize, h: usize) -> Self {
+        let n = w * h;
+        LaneRois {
+            w,
+            h,
+            d: vec![ZERO; n],
+            wt: vec![ZERO; n],
+            rn: vec![ZERO; n],
+            log_coef: vec![ZERO; w.next_multiple_of(8)],
+            log_arg: vec![[1.0; LANES]; w.next_multiple_of(8)],
+            mu: vec![ZERO; w],
+            jac: vec![[ZERO; P]; w],
+        }
+    }
+
+    /// ROI size (px).
+    pub fn size(&self) -> (usize, usize) {
+        (self.w, self.h)
+    }
+}
+
+/// A pixel's cost, curvature and residual weights and log term
+/// (`(rest, h, r, coef, arg)`, see [`Estimator::pixel_lane`]) under `E`, or
+/// under the Fisher weights where `fisher` (only if `ANY_FISHER`): both
+/// computed and one chosen, with no branch, so the lanes vectorize.
+#[inline(always)]
+fn pixel_terms<E: Estimator, const ANY_FISHER: bool>(q: [f64; 3], mu: f64, fisher: bool) -> (f64, f64, f64, f64, f64) {
+    let (ec, eh, er, co, ar) = E::pixel_lane(q, mu);
+    if ANY_FISHER && fisher {
+        let (fc, fh, fr) = FisherWeights::pixel(q[0], mu, q[1], q[2]).unwrap_or((0.0, 0.0, 0.0));
+        (fc, fh, fr, 0.0, 1.0)
+    } else {
+        (ec, eh, er, co, ar)
+    }
+}
+
+/// Adds a row's log terms Σ coef·ln(arg) to each lane's cost as
+/// [`crate::gauss2d`]'s `log_sum` does: 8 partial sums over columns
+/// c ≡ j (mod 8), added in order.
+#[inline(always)]
+fn add_row_logs(log_coef: &[Lanes], log_arg: &[Lanes], w: usize, cost: &mut Lanes) {
+    let mut acc = [ZERO; 8];
+    for c in 0..w.next_multiple_of(8) {
+        let (co, ar) = if c < w {
+            (log_coef[c], log_arg[c])
+        } else {
+            (ZERO, [1.0; LANES])
+        };
+        for l in 0..LANES {
+            acc[c % 8][l] += co[l] * fastmath::ln(ar[l]);
+        }
+    }
+    for l in 0..LANES {
+        let mut sum = 0.0;
+        for j in 0..8 {
+            sum += acc[j][l];
+        }
+        cost[l] += sum;
+    }
+}
+
+/// Each lane's normal equations from the lower triangle of `a`: None where
+/// its cost is not finite (a rejected model is NaN).
+#[inline(always)]
+fn lanes_out<const P: usize>(cost: &Lanes, a: &[[Lanes; P]; P], g: &[Lanes; P]) -> [Option<NormalEq<P>>; LANES] {
+    let mut out = [None; LANES];
+    for l in 0..LANES {
+        if !cost[l].is_finite() {
+            continue;
+        }
+        let mut m = [[0.0; P]; P];
+        let mut v = [0.0; P];
+        for p in 0..P {
+            for q in 0..=p {
+                m[p][q] = a[p][q][l];
+                m[q][p] = a[p][q][l];
+            }
+            v[p] = g[p][l];
+        }
+        out[l] = Some((cost[l], m, v));
+    }
+    out
+}
+
+/// The generic lane path: every lane's normal equations Σ h·J·Jᵀ, Σ r·J
+/// and cost from the model's μ and ∂μ/∂θ per row ([`LaneModel::lane_row`]),
+/// with fused multiply-adds, vectorized across lanes. Written once for
+/// every model; the sums run pixel by pixel in row-major order.
+#[inline(always)]
+pub fn lane_normal_equations_generic<M, E, const ANY_FISHER: bool, const P: usize>(
+    model: &M,
+    s: &mut M::LaneScratch,
+    rois: &mut LaneRois<P>,
+    th: &[Lanes; P],
+    fisher: &[bool; LANES],
+) -> [Option<NormalEq<P>>; LANES]
+where
+    M: LaneModel<P>,
+    E: Estimator,
+{
+    let (w, h) = (rois.w, rois.h);
+    model.lane_begin(s, th, w, h);
+    let mut a = [[ZERO; P]; P];
+    let mut g = [ZERO; P];
+    let mut cost = ZERO;
+    for r in 0..h {
+        let LaneRois {
+            d,
+            wt,
+            rn,
+            log_coef,
+            log_arg,
+            mu,
+            jac,
+            ..
+        } = rois;
+        let (mu, jac) = (&mut mu[..w], &mut jac[..w]);
+        model.lane_row(s, th, r, mu, jac);
+        let row = r * w;
+        let (dr, wr, rr_) = (&d[row..row + w], &wt[row..row + w], &rn[row..row + w]);
+        for c in 0..w {
+            let (mut hh, mut rr, mut cos, mut ars) = (ZERO, ZERO, ZERO, [1.0; LANES]);
+            for l in 0..LANES {
+                let (cc, hv, rv, co, ar) =
+                    pixel_terms::<E, ANY_FISHER>([dr[c][l], wr[c][l], rr_[c][l]], mu[c][l], fisher[l]);
+                cost[l] += cc;
+                (hh[l], rr[l], cos[l], ars[l]) = (hv, rv, co, ar);
+            }
+            if E::SPLIT_LOG {
+                log_coef[c] = cos;
+                log_arg[c] = ars;
+            }
+            let j = &jac[c];
+            let mut hj = [ZERO; P];
+            for p in 0..P {
+                for l in 0..LANES {
+                    hj[p][l] = hh[l] * j[p][l];
+                    g[p][l] = rr[l].mul_add(j[p][l], g[p][l]);
+                }
+            }
+            for p in 0..P {
+                for q in 0..=p {
+                    for l in 0..LANES {
+                        a[p][q][l] = hj[p][l].mul_add(j[q][l], a[p][q][l]);
+                    }
+                }
+            }
+        }
+        if E::SPLIT_LOG {
+            add_row_logs(log_coef, log_arg, w, &mut cost);
+        }
+    }
+    lanes_out(&cost, &a, &g)
+}
+
+/// One axis's width terms in every lane (see [`Width`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LaneWidths {
+    k: Lanes,
+    a: Lanes,
+    a_s: Lanes,
+}
+
+impl LaneWidths {
+    /// Each lane's [`Width::of`] σ = `sigma[l]`.
+    #[inline(always)]
+    pub(crate) fn of(sigma: &Lanes) -> Self {
+        let mut v = Self::zero();
+        for l in 0..LANES {
+            v.set(l, Width::of(sigma[l]));
+        }
+        v
+    }
+
+    /// Each lane's [`Width::by_param`] σ = `sigma[l]`, dσ/dθ = `dsigma[l]`.
+    #[inline(always)]
+    pub(crate) fn by_param(sigma: &Lanes, dsigma: &Lanes) -> Self {
+        let mut v = Self::zero();
+        for l in 0..LANES {
+            v.set(l, Width::by_param(sigma[l], dsigma[l]));
+        }
+        v
+    }
+
+    #[inline(always)]
+    fn zero() -> Self {
+        LaneWidths {
+            k: ZERO,
+            a: ZERO,
+            a_s: ZERO,
+        }
+    }
+
+    #[inline(always)]
+    fn set(&mut self, l: usize, wd: Width) {
+        (self.k[l], self.a[l], self.a_s[l]) = (wd.k, wd.a, wd.a_s);
+    }
+}
+
+/// The lane scratch of the separable models μ(r, c) = N·Eₓ(c)·E_y(r) + b
+/// with parameters [x, y, N, b, s] (s: σ, or z through the widths): both
+/// axes' edges and pixel profiles in every lane, and their normal
+/// equations — the same arithmetic as the single fit's separable sums
+/// (`gauss2d::Axes`), lane by lane.
+#[derive(Debug, Clone)]
+pub struct SeparableLanes {
+    w: usize,
+    h: usize,
+    /// Edges of both axes (x first), [edge][lane]: offset, exp(−u²), erfc(|u|).
+    et: Vec<Lanes>,
+    eg: Vec<Lanes>,
+    eq: Vec<Lanes>,
+    /// Per-pixel profiles of both axes (x first): value, ∂/∂centre, ∂/∂s.
+    pe: Vec<Lanes>,
+    pd: Vec<Lanes>,
+    ps: Vec<Lanes>,
+}
+
+impl SeparableLanes {
+    /// Scratch for w×h ROIs (w, h ≤ [`MAX_SIDE`]).
+    pub(crate) fn new(w: usize, h: usize) -> Self {
+        assert!(w <= MAX_SIDE && h <= MAX_SIDE, "ROI larger than the model supports");
+        let ne = w + h + 2;
+        SeparableLanes {
+            w,
+            h,
+            et: vec![ZERO; ne],
+            eg: vec![ZERO; ne],
+            eq: vec![ZERO; ne],
+            pe: vec![ZERO; w + h],
+            pd: vec![ZERO; w + h],
+            ps: vec![ZERO; w + h],
+        }
+    }
+
+    /// Both axes' profiles in every lane: x centred at `x[l]` with width
+    /// terms `wx`, y at `y[l]` with `wy` (the fast erf of
+    /// `Axes::fill_fast`, lane-wise).
+    #[inline(always)]
+    pub(crate) fn fill(&mut self, x: &Lanes, wx: &LaneWidths, y: &Lanes, wy: &LaneWidths) {
+        let (w, h) = (self.w, self.h);
+        // Offsets from the centre (x edges, then y edges) and u = t·k; then
+        // exp(−u²) and erfc(|u|) in one flat loop over every (edge, lane),
+        // which vectorizes fully.
+        for i in 0..w + h + 2 {
+            let (o, c, k) = if i <= w {
+                (i as f64, x, &wx.k)
+            } else {
+                ((i - w - 1) as f64, y, &wy.k)
+            };
+            let (et, eu) = (&mut self.et[i], &mut self.eq[i]);
+            for l in 0..LANES {
+                et[l] = o - c[l];
+                eu[l] = et[l] * k[l];
+            }
+        }
+        let ne = w + h + 2;
+        for (g, q) in self.eg[..ne]
+            .as_flattened_mut()
+            .iter_mut()
+            .zip(self.eq[..ne].as_flattened_mut())
+        {
+            let u = *q;
+            *g = fastmath::exp(-u * u);
+            let tt = 1.0 / (1.0 + 0.5 * u.abs());
+            *q = tt * *g * fastmath::exp(erfcc_poly(tt));
+        }
+        // Pixel profiles (`pixel_profile`): x pixels 0..w from edges 0..=w,
+        // y pixels w..w+h from edges w+1..=w+h+1.
+        for j in 0..w + h {
+            let (e0, wd) = if j < w { (j, wx) } else { (j + 1, wy) };
+            let (t0, t1) = (self.et[e0], self.et[e0 + 1]);
+            let (g0, g1) = (self.eg[e0], self.eg[e0 + 1]);
+            let (q0, q1) = (self.eq[e0], self.eq[e0 + 1]);
+            for l in 0..LANES {
+                self.pe[j][l] = if t0[l] >= 0.0 {
+                    0.5 * (q0[l] - q1[l])
+                } else if t1[l] <= 0.0 {
+                    0.5 * (q1[l] - q0[l])
+                } else {
+                    1.0 - 0.5 * (q0[l] + q1[l])
+                };
+                self.pd[j][l] = wd.a[l] * (g0[l] - g1[l]);
+                self.ps[j][l] = wd.a_s[l] * (t0[l] * g0[l] - t1[l] * g1[l]);
+            }
+        }
+    }
+
+    /// μ and ∂μ/∂θ of row `r` from the profiles, photons `n`, background `b`
+    /// (the generic path's [`LaneModel::lane_row`]).
+    #[inline(always)]
+    pub(crate) fn row(&self, n: &Lanes, b: &Lanes, r: usize, mu: &mut [Lanes], jac: &mut [[Lanes; 5]]) {
+        let w = self.w;
+        let (ey, dey, dsy) = (&self.pe[w + r], &self.pd[w + r], &self.ps[w + r]);
+        for c in 0..w.min(mu.len()).min(jac.len()) {
+            let (ex, dex, dsx) = (&self.pe[c], &self.pd[c], &self.ps[c]);
+            let j = &mut jac[c];
+            for l in 0..LANES {
+                let exy = ex[l] * ey[l];
+                mu[c][l] = n[l] * exy + b[l];
+                j[0][l] = n[l] * dex[l] * ey[l];
+                j[1][l] = n[l] * ex[l] * dey[l];
+                j[2][l] = exy;
+                j[3][l] = 1.0;
+                j[4][l] = n[l] * (dsx[l] * ey[l] + ex[l] * dsy[l]);
+            }
+        }
+    }
+
+    /// The separable normal equations (fast profile, FMA row sums) of every
+    /// lane from the profiles, photons `n`, background `b`: lane l under
+    /// `E`, or the Fisher weights where `fisher[l]`. The single fit's
+    /// `Axes::rows`, in the same order.
+    #[inline(always)]
+    pub(crate) fn normal_equations<E: Estimator, const ANY_FISHER: bool>(
+        &self,
+        rois: &mut LaneRois<5>,
+        n: &Lanes,
+        b: &Lanes,
+        fisher: &[bool; LANES],
+    ) -> [Option<NormalEq<5>>; LANES] {
+        let (w, h) = (self.w, self.h);
+        debug_assert_eq!(rois.size(), (w, h));
+        let mut a = [[ZERO; 5]; 5];
+        let mut g = [ZERO; 5];
+        let mut cost = ZERO;
+        for r in 0..h {
+            let (ey, dey, dsy) = (self.pe[w + r], self.pd[w + r], self.ps[w + r]);
+            let (mut ney, mut ndey, mut ndsy) = (ZERO, ZERO, ZERO);
+            for l in 0..LANES {
+                ney[l] = n[l] * ey[l];
+                ndey[l] = n[l] * dey[l];
+                ndsy[l] = n[l] * dsy[l];
+            }
+            let [mut dd, mut de, mut ds, mut d1, mut ee, mut es, mut e1, mut ss, mut s1, mut one] = [ZERO; 10];
+            let [mut rd, mut re, mut rs, mut r1] = [ZERO; 4];
+            let row = r * w;
+            // Row slices of exactly w: the loop below indexes with no bounds checks.
+            let (pe, pd, ps) = (&self.pe[..w], &self.pd[..w], &self.ps[..w]);
+            let (dr, wr, rr_) = (&rois.d[row..row + w], &rois.wt[row..row + w], &rois.rn[row..row + w]);
+            let (log_coef, log_arg) = (&mut rois.log_coef[..w], &mut rois.log_arg[..w]);
+            for c in 0..w {
+                let (ex, dex, dsx) = (pe[c], pd[c], ps[c]);
+                let (di, wi, ri) = (&dr[c], &wr[c], &rr_[c]);
+                // Log terms gathered in registers, stored after the lanes
+                // (a store through a reference inside would keep the loop scalar).
+                let (mut cos, mut ars) = (ZERO, [1.0; LANES]);
+                for l in 0..LANES {
+                    let mu = ney[l] * ex[l] + b[l];
+                    // A rejected model gives NaN, and the lane's evaluation
+                    // is None below, as in the single fit.
+                    let (cc, hh, rr, co, ar) = pixel_terms::<E, ANY_FISHER>([di[l], wi[l], ri[l]], mu, fisher[l]);
+                    cos[l] = co;
+                    ars[l] = ar;
+                    cost[l] += cc;
+                    let (hd, he, hs) = (hh * dex[l], hh * ex[l], hh * dsx[l]);
+                    dd[l] = hd.mul_add(dex[l], dd[l]);
+                    de[l] = hd.mul_add(ex[l], de[l]);
+                    ds[l] = hd.mul_add(dsx[l], ds[l]);
+                    d1[l] += hd;
+                    ee[l] = he.mul_add(ex[l], ee[l]);
+                    es[l] = he.mul_add(dsx[l], es[l]);
+                    e1[l] += he;
+                    ss[l] = hs.mul_add(dsx[l], ss[l]);
+                    s1[l] += hs;
+                    one[l] += hh;
+                    rd[l] = rr.mul_add(dex[l], rd[l]);
+                    re[l] = rr.mul_add(ex[l], re[l]);
+                    rs[l] = rr.mul_add(dsx[l], rs[l]);
+                    r1[l] += rr;
+                }
+                if E::SPLIT_LOG {
+                    log_coef[c] = cos;
+                    log_arg[c] = ars;
+                }
+            }
+            if E::SPLIT_LOG {
+                add_row_logs(log_coef, log_arg, w, &mut cost);
+            }
+            for l in 0..LANES {
+                let (ney, ndey, ndsy, ey) = (ney[l], ndey[l], ndsy[l], ey[l]);
+                let j4e = ney * es[l] + ndsy * ee[l];
+                a[0][0][l] += ney * ney * dd[l];
+                a[1][0][l] += ney * ndey * de[l];
+                a[2][0][l] += ney * ey * de[l];
+                a[3][0][l] += ney * d1[l];
+                a[4][0][l] += ney * (ney * ds[l] + ndsy * de[l]);
+                a[1][1][l] += ndey * ndey * ee[l];
+                a[2][1][l] += ndey * ey * ee[l];
+                a[3][1][l] += ndey * e1[l];
+                a[4][1][l] += ndey * j4e;
+                a[2][2][l] += ey * ey * ee[l];
+                a[3][2][l] += ey * e1[l];
+                a[4][2][l] += ey * j4e;
+                a[3][3][l] += one[l];
+                a[4][3][l] += ney * s1[l] + ndsy * e1[l];
+                a[4][4][l] += ney * ney * ss[l] + 2.0 * ney * ndsy * es[l] + ndsy * ndsy * ee[l];
+                g[0][l] += ney * rd[l];
+                g[1][l] += ndey * re[l];
+                g[2][l] += ey * re[l];
+                g[3][l] += r1[l];
+                g[4][l] += ney * rs[l] + ndsy * re[l];
+            }
+        }
+        lanes_out(&cost, &a, &g)
+    }
+}
 
 /// A lane's fit: the caller's job id and the LM state with its pending evaluation.
 #[derive(Debug, Clone, Copy)]
-struct Busy {
+struct Busy<const P: usize> {
     job: usize,
-    lm: LmLane<5>,
-    req: EvalRequest<5>,
+    lm: LmLane<P>,
+    req: EvalRequest<P>,
 }
 
-/// Up to [`LANES`] fits of w×h ROIs; buffers are sized once per ROI size.
+/// Whether this CPU runs batched evaluations (FMA; else fit one by one).
+pub fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Up to [`LANES`] fits of model `M` (P parameters) on w×h ROIs; buffers
+/// are sized once per ROI size. The defaults are the 2-D Gaussian.
 #[derive(Debug, Clone)]
-pub struct FitBatch {
+pub struct FitBatch<M: LaneModel<P> = Gauss2d, const P: usize = 5> {
     w: usize,
     h: usize,
-    lanes: [Option<Busy>; LANES],
-    /// ROI data, weights and read-noise variance as the estimator prepared
-    /// them ([`Estimator::prepare`]), pixel-major: [pixel][lane].
-    d: Vec<V>,
-    wt: Vec<V>,
-    rn: Vec<V>,
-    /// Edges of both axes (x first), [edge][lane]: offset, exp(−u²), erfc(|u|).
-    et: Vec<V>,
-    eg: Vec<V>,
-    eq: Vec<V>,
-    /// Per-pixel profiles of both axes (x first): value, ∂/∂centre, ∂/∂σ.
-    pe: Vec<V>,
-    pd: Vec<V>,
-    ps: Vec<V>,
-    /// One row's log terms of the MLE cost, [column][lane].
-    log_coef: Vec<V>,
-    log_arg: Vec<V>,
+    lanes: [Option<Busy<P>>; LANES],
+    /// The lanes' ROIs as the estimator prepared them.
+    rois: LaneRois<P>,
+    /// The model's lane scratch.
+    scratch: M::LaneScratch,
     /// A pushed ROI's prepared terms, the three one after another.
     prep: Vec<f64>,
 }
@@ -101,38 +586,23 @@ fn prepare_any<E: Estimator>(roi: &Roi, out: &mut [f64]) {
 }
 
 impl FitBatch {
-    /// A batch for w×h ROIs (w, h ≤ [`MAX_SIDE`]).
+    /// Whether this CPU runs the batched evaluation (else fit one by one);
+    /// the same for every model ([`available`]).
+    pub fn available() -> bool {
+        available()
+    }
+}
+
+impl<M: LaneModel<P>, const P: usize> FitBatch<M, P> {
+    /// A batch for w×h ROIs (within the model's limits, e.g. `MAX_SIDE`).
     pub fn new(w: usize, h: usize) -> Self {
-        assert!(w <= MAX_SIDE && h <= MAX_SIDE, "ROI larger than the model supports");
-        let (n, ne) = (w * h, w + h + 2);
         FitBatch {
             w,
             h,
             lanes: [None; LANES],
-            d: vec![ZERO; n],
-            wt: vec![ZERO; n],
-            rn: vec![ZERO; n],
-            et: vec![ZERO; ne],
-            eg: vec![ZERO; ne],
-            eq: vec![ZERO; ne],
-            pe: vec![ZERO; w + h],
-            pd: vec![ZERO; w + h],
-            ps: vec![ZERO; w + h],
-            log_coef: vec![ZERO; w.next_multiple_of(8)],
-            log_arg: vec![[1.0; LANES]; w.next_multiple_of(8)],
+            rois: LaneRois::new(w, h),
+            scratch: M::lane_scratch(w, h),
             prep: Vec::new(),
-        }
-    }
-
-    /// Whether this CPU runs the batched evaluation (else fit one by one).
-    pub fn available() -> bool {
-        #[cfg(target_arch = "x86_64")]
-        {
-            std::is_x86_feature_detected!("fma")
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            false
         }
     }
 
@@ -155,7 +625,7 @@ impl FitBatch {
     /// as job `job`, its position to converge inside `bounds`, under
     /// estimator `E` (the one [`step`](Self::step) is then called with).
     /// Panics if no lane is free or the size differs.
-    pub fn push<E: Estimator>(&mut self, job: usize, model: &Gauss2d, roi: &Roi, start: [f64; 5], bounds: PositionBox) {
+    pub fn push<E: Estimator>(&mut self, job: usize, model: &M, roi: &Roi, start: [f64; P], bounds: PositionBox) {
         assert_eq!(
             (roi.width, roi.height),
             (self.w, self.h),
@@ -169,13 +639,13 @@ impl FitBatch {
         prepare::<E>(roi, &mut self.prep);
         let (qa, rest) = self.prep.split_at(n);
         let (qb, qc) = rest.split_at(n);
+        let r = &mut self.rois;
         for i in 0..n {
-            self.d[i][l] = qa[i];
-            self.wt[i][l] = qb[i];
-            self.rn[i][l] = qc[i];
+            r.d[i][l] = qa[i];
+            r.wt[i][l] = qb[i];
+            r.rn[i][l] = qc[i];
         }
-        let xy = (<Gauss2d as PsfModel<5>>::X, <Gauss2d as PsfModel<5>>::Y);
-        let (lm, req) = LmLane::new(start, roi.len(), xy, bounds, |t| model.constrain(t, roi));
+        let (lm, req) = LmLane::new(start, roi.len(), (M::X, M::Y), bounds, |t| model.constrain(t, roi));
         let lm = lm.with_fisher_curvature(E::FISHER_CURVATURE);
         self.lanes[l] = Some(Busy { job, lm, req });
     }
@@ -183,23 +653,23 @@ impl FitBatch {
     /// One batched evaluation and one LM step of every busy lane under
     /// estimator `E`; finished fits go to `done(job, output)`, and their
     /// lanes are free again.
-    pub fn step<E: Estimator>(&mut self, model: &Gauss2d, cfg: &LmConfig, mut done: impl FnMut(usize, FitOutput<5>)) {
+    pub fn step<E: Estimator>(&mut self, model: &M, cfg: &LmConfig, mut done: impl FnMut(usize, FitOutput<P>)) {
         let Some(first) = self.lanes.iter().flatten().next().map(|b| b.req) else {
             return;
         };
         // Idle lanes compute a copy of a busy one (results unused).
-        let mut th = [[0.0; LANES]; 5];
+        let mut th = [ZERO; P];
         let mut fisher = [false; LANES];
         for (l, lane) in self.lanes.iter().enumerate() {
             let r = lane.map_or(first, |b| b.req);
-            for p in 0..5 {
+            for p in 0..P {
                 th[p][l] = r.theta[p];
             }
             fisher[l] = r.fisher;
         }
-        let res = self.eval::<E>(&th, &fisher);
+        let res = self.eval::<E>(model, &th, &fisher);
         let (w, h) = (self.w, self.h);
-        // Gauss2d's constrain reads only the ROI size.
+        // A lane model's constrain reads only the ROI size.
         let shape = Roi {
             width: w,
             height: h,
@@ -223,20 +693,27 @@ impl FitBatch {
         }
     }
 
-    fn eval<E: Estimator>(&mut self, th: &[V; 5], fisher: &[bool; LANES]) -> [Option<NormalEq<5>>; LANES] {
+    /// Every lane's normal equations at `th`, on the widest vector unit the
+    /// CPU has.
+    fn eval<E: Estimator>(
+        &mut self,
+        model: &M,
+        th: &[Lanes; P],
+        fisher: &[bool; LANES],
+    ) -> [Option<NormalEq<P>>; LANES] {
         #[cfg(target_arch = "x86_64")]
         {
             if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
                 // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
-                return unsafe { self.eval_avx512::<E>(th, fisher) };
+                return unsafe { self.eval_avx512::<E>(model, th, fisher) };
             }
             if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                 // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-                return unsafe { self.eval_avx2::<E>(th, fisher) };
+                return unsafe { self.eval_avx2::<E>(model, th, fisher) };
             }
             if std::is_x86_feature_detected!("fma") {
                 // SAFETY: the CPU supports FMA (checked just above).
-                return unsafe { self.eval_fma::<E>(th, fisher) };
+                return unsafe { self.eval_fma::<E>(model, th, fisher) };
             }
         }
         panic!("FitBatch needs FMA (check FitBatch::available)");
@@ -246,224 +723,48 @@ impl FitBatch {
     #[target_feature(enable = "avx512f,fma")]
     unsafe fn eval_avx512<E: Estimator>(
         &mut self,
-        th: &[V; 5],
+        model: &M,
+        th: &[Lanes; P],
         fisher: &[bool; LANES],
-    ) -> [Option<NormalEq<5>>; LANES] {
-        self.eval_any::<E>(th, fisher)
+    ) -> [Option<NormalEq<P>>; LANES] {
+        self.eval_any::<E>(model, th, fisher)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn eval_avx2<E: Estimator>(&mut self, th: &[V; 5], fisher: &[bool; LANES]) -> [Option<NormalEq<5>>; LANES] {
-        self.eval_any::<E>(th, fisher)
+    unsafe fn eval_avx2<E: Estimator>(
+        &mut self,
+        model: &M,
+        th: &[Lanes; P],
+        fisher: &[bool; LANES],
+    ) -> [Option<NormalEq<P>>; LANES] {
+        self.eval_any::<E>(model, th, fisher)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "fma")]
-    unsafe fn eval_fma<E: Estimator>(&mut self, th: &[V; 5], fisher: &[bool; LANES]) -> [Option<NormalEq<5>>; LANES] {
-        self.eval_any::<E>(th, fisher)
+    unsafe fn eval_fma<E: Estimator>(
+        &mut self,
+        model: &M,
+        th: &[Lanes; P],
+        fisher: &[bool; LANES],
+    ) -> [Option<NormalEq<P>>; LANES] {
+        self.eval_any::<E>(model, th, fisher)
     }
 
     /// Most evaluations have no Fisher lane: they skip its weights (a
     /// division per pixel).
     #[inline(always)]
-    fn eval_any<E: Estimator>(&mut self, th: &[V; 5], fisher: &[bool; LANES]) -> [Option<NormalEq<5>>; LANES] {
-        if fisher.iter().any(|&f| f) {
-            self.eval_lanes::<E, true>(th, fisher)
-        } else {
-            self.eval_lanes::<E, false>(th, fisher)
-        }
-    }
-
-    /// [`Gauss2d`]'s normal equations (fast profile, FMA row sums) for every
-    /// lane: lane l at θ = th[·][l] under `E`, or the Fisher weights where
-    /// `fisher[l]`.
-    #[inline(always)]
-    fn eval_lanes<E: Estimator, const ANY_FISHER: bool>(
+    fn eval_any<E: Estimator>(
         &mut self,
-        th: &[V; 5],
+        model: &M,
+        th: &[Lanes; P],
         fisher: &[bool; LANES],
-    ) -> [Option<NormalEq<5>>; LANES] {
-        let (w, h) = (self.w, self.h);
-        let [x, y, n, b, s] = *th;
-        // Edges (Edges::compute, lane-wise).
-        let mut k = ZERO;
-        for l in 0..LANES {
-            k[l] = 1.0 / (SQRT_2 * s[l]);
+    ) -> [Option<NormalEq<P>>; LANES] {
+        if fisher.iter().any(|&f| f) {
+            model.lane_normal_equations::<E, true>(&mut self.scratch, &mut self.rois, th, fisher)
+        } else {
+            model.lane_normal_equations::<E, false>(&mut self.scratch, &mut self.rois, th, fisher)
         }
-        // Offsets from the centre (x edges, then y edges) and u = t·k; then
-        // exp(−u²) and erfc(|u|) in one flat loop over every (edge, lane),
-        // which vectorizes fully.
-        for i in 0..w + h + 2 {
-            let (o, c) = if i <= w {
-                (i as f64, &x)
-            } else {
-                ((i - w - 1) as f64, &y)
-            };
-            let (et, eu) = (&mut self.et[i], &mut self.eq[i]);
-            for l in 0..LANES {
-                et[l] = o - c[l];
-                eu[l] = et[l] * k[l];
-            }
-        }
-        let ne = w + h + 2;
-        for (g, q) in self.eg[..ne]
-            .as_flattened_mut()
-            .iter_mut()
-            .zip(self.eq[..ne].as_flattened_mut())
-        {
-            let u = *q;
-            *g = fastmath::exp(-u * u);
-            let tt = 1.0 / (1.0 + 0.5 * u.abs());
-            *q = tt * *g * fastmath::exp(erfcc_poly(tt));
-        }
-        // Pixel profiles (Edges::pixels): x pixels 0..w from edges 0..=w,
-        // y pixels w..w+h from edges w+1..=w+h+1.
-        let (mut a_, mut a_s) = (ZERO, ZERO);
-        for l in 0..LANES {
-            a_[l] = INV_SQRT_2PI / s[l];
-            // (a/σ) once per lane, not per pixel: the same quotient.
-            a_s[l] = a_[l] / s[l];
-        }
-        for j in 0..w + h {
-            let e0 = if j < w { j } else { j + 1 };
-            let (t0, t1) = (self.et[e0], self.et[e0 + 1]);
-            let (g0, g1) = (self.eg[e0], self.eg[e0 + 1]);
-            let (q0, q1) = (self.eq[e0], self.eq[e0 + 1]);
-            for l in 0..LANES {
-                self.pe[j][l] = if t0[l] >= 0.0 {
-                    0.5 * (q0[l] - q1[l])
-                } else if t1[l] <= 0.0 {
-                    0.5 * (q1[l] - q0[l])
-                } else {
-                    1.0 - 0.5 * (q0[l] + q1[l])
-                };
-                self.pd[j][l] = a_[l] * (g0[l] - g1[l]);
-                self.ps[j][l] = a_s[l] * (t0[l] * g0[l] - t1[l] * g1[l]);
-            }
-        }
-        let mut a = [[ZERO; 5]; 5];
-        let mut g = [ZERO; 5];
-        let mut cost = ZERO;
-        for r in 0..h {
-            let (ey, dey, dsy) = (self.pe[w + r], self.pd[w + r], self.ps[w + r]);
-            let (mut ney, mut ndey, mut ndsy) = (ZERO, ZERO, ZERO);
-            for l in 0..LANES {
-                ney[l] = n[l] * ey[l];
-                ndey[l] = n[l] * dey[l];
-                ndsy[l] = n[l] * dsy[l];
-            }
-            let [mut dd, mut de, mut ds, mut d1, mut ee, mut es, mut e1, mut ss, mut s1, mut one] = [ZERO; 10];
-            let [mut rd, mut re, mut rs, mut r1] = [ZERO; 4];
-            let row = r * w;
-            // Row slices of exactly w: the loop below indexes with no bounds checks.
-            let (pe, pd, ps) = (&self.pe[..w], &self.pd[..w], &self.ps[..w]);
-            let (dr, wr, rr_) = (&self.d[row..row + w], &self.wt[row..row + w], &self.rn[row..row + w]);
-            for c in 0..w {
-                let (ex, dex, dsx) = (pe[c], pd[c], ps[c]);
-                let (di, wi, ri) = (&dr[c], &wr[c], &rr_[c]);
-                // Log terms gathered in registers, stored after the lanes
-                // (a store into `self` inside would keep the loop scalar).
-                let (mut cos, mut ars) = (ZERO, [1.0; LANES]);
-                for l in 0..LANES {
-                    let mu = ney[l] * ex[l] + b[l];
-                    // Both weightings, then a per-lane choice (no branch, so
-                    // the lanes vectorize); a rejected model gives NaN, and
-                    // the lane's evaluation is None below, as in the single fit.
-                    let (ec, eh, er, co, ar) = E::pixel_lane([di[l], wi[l], ri[l]], mu);
-                    let (cc, hh, rr, co, ar) = if ANY_FISHER && fisher[l] {
-                        let (fc, fh, fr) = FisherWeights::pixel(di[l], mu, wi[l], ri[l]).unwrap_or((0.0, 0.0, 0.0));
-                        (fc, fh, fr, 0.0, 1.0)
-                    } else {
-                        (ec, eh, er, co, ar)
-                    };
-                    cos[l] = co;
-                    ars[l] = ar;
-                    cost[l] += cc;
-                    let (hd, he, hs) = (hh * dex[l], hh * ex[l], hh * dsx[l]);
-                    dd[l] = hd.mul_add(dex[l], dd[l]);
-                    de[l] = hd.mul_add(ex[l], de[l]);
-                    ds[l] = hd.mul_add(dsx[l], ds[l]);
-                    d1[l] += hd;
-                    ee[l] = he.mul_add(ex[l], ee[l]);
-                    es[l] = he.mul_add(dsx[l], es[l]);
-                    e1[l] += he;
-                    ss[l] = hs.mul_add(dsx[l], ss[l]);
-                    s1[l] += hs;
-                    one[l] += hh;
-                    rd[l] = rr.mul_add(dex[l], rd[l]);
-                    re[l] = rr.mul_add(ex[l], re[l]);
-                    rs[l] = rr.mul_add(dsx[l], rs[l]);
-                    r1[l] += rr;
-                }
-                if E::SPLIT_LOG {
-                    self.log_coef[c] = cos;
-                    self.log_arg[c] = ars;
-                }
-            }
-            if E::SPLIT_LOG {
-                // Gauss2d's log_sum: 8 partial sums over columns c ≡ j (mod 8),
-                // added in order.
-                let mut acc = [ZERO; 8];
-                for c in 0..w.next_multiple_of(8) {
-                    let (co, ar) = if c < w {
-                        (self.log_coef[c], self.log_arg[c])
-                    } else {
-                        (ZERO, [1.0; LANES])
-                    };
-                    for l in 0..LANES {
-                        acc[c % 8][l] += co[l] * fastmath::ln(ar[l]);
-                    }
-                }
-                for l in 0..LANES {
-                    let mut sum = 0.0;
-                    for j in 0..8 {
-                        sum += acc[j][l];
-                    }
-                    cost[l] += sum;
-                }
-            }
-            for l in 0..LANES {
-                let (ney, ndey, ndsy, ey) = (ney[l], ndey[l], ndsy[l], ey[l]);
-                let j4e = ney * es[l] + ndsy * ee[l];
-                a[0][0][l] += ney * ney * dd[l];
-                a[1][0][l] += ney * ndey * de[l];
-                a[2][0][l] += ney * ey * de[l];
-                a[3][0][l] += ney * d1[l];
-                a[4][0][l] += ney * (ney * ds[l] + ndsy * de[l]);
-                a[1][1][l] += ndey * ndey * ee[l];
-                a[2][1][l] += ndey * ey * ee[l];
-                a[3][1][l] += ndey * e1[l];
-                a[4][1][l] += ndey * j4e;
-                a[2][2][l] += ey * ey * ee[l];
-                a[3][2][l] += ey * e1[l];
-                a[4][2][l] += ey * j4e;
-                a[3][3][l] += one[l];
-                a[4][3][l] += ney * s1[l] + ndsy * e1[l];
-                a[4][4][l] += ney * ney * ss[l] + 2.0 * ney * ndsy * es[l] + ndsy * ndsy * ee[l];
-                g[0][l] += ney * rd[l];
-                g[1][l] += ndey * re[l];
-                g[2][l] += ey * re[l];
-                g[3][l] += r1[l];
-                g[4][l] += ney * rs[l] + ndsy * re[l];
-            }
-        }
-        let mut out = [None; LANES];
-        for l in 0..LANES {
-            if !cost[l].is_finite() {
-                continue;
-            }
-            let mut m = [[0.0; 5]; 5];
-            let mut v = [0.0; 5];
-            for p in 0..5 {
-                for q in 0..=p {
-                    m[p][q] = a[p][q][l];
-                    m[q][p] = a[p][q][l];
-                }
-                v[p] = g[p][l];
-            }
-            out[l] = Some((cost[l], m, v));
-        }
-        out
     }
 }

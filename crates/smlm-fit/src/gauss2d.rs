@@ -2,6 +2,7 @@
 //! μ(r, c) = N·Eₓ(c)·E_y(r) + b, with Eₓ(c) = ½[erf((c+1−x)/(√2σ)) − erf((c−x)/(√2σ))].
 //! Separable: each evaluation costs 2(w+1) erf and exp, not w·h.
 
+use crate::batch::{LaneModel, LaneRois, LaneWidths, Lanes, SeparableLanes, LANES};
 use crate::fastmath;
 use crate::model::{NormalEq, PsfModel, Roi};
 use crate::Estimator;
@@ -83,20 +84,54 @@ pub struct Gauss2d {
     /// Use libm's erf (≈1 ulp) instead of the 1.5·10⁻⁷ approximation:
     /// for the simulator's ground truth.
     pub exact: bool,
-    ex: Axis,
-    ey: Axis,
-    edges: Box<Edges>,
-    /// One row's log terms of the MLE cost (coefficient, argument).
-    log_coef: [f64; MAX_SIDE],
-    log_arg: [f64; MAX_SIDE],
+    axes: Axes,
 }
 
+/// One axis's pixel profiles.
 #[derive(Debug, Clone)]
-struct Axis {
-    /// Integrated profile, its x-derivative and σ-derivative per pixel.
-    e: [f64; MAX_SIDE],
-    de: [f64; MAX_SIDE],
-    ds: [f64; MAX_SIDE],
+pub(crate) struct Axis {
+    /// Integrated profile, its derivative by the centre, and by the width
+    /// parameter (σ, or what σ depends on: [`Width::a_s`]) per pixel.
+    pub(crate) e: [f64; MAX_SIDE],
+    pub(crate) de: [f64; MAX_SIDE],
+    pub(crate) ds: [f64; MAX_SIDE],
+}
+
+/// One axis's width terms for its profiles: k = 1/(√2σ) for the edges,
+/// a = 1/(√(2π)σ) for the derivative by the centre, and a_s = a/σ for the
+/// derivative by σ — times dσ/dθ where the fitted parameter θ is not σ but
+/// sets it (the astigmatic model's z): the chain rule, folded in once per
+/// axis instead of once per pixel.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Width {
+    pub(crate) k: f64,
+    pub(crate) a: f64,
+    pub(crate) a_s: f64,
+}
+
+impl Width {
+    /// The terms of width σ (px), the derivative by σ itself.
+    #[inline(always)]
+    pub(crate) fn of(sigma: f64) -> Self {
+        let a = INV_SQRT_2PI / sigma;
+        Width {
+            k: 1.0 / (SQRT_2 * sigma),
+            a,
+            a_s: a / sigma,
+        }
+    }
+
+    /// The terms of width σ (px) whose derivative is by a parameter θ with
+    /// dσ/dθ = `dsigma`.
+    #[inline(always)]
+    pub(crate) fn by_param(sigma: f64, dsigma: f64) -> Self {
+        let a = INV_SQRT_2PI / sigma;
+        Width {
+            k: 1.0 / (SQRT_2 * sigma),
+            a,
+            a_s: a / sigma * dsigma,
+        }
+    }
 }
 
 /// Edge slots for both axes: 2·(MAX_SIDE + 1) edges in whole 8-lane chunks.
@@ -112,12 +147,12 @@ struct Edges {
 }
 
 impl Edges {
-    /// The nx + 1 edges of the x axis (centre cx), then the ny + 1 of the y
-    /// axis, in fixed 8-lane chunks (two vectorizable exps each): an 11×11
-    /// ROI's 24 edges take 3 chunks. The fast erf of [`erfc_abs_with_exp`].
+    /// The nx + 1 edges of the x axis (centre cx, k = 1/(√2σₓ) = `kx`), then
+    /// the ny + 1 of the y axis, in fixed 8-lane chunks (two vectorizable
+    /// exps each): an 11×11 ROI's 24 edges take 3 chunks. The fast erf of
+    /// [`erfc_abs_with_exp`].
     #[inline(always)]
-    fn compute(&mut self, cx: f64, nx: usize, cy: f64, ny: usize, sigma: f64) {
-        let k = 1.0 / (SQRT_2 * sigma);
+    fn compute(&mut self, cx: f64, nx: usize, kx: f64, cy: f64, ny: usize, ky: f64) {
         let first_y = nx + 1;
         let total = (nx + ny + 2).div_ceil(8) * 8;
         for c0 in (0..total).step_by(8) {
@@ -128,10 +163,10 @@ impl Edges {
             );
             for l in 0..8 {
                 let i = c0 + l;
-                let t = if i < first_y {
-                    i as f64 - cx
+                let (t, k) = if i < first_y {
+                    (i as f64 - cx, kx)
                 } else {
-                    (i - first_y) as f64 - cy
+                    ((i - first_y) as f64 - cy, ky)
                 };
                 let u = t * k;
                 let g = fastmath::exp(-u * u);
@@ -145,27 +180,26 @@ impl Edges {
 
     /// As [`Edges::compute`] with libm's erfc (≈1 ulp) and exp, one edge at a
     /// time: the simulator's ground truth.
-    fn compute_exact(&mut self, cx: f64, nx: usize, cy: f64, ny: usize, sigma: f64) {
-        let k = 1.0 / (SQRT_2 * sigma);
+    fn compute_exact(&mut self, cx: f64, nx: usize, kx: f64, cy: f64, ny: usize, ky: f64) {
         for i in 0..nx + ny + 2 {
-            let t = if i <= nx {
-                i as f64 - cx
+            let (t, k) = if i <= nx {
+                (i as f64 - cx, kx)
             } else {
-                (i - nx - 1) as f64 - cy
+                ((i - nx - 1) as f64 - cy, ky)
             };
             (self.t[i], self.g[i], self.q[i]) = edge(t, k, true);
         }
     }
 
-    /// The n pixels of the axis whose edges start at slot `first`.
+    /// The n pixels of the axis whose edges start at slot `first`, with
+    /// that axis's width terms.
     #[inline(always)]
-    fn pixels(&self, first: usize, n: usize, sigma: f64, ax: &mut Axis) {
-        let a = INV_SQRT_2PI / sigma;
+    fn pixels(&self, first: usize, n: usize, wd: Width, ax: &mut Axis) {
         for i in 0..n {
             let (t0, t1) = (self.t[first + i], self.t[first + i + 1]);
             let (g0, g1) = (self.g[first + i], self.g[first + i + 1]);
             let (q0, q1) = (self.q[first + i], self.q[first + i + 1]);
-            (ax.e[i], ax.de[i], ax.ds[i]) = pixel_profile((t0, g0, q0), (t1, g1, q1), a, sigma);
+            (ax.e[i], ax.de[i], ax.ds[i]) = pixel_profile((t0, g0, q0), (t1, g1, q1), wd.a, wd.a_s);
         }
     }
 }
@@ -187,16 +221,17 @@ pub(crate) fn edge(t: f64, k: f64, exact: bool) -> (f64, f64, f64) {
 }
 
 /// One pixel of an axis between its edges (offset from the centre t (px),
-/// exp(−u²), erfc(|u|)), with a = 1/(√(2π)σ): the fraction of the spot in
-/// it and its derivatives by the centre and by σ. Each edge keeps erfc(|u|)
-/// and the sign of u, so a pixel on one side of the centre is a difference
-/// of small numbers: tail pixels stay positive and relatively accurate.
+/// exp(−u²), erfc(|u|)), with a = 1/(√(2π)σ) and a_s = a/σ (see
+/// [`Width`]): the fraction of the spot in it and its derivatives by the
+/// centre and by σ. Each edge keeps erfc(|u|) and the sign of u, so a pixel
+/// on one side of the centre is a difference of small numbers: tail pixels
+/// stay positive and relatively accurate.
 #[inline(always)]
 pub(crate) fn pixel_profile(
     (t0, g0, q0): (f64, f64, f64),
     (t1, g1, q1): (f64, f64, f64),
     a: f64,
-    sigma: f64,
+    a_s: f64,
 ) -> (f64, f64, f64) {
     let e = if t0 >= 0.0 {
         0.5 * (q0 - q1)
@@ -205,7 +240,7 @@ pub(crate) fn pixel_profile(
     } else {
         1.0 - 0.5 * (q0 + q1)
     };
-    (e, a * (g0 - g1), a / sigma * (t0 * g0 - t1 * g1))
+    (e, a * (g0 - g1), a_s * (t0 * g0 - t1 * g1))
 }
 
 impl Axis {
@@ -218,11 +253,24 @@ impl Axis {
     }
 }
 
-impl Gauss2d {
-    pub fn new(sigma0_px: f64) -> Self {
-        Gauss2d {
-            sigma0_px,
-            exact: false,
+/// A separable spot μ(r, c) = N·Eₓ(c)·E_y(r) + b: both axes' profiles and
+/// the row sums of its normal equations with parameters [x, y, N, b, s],
+/// where s is σ ([`Gauss2d`]) or any parameter that sets the axes' widths
+/// through [`Width::a_s`] (the astigmatic model's z). The batched fitter's
+/// lanes ([`crate::batch::SeparableLanes`]) do the same arithmetic.
+#[derive(Debug, Clone)]
+pub(crate) struct Axes {
+    pub(crate) ex: Axis,
+    pub(crate) ey: Axis,
+    edges: Box<Edges>,
+    /// One row's log terms of the MLE cost (coefficient, argument).
+    log_coef: [f64; MAX_SIDE],
+    log_arg: [f64; MAX_SIDE],
+}
+
+impl Axes {
+    pub(crate) fn new() -> Self {
+        Axes {
             ex: Axis::new(),
             ey: Axis::new(),
             edges: Box::new(Edges {
@@ -235,74 +283,103 @@ impl Gauss2d {
         }
     }
 
-    /// The model with libm's erf (simulation ground truth).
-    pub fn exact(sigma0_px: f64) -> Self {
-        Gauss2d {
-            exact: true,
-            ..Self::new(sigma0_px)
-        }
-    }
-
-    /// Expected e⁻ in every pixel (row-major) for parameters `theta`.
-    pub fn render(&mut self, theta: &[f64; 5], w: usize, h: usize, out: &mut [f64]) {
-        self.eval(theta, w, h, |i, mu, _| out[i] = mu);
-    }
-
-    /// Both axes' profiles for a w×h ROI at (x, y) with width σ (px).
+    /// Both axes' profiles for a w×h ROI: x centred at `x` (px) with width
+    /// terms `wx`, y at `y` with `wy`; `exact`: libm's erf.
     #[inline]
-    fn fill_axes(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
-        if self.exact {
-            self.edges.compute_exact(x, w, y, h, sigma);
-            self.edges.pixels(0, w, sigma, &mut self.ex);
-            self.edges.pixels(w + 1, h, sigma, &mut self.ey);
+    pub(crate) fn fill(&mut self, (x, wx): (f64, Width), (y, wy): (f64, Width), w: usize, h: usize, exact: bool) {
+        if exact {
+            self.edges.compute_exact(x, w, wx.k, y, h, wy.k);
+            self.edges.pixels(0, w, wx, &mut self.ex);
+            self.edges.pixels(w + 1, h, wy, &mut self.ey);
             return;
         }
         #[cfg(target_arch = "x86_64")]
         {
             if std::is_x86_feature_detected!("avx512f") {
                 // SAFETY: the CPU supports AVX-512F (checked just above).
-                unsafe { self.fill_axes_avx512(x, y, sigma, w, h) };
+                unsafe { self.fill_avx512((x, wx), (y, wy), w, h) };
                 return;
             }
             if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                 // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-                unsafe { self.fill_axes_avx2(x, y, sigma, w, h) };
+                unsafe { self.fill_avx2((x, wx), (y, wy), w, h) };
                 return;
             }
         }
-        self.fill_axes_fast(x, y, sigma, w, h);
+        self.fill_fast((x, wx), (y, wy), w, h);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn fill_axes_avx512(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
-        self.fill_axes_fast(x, y, sigma, w, h);
+    unsafe fn fill_avx512(&mut self, x: (f64, Width), y: (f64, Width), w: usize, h: usize) {
+        self.fill_fast(x, y, w, h);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn fill_axes_avx2(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
-        self.fill_axes_fast(x, y, sigma, w, h);
+    unsafe fn fill_avx2(&mut self, x: (f64, Width), y: (f64, Width), w: usize, h: usize) {
+        self.fill_fast(x, y, w, h);
     }
 
+    /// [`Axes::fill`] with the fast erf, on whatever vector unit the caller
+    /// was compiled for.
     #[inline(always)]
-    fn fill_axes_fast(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
-        self.edges.compute(x, w, y, h, sigma);
-        self.edges.pixels(0, w, sigma, &mut self.ex);
-        self.edges.pixels(w + 1, h, sigma, &mut self.ey);
+    pub(crate) fn fill_fast(&mut self, (x, wx): (f64, Width), (y, wy): (f64, Width), w: usize, h: usize) {
+        self.edges.compute(x, w, wx.k, y, h, wy.k);
+        self.edges.pixels(0, w, wx, &mut self.ex);
+        self.edges.pixels(w + 1, h, wy, &mut self.ey);
+    }
+
+    /// The separable normal equations at the axes' centres and widths with
+    /// photons `n` and background `b` (see [`PsfModel::normal_equations`]):
+    /// every Jacobian column is a sum of (x-factor)·(y-factor) products, so
+    /// each row needs 10 weighted sums of x-factor pairs and 4 residual
+    /// sums, combined with the row's y-factors (15 multiply-adds per pixel
+    /// instead of 21 plus the Jacobian).
+    #[inline]
+    pub(crate) fn normal_equations<E: Estimator>(
+        &mut self,
+        x: (f64, Width),
+        y: (f64, Width),
+        (n, b): (f64, f64),
+        roi: &Roi,
+        exact: bool,
+    ) -> Option<NormalEq<5>> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports FMA (checked just above).
+                return unsafe { self.normal_equations_fma::<E>(x, y, (n, b), roi, exact) };
+            }
+        }
+        self.rows::<E, false>(x, y, (n, b), roi, exact)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "fma")]
-    unsafe fn normal_equations_fma<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
-        self.normal_equations_rows::<E, true>(t, roi)
+    unsafe fn normal_equations_fma<E: Estimator>(
+        &mut self,
+        x: (f64, Width),
+        y: (f64, Width),
+        nb: (f64, f64),
+        roi: &Roi,
+        exact: bool,
+    ) -> Option<NormalEq<5>> {
+        self.rows::<E, true>(x, y, nb, roi, exact)
     }
 
-    /// The separable normal equations (see [`PsfModel::normal_equations`]);
-    /// `FMA`: the row sums use fused multiply-adds (half the instructions;
-    /// only where the CPU has them, else `mul_add` would be a library call).
+    /// [`Axes::normal_equations`]; `FMA`: the row sums use fused
+    /// multiply-adds (half the instructions; only where the CPU has them,
+    /// else `mul_add` would be a library call).
     #[inline(always)]
-    fn normal_equations_rows<E: Estimator, const FMA: bool>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
+    pub(crate) fn rows<E: Estimator, const FMA: bool>(
+        &mut self,
+        x: (f64, Width),
+        y: (f64, Width),
+        (n, b): (f64, f64),
+        roi: &Roi,
+        exact: bool,
+    ) -> Option<NormalEq<5>> {
         #[inline(always)]
         fn ma<const F: bool>(a: f64, b: f64, c: f64) -> f64 {
             if F {
@@ -312,8 +389,7 @@ impl Gauss2d {
             }
         }
         let (w, h) = (roi.width, roi.height);
-        let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
-        self.fill_axes(x, y, s, w, h);
+        self.fill(x, y, w, h, exact);
         let (d, wt, rn) = (roi.data, roi.weight, roi.rn_var_e2);
         let mut a = [[0.0; 5]; 5];
         let mut g = [0.0; 5];
@@ -397,23 +473,158 @@ impl Gauss2d {
         }
         Some((cost, a, g))
     }
+
+    /// Calls `visit(pixel, μ, ∂μ/∂θ)` for every pixel of the w×h ROI the
+    /// axes were last filled for, with photons `n` and background `b`.
+    #[inline(always)]
+    pub(crate) fn visit<F: FnMut(usize, f64, &[f64; 5])>(&self, (n, b): (f64, f64), w: usize, h: usize, mut visit: F) {
+        let mut jac = [0.0; 5];
+        jac[3] = 1.0;
+        for r in 0..h {
+            let (ey, dey, dsy) = (self.ey.e[r], self.ey.de[r], self.ey.ds[r]);
+            for c in 0..w {
+                let ex = self.ex.e[c];
+                let exy = ex * ey;
+                jac[0] = n * self.ex.de[c] * ey;
+                jac[1] = n * ex * dey;
+                jac[2] = exy;
+                jac[4] = n * (self.ex.ds[c] * ey + ex * dsy);
+                visit(r * w + c, n * exy + b, &jac);
+            }
+        }
+    }
+}
+
+impl Gauss2d {
+    pub fn new(sigma0_px: f64) -> Self {
+        Gauss2d {
+            sigma0_px,
+            exact: false,
+            axes: Axes::new(),
+        }
+    }
+
+    /// The model with libm's erf (simulation ground truth).
+    pub fn exact(sigma0_px: f64) -> Self {
+        Gauss2d {
+            exact: true,
+            ..Self::new(sigma0_px)
+        }
+    }
+
+    /// Expected e⁻ in every pixel (row-major) for parameters `theta`.
+    pub fn render(&mut self, theta: &[f64; 5], w: usize, h: usize, out: &mut [f64]) {
+        self.eval(theta, w, h, |i, mu, _| out[i] = mu);
+    }
+
+    /// Both axes' profiles for a w×h ROI at (x, y) with width σ (px).
+    #[inline]
+    fn fill_axes(&mut self, x: f64, y: f64, sigma: f64, w: usize, h: usize) {
+        let wd = Width::of(sigma);
+        self.axes.fill((x, wd), (y, wd), w, h, self.exact);
+    }
+}
+
+/// [`Gauss2d::start`] for a spot of width `sigma_px`: the background as
+/// the median of the ROI's border, the photons from the sum above it (or
+/// the peak, if more).
+pub(crate) fn start_at(roi: &Roi, x_px: f64, y_px: f64, sigma_px: f64) -> [f64; 5] {
+    let b0 = border_median(roi);
+    let sum: f64 = roi.data.iter().map(|&d| d as f64 - b0).sum();
+    let s = sigma_px;
+    // Eight running maxima (max is exact in any order; one chain of 121
+    // dependent maxima was half the start's time).
+    let mut m8 = [f32::MIN; 8];
+    let chunks = roi.data.chunks_exact(8);
+    for (m, &v) in m8.iter_mut().zip(chunks.remainder()) {
+        *m = m.max(v);
+    }
+    for c in chunks {
+        for (m, &v) in m8.iter_mut().zip(c) {
+            *m = m.max(v);
+        }
+    }
+    let peak = m8.iter().fold(f32::MIN, |m, &v| m.max(v)) as f64 - b0;
+    let n0 = sum.max(peak * 2.0 * std::f64::consts::PI * s * s).max(10.0);
+    [x_px, y_px, n0, b0, s]
+}
+
+/// The background start value: the median of the ROI's border pixels
+/// (robust to the spot; 0 for an empty ROI).
+pub(crate) fn border_median(roi: &Roi) -> f64 {
+    let (w, h) = (roi.width, roi.height);
+    // (Top row, bottom row, then both ends of the rows between: the
+    // median does not depend on the order.)
+    let mut edge = [0.0f32; 4 * MAX_SIDE];
+    let mut n = 0;
+    let mut put = |v: f32| {
+        edge[n] = v;
+        n += 1;
+    };
+    let d = roi.data;
+    if h > 0 {
+        d[..w].iter().for_each(|&v| put(v));
+    }
+    if h > 1 {
+        d[(h - 1) * w..h * w].iter().for_each(|&v| put(v));
+    }
+    for r in 1..h.saturating_sub(1) {
+        put(d[r * w]);
+        if w > 1 {
+            put(d[r * w + w - 1]);
+        }
+    }
+    let e = &mut edge[..n];
+    if n > 0 {
+        *e.select_nth_unstable_by(n / 2, |a, b| a.total_cmp(b)).1 as f64
+    } else {
+        0.0
+    }
+}
+
+/// The batched fit's lanes: the separable arithmetic of
+/// [`Axes::normal_equations`] across lanes (the fast erf: a batch fits
+/// [`Gauss2d::new`]'s model, bit for bit as its single fit).
+impl LaneModel<5> for Gauss2d {
+    type LaneScratch = SeparableLanes;
+
+    fn lane_scratch(w: usize, h: usize) -> SeparableLanes {
+        SeparableLanes::new(w, h)
+    }
+
+    #[inline(always)]
+    fn lane_begin(&self, s: &mut SeparableLanes, th: &[Lanes; 5], _w: usize, _h: usize) {
+        debug_assert!(!self.exact, "the batched lanes use the fast erf");
+        let wd = LaneWidths::of(&th[4]);
+        s.fill(&th[0], &wd, &th[1], &wd);
+    }
+
+    #[inline(always)]
+    fn lane_row(&self, s: &SeparableLanes, th: &[Lanes; 5], r: usize, mu: &mut [Lanes], jac: &mut [[Lanes; 5]]) {
+        s.row(&th[2], &th[3], r, mu, jac);
+    }
+
+    #[inline(always)]
+    fn lane_normal_equations<E: Estimator, const ANY_FISHER: bool>(
+        &self,
+        s: &mut SeparableLanes,
+        rois: &mut LaneRois<5>,
+        th: &[Lanes; 5],
+        fisher: &[bool; LANES],
+    ) -> [Option<NormalEq<5>>; LANES] {
+        let (w, h) = rois.size();
+        self.lane_begin(s, th, w, h);
+        s.normal_equations::<E, ANY_FISHER>(rois, &th[2], &th[3], fisher)
+    }
 }
 
 impl PsfModel<5> for Gauss2d {
-    /// Separable normal equations: every Jacobian column is a sum of
-    /// (x-factor)·(y-factor) products, so each row needs 10 weighted sums of
-    /// x-factor pairs and 4 residual sums, combined with the row's y-factors
-    /// (15 multiply-adds per pixel instead of 21 plus the Jacobian).
+    /// Separable normal equations ([`Axes::normal_equations`]).
     #[inline]
     fn normal_equations<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU supports FMA (checked just above).
-                return unsafe { self.normal_equations_fma::<E>(t, roi) };
-            }
-        }
-        self.normal_equations_rows::<E, false>(t, roi)
+        let wd = Width::of(t[4]);
+        self.axes
+            .normal_equations::<E>((t[0], wd), (t[1], wd), (t[2], t[3]), roi, self.exact)
     }
 
     const NAMES: [&'static str; 5] = ["x [px]", "y [px]", "photons [e-]", "background [e-/px]", "sigma [px]"];
@@ -422,52 +633,7 @@ impl PsfModel<5> for Gauss2d {
     const PHOTONS: usize = 2;
 
     fn start(&self, roi: &Roi, x_px: f64, y_px: f64) -> [f64; 5] {
-        let (w, h) = (roi.width, roi.height);
-        // Background: median of the ROI's border pixels (robust to the spot).
-        // (Top row, bottom row, then both ends of the rows between: the
-        // median does not depend on the order.)
-        let mut edge = [0.0f32; 4 * MAX_SIDE];
-        let mut n = 0;
-        let mut put = |v: f32| {
-            edge[n] = v;
-            n += 1;
-        };
-        let d = roi.data;
-        if h > 0 {
-            d[..w].iter().for_each(|&v| put(v));
-        }
-        if h > 1 {
-            d[(h - 1) * w..h * w].iter().for_each(|&v| put(v));
-        }
-        for r in 1..h.saturating_sub(1) {
-            put(d[r * w]);
-            if w > 1 {
-                put(d[r * w + w - 1]);
-            }
-        }
-        let e = &mut edge[..n];
-        let b0 = if n > 0 {
-            *e.select_nth_unstable_by(n / 2, |a, b| a.total_cmp(b)).1 as f64
-        } else {
-            0.0
-        };
-        let sum: f64 = roi.data.iter().map(|&d| d as f64 - b0).sum();
-        let s = self.sigma0_px;
-        // Eight running maxima (max is exact in any order; one chain of 121
-        // dependent maxima was half the start's time).
-        let mut m8 = [f32::MIN; 8];
-        let chunks = roi.data.chunks_exact(8);
-        for (m, &v) in m8.iter_mut().zip(chunks.remainder()) {
-            *m = m.max(v);
-        }
-        for c in chunks {
-            for (m, &v) in m8.iter_mut().zip(c) {
-                *m = m.max(v);
-            }
-        }
-        let peak = m8.iter().fold(f32::MIN, |m, &v| m.max(v)) as f64 - b0;
-        let n0 = sum.max(peak * 2.0 * std::f64::consts::PI * s * s).max(10.0);
-        [x_px, y_px, n0, b0, s]
+        start_at(roi, x_px, y_px, self.sigma0_px)
     }
 
     fn constrain(&self, t: &mut [f64; 5], roi: &Roi) {
@@ -491,23 +657,9 @@ impl PsfModel<5> for Gauss2d {
     }
 
     #[inline]
-    fn eval<F: FnMut(usize, f64, &[f64; 5])>(&mut self, t: &[f64; 5], w: usize, h: usize, mut visit: F) {
-        let (x, y, n, b, s) = (t[0], t[1], t[2], t[3], t[4]);
-        self.fill_axes(x, y, s, w, h);
-        let mut jac = [0.0; 5];
-        jac[3] = 1.0;
-        for r in 0..h {
-            let (ey, dey, dsy) = (self.ey.e[r], self.ey.de[r], self.ey.ds[r]);
-            for c in 0..w {
-                let ex = self.ex.e[c];
-                let exy = ex * ey;
-                jac[0] = n * self.ex.de[c] * ey;
-                jac[1] = n * ex * dey;
-                jac[2] = exy;
-                jac[4] = n * (self.ex.ds[c] * ey + ex * dsy);
-                visit(r * w + c, n * exy + b, &jac);
-            }
-        }
+    fn eval<F: FnMut(usize, f64, &[f64; 5])>(&mut self, t: &[f64; 5], w: usize, h: usize, visit: F) {
+        self.fill_axes(t[0], t[1], t[4], w, h);
+        self.axes.visit((t[2], t[3]), w, h, visit);
     }
 }
 
@@ -578,11 +730,13 @@ mod tests {
             [12.9, 0.1, 9000.0, 50.0, 3.0],
         ] {
             let (x, y, s) = (t[0], t[1], t[4]);
+            let wd = Width::of(s);
             fast.fill_axes(x, y, s, w, h);
-            let (ex, ey) = (fast.ex.clone(), fast.ey.clone());
-            fast.fill_axes_fast(x, y, s, w, h);
+            let (ex, ey) = (fast.axes.ex.clone(), fast.axes.ey.clone());
+            fast.axes.fill_fast((x, wd), (y, wd), w, h);
             exact.fill_axes(x, y, s, w, h);
-            for (a, b, c, n) in [(&ex, &fast.ex, &exact.ex, w), (&ey, &fast.ey, &exact.ey, h)] {
+            let (f, e) = (&fast.axes, &exact.axes);
+            for (a, b, c, n) in [(&ex, &f.ex, &e.ex, w), (&ey, &f.ey, &e.ey, h)] {
                 for i in 0..n {
                     for (u, v, z) in [
                         (a.e[i], b.e[i], c.e[i]),
@@ -594,7 +748,10 @@ mod tests {
                     }
                 }
             }
-            let plain = fast.normal_equations_rows::<crate::Wls, false>(&t, &roi).unwrap();
+            let plain = fast
+                .axes
+                .rows::<crate::Wls, false>((x, wd), (y, wd), (t[2], t[3]), &roi, false)
+                .unwrap();
             let disp = fast.normal_equations::<crate::Wls>(&t, &roi).unwrap();
             assert!((plain.0 - disp.0).abs() < 1e-9 * plain.0);
             for p in 0..5 {

@@ -6,7 +6,9 @@
 //!   weighted least squares, eq. 9–10) or [`Mle`] (the sCMOS MLE of Huang et
 //!   al. 2013, shifted Poisson).
 //! - [`fit`]: Levenberg–Marquardt with no heap allocation per fit;
-//!   [`FitBatch`]: the same fits of the Gaussian, eight at a time in SIMD lanes.
+//!   [`FitBatch`]: the same fits, eight at a time in SIMD lanes, for any
+//!   model that evaluates lanes ([`LaneModel`]: the 2-D and the astigmatic
+//!   Gaussian, bit for bit as their single fits).
 //! - [`fisher`]/[`crlb`]: Cramér–Rao bounds under Poisson + per-pixel read noise.
 
 // Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
@@ -24,7 +26,7 @@ pub mod lm;
 pub mod model;
 
 pub use astig::{Astig3d, AstigCalibration, DefocusCurve};
-pub use batch::FitBatch;
+pub use batch::{FitBatch, LaneModel};
 pub use estimator::{Estimator, EstimatorKind, Mle, Wls};
 pub use gauss2d::Gauss2d;
 pub use gauss2d_fixed::Gauss2dFixedSigma;

@@ -11,7 +11,7 @@ use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, LocSta
 use smlm_detect::{Candidate, DetectConfig, Detector};
 use smlm_fit::{
     fit_within, Astig3d, AstigCalibration, Estimator, EstimatorKind, FitBatch, FitOutput, FitStatus, Gauss2d,
-    Gauss2dFixedSigma, Gauss2dPlane, LmConfig, Mle, PositionBox, PsfModel, Roi, Wls,
+    Gauss2dFixedSigma, Gauss2dPlane, LaneModel, LmConfig, Mle, PositionBox, PsfModel, Roi, Wls,
 };
 use thiserror::Error;
 
@@ -246,11 +246,11 @@ pub struct FrameWorker<'a> {
     cam: &'a CameraRoi,
     cfg: LocalizeConfig,
     detector: Detector,
-    model: Gauss2d,
+    /// The run's 5-parameter model (2-D Gaussian or a 3-D PSF) and its
+    /// batch of full-size ROIs.
+    psf: Psf5,
     /// The model with a tilted-plane background (`BackgroundMode::Plane`).
     plane: Option<Gauss2dPlane>,
-    /// The astigmatic 3-D model (`LocalizeConfig::astig`).
-    astig: Option<Astig3d>,
     /// The model for candidates within [`EDGE_PX`] of the frame edge: σ
     /// fixed at the movie's measured PSF width (see [`edge_sigma_px`]).
     edge: Option<Gauss2dFixedSigma>,
@@ -262,10 +262,6 @@ pub struct FrameWorker<'a> {
     cands: Vec<Candidate>,
     /// The fit ROIs of this frame's candidates, copied out as they are found.
     rois: RoiStore,
-    /// Batched fits of full-size ROIs (None where the CPU lacks FMA). Its
-    /// lanes carry over from one frame to the next: the last fits of a frame
-    /// finish beside the first of the next instead of in half-empty lanes.
-    batch: Option<FitBatch>,
     /// Frames whose tables are not complete yet (at most the one just
     /// detected and the one before), in frame order.
     pending: std::collections::VecDeque<Pending>,
@@ -290,19 +286,14 @@ impl<'a> FrameWorker<'a> {
                 min_distance_px: cfg.min_distance_px,
                 ..DetectConfig::default()
             }),
-            model: Gauss2d::new(s),
+            psf: Psf5::new(&cfg),
             plane: (cfg.background == BackgroundMode::Plane).then(|| Gauss2dPlane::new(s)),
-            astig: cfg.astig.as_ref().map(Astig3d::from_calibration),
             edge: None,
             d: Vec::new(),
             noise: Vec::new(),
             ring_rows: 1,
             cands: Vec::new(),
             rois: RoiStore::default(),
-            batch: FitBatch::available().then(|| {
-                let side = 2 * cfg.roi_half_size + 1;
-                FitBatch::new(side, side)
-            }),
             saved: Vec::new(),
             pending: Default::default(),
             jobs: Vec::new(),
@@ -312,9 +303,11 @@ impl<'a> FrameWorker<'a> {
 
     /// Fits candidates within [`EDGE_PX`] of the frame edge with σ fixed at
     /// `sigma_px` (the PSF's width measured on full ROIs, [`edge_sigma_px`]),
-    /// or free (None, the default).
+    /// or free (None, the default). 2-D only: a 3-D PSF fits its own model
+    /// there too.
     pub fn set_edge_sigma(&mut self, sigma_px: Option<f64>) {
-        self.edge = sigma_px.map(Gauss2dFixedSigma::new);
+        let two_d = matches!(self.psf, Psf5::Gauss2d(_));
+        self.edge = sigma_px.filter(|_| two_d).map(Gauss2dFixedSigma::new);
     }
 
     /// Localizes one raw frame (ADU) into `out` (after the tables of any
@@ -473,25 +466,8 @@ impl<'a> FrameWorker<'a> {
             left: n,
         });
         let p = self.cfg.pixel_size_nm;
-        let side = self.batch.as_ref().map(|b| b.size());
         for k in 0..n {
             let (c, m) = (self.cands[k], self.rois.meta[k]);
-            if let Some(astig) = self.astig.as_mut() {
-                // x, y, N, b, z: fitted one by one (no batched evaluation yet).
-                let roi = self.rois.roi(k);
-                let start = astig.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
-                let o = fit_within::<_, E, 5>(astig, &roi, start, &self.cfg.lm, m.bounds());
-                let (sx, sy) = astig.sigmas(o.theta[4]);
-                let mut l = localization(p, frame, &c, &m, &with_z(&o, (sx * sy).sqrt()), o.theta[3]);
-                l.z_nm = o.theta[4];
-                if l.status < LocStatus::MaxIterations {
-                    (l.unc_z_nm, l.crlb_z_nm) = (o.var[4].sqrt(), o.crlb_var[4].sqrt());
-                }
-                let f = self.pending.back_mut().expect("this frame is pending");
-                f.locs[k] = l;
-                f.left -= 1;
-                continue;
-            }
             if let Some(plane) = self.plane.as_mut() {
                 // Seven parameters: fitted one by one (no batched evaluation yet).
                 let roi = self.rois.roi(k);
@@ -519,31 +495,14 @@ impl<'a> FrameWorker<'a> {
                 f.left -= 1;
                 continue;
             }
-            let batched = self.batch.is_some() && side == Some((m.w, m.h));
-            while batched && self.batch.as_ref().is_some_and(|b| !b.has_room()) {
-                self.step::<E>();
-            }
-            let roi = self.rois.roi(k);
-            let start = self.model.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
-            let bounds = m.bounds();
-            if batched {
-                let job = match self.jobs.iter().position(|j| j.is_none()) {
-                    Some(i) => i,
-                    None => {
-                        self.jobs.push(None);
-                        self.jobs.len() - 1
-                    }
-                };
-                self.jobs[job] = Some(Job { frame, k, c, m });
-                if let Some(b) = self.batch.as_mut() {
-                    b.push::<E>(job, &self.model, &roi, start, bounds);
-                }
-            } else {
-                let o = fit_within::<_, E, 5>(&mut self.model, &roi, start, &self.cfg.lm, bounds);
-                let f = self.pending.back_mut().expect("this frame is pending");
-                f.locs[k] = localization(p, frame, &c, &m, &o, o.theta[3] + m.bg_shift);
-                f.left -= 1;
-            }
+            let job = Job { frame, k, c, m };
+            let mut fits = InFlight {
+                jobs: &mut self.jobs,
+                pending: &mut self.pending,
+                lm: &self.cfg.lm,
+                pixel_size_nm: p,
+            };
+            with_psf5!(&mut self.psf, b => b.fit::<E>(&mut fits, job, self.rois.roi(k)));
         }
         self.fit_until::<E>(Some(frame));
     }
@@ -552,25 +511,18 @@ impl<'a> FrameWorker<'a> {
     /// in flight.
     fn fit_until<E: Estimator>(&mut self, keep: Option<usize>) {
         while self.pending.iter().any(|f| f.left > 0 && Some(f.frame) != keep) {
-            if self.batch.as_ref().is_none_or(|b| b.is_empty()) {
+            if with_psf5!(&self.psf, b => b.is_idle()) {
                 debug_assert!(false, "a frame waits for fits that are not in the batch");
                 break;
             }
-            self.step::<E>();
+            let mut fits = InFlight {
+                jobs: &mut self.jobs,
+                pending: &mut self.pending,
+                lm: &self.cfg.lm,
+                pixel_size_nm: self.cfg.pixel_size_nm,
+            };
+            with_psf5!(&mut self.psf, b => b.step::<E>(&mut fits));
         }
-    }
-
-    /// One batched evaluation and LM step; finished fits go to their frames' tables.
-    fn step<E: Estimator>(&mut self) {
-        let Some(b) = self.batch.as_mut() else { return };
-        let (jobs, pending, p) = (&mut self.jobs, &mut self.pending, self.cfg.pixel_size_nm);
-        b.step::<E>(&self.model, &self.cfg.lm, |job, o| {
-            let Some(j) = jobs[job].take() else { return };
-            if let Some(f) = pending.iter_mut().find(|f| f.frame == j.frame) {
-                f.locs[j.k] = localization(p, j.frame, &j.c, &j.m, &o, o.theta[3] + j.m.bg_shift);
-                f.left -= 1;
-            }
-        });
     }
 
     /// Hands over the complete tables at the front of the pending frames.
@@ -590,6 +542,154 @@ struct Pending {
     locs: Vec<Localization>,
     /// Fits not finished yet.
     left: usize,
+}
+
+/// A 5-parameter PSF model the localizer fits, θ = [x (px), y (px), N (e⁻),
+/// b (e⁻/px), ·] (σ for the 2-D Gaussian, z (nm) for a 3-D PSF): batched
+/// through [`LaneModel`], and how a fit becomes a table row.
+trait LocModel: LaneModel<5> {
+    /// Fit `o` of candidate `c` in ROI `m` (pixel size `p` nm) as a table row.
+    fn row(&self, p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>) -> Localization;
+}
+
+impl LocModel for Gauss2d {
+    fn row(&self, p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>) -> Localization {
+        localization(p, frame, c, m, o, o.theta[3] + m.bg_shift)
+    }
+}
+
+impl LocModel for Astig3d {
+    /// The σ column holds √(σₓσ_y) at the fitted z.
+    fn row(&self, p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>) -> Localization {
+        let (sx, sy) = self.sigmas(o.theta[4]);
+        row_3d(p, frame, c, m, o, (sx * sy).sqrt())
+    }
+}
+
+/// A 3-D fit (x, y, N, b, z) as a table row, with `sigma_px` (the PSF's
+/// width at the fitted z, not a fitted parameter) in the σ column.
+fn row_3d(p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>, sigma_px: f64) -> Localization {
+    let mut l = localization(p, frame, c, m, &with_z(o, sigma_px), o.theta[3]);
+    l.z_nm = o.theta[4];
+    if l.status < LocStatus::MaxIterations {
+        (l.unc_z_nm, l.crlb_z_nm) = (o.var[4].sqrt(), o.crlb_var[4].sqrt());
+    }
+    l
+}
+
+/// The run's 5-parameter model, one arm per model; each is fitted by the
+/// same [`Batched`] code. A new model implements [`LocModel`] (and
+/// [`LaneModel`] in smlm-fit), gets an arm here, in [`with_psf5`] and in
+/// [`Psf5::new`].
+enum Psf5 {
+    Gauss2d(Batched<Gauss2d>),
+    Astig3d(Batched<Astig3d>),
+}
+
+/// `$body` with `$b` bound to the [`Batched`] model of whichever arm `$psf`
+/// is: the one place that lists the arms (monomorphized code per model).
+macro_rules! with_psf5 {
+    ($psf:expr, $b:ident => $body:expr) => {
+        match $psf {
+            Psf5::Gauss2d($b) => $body,
+            Psf5::Astig3d($b) => $body,
+        }
+    };
+}
+// (Imported by path, so that the worker's methods above may use it.)
+use with_psf5;
+
+impl Psf5 {
+    /// The model `cfg` asks for: its 3-D PSF, else the 2-D Gaussian.
+    fn new(cfg: &LocalizeConfig) -> Self {
+        let side = 2 * cfg.roi_half_size + 1;
+        match &cfg.astig {
+            Some(cal) => Psf5::Astig3d(Batched::new(Astig3d::from_calibration(cal), side)),
+            None => Psf5::Gauss2d(Batched::new(Gauss2d::new(cfg.psf_sigma_px()), side)),
+        }
+    }
+}
+
+/// A model and its batch of full-size (side × side) ROIs, None where the CPU
+/// lacks FMA. The batch's lanes carry over from one frame to the next: the
+/// last fits of a frame finish beside the first of the next instead of in
+/// half-empty lanes.
+struct Batched<M: LocModel> {
+    model: M,
+    batch: Option<FitBatch<M, 5>>,
+}
+
+/// The worker's fits in flight and where their rows go.
+struct InFlight<'a> {
+    /// The fits in the batch, by job id.
+    jobs: &'a mut Vec<Option<Job>>,
+    /// Frames whose tables are not complete yet.
+    pending: &'a mut std::collections::VecDeque<Pending>,
+    lm: &'a LmConfig,
+    pixel_size_nm: f64,
+}
+
+impl<M: LocModel> Batched<M> {
+    fn new(model: M, side: usize) -> Self {
+        Batched {
+            model,
+            batch: FitBatch::available().then(|| FitBatch::new(side, side)),
+        }
+    }
+
+    /// Fits `job`'s candidate in `roi`: a full-size ROI in the batch (the
+    /// same result as one by one), any other one by one into its frame's
+    /// table (the newest pending frame's).
+    fn fit<E: Estimator>(&mut self, fits: &mut InFlight, job: Job, roi: Roi) {
+        let (c, m) = (job.c, job.m);
+        let start = self.model.start(&roi, c.x_px - m.c0 as f64, c.y_px - m.r0 as f64);
+        let bounds = m.bounds();
+        match self.batch.as_mut().filter(|b| b.size() == (m.w, m.h)) {
+            Some(b) => {
+                while !b.has_room() {
+                    Self::step_batch::<E>(b, &self.model, fits);
+                }
+                let id = match fits.jobs.iter().position(|j| j.is_none()) {
+                    Some(i) => i,
+                    None => {
+                        fits.jobs.push(None);
+                        fits.jobs.len() - 1
+                    }
+                };
+                fits.jobs[id] = Some(job);
+                b.push::<E>(id, &self.model, &roi, start, bounds);
+            }
+            None => {
+                let o = fit_within::<_, E, 5>(&mut self.model, &roi, start, fits.lm, bounds);
+                let f = fits.pending.back_mut().expect("this frame is pending");
+                f.locs[job.k] = self.model.row(fits.pixel_size_nm, job.frame, &c, &m, &o);
+                f.left -= 1;
+            }
+        }
+    }
+
+    /// True if no fit is in the batch.
+    fn is_idle(&self) -> bool {
+        self.batch.as_ref().is_none_or(|b| b.is_empty())
+    }
+
+    /// One batched evaluation and LM step; finished fits go to their frames' tables.
+    fn step<E: Estimator>(&mut self, fits: &mut InFlight) {
+        if let Some(b) = self.batch.as_mut() {
+            Self::step_batch::<E>(b, &self.model, fits);
+        }
+    }
+
+    fn step_batch<E: Estimator>(b: &mut FitBatch<M, 5>, model: &M, fits: &mut InFlight) {
+        let (jobs, pending, p) = (&mut *fits.jobs, &mut *fits.pending, fits.pixel_size_nm);
+        b.step::<E>(model, fits.lm, |id, o| {
+            let Some(j) = jobs[id].take() else { return };
+            if let Some(f) = pending.iter_mut().find(|f| f.frame == j.frame) {
+                f.locs[j.k] = model.row(p, j.frame, &j.c, &j.m, &o);
+                f.left -= 1;
+            }
+        });
+    }
 }
 
 /// A fit in the batch: its frame, candidate index, candidate and ROI.
