@@ -3,6 +3,7 @@
 //! `cargo bench -p smlm-fit` — fits/s = 1 / (time per fit; the start
 //! values are part of it).
 
+use smlm_fit::batch::GenericLanes;
 use smlm_fit::{
     fit, Astig3d, DefocusCurve, Estimator, FitBatch, Gauss2d, LaneModel, LmConfig, Mle, PsfModel, Roi, Wls,
 };
@@ -206,6 +207,18 @@ fn batched<M: LaneModel<5>, E: Estimator>(bencher: divan::Bencher, m: M, set: Se
 
 const CASES: [&str; 4] = ["gauss2d wls", "astig wls", "gauss2d mle", "astig mle"];
 
+/// The batched cases, and the astigmatic model through the generic lane
+/// path (per-pixel μ and ∂μ/∂θ, no structure-aware override: what a model
+/// such as the spline gets).
+const BATCH_CASES: [&str; 6] = [
+    "gauss2d wls",
+    "astig wls",
+    "astig generic wls",
+    "gauss2d mle",
+    "astig mle",
+    "astig generic mle",
+];
+
 /// 2-D Gaussian and astigmatic 3-D fits, one by one, at 1000 photons and
 /// background 10 e⁻/px (11×11).
 #[divan::bench(args = CASES, sample_count = 100, sample_size = 256)]
@@ -219,13 +232,15 @@ fn psf_1000ph_11x11(bencher: divan::Bencher, case: &str) {
 }
 
 /// The same fits batched: time per sample / 256 = time per fit.
-#[divan::bench(args = CASES, sample_count = 100)]
+#[divan::bench(args = BATCH_CASES, sample_count = 100)]
 fn psf_1000ph_11x11_batched_256(bencher: divan::Bencher, case: &str) {
     match case {
         "gauss2d wls" => batched::<_, Wls>(bencher, Gauss2d::new(1.4), spots_1000(false)),
         "gauss2d mle" => batched::<_, Mle>(bencher, Gauss2d::new(1.4), spots_1000(false)),
         "astig wls" => batched::<_, Wls>(bencher, astig(), spots_1000(true)),
-        _ => batched::<_, Mle>(bencher, astig(), spots_1000(true)),
+        "astig mle" => batched::<_, Mle>(bencher, astig(), spots_1000(true)),
+        "astig generic wls" => batched::<_, Wls>(bencher, GenericLanes(astig()), spots_1000(true)),
+        _ => batched::<_, Mle>(bencher, GenericLanes(astig()), spots_1000(true)),
     }
 }
 

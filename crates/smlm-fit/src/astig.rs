@@ -156,25 +156,29 @@ impl Astig3d {
     }
 
     /// The z (nm) in the calibrated range, on a 5 nm grid, whose widths are
-    /// nearest (least squares) to `sx`, `sy` (px): a scan of every fourth
-    /// grid point (20 nm), then of the points around the best of them. (The
-    /// widths change smoothly with z, over hundreds of nm; the full scan
-    /// was a third of the start's time.)
+    /// nearest (least squares) to `sx`, `sy` (px): a scan of every 16th grid
+    /// point (80 nm), then of every 4th around the best of them, then of
+    /// every point around the best of those. (The widths change smoothly
+    /// with z, over hundreds of nm; the full scan was a third of the start's
+    /// time.)
     #[inline(always)]
     fn z_from_widths(&self, sx: f64, sy: f64) -> f64 {
         let (z0, z1) = self.z_range_nm;
         let steps = ((z1 - z0) / Z_START_STEP_NM).ceil().max(1.0) as usize;
-        const COARSE: usize = 4;
         let mut best = (f64::INFINITY, steps / 2);
-        self.scan_widths((sx, sy), (0, COARSE, steps), &mut best);
-        let kc = best.1;
-        let mut fine = (f64::INFINITY, kc);
-        let around = (kc.saturating_sub(COARSE - 1), 1, (kc + COARSE - 1).min(steps));
-        self.scan_widths((sx, sy), around, &mut fine);
-        if !(fine.0 <= best.0) {
-            fine = best;
+        self.scan_widths((sx, sy), (0, 16, steps), &mut best);
+        for stride in [4, 1] {
+            // The points of this stride between the best one's neighbours
+            // at the previous stride.
+            let (kc, reach) = (best.1, 3 * stride);
+            let mut near = (f64::INFINITY, kc);
+            let span = (kc.saturating_sub(reach), stride, (kc + reach).min(steps));
+            self.scan_widths((sx, sy), span, &mut near);
+            if near.0 <= best.0 {
+                best = near;
+            }
         }
-        self.z_grid(fine.1)
+        self.z_grid(best.1)
     }
 
     /// Point k of the start's 5 nm grid over the z range (nm).
@@ -372,7 +376,7 @@ impl PsfModel<5> for Astig3d {
     }
 
     /// ∂μ/∂z = N·(∂Eₓ/∂σₓ·dσₓ/dz·E_y + Eₓ·∂E_y/∂σ_y·dσ_y/dz), the chain
-    /// rule folded into each axis's width derivative ([`Width::by_param`]).
+    /// rule folded into each axis's width derivative (`Width::by_param`).
     #[inline]
     fn eval<F: FnMut(usize, f64, &[f64; 5])>(&mut self, t: &[f64; 5], w: usize, h: usize, visit: F) {
         let (wx, wy) = self.widths(t[4]);
@@ -391,7 +395,7 @@ impl PsfModel<5> for Astig3d {
 }
 
 /// The batched fit's lanes: [`crate::Gauss2d`]'s separable lane arithmetic with
-/// each lane's widths from its z ([`Astig3d::widths`]), bit for bit as the
+/// each lane's widths from its z (`Astig3d::widths`), bit for bit as the
 /// single fit (the fast erf: a batch fits [`Astig3d::new`]'s model).
 impl LaneModel<5> for Astig3d {
     type LaneScratch = SeparableLanes;

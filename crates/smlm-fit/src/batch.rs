@@ -13,7 +13,9 @@
 //! [`SeparableLanes`], the same arithmetic in the same order as their single
 //! fit's normal equations, so a batched fit gives bit for bit what the
 //! single fit gives (tested). Through the generic path the results agree with
-//! the single fit to rounding (the sums are taken in another order).
+//! the single fit to rounding (the sums are taken in another order; ≤ 3·10⁻¹³
+//! standard errors measured on the astigmatic model, [`GenericLanes`]), at
+//! ~1.2–1.3× the separable path's time per fit.
 //!
 //! Why: one 11×11 fit is a chain of dependent scalar multiply-adds (~4 µs);
 //! eight side by side fill the vector units. Used where the CPU has
@@ -81,7 +83,7 @@ pub trait LaneModel<const P: usize>: PsfModel<P> + Sized {
 }
 
 /// The batch's ROIs as an evaluation sees them: each pixel's three terms
-/// from [`Estimator::prepare`], pixel-major ([pixel][lane], row-major
+/// from [`Estimator::prepare`], pixel-major (`[pixel][lane]`, row-major
 /// pixels), and working rows (one row of log terms, μ and ∂μ/∂θ).
 #[derive(Debug, Clone)]
 pub struct LaneRois<const P: usize> {
@@ -220,31 +222,31 @@ where
         let row = r * w;
         let (dr, wr, rr_) = (&d[row..row + w], &wt[row..row + w], &rn[row..row + w]);
         for c in 0..w {
-            let (mut hh, mut rr, mut cos, mut ars) = (ZERO, ZERO, ZERO, [1.0; LANES]);
+            let j = &jac[c];
+            // One loop over the lanes holding everything (the parameters'
+            // loops unroll inside it): it vectorizes as one vector
+            // operation per step, the accumulators in registers. (Separate
+            // loops over the lanes per parameter stayed scalar.)
+            let (mut cos, mut ars) = (ZERO, [1.0; LANES]);
             for l in 0..LANES {
-                let (cc, hv, rv, co, ar) =
+                let (cc, hh, rr, co, ar) =
                     pixel_terms::<E, ANY_FISHER>([dr[c][l], wr[c][l], rr_[c][l]], mu[c][l], fisher[l]);
+                cos[l] = co;
+                ars[l] = ar;
                 cost[l] += cc;
-                (hh[l], rr[l], cos[l], ars[l]) = (hv, rv, co, ar);
+                for p in 0..P {
+                    let jp = j[p][l];
+                    let hj = hh * jp;
+                    g[p][l] = rr.mul_add(jp, g[p][l]);
+                    // (Not `0..=p`: an inclusive range kept the loop scalar.)
+                    for q in 0..p + 1 {
+                        a[p][q][l] = hj.mul_add(j[q][l], a[p][q][l]);
+                    }
+                }
             }
             if E::SPLIT_LOG {
                 log_coef[c] = cos;
                 log_arg[c] = ars;
-            }
-            let j = &jac[c];
-            let mut hj = [ZERO; P];
-            for p in 0..P {
-                for l in 0..LANES {
-                    hj[p][l] = hh[l] * j[p][l];
-                    g[p][l] = rr[l].mul_add(j[p][l], g[p][l]);
-                }
-            }
-            for p in 0..P {
-                for q in 0..=p {
-                    for l in 0..LANES {
-                        a[p][q][l] = hj[p][l].mul_add(j[q][l], a[p][q][l]);
-                    }
-                }
             }
         }
         if E::SPLIT_LOG {
@@ -252,6 +254,59 @@ where
         }
     }
     lanes_out(&cost, &a, &g)
+}
+
+/// Model `M` through the generic lane path only: its
+/// [`LaneModel::lane_row`], never its structure-aware
+/// [`LaneModel::lane_normal_equations`]; everything else (start, bounds,
+/// single fit) is `M`'s. To test and time that path on a model that has
+/// both (it is the path a model without structure gets).
+#[derive(Debug, Clone)]
+pub struct GenericLanes<M>(pub M);
+
+impl<M: LaneModel<P>, const P: usize> PsfModel<P> for GenericLanes<M> {
+    const NAMES: [&'static str; P] = M::NAMES;
+    const X: usize = M::X;
+    const Y: usize = M::Y;
+    const PHOTONS: usize = M::PHOTONS;
+
+    fn start(&self, roi: &Roi, x_px: f64, y_px: f64) -> [f64; P] {
+        self.0.start(roi, x_px, y_px)
+    }
+
+    fn constrain(&self, theta: &mut [f64; P], roi: &Roi) {
+        self.0.constrain(theta, roi)
+    }
+
+    fn at_bound(&self, theta: &[f64; P], w: usize, h: usize) -> bool {
+        self.0.at_bound(theta, w, h)
+    }
+
+    fn eval<F: FnMut(usize, f64, &[f64; P])>(&mut self, theta: &[f64; P], w: usize, h: usize, visit: F) {
+        self.0.eval(theta, w, h, visit)
+    }
+
+    fn normal_equations<E: Estimator>(&mut self, theta: &[f64; P], roi: &Roi) -> Option<NormalEq<P>> {
+        self.0.normal_equations::<E>(theta, roi)
+    }
+}
+
+impl<M: LaneModel<P>, const P: usize> LaneModel<P> for GenericLanes<M> {
+    type LaneScratch = M::LaneScratch;
+
+    fn lane_scratch(w: usize, h: usize) -> Self::LaneScratch {
+        M::lane_scratch(w, h)
+    }
+
+    #[inline(always)]
+    fn lane_begin(&self, s: &mut Self::LaneScratch, th: &[Lanes; P], w: usize, h: usize) {
+        self.0.lane_begin(s, th, w, h)
+    }
+
+    #[inline(always)]
+    fn lane_row(&self, s: &Self::LaneScratch, th: &[Lanes; P], r: usize, mu: &mut [Lanes], jac: &mut [[Lanes; P]]) {
+        self.0.lane_row(s, th, r, mu, jac)
+    }
 }
 
 /// One axis's width terms in every lane (see [`Width`]).

@@ -583,7 +583,7 @@ pub(crate) fn border_median(roi: &Roi) -> f64 {
 }
 
 /// The batched fit's lanes: the separable arithmetic of
-/// [`Axes::normal_equations`] across lanes (the fast erf: a batch fits
+/// `Axes::normal_equations` across lanes (the fast erf: a batch fits
 /// [`Gauss2d::new`]'s model, bit for bit as its single fit).
 impl LaneModel<5> for Gauss2d {
     type LaneScratch = SeparableLanes;
@@ -619,7 +619,7 @@ impl LaneModel<5> for Gauss2d {
 }
 
 impl PsfModel<5> for Gauss2d {
-    /// Separable normal equations ([`Axes::normal_equations`]).
+    /// Separable normal equations (`gauss2d::Axes`: the row sums of the separable spot).
     #[inline]
     fn normal_equations<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
         let wd = Width::of(t[4]);

@@ -5,10 +5,9 @@
 //! lane path (μ and ∂μ/∂θ per pixel) a model's batched fits agree with its
 //! single fits to rounding.
 
-use smlm_fit::batch::Lanes;
+use smlm_fit::batch::GenericLanes;
 use smlm_fit::{
-    fit, Astig3d, DefocusCurve, Estimator, FitBatch, FitOutput, Gauss2d, LaneModel, LmConfig, Mle, NormalEq, PsfModel,
-    Roi, Wls,
+    fit, Astig3d, DefocusCurve, Estimator, FitBatch, FitOutput, Gauss2d, LaneModel, LmConfig, Mle, PsfModel, Roi, Wls,
 };
 
 mod common;
@@ -235,49 +234,6 @@ fn batched_astig_mle_equals_single_fits() {
     check_astig::<Mle>(13, 10);
 }
 
-/// A model seen only through the generic lane path: the astigmatic model's
-/// per-pixel μ and ∂μ/∂θ ([`LaneModel::lane_row`]), with no structure-aware
-/// override, as a new model (the spline) gets it.
-#[derive(Debug, Clone)]
-struct ViaGeneric(Astig3d);
-
-impl PsfModel<5> for ViaGeneric {
-    const NAMES: [&'static str; 5] = <Astig3d as PsfModel<5>>::NAMES;
-    const X: usize = <Astig3d as PsfModel<5>>::X;
-    const Y: usize = <Astig3d as PsfModel<5>>::Y;
-    const PHOTONS: usize = <Astig3d as PsfModel<5>>::PHOTONS;
-    fn start(&self, roi: &Roi, x: f64, y: f64) -> [f64; 5] {
-        self.0.start(roi, x, y)
-    }
-    fn constrain(&self, t: &mut [f64; 5], roi: &Roi) {
-        self.0.constrain(t, roi)
-    }
-    fn at_bound(&self, t: &[f64; 5], w: usize, h: usize) -> bool {
-        self.0.at_bound(t, w, h)
-    }
-    fn eval<F: FnMut(usize, f64, &[f64; 5])>(&mut self, t: &[f64; 5], w: usize, h: usize, visit: F) {
-        self.0.eval(t, w, h, visit)
-    }
-    fn normal_equations<E: Estimator>(&mut self, t: &[f64; 5], roi: &Roi) -> Option<NormalEq<5>> {
-        self.0.normal_equations::<E>(t, roi)
-    }
-}
-
-impl LaneModel<5> for ViaGeneric {
-    type LaneScratch = <Astig3d as LaneModel<5>>::LaneScratch;
-    fn lane_scratch(w: usize, h: usize) -> Self::LaneScratch {
-        Astig3d::lane_scratch(w, h)
-    }
-    #[inline(always)]
-    fn lane_begin(&self, s: &mut Self::LaneScratch, th: &[Lanes; 5], w: usize, h: usize) {
-        self.0.lane_begin(s, th, w, h)
-    }
-    #[inline(always)]
-    fn lane_row(&self, s: &Self::LaneScratch, th: &[Lanes; 5], r: usize, mu: &mut [Lanes], jac: &mut [[Lanes; 5]]) {
-        self.0.lane_row(s, th, r, mu, jac)
-    }
-}
-
 /// Through the generic lane path the batched fits are the single fits to
 /// rounding: the same status, and parameters within 10⁻⁸ of their
 /// standard errors where both converged (measured: ≤ 3·10⁻¹³; the sums'
@@ -288,7 +244,9 @@ fn check_generic<E: Estimator>(w: usize, h: usize) {
         return;
     }
     let (cx, cy) = curves();
-    let model = ViaGeneric(Astig3d::new(cx, cy, Z_RANGE));
+    // The astigmatic model's per-pixel μ and ∂μ/∂θ (LaneModel::lane_row),
+    // with no structure-aware override, as a new model (the spline) gets it.
+    let model = GenericLanes(Astig3d::new(cx, cy, Z_RANGE));
     let set = astig_rois(w, h, 67, 31 + w as u64);
     let (want, got) = single_and_batched::<_, E>(&model, &set, w, h);
     let (mut same_iter, mut close) = (0, 0);
