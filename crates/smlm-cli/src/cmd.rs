@@ -497,37 +497,30 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     check_output(&a.out, &a.movie, &a.camera)?;
     let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
     // A 3-D calibration gives the PSF's width: detection and start at the
-    // middle of its range, ROIs for its widest spot.
-    let astig = match &a.psf {
-        Some(f) => {
-            let m = astig_model(f, pixel_size_nm)?;
-            Some(smlm_fit::AstigCalibration {
-                x: m.x_curve,
-                y: m.y_curve,
-                z_range_nm: m.z_range_nm,
-            })
-        }
+    // middle of its range, ROIs for its widest spot (and, for a spline,
+    // within its extent: beyond, it is 0).
+    let psf3d = match &a.psf {
+        Some(f) => Some(psf3d_model(f, pixel_size_nm, a.model)?),
         None => None,
     };
-    let (psf_sigma_nm, widest_px) = match &astig {
-        Some(c) => {
-            let (sx, sy) = (
-                c.x.sigma(0.5 * (c.z_range_nm.0 + c.z_range_nm.1)).0,
-                c.y.sigma(0.5 * (c.z_range_nm.0 + c.z_range_nm.1)).0,
-            );
-            ((sx * sy).sqrt() * pixel_size_nm, c.max_sigma_px())
+    let (psf_sigma_nm, widest_px, roi_cap) = match &psf3d {
+        Some(m) => {
+            let (z0, z1) = m.z_range_nm();
+            let (sx, sy) = m.widths_px(0.5 * (z0 + z1));
+            ((sx * sy).sqrt() * pixel_size_nm, m.max_sigma_px(), m.half_extent_px())
         }
         None => {
             let s = a.psf_fwhm / 2.354_820_045;
-            (s, s / pixel_size_nm)
+            (s, s / pixel_size_nm, None)
         }
     };
     let cfg = LocalizeConfig {
         pixel_size_nm,
         psf_sigma_nm,
-        roi_half_size: a
-            .roi_half_size
-            .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(widest_px)),
+        roi_half_size: a.roi_half_size.unwrap_or_else(|| {
+            let auto = LocalizeConfig::auto_roi_half_size(widest_px);
+            roi_cap.map_or(auto, |c| auto.min(c))
+        }),
         threshold_snr: a.threshold,
         min_distance_px: a.min_distance,
         estimator: match a.estimator {
@@ -541,7 +534,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         threads: a.threads.unwrap_or(LocalizeConfig::default().threads),
         keep_failed: a.keep_failed,
         background: a.background,
-        astig,
+        psf3d,
     };
     cfg.validate()?;
     let tiff = open_movie(&a.movie)?;
@@ -565,7 +558,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     }
     // Create the output first: an unwritable path fails before any work.
     create_parent(&a.out)?;
-    let mut sink = if cfg.astig.is_some() {
+    let mut sink = if cfg.psf3d.is_some() {
         CsvLocWriter::create_3d(&a.out)?
     } else {
         CsvLocWriter::create(&a.out)?
@@ -675,7 +668,10 @@ fn run_record(
             "psf",
             match &a.psf {
                 Some(f) => Value::Map(vec![
-                    ("model".into(), "astigmatic".into()),
+                    (
+                        "model".into(),
+                        cfg.psf3d.as_ref().map_or("astigmatic", |m| m.name()).into(),
+                    ),
                     ("file".into(), f.display().to_string().into()),
                     ("file_hash".into(), hash_files(std::slice::from_ref(f))?.into()),
                 ]),
@@ -958,7 +954,7 @@ fn simulate(a: SimulateArgs) -> Result<()> {
                 std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
                 smlm_io::write_psf(&a.out.join("psf.toml"), &smlm_io::read_psf(f)?)?;
                 Psf::Spline {
-                    psf: sp.psf.clone(),
+                    psf: sp.clone(),
                     z_nm: a.z_range,
                     pixel_size_nm: a.pixel_size,
                     widest_px: model.max_sigma_px(),
@@ -1253,7 +1249,7 @@ fn crlb_3d(a: &CrlbArgs, path: &Path, side: usize) -> Result<()> {
     }
     let v = match &model {
         Psf3d::Astig(c) => crlb_at_centre(&mut smlm_fit::Astig3d::from_calibration(c), a, side, z),
-        Psf3d::Spline(s) => crlb_at_centre(&mut smlm_fit::Spline3d::new(s.psf.clone()), a, side, z),
+        Psf3d::Spline(s) => crlb_at_centre(&mut smlm_fit::Spline3d::new(s.clone()), a, side, z),
     };
     let (sx, sy) = model.widths_px(z);
     let p = a.pixel_size;

@@ -32,7 +32,7 @@ impl Axis {
         let mut lo = at(0);
         for i in 0..n {
             let hi = at(i + 1);
-            (self.e[i], self.de[i], self.ds[i]) = pixel_profile(lo, hi, a, sigma);
+            (self.e[i], self.de[i], self.ds[i]) = pixel_profile(lo, hi, a, a / sigma);
             lo = hi;
         }
     }

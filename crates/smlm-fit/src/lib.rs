@@ -38,4 +38,4 @@ pub use gauss2d_fixed::Gauss2dFixedSigma;
 pub use gauss2d_plane::Gauss2dPlane;
 pub use lm::{crlb, fisher, fit, fit_within, FitOutput, FitStatus, LmConfig, PositionBox};
 pub use model::{NormalEq, PsfModel, Roi};
-pub use spline::{PsfVolume, Spline3d, SplinePsf};
+pub use spline::{PsfVolume, Spline3d, SplineLanes, SplinePsf};

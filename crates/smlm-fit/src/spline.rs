@@ -136,6 +136,47 @@ pub struct SplinePsf {
     /// [`Z_SCAN`] planes (z contracted), [row][column] of lane vectors, in
     /// f32 (one AVX-512 vector; a start value needs no more).
     scan: Vec<[f32; Z_SCAN]>,
+    /// (σx, σy) of each plane (px): Gaussian-weighted second moments of the
+    /// samples (see [`SplinePsf::widths_px`]).
+    widths: Vec<(f64, f64)>,
+}
+
+/// (σx, σy) (px) of plane k of a volume: see [`SplinePsf::widths_px`].
+fn plane_widths(v: &PsfVolume, k: usize) -> (f64, f64) {
+    let (hx, hy) = ((v.nx / 2) as f64, (v.ny / 2) as f64);
+    let mut vals = Vec::with_capacity(v.nx * v.ny);
+    for j in 0..v.ny {
+        for i in 0..v.nx {
+            vals.push((i as f64 - hx, j as f64 - hy, (v.data[v.index(i, j, k)] as f64).max(0.0)));
+        }
+    }
+    let (mut sx, mut sy) = (1.5f64, 1.5f64);
+    for _ in 0..50 {
+        let (mut m0, mut mx, mut my) = (0.0, 0.0, 0.0);
+        for &(i, j, val) in &vals {
+            let g = val * (-(i * i) / (2.0 * sx * sx) - (j * j) / (2.0 * sy * sy)).exp();
+            m0 += g;
+            mx += g * i * i;
+            my += g * j * j;
+        }
+        // A Gaussian of σ under a weight of width s has the weighted second
+        // moment m = σ²s²/(σ² + s²), so σ² = m·s²/(s² − m).
+        let solve = |m: f64, s: f64| {
+            let m = (m / m0.max(1e-300)).max(1e-6);
+            if m < 0.95 * s * s {
+                (m * s * s / (s * s - m)).sqrt()
+            } else {
+                2.0 * s
+            }
+        };
+        let (nx, ny) = (solve(mx, sx).clamp(0.3, 20.0), solve(my, sy).clamp(0.3, 20.0));
+        let done = (nx - sx).abs() < 1e-4 && (ny - sy).abs() < 1e-4;
+        (sx, sy) = (nx, ny);
+        if done {
+            break;
+        }
+    }
+    (sx, sy)
 }
 
 /// The four cubic B-spline weights (and their derivatives) of coefficients
@@ -350,6 +391,7 @@ impl SplinePsf {
             z_step_nm: v.z_step_nm,
             coef,
             scan: vec![[0.0; Z_SCAN]; plane],
+            widths: (0..nz).map(|k| plane_widths(v, k)).collect(),
         };
         for k in 0..Z_SCAN {
             let tz = psf.taps_z(psf.scan_z_nm(k));
@@ -359,6 +401,21 @@ impl SplinePsf {
             }
         }
         Ok(psf)
+    }
+
+    /// The spot's widths σx, σy (px) at z (nm), linear between the planes:
+    /// the Gaussian-weighted second moments of each plane's samples, the
+    /// weight's width iterated to the measured one — a Gaussian's σ for a
+    /// Gaussian, and the core's width for a real PSF, whose faint wings
+    /// would swamp plain moments. (For ROI sizes and the table's σ column.)
+    pub fn widths_px(&self, z_nm: f64) -> (f64, f64) {
+        let (z0, z1) = self.z_range_nm();
+        let t = (z_nm.clamp(z0, z1) - z0) / self.z_step_nm;
+        let k = (t.floor().max(0.0) as usize).min(self.nz - 1);
+        let k1 = (k + 1).min(self.nz - 1);
+        let f = t - k as f64;
+        let (a, b) = (self.widths[k], self.widths[k1]);
+        (a.0 + f * (b.0 - a.0), a.1 + f * (b.1 - a.1))
     }
 
     /// z (nm) of the start's scan plane k.
@@ -1058,6 +1115,77 @@ impl PsfModel<5> for Spline3d {
             }
         }
         self.normal_equations_impl::<E, false, 2>(t, roi)
+    }
+}
+
+/// The batch's per-lane workspace: each lane's contraction rows and its
+/// spline values and derivatives per pixel (row-major).
+#[derive(Debug, Clone)]
+pub struct SplineLanes {
+    w: usize,
+    lanes: Vec<Scratch>,
+}
+
+/// Batched spline fits ([`crate::FitBatch`]) through the generic lane path:
+/// each lane's spline is contracted as in the single fit (its taps are its
+/// own), and the normal equations are accumulated across the lanes. The
+/// results equal the single fit's to rounding (the sums are added in
+/// another order).
+impl crate::batch::LaneModel<5> for Spline3d {
+    type LaneScratch = SplineLanes;
+
+    fn lane_scratch(w: usize, h: usize) -> SplineLanes {
+        assert!(w <= MAX_SIDE && h <= MAX_SIDE, "ROI {w}×{h} beyond {MAX_SIDE} px");
+        // Rows are written in whole chunks: one chunk of slack.
+        let n = w * h + LANES;
+        let one = Scratch {
+            rows: Rows::new(),
+            s: vec![0.0; n],
+            su: vec![0.0; n],
+            sv: vec![0.0; n],
+            sz: vec![0.0; n],
+        };
+        SplineLanes {
+            w,
+            lanes: vec![one; crate::batch::LANES],
+        }
+    }
+
+    #[inline(always)]
+    fn lane_begin(&self, sc: &mut SplineLanes, th: &[crate::batch::Lanes; 5], w: usize, h: usize) {
+        let psf = &*self.psf;
+        for (l, lane) in sc.lanes.iter_mut().enumerate() {
+            let (tx, ty) = Self::lateral_taps(psf, th[0][l], th[1][l]);
+            let tz = psf.taps_z(th[4][l]);
+            let Scratch { rows, s, su, sv, sz } = lane;
+            // The batch runs on FMA hardware (FitBatch::available).
+            psf.contract::<true>(&tx, &ty, &tz, w, h, rows, [s, su, sv, sz]);
+        }
+    }
+
+    #[inline(always)]
+    fn lane_row(
+        &self,
+        sc: &SplineLanes,
+        th: &[crate::batch::Lanes; 5],
+        r: usize,
+        mu: &mut [crate::batch::Lanes],
+        jac: &mut [[crate::batch::Lanes; 5]],
+    ) {
+        let w = sc.w;
+        let (n, b) = (&th[2], &th[3]);
+        for c in 0..w.min(mu.len()) {
+            let i = r * w + c;
+            for (l, lane) in sc.lanes.iter().enumerate() {
+                let s = lane.s[i];
+                mu[c][l] = ma::<true>(n[l], s, b[l]);
+                jac[c][0][l] = -n[l] * lane.su[i];
+                jac[c][1][l] = -n[l] * lane.sv[i];
+                jac[c][2][l] = s;
+                jac[c][3][l] = 1.0;
+                jac[c][4][l] = n[l] * lane.sz[i];
+            }
+        }
     }
 }
 

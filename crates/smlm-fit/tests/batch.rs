@@ -288,3 +288,81 @@ fn generic_lane_path_agrees_with_single_fits() {
     check_generic::<Wls>(15, 15);
     check_generic::<Mle>(13, 10);
 }
+
+/// The cubic spline through the batch (the generic lane path): its batched
+/// fits are its single fits to rounding, as for [`check_generic`].
+fn check_spline<E: Estimator>(w: usize, h: usize) {
+    if !FitBatch::available() {
+        return;
+    }
+    // A spline of the astigmatic model, sampled at pixel centres every 20 nm.
+    let (cx, cy) = curves();
+    let mut truth = Astig3d::exact(cx, cy, (-2000.0, 2000.0));
+    let (half, nz) = (10usize, 71usize);
+    let side = 2 * half + 1;
+    let mut plane = vec![0.0; side * side];
+    let mut data = Vec::new();
+    for k in 0..nz {
+        let z = -700.0 + 20.0 * k as f64;
+        truth.render(
+            &[half as f64 + 0.5, half as f64 + 0.5, 1.0, 0.0, z],
+            side,
+            side,
+            &mut plane,
+        );
+        data.extend(plane.iter().map(|&v| v as f32));
+    }
+    let v = smlm_fit::PsfVolume {
+        nx: side,
+        ny: side,
+        nz,
+        z0_nm: -700.0,
+        z_step_nm: 20.0,
+        data,
+    };
+    let model = smlm_fit::Spline3d::from_volume(&v).unwrap();
+    let mut set = astig_rois(w, h, 67, 37 + w as u64);
+    for (d, wt, rn, start) in set.iter_mut() {
+        let roi = Roi {
+            width: w,
+            height: h,
+            data: d,
+            weight: wt,
+            rn_var_e2: rn,
+        };
+        *start = model.start(&roi, w as f64 / 2.0 + 0.3, h as f64 / 2.0 - 0.2);
+    }
+    let (want, got) = single_and_batched::<_, E>(&model, &set, w, h);
+    let (mut same_iter, mut close) = (0, 0);
+    for (k, (g, s)) in got.iter().zip(&want).enumerate() {
+        assert_eq!(g.status, s.status, "{} ROI {k}: batched {g:?}\nsingle {s:?}", E::NAME);
+        if !s.converged() {
+            continue;
+        }
+        let tol = if g.iterations == s.iterations { 1e-8 } else { 0.05 };
+        for p in 0..5 {
+            let d = (g.theta[p] - s.theta[p]).abs() / s.var[p].sqrt();
+            assert!(
+                d < tol,
+                "{} ROI {k} θ{p}: {} vs {} ({d} σ)",
+                E::NAME,
+                g.theta[p],
+                s.theta[p]
+            );
+        }
+        close += 1;
+        same_iter += (g.iterations == s.iterations) as usize;
+    }
+    assert!(close > want.len() / 2, "{}: {close} converged", E::NAME);
+    assert!(
+        same_iter * 10 >= close * 9,
+        "{}: {same_iter} of {close} same iterations",
+        E::NAME
+    );
+}
+
+#[test]
+fn batched_spline_agrees_with_single_fits() {
+    check_spline::<Wls>(15, 15);
+    check_spline::<Mle>(13, 10);
+}

@@ -10,9 +10,11 @@ use crossbeam_channel::bounded;
 use smlm_core::{CameraError, CameraRoi, FrameError, FrameSource, LocSink, LocStatus, Localization};
 use smlm_detect::{Candidate, DetectConfig, Detector};
 use smlm_fit::{
-    fit_within, Astig3d, AstigCalibration, Estimator, EstimatorKind, FitBatch, FitOutput, FitStatus, Gauss2d,
-    Gauss2dFixedSigma, Gauss2dPlane, LaneModel, LmConfig, Mle, PositionBox, PsfModel, Roi, Wls,
+    fit_within, Astig3d, Estimator, EstimatorKind, FitBatch, FitOutput, FitStatus, Gauss2d, Gauss2dFixedSigma,
+    Gauss2dPlane, LaneModel, LmConfig, Mle, PositionBox, PsfModel, Roi, Spline3d, Wls,
 };
+
+use crate::psf3d::Psf3d;
 use thiserror::Error;
 
 #[derive(Debug, Error)]
@@ -62,7 +64,7 @@ impl BackgroundMode {
 }
 
 /// Localization settings (defaults: the paper's conditions).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct LocalizeConfig {
     /// Camera pixel size in the sample (nm).
     pub pixel_size_nm: f64,
@@ -83,8 +85,9 @@ pub struct LocalizeConfig {
     /// are counted by status in the [`Summary`].
     pub keep_failed: bool,
     pub background: BackgroundMode,
-    /// A 3-D astigmatic PSF: fits give z (nm) too; σ comes from z. None: 2-D.
-    pub astig: Option<AstigCalibration>,
+    /// A 3-D PSF (the astigmatic Gaussian or a spline): fits give z (nm)
+    /// too; σ comes from z. None: 2-D.
+    pub psf3d: Option<Psf3d>,
 }
 
 impl Default for LocalizeConfig {
@@ -100,7 +103,7 @@ impl Default for LocalizeConfig {
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             keep_failed: false,
             background: BackgroundMode::Constant,
-            astig: None,
+            psf3d: None,
         }
     }
 }
@@ -151,8 +154,8 @@ impl LocalizeConfig {
                 ));
             }
         }
-        if self.astig.is_some() && self.background != BackgroundMode::Constant {
-            return bad("a 3-D (astigmatic) PSF is fitted with a constant background only, so far".into());
+        if self.psf3d.is_some() && self.background != BackgroundMode::Constant {
+            return bad("a 3-D PSF is fitted with a constant background only, so far".into());
         }
         if self.min_distance_px > MAX_MIN_DISTANCE_PX {
             return bad(format!(
@@ -279,7 +282,6 @@ impl<'a> FrameWorker<'a> {
         let s = cfg.psf_sigma_px();
         FrameWorker {
             cam,
-            cfg,
             detector: Detector::new(DetectConfig {
                 psf_sigma_px: s,
                 threshold_snr: cfg.threshold_snr,
@@ -288,6 +290,7 @@ impl<'a> FrameWorker<'a> {
             }),
             psf: Psf5::new(&cfg),
             plane: (cfg.background == BackgroundMode::Plane).then(|| Gauss2dPlane::new(s)),
+            cfg,
             edge: None,
             d: Vec::new(),
             noise: Vec::new(),
@@ -566,6 +569,14 @@ impl LocModel for Astig3d {
     }
 }
 
+impl LocModel for Spline3d {
+    /// The σ column holds √(σₓσ_y) of the spline's core at the fitted z.
+    fn row(&self, p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>) -> Localization {
+        let (sx, sy) = self.psf().widths_px(o.theta[4]);
+        row_3d(p, frame, c, m, o, (sx * sy).sqrt())
+    }
+}
+
 /// A 3-D fit (x, y, N, b, z) as a table row, with `sigma_px` (the PSF's
 /// width at the fitted z, not a fitted parameter) in the σ column.
 fn row_3d(p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>, sigma_px: f64) -> Localization {
@@ -584,6 +595,7 @@ fn row_3d(p: f64, frame: usize, c: &Candidate, m: &RoiMeta, o: &FitOutput<5>, si
 enum Psf5 {
     Gauss2d(Batched<Gauss2d>),
     Astig3d(Batched<Astig3d>),
+    Spline3d(Batched<Spline3d>),
 }
 
 /// `$body` with `$b` bound to the [`Batched`] model of whichever arm `$psf`
@@ -593,6 +605,7 @@ macro_rules! with_psf5 {
         match $psf {
             Psf5::Gauss2d($b) => $body,
             Psf5::Astig3d($b) => $body,
+            Psf5::Spline3d($b) => $body,
         }
     };
 }
@@ -603,8 +616,9 @@ impl Psf5 {
     /// The model `cfg` asks for: its 3-D PSF, else the 2-D Gaussian.
     fn new(cfg: &LocalizeConfig) -> Self {
         let side = 2 * cfg.roi_half_size + 1;
-        match &cfg.astig {
-            Some(cal) => Psf5::Astig3d(Batched::new(Astig3d::from_calibration(cal), side)),
+        match &cfg.psf3d {
+            Some(Psf3d::Astig(cal)) => Psf5::Astig3d(Batched::new(Astig3d::from_calibration(cal), side)),
+            Some(Psf3d::Spline(psf)) => Psf5::Spline3d(Batched::new(Spline3d::new(psf.clone()), side)),
             None => Psf5::Gauss2d(Batched::new(Gauss2d::new(cfg.psf_sigma_px()), side)),
         }
     }
@@ -820,7 +834,7 @@ pub fn edge_sigma_px<S: FrameSource + ?Sized>(
     if n == 0 {
         return Ok(None);
     }
-    let mut worker = FrameWorker::new(cam, *cfg);
+    let mut worker = FrameWorker::new(cam, cfg.clone());
     let (mut buf, mut locs) = (vec![0.0f32; w * h], Vec::new());
     let (p, half) = (cfg.pixel_size_nm, cfg.roi_half_size as f64);
     let inside = |v: f64, size: usize| v >= half + 1.0 && v <= size as f64 - half - 1.0;
@@ -1228,7 +1242,7 @@ where
     let t0 = std::time::Instant::now();
     // Edge fits need the PSF's width: measured first, on a few frames, for
     // the constant-background model (the others keep σ free at the edges).
-    let edge_sigma = if cfg.background == BackgroundMode::Constant && cfg.astig.is_none() {
+    let edge_sigma = if cfg.background == BackgroundMode::Constant && cfg.psf3d.is_none() {
         edge_sigma_px(source, cam, cfg)?
     } else {
         None
@@ -1257,7 +1271,7 @@ where
         for mut own in forks {
             let res_tx = res_tx.clone();
             let (shared, next_frame) = (&shared, &next_frame);
-            let cfg = *cfg;
+            let cfg = cfg.clone();
             handles.push(scope.spawn(move || -> (StageTimes, Option<PipelineError>) {
                 let mut worker = FrameWorker::new(cam, cfg);
                 worker.set_edge_sigma(edge_sigma);

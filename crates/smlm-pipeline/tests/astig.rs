@@ -29,7 +29,7 @@ fn astigmatic_movies_localize_in_3d_at_the_crlb() {
     let cal = calibration();
     let cfg = LocalizeConfig {
         threads: 2,
-        astig: Some(cal),
+        psf3d: Some(smlm_pipeline::psf3d::Psf3d::Astig(cal)),
         roi_half_size: LocalizeConfig::auto_roi_half_size(cal.max_sigma_px()),
         psf_sigma_nm: 1.45 * 70.0,
         ..LocalizeConfig::default()

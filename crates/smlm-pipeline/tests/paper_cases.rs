@@ -253,7 +253,7 @@ fn streamed_worker_tables_equal_per_frame_tables() {
             f
         })
         .collect();
-    let mut single = FrameWorker::new(&c, cfg);
+    let mut single = FrameWorker::new(&c, cfg.clone());
     let alone: Vec<Vec<Localization>> = frames
         .iter()
         .enumerate()
