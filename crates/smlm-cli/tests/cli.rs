@@ -1225,3 +1225,128 @@ fn calibrate_psf_from_a_simulated_bead_stack() {
     a[2] = p(&movie);
     fails(&a, "bead");
 }
+
+/// The whole 3-D path as a user runs it: a bead stack and a movie of the
+/// pupil PSF (neither model) → `calibrate psf` → `localize --model spline`
+/// finds every emitter with z at its CRLB and unbiased; `--model astig` on
+/// the same movie is worse in z, as a Gaussian on a real PSF is.
+#[test]
+fn localize_a_pupil_movie_with_a_calibrated_spline() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "160x160",
+            "--frames",
+            "12",
+            "--pixel-size",
+            "100",
+            "--psf",
+            "pupil",
+            "--z-range",
+            "-300:300",
+            "--layout",
+            "grid",
+            "--spacing",
+            "24",
+            "--margin",
+            "14",
+            "--photons",
+            "3000",
+            "--background",
+            "10",
+            "--beads",
+            "9",
+            "--bead-pairs",
+            "0",
+            "--bead-z-range",
+            "-600:600",
+        ],
+    );
+    let psf = t.path().join("psf.toml");
+    let (beads, cam) = (sim.join("beads.tif"), sim.join("camera"));
+    ok(&[
+        "calibrate",
+        "psf",
+        p(&beads),
+        "--z-step",
+        "20",
+        "--pixel-size",
+        "100",
+        "--camera",
+        p(&cam),
+        "--out",
+        p(&psf),
+    ]);
+    let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
+    let movie = sim.join("movie.tif");
+    let run = |model: &str| -> (usize, f64, f64, f64) {
+        let out = t.path().join(format!("{model}.csv"));
+        ok(&[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&cam),
+            "--psf",
+            p(&psf),
+            "--model",
+            model,
+            "--out",
+            p(&out),
+        ]);
+        let rec = std::fs::read_to_string(out.with_extension("yaml")).unwrap();
+        let name = if model == "astig" { "astigmatic" } else { model };
+        assert!(rec.contains(&format!("model: \"{name}\"")), "{rec}");
+        let locs = smlm_io::read_locs_csv(&out).unwrap();
+        let (mut ss, mut sum, mut cr, mut n) = (0.0, 0.0, 0.0, 0usize);
+        for l in &locs {
+            let best = truth
+                .iter()
+                .filter(|r| r.frame == l.frame)
+                .min_by(|a, b| {
+                    let d = |r: &&smlm_core::TruthRow| (r.x_nm - l.x_nm).hypot(r.y_nm - l.y_nm);
+                    d(a).total_cmp(&d(b))
+                })
+                .unwrap();
+            if (best.x_nm - l.x_nm).hypot(best.y_nm - l.y_nm) < 100.0 {
+                let dz = l.z_nm - best.z_nm.unwrap();
+                (ss, sum, cr, n) = (ss + dz * dz, sum + dz, cr + l.crlb_z_nm * l.crlb_z_nm, n + 1);
+            }
+        }
+        (n, (ss / n as f64).sqrt(), sum / n as f64, (cr / n as f64).sqrt())
+    };
+    let (n, rmse, bias, crlb) = run("spline");
+    assert_eq!(n, truth.len(), "every emitter found once");
+    // n fits: the RMSE's relative standard error is 1/√(2n) (3.6 % here).
+    let se = 1.0 / (2.0 * n as f64).sqrt();
+    assert!(
+        rmse <= crlb * (1.15 + 3.0 * se),
+        "spline z RMSE {rmse:.1} nm vs CRLB {crlb:.1} nm"
+    );
+    assert!(
+        bias.abs() < 5.0 + 3.0 * rmse / (n as f64).sqrt(),
+        "spline z bias {bias:.2} nm"
+    );
+    let (_, rmse_a, _, _) = run("astig");
+    eprintln!("{n} emitters: spline z RMSE {rmse:.1} nm (CRLB {crlb:.1}), bias {bias:.2} nm; astigmatic z RMSE {rmse_a:.1} nm");
+    assert!(
+        rmse_a > 1.2 * rmse,
+        "astigmatic z RMSE {rmse_a:.1} nm vs spline {rmse:.1} nm"
+    );
+    // A file without the asked model, and a model without a file.
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&cam),
+            "--model",
+            "spline",
+            "--out",
+            p(&t.path().join("x.csv")),
+        ],
+        "--psf",
+    );
+}
