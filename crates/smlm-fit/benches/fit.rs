@@ -1,11 +1,12 @@
 //! Fit kernel throughput: 11×11 ROI, 5 parameters, WLS and MLE; and the
-//! astigmatic 3-D model against the 2-D Gaussian on the same ROIs.
+//! 3-D models (astigmatic Gaussian, cubic spline) against the 2-D Gaussian.
 //! `cargo bench -p smlm-fit` — fits/s = 1 / (time per fit; the start
 //! values are part of it).
 
 use smlm_fit::batch::GenericLanes;
 use smlm_fit::{
-    fit, Astig3d, DefocusCurve, Estimator, FitBatch, Gauss2d, LaneModel, LmConfig, Mle, PsfModel, Roi, Wls,
+    fit, Astig3d, DefocusCurve, Estimator, FitBatch, Gauss2d, LaneModel, LmConfig, Mle, PsfModel, PsfVolume, Roi,
+    Spline3d, Wls,
 };
 
 struct Set {
@@ -125,6 +126,36 @@ fn astig() -> Astig3d {
     Astig3d::new(c(-200.0), c(200.0), (-600.0, 600.0))
 }
 
+/// The spline of the same astigmatic PSF: sampled at pixel centres in a
+/// 21×21 window every 20 nm over ±700 nm (as `smlm calibrate psf` makes it).
+fn spline() -> Spline3d {
+    let mut a = astig();
+    a.exact = true;
+    let (half, nz) = (10usize, 71usize);
+    let side = 2 * half + 1;
+    let mut plane = vec![0.0; side * side];
+    let mut data = Vec::new();
+    for k in 0..nz {
+        let z = -700.0 + 20.0 * k as f64;
+        a.render(
+            &[half as f64 + 0.5, half as f64 + 0.5, 1.0, 0.0, z],
+            side,
+            side,
+            &mut plane,
+        );
+        data.extend(plane.iter().map(|&v| v as f32));
+    }
+    Spline3d::from_volume(&PsfVolume {
+        nx: side,
+        ny: side,
+        nz,
+        z0_nm: -700.0,
+        z_step_nm: 20.0,
+        data,
+    })
+    .expect("a valid volume")
+}
+
 /// 256 noisy 11×11 spots of 1000 photons on a background of 10 e⁻/px from
 /// a fixed seed: the 2-D Gaussian (σ 1.4 px) or astigmatic at z over ±400 nm.
 fn spots_1000(three_d: bool) -> Set {
@@ -205,18 +236,27 @@ fn batched<M: LaneModel<5>, E: Estimator>(bencher: divan::Bencher, m: M, set: Se
     });
 }
 
-const CASES: [&str; 4] = ["gauss2d wls", "astig wls", "gauss2d mle", "astig mle"];
+const CASES: [&str; 6] = [
+    "gauss2d wls",
+    "astig wls",
+    "spline wls",
+    "gauss2d mle",
+    "astig mle",
+    "spline mle",
+];
 
 /// The batched cases, and the astigmatic model through the generic lane
 /// path (per-pixel μ and ∂μ/∂θ, no structure-aware override: what a model
 /// such as the spline gets).
-const BATCH_CASES: [&str; 6] = [
+const BATCH_CASES: [&str; 8] = [
     "gauss2d wls",
     "astig wls",
     "astig generic wls",
+    "spline wls",
     "gauss2d mle",
     "astig mle",
     "astig generic mle",
+    "spline mle",
 ];
 
 /// 2-D Gaussian and astigmatic 3-D fits, one by one, at 1000 photons and
@@ -227,6 +267,8 @@ fn psf_1000ph_11x11(bencher: divan::Bencher, case: &str) {
         "gauss2d wls" => one_by_one::<_, Wls>(bencher, Gauss2d::new(1.4), spots_1000(false)),
         "gauss2d mle" => one_by_one::<_, Mle>(bencher, Gauss2d::new(1.4), spots_1000(false)),
         "astig wls" => one_by_one::<_, Wls>(bencher, astig(), spots_1000(true)),
+        "spline wls" => one_by_one::<_, Wls>(bencher, spline(), spots_1000(true)),
+        "spline mle" => one_by_one::<_, Mle>(bencher, spline(), spots_1000(true)),
         _ => one_by_one::<_, Mle>(bencher, astig(), spots_1000(true)),
     }
 }
@@ -240,6 +282,8 @@ fn psf_1000ph_11x11_batched_256(bencher: divan::Bencher, case: &str) {
         "astig wls" => batched::<_, Wls>(bencher, astig(), spots_1000(true)),
         "astig mle" => batched::<_, Mle>(bencher, astig(), spots_1000(true)),
         "astig generic wls" => batched::<_, Wls>(bencher, GenericLanes(astig()), spots_1000(true)),
+        "spline wls" => batched::<_, Wls>(bencher, spline(), spots_1000(true)),
+        "spline mle" => batched::<_, Mle>(bencher, spline(), spots_1000(true)),
         _ => batched::<_, Mle>(bencher, GenericLanes(astig()), spots_1000(true)),
     }
 }

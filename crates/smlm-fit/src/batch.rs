@@ -49,6 +49,13 @@ const ZERO: Lanes = [0.0; LANES];
 /// [`PsfModel::constrain`] and [`PsfModel::at_bound`] may read only the
 /// ROI's size: the batch holds the ROIs' prepared terms, not the ROIs.
 pub trait LaneModel<const P: usize>: PsfModel<P> + Sized {
+    /// Whether batching pays for this model: false where its single fit is
+    /// as fast (a model whose evaluation is already vectorized across the
+    /// pixels, and whose per-lane work the batch cannot share). Callers
+    /// that choose between a batch and single fits read it; the batch
+    /// itself works either way.
+    const BATCH_PAYS: bool = true;
+
     /// The lane evaluation's working memory for w×h ROIs, made once per
     /// batch ([`FitBatch::new`]): nothing is allocated per evaluation.
     type LaneScratch: Clone + std::fmt::Debug;

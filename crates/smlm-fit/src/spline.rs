@@ -1130,8 +1130,16 @@ pub struct SplineLanes {
 /// each lane's spline is contracted as in the single fit (its taps are its
 /// own), and the normal equations are accumulated across the lanes. The
 /// results equal the single fit's to rounding (the sums are added in
-/// another order).
+/// another order). The localizer fits the spline one by one
+/// ([`crate::LaneModel::BATCH_PAYS`]).
 impl crate::batch::LaneModel<5> for Spline3d {
+    /// A single spline fit is already vectorized over the pixels (the
+    /// contraction in 8-lane chunks, its own SIMD normal equations); the
+    /// batch contracts each lane's spline the same way and only adds the
+    /// lane sums: 7.7 µs a batched WLS fit against 6.4 µs one by one
+    /// (11×11, 1000 photons; `cargo bench -p smlm-fit`).
+    const BATCH_PAYS: bool = false;
+
     type LaneScratch = SplineLanes;
 
     fn lane_scratch(w: usize, h: usize) -> SplineLanes {

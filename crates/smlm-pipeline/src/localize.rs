@@ -647,7 +647,8 @@ impl<M: LocModel> Batched<M> {
     fn new(model: M, side: usize) -> Self {
         Batched {
             model,
-            batch: FitBatch::available().then(|| FitBatch::new(side, side)),
+            // (A model whose single fit is as fast fits one by one.)
+            batch: (M::BATCH_PAYS && FitBatch::available()).then(|| FitBatch::new(side, side)),
         }
     }
 
