@@ -62,11 +62,15 @@ pub enum LocStatus {
     LeftRoi = 5,
     /// The model was invalid at the start values.
     BadStart = 6,
+    /// Another fit of the same frame converged to the same emitter (within
+    /// 1 px): a spot detected twice (an elongated 3-D spot can show two
+    /// maxima). The fit with the higher detection SNR is kept.
+    Duplicate = 7,
 }
 
 impl LocStatus {
     /// Every status, in code order.
-    pub const ALL: [LocStatus; 7] = [
+    pub const ALL: [LocStatus; 8] = [
         LocStatus::Ok,
         LocStatus::Saturated,
         LocStatus::AtBound,
@@ -74,6 +78,7 @@ impl LocStatus {
         LocStatus::Singular,
         LocStatus::LeftRoi,
         LocStatus::BadStart,
+        LocStatus::Duplicate,
     ];
 
     /// The number in the table's `status` column.
@@ -95,6 +100,7 @@ impl LocStatus {
             LocStatus::Singular => "singular",
             LocStatus::LeftRoi => "left_roi",
             LocStatus::BadStart => "bad_start",
+            LocStatus::Duplicate => "duplicate",
         }
     }
 

@@ -152,7 +152,7 @@ fn thunderstorm_files_and_any_column_order() {
     );
     fs::write(&p, "frame,x [nm],y [nm],status\n1,5,6,9\n").unwrap();
     let e = read_locs_csv(&p).unwrap_err().to_string();
-    assert!(e.contains("status") && e.contains("0 to 6"), "{e}");
+    assert!(e.contains("status") && e.contains("0 to 7"), "{e}");
 
     fs::write(&p, "y [nm],frame,x [nm]\n5,2,7\n").unwrap();
     let locs = read_locs_csv(&p).unwrap();

@@ -531,8 +531,38 @@ impl<'a> FrameWorker<'a> {
     /// Hands over the complete tables at the front of the pending frames.
     fn emit(&mut self, done: &mut impl FnMut(usize, Vec<Localization>)) {
         while self.pending.front().is_some_and(|f| f.left == 0) {
-            if let Some(f) = self.pending.pop_front() {
+            if let Some(mut f) = self.pending.pop_front() {
+                mark_duplicates(&mut f.locs, self.cfg.pixel_size_nm);
                 done(f.frame, f.locs);
+            }
+        }
+    }
+}
+
+/// Marks [`LocStatus::Duplicate`] every trusted fit of a frame that lies
+/// within 1 px of a trusted fit with a higher detection SNR: two candidates
+/// whose fits converged to one emitter (one-emitter fits cannot resolve
+/// two emitters that close anyway). A sweep over the fits sorted by x.
+fn mark_duplicates(locs: &mut [Localization], pixel_size_nm: f64) {
+    let r = pixel_size_nm;
+    let mut idx: Vec<usize> = (0..locs.len()).filter(|&i| locs[i].status.trusted()).collect();
+    if idx.len() < 2 {
+        return;
+    }
+    idx.sort_by(|&a, &b| locs[a].x_nm.total_cmp(&locs[b].x_nm));
+    for (k, &i) in idx.iter().enumerate() {
+        for &j in &idx[k + 1..] {
+            if locs[j].x_nm - locs[i].x_nm >= r {
+                break;
+            }
+            let (a, b) = (&locs[i], &locs[j]);
+            if !(a.status.trusted() && b.status.trusted()) {
+                continue;
+            }
+            if (a.x_nm - b.x_nm).hypot(a.y_nm - b.y_nm) < r {
+                // The weaker detection (ties: the later candidate) goes.
+                let loser = if (b.snr, j) > (a.snr, i) { i } else { j };
+                locs[loser].status = LocStatus::Duplicate;
             }
         }
     }
@@ -1422,4 +1452,42 @@ where
     summary.edge_sigma_px = edge_sigma;
     summary.seconds = t0.elapsed().as_secs_f64();
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_spot_fitted_twice_is_marked_once() {
+        let at = |x: f64, y: f64, snr: f64| Localization {
+            x_nm: x,
+            y_nm: y,
+            snr,
+            ..Localization::default()
+        };
+        // 100 nm pixels: 50 nm apart is one spot; 150 nm apart are two.
+        let mut locs = vec![
+            at(1000.0, 1000.0, 20.0),
+            at(1040.0, 1030.0, 25.0),
+            at(1150.0, 1000.0, 10.0),
+            at(5000.0, 0.0, 5.0),
+        ];
+        locs[3].status = LocStatus::MaxIterations;
+        let mut far = at(5010.0, 0.0, 6.0);
+        far.status = LocStatus::Ok;
+        locs.push(far);
+        mark_duplicates(&mut locs, 100.0);
+        let st: Vec<LocStatus> = locs.iter().map(|l| l.status).collect();
+        assert_eq!(
+            st,
+            [
+                LocStatus::Duplicate,
+                LocStatus::Ok,
+                LocStatus::Ok,
+                LocStatus::MaxIterations,
+                LocStatus::Ok
+            ]
+        );
+    }
 }
