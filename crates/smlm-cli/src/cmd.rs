@@ -239,6 +239,8 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
             beads_rejected: Some((cal.beads.len() - used) as u32),
             curve_residual_rms_nm: Some(cal.curve_residual_rms_nm),
             spline_residual_rms: Some(cal.spline_residual_rms),
+            astig_z_error_rms_nm: Some(cal.z_errors.astig_rms_nm),
+            spline_z_error_rms_nm: Some(cal.z_errors.spline_rms_nm),
             z_step_nm: Some(a.z_step),
             source: Some(a.beads.display().to_string()),
         }),
@@ -280,6 +282,14 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         sp.ny,
         sp.nz,
         100.0 * cal.spline_residual_rms
+    );
+    let worst = |v: &[f64]| v.iter().fold(0.0f64, |m, b| m.max(b.abs()));
+    outln!(
+        "refitted to the beads' planes (MLE): z error astigmatic {:.1} nm rms (bias up to {:.0} nm), spline {:.1} nm rms (bias up to {:.0} nm)",
+        cal.z_errors.astig_rms_nm,
+        worst(&cal.z_errors.astig_bias_nm),
+        cal.z_errors.spline_rms_nm,
+        worst(&cal.z_errors.spline_bias_nm)
     );
     outln!(
         "wrote {} (default model {}) and {}",

@@ -1161,7 +1161,12 @@ fn calibrate_psf_from_a_simulated_bead_stack() {
     assert_eq!(f.models(), ["astigmatic", "spline"]);
     let c = f.calibration.as_ref().unwrap();
     assert_eq!((c.beads_used, c.beads_rejected), (Some(9), Some(1)));
-    for png in ["curves", "xz", "yz", "xy"] {
+    assert!(said.contains("refitted to the beads' planes"), "{said}");
+    assert!(
+        c.astig_z_error_rms_nm.unwrap() > c.spline_z_error_rms_nm.unwrap(),
+        "{c:?}"
+    );
+    for png in ["curves", "zerror", "xz", "yz", "xy"] {
         let path = t.path().join(format!("cal/psf.{png}.png"));
         assert!(
             std::fs::metadata(&path).map(|m| m.len() > 1000).unwrap_or(false),

@@ -168,6 +168,12 @@ pub struct CalibrationInfo {
     /// RMS of the beads' aligned images about the spline, relative to its peak.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub spline_residual_rms: Option<f64>,
+    /// RMS z error (nm) of each model refitted to the beads' planes: the
+    /// astigmatic Gaussian's systematic error on the measured PSF.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub astig_z_error_rms_nm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spline_z_error_rms_nm: Option<f64>,
     /// Distance between the stack's planes (nm).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub z_step_nm: Option<f64>,

@@ -140,6 +140,23 @@ pub struct BeadCalibration {
     pub curve_residual_rms_nm: f64,
     /// RMS of the used beads' images about the average, relative to its peak.
     pub spline_residual_rms: f64,
+    /// Each model refitted to the beads' planes: z error against z.
+    pub z_errors: ModelZErrors,
+}
+
+/// The z errors (nm) of both models refitted (MLE) to the planes of the
+/// beads used, binned by the planes' z: what a localization with each model
+/// gets wrong on this PSF at the beads' brightness.
+#[derive(Debug, Clone, Default)]
+pub struct ModelZErrors {
+    /// z of each bin (nm).
+    pub z_nm: Vec<f64>,
+    /// Mean error of each bin (nm), astigmatic and spline.
+    pub astig_bias_nm: Vec<f64>,
+    pub spline_bias_nm: Vec<f64>,
+    /// RMS error over all planes (nm).
+    pub astig_rms_nm: f64,
+    pub spline_rms_nm: f64,
 }
 
 impl BeadCalibration {
@@ -446,18 +463,102 @@ pub fn calibrate_beads<S: FrameSource>(
         ss += (p.sigma_x_px - cx.sigma(p.z_nm).0).powi(2) + (p.sigma_y_px - cy.sigma(p.z_nm).0).powi(2);
     }
     let curve_rms = (ss / (2 * inside.len()).max(1) as f64).sqrt() * pixel_nm;
+    let astig = AstigCalibration {
+        x: cx,
+        y: cy,
+        z_range_nm: (zr0, zr1),
+    };
+    // Each model localizing the beads it was made from: z against each
+    // plane's z — the astigmatic Gaussian's systematic error on this PSF.
+    let z_errors = bead_z_errors(&stack, cam, &beads, hs, z_first, step, &astig, &spline)?;
     Ok(BeadCalibration {
-        astig: AstigCalibration {
-            x: cx,
-            y: cy,
-            z_range_nm: (zr0, zr1),
-        },
+        astig,
         spline,
+        z_errors,
         beads,
         widths,
         z_first_nm: z_first,
         curve_residual_rms_nm: curve_rms,
         spline_residual_rms: spline_rms,
+    })
+}
+
+/// Refits every plane of every used bead (its (2·hs + 1)² window) with
+/// both models by MLE and compares z with the plane's z, in bins of 50 nm.
+#[allow(clippy::too_many_arguments)]
+fn bead_z_errors(
+    s: &Stack,
+    cam: &CameraRoi,
+    beads: &[Bead],
+    hs: usize,
+    z_first: f64,
+    step: f64,
+    astig: &AstigCalibration,
+    spline: &PsfSamples,
+) -> Result<ModelZErrors, PipelineError> {
+    use smlm_fit::{Astig3d, Mle, PsfVolume, Spline3d};
+    let vol = PsfVolume {
+        nx: spline.nx,
+        ny: spline.ny,
+        nz: spline.nz,
+        z0_nm: spline.z0_nm,
+        z_step_nm: spline.z_step_nm,
+        data: spline.data.clone(),
+    };
+    let mut sp = Spline3d::from_volume(&vol).map_err(PipelineError::Config)?;
+    let mut am = Astig3d::from_calibration(astig);
+    let (z0, z1) = astig.z_range_nm;
+    let bin = 50.0;
+    let nb = ((z1 - z0) / bin).ceil().max(1.0) as usize;
+    let (mut sa, mut ss_, mut na) = (vec![0.0; nb], vec![0.0; nb], vec![0usize; nb]);
+    let (mut qa, mut qs, mut n) = (0.0, 0.0, 0usize);
+    let side = 2 * hs + 1;
+    let (mut d, mut wt, mut rn) = (
+        vec![0.0f32; side * side],
+        vec![0.0f32; side * side],
+        vec![0.0f32; side * side],
+    );
+    let lm = LmConfig::default();
+    for b in beads.iter().filter(|b| b.rejected.is_none()) {
+        let (c0, r0) = (b.x_px.floor() as usize - hs, b.y_px.floor() as usize - hs);
+        let (x, y) = (b.x_px - c0 as f64, b.y_px - r0 as f64);
+        for k in 0..s.nf {
+            let z = z_first + k as f64 * step - b.z_offset_nm;
+            if z < z0 || z > z1 {
+                continue;
+            }
+            s.window(k, c0, r0, side, cam, &mut d, &mut wt, &mut rn);
+            let roi = Roi {
+                width: side,
+                height: side,
+                data: &d,
+                weight: &wt,
+                rn_var_e2: &rn,
+            };
+            let (sa0, ss0) = (am.start(&roi, x, y), sp.start(&roi, x, y));
+            let oa = fit::<_, Mle, 5>(&mut am, &roi, sa0, &lm);
+            let os = fit::<_, Mle, 5>(&mut sp, &roi, ss0, &lm);
+            if !(oa.converged() && os.converged()) {
+                continue;
+            }
+            let (ea, es) = (oa.theta[4] - z, os.theta[4] - z);
+            let i = (((z - z0) / bin) as usize).min(nb - 1);
+            sa[i] += ea;
+            ss_[i] += es;
+            na[i] += 1;
+            qa += ea * ea;
+            qs += es * es;
+            n += 1;
+        }
+    }
+    let keep: Vec<usize> = (0..nb).filter(|&i| na[i] > 0).collect();
+    let nf = n.max(1) as f64;
+    Ok(ModelZErrors {
+        z_nm: keep.iter().map(|&i| z0 + (i as f64 + 0.5) * bin).collect(),
+        astig_bias_nm: keep.iter().map(|&i| sa[i] / na[i] as f64).collect(),
+        spline_bias_nm: keep.iter().map(|&i| ss_[i] / na[i] as f64).collect(),
+        astig_rms_nm: (qa / nf).sqrt(),
+        spline_rms_nm: (qs / nf).sqrt(),
     })
 }
 

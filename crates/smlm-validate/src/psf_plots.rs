@@ -44,6 +44,29 @@ pub fn write(out: &Path, cal: &BeadCalibration, pixel_nm: f64) -> Result<Vec<Pat
     };
     let mut written = vec![path("curves")];
     curves.render_png(&written[0], 900, 600)?;
+    let e = &cal.z_errors;
+    let zerr = LinePlot {
+        title: "Each model refitted to the beads' planes (MLE): mean z error".into(),
+        x_label: "z (nm)".into(),
+        y_label: "z error (nm)".into(),
+        series: vec![
+            Series::new(
+                format!("astigmatic Gaussian ({:.1} nm rms)", e.astig_rms_nm),
+                e.z_nm.iter().copied().zip(e.astig_bias_nm.iter().copied()).collect(),
+                Style::LinePoints,
+            )
+            .with_color(0),
+            Series::new(
+                format!("cubic spline ({:.1} nm rms)", e.spline_rms_nm),
+                e.z_nm.iter().copied().zip(e.spline_bias_nm.iter().copied()).collect(),
+                Style::LinePoints,
+            )
+            .with_color(1),
+        ],
+        ..LinePlot::default()
+    };
+    written.push(path("zerror"));
+    zerr.render_png(&written[1], 900, 600)?;
     let sp = &cal.spline;
     let (nx, ny, nz) = (sp.nx, sp.ny, sp.nz);
     let at = |i: usize, j: usize, k: usize| sp.data[(k * ny + j) * nx + i] as f64;
