@@ -8,7 +8,7 @@
 use crate::batch::{LaneModel, LaneRois, LaneWidths, Lanes, SeparableLanes, LANES};
 use crate::estimator::Estimator;
 use crate::fastmath;
-use crate::gauss2d::{border_median, Axes, Width, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS};
+use crate::gauss2d::{border_median, on_bound, xyn_at_bound, Axes, Width, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS};
 use crate::model::{NormalEq, PsfModel, Roi};
 
 /// One axis's width against z: σ(z) = σ₀·√(1 + u² + A·u³ + B·u⁴),
@@ -364,15 +364,8 @@ impl PsfModel<5> for Astig3d {
     /// z at either end of the calibrated range, photons at their floor, or
     /// the position on its clamp.
     fn at_bound(&self, t: &[f64; 5], w: usize, h: usize) -> bool {
-        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
         let (z0, z1) = self.z_range_nm;
-        near(t[4], z0)
-            || near(t[4], z1)
-            || t[2] <= MIN_PHOTONS * (1.0 + 1e-9)
-            || near(t[0], -1.0)
-            || near(t[0], w as f64 + 1.0)
-            || near(t[1], -1.0)
-            || near(t[1], h as f64 + 1.0)
+        on_bound(t[4], z0) || on_bound(t[4], z1) || xyn_at_bound(t[0], t[1], t[2], w, h)
     }
 
     /// ∂μ/∂z = N·(∂Eₓ/∂σₓ·dσₓ/dz·E_y + Eₓ·∂E_y/∂σ_y·dσ_y/dz), the chain
@@ -470,25 +463,7 @@ mod tests {
         let mut m = Astig3d::exact(cx, cy, (-500.0, 500.0));
         let (w, h) = (11, 9);
         for t in [[5.2, 4.1, 1500.0, 12.0, -250.0], [4.7, 4.6, 800.0, 3.0, 130.0]] {
-            let mut jac = vec![[0.0; 5]; w * h];
-            m.eval(&t, w, h, |i, _, j| jac[i] = *j);
-            for p in 0..5 {
-                let step = 1e-6 * t[p].abs().max(1.0);
-                let (mut tp, mut tm) = (t, t);
-                tp[p] += step;
-                tm[p] -= step;
-                let (mut up, mut dn) = (vec![0.0; w * h], vec![0.0; w * h]);
-                m.render(&tp, w, h, &mut up);
-                m.render(&tm, w, h, &mut dn);
-                for i in 0..w * h {
-                    let fd = (up[i] - dn[i]) / (2.0 * step);
-                    assert!(
-                        (jac[i][p] - fd).abs() < 1e-5 * (1.0 + fd.abs()),
-                        "param {p} pixel {i}: {} vs {fd}",
-                        jac[i][p]
-                    );
-                }
-            }
+            crate::model::testing::assert_jacobian(&mut m, &t, w, h);
         }
         // Where σₓ = σ_y (z = 0 with mirror-image curves, A = 0) the model
         // is the round Gaussian of that width.

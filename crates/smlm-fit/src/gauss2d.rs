@@ -70,6 +70,20 @@ pub fn erf_with_exp(u: f64, g: f64) -> f64 {
 /// Smallest photon count (e⁻) a fit may take.
 pub const MIN_PHOTONS: f64 = 1.0;
 
+/// Whether `v` sits on the bound `b` (to 10⁻⁶, relative beyond 1).
+#[inline]
+pub(crate) fn on_bound(v: f64, b: f64) -> bool {
+    (v - b).abs() <= 1e-6 * b.abs().max(1.0)
+}
+
+/// The bounds every model with a position and photons shares: photons at
+/// their floor, or x, y on their clamp 1 px beyond a w×h ROI.
+#[inline]
+pub(crate) fn xyn_at_bound(x: f64, y: f64, photons: f64, w: usize, h: usize) -> bool {
+    let clamped = |v: f64, n: usize| on_bound(v, -1.0) || on_bound(v, n as f64 + 1.0);
+    photons <= MIN_PHOTONS * (1.0 + 1e-9) || clamped(x, w) || clamped(y, h)
+}
+
 /// The range of σ (px) a fit of a w×h ROI may take: a quarter pixel to half
 /// the ROI's larger side.
 pub fn sigma_range_px(w: usize, h: usize) -> (f64, f64) {
@@ -651,9 +665,7 @@ impl PsfModel<5> for Gauss2d {
     /// position on its clamp (a pixel beyond the ROI).
     fn at_bound(&self, t: &[f64; 5], w: usize, h: usize) -> bool {
         let (s0, s1) = sigma_range_px(w, h);
-        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
-        let clamped = |v: f64, n: usize| near(v, -1.0) || near(v, n as f64 + 1.0);
-        near(t[4], s0) || near(t[4], s1) || t[2] <= MIN_PHOTONS * (1.0 + 1e-9) || clamped(t[0], w) || clamped(t[1], h)
+        on_bound(t[4], s0) || on_bound(t[4], s1) || xyn_at_bound(t[0], t[1], t[2], w, h)
     }
 
     #[inline]

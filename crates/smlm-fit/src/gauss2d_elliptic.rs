@@ -4,7 +4,9 @@
 //! calibration: the widths of a bead in every plane of a z-stack give the
 //! astigmatic defocus curves (Huang et al., Science 2008).
 
-use crate::gauss2d::{edge, pixel_profile, sigma_range_px, Gauss2d, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS, SQRT_2};
+use crate::gauss2d::{
+    edge, on_bound, pixel_profile, sigma_range_px, xyn_at_bound, Gauss2d, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS, SQRT_2,
+};
 use crate::model::{PsfModel, Roi};
 
 /// One axis's pixel profiles and their derivatives by centre and width.
@@ -117,17 +119,8 @@ impl PsfModel<6> for Gauss2dElliptic {
 
     /// A width on either bound, photons at their floor, or the position on its clamp.
     fn at_bound(&self, t: &[f64; 6], w: usize, h: usize) -> bool {
-        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
         let (s0, s1) = sigma_range_px(w, h);
-        near(t[4], s0)
-            || near(t[4], s1)
-            || near(t[5], s0)
-            || near(t[5], s1)
-            || t[2] <= MIN_PHOTONS * (1.0 + 1e-9)
-            || near(t[0], -1.0)
-            || near(t[0], w as f64 + 1.0)
-            || near(t[1], -1.0)
-            || near(t[1], h as f64 + 1.0)
+        [t[4], t[5]].iter().any(|&s| on_bound(s, s0) || on_bound(s, s1)) || xyn_at_bound(t[0], t[1], t[2], w, h)
     }
 
     #[inline]
@@ -162,22 +155,7 @@ mod tests {
         let mut m = Gauss2dElliptic::new(1.3);
         m.exact = true;
         let (w, h) = (11, 9);
-        let t = [5.2, 4.1, 1500.0, 12.0, 1.1, 1.9];
-        let mut jac = vec![[0.0; 6]; w * h];
-        m.eval(&t, w, h, |i, _, j| jac[i] = *j);
-        for p in 0..6 {
-            let step = 1e-6 * t[p].abs().max(1.0);
-            let (mut tp, mut tm) = (t, t);
-            tp[p] += step;
-            tm[p] -= step;
-            let (mut up, mut dn) = (vec![0.0; w * h], vec![0.0; w * h]);
-            m.render(&tp, w, h, &mut up);
-            m.render(&tm, w, h, &mut dn);
-            for i in 0..w * h {
-                let fd = (up[i] - dn[i]) / (2.0 * step);
-                assert!((jac[i][p] - fd).abs() < 1e-5 * (1.0 + fd.abs()), "param {p} pixel {i}");
-            }
-        }
+        crate::model::testing::assert_jacobian(&mut m, &[5.2, 4.1, 1500.0, 12.0, 1.1, 1.9], w, h);
         let mut g = Gauss2d::exact(1.0);
         let (mut a, mut b) = (vec![0.0; w * h], vec![0.0; w * h]);
         m.render(&[5.3, 4.2, 1000.0, 5.0, 1.4, 1.4], w, h, &mut a);

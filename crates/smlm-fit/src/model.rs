@@ -65,3 +65,37 @@ pub trait PsfModel<const P: usize> {
         crate::lm::normal_equations_generic::<Self, E, P>(self, roi, theta)
     }
 }
+
+/// Test helpers shared by the models' unit tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::PsfModel;
+
+    /// Asserts that the model's Jacobian at θ equals central finite
+    /// differences of its values (step 10⁻⁶·max(|θₚ|, 1), relative
+    /// tolerance 10⁻⁵) at every pixel of a w×h ROI.
+    pub(crate) fn assert_jacobian<M: PsfModel<P>, const P: usize>(m: &mut M, t: &[f64; P], w: usize, h: usize) {
+        let mut jac = vec![[0.0; P]; w * h];
+        m.eval(t, w, h, |i, _, j| jac[i] = *j);
+        let render = |m: &mut M, t: &[f64; P]| {
+            let mut v = vec![0.0; w * h];
+            m.eval(t, w, h, |i, mu, _| v[i] = mu);
+            v
+        };
+        for p in 0..P {
+            let step = 1e-6 * t[p].abs().max(1.0);
+            let (mut tp, mut tm) = (*t, *t);
+            tp[p] += step;
+            tm[p] -= step;
+            let (up, dn) = (render(m, &tp), render(m, &tm));
+            for i in 0..w * h {
+                let fd = (up[i] - dn[i]) / (2.0 * step);
+                assert!(
+                    (jac[i][p] - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "param {p} pixel {i}: {} vs {fd}",
+                    jac[i][p]
+                );
+            }
+        }
+    }
+}

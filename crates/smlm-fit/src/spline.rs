@@ -43,7 +43,7 @@ use std::sync::Arc;
 
 use crate::estimator::Estimator;
 use crate::fastmath;
-use crate::gauss2d::{MAX_SIDE, MIN_PHOTONS};
+use crate::gauss2d::{on_bound, xyn_at_bound, MAX_SIDE, MIN_PHOTONS};
 use crate::model::{NormalEq, PsfModel, Roi};
 
 /// Rings of zero samples added around a volume's lateral extent.
@@ -1076,15 +1076,8 @@ impl PsfModel<5> for Spline3d {
     /// z at either end of the calibrated range, photons at their floor, or
     /// the position on its clamp (as [`crate::Astig3d`]).
     fn at_bound(&self, t: &[f64; 5], w: usize, h: usize) -> bool {
-        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
         let (z0, z1) = self.psf.z_range_nm();
-        near(t[4], z0)
-            || near(t[4], z1)
-            || t[2] <= MIN_PHOTONS * (1.0 + 1e-9)
-            || near(t[0], -1.0)
-            || near(t[0], w as f64 + 1.0)
-            || near(t[1], -1.0)
-            || near(t[1], h as f64 + 1.0)
+        on_bound(t[4], z0) || on_bound(t[4], z1) || xyn_at_bound(t[0], t[1], t[2], w, h)
     }
 
     #[inline]
