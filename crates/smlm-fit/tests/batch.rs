@@ -249,8 +249,16 @@ fn check_generic<E: Estimator>(w: usize, h: usize) {
     let model = GenericLanes(Astig3d::new(cx, cy, Z_RANGE));
     let set = astig_rois(w, h, 67, 31 + w as u64);
     let (want, got) = single_and_batched::<_, E>(&model, &set, w, h);
+    assert_agree::<E>(&want, &got, true);
+}
+
+/// Batched fits `got` agree with single fits `want` to rounding: the same
+/// status, parameters within 10⁻⁸ standard errors (0.05 where the fits
+/// stopped an iteration apart), CRLBs too if `crlb`, and ≥ 90 % of the
+/// converged fits in the same number of iterations.
+fn assert_agree<E: Estimator>(want: &[FitOutput<5>], got: &[FitOutput<5>], crlb: bool) {
     let (mut same_iter, mut close) = (0, 0);
-    for (k, (g, s)) in got.iter().zip(&want).enumerate() {
+    for (k, (g, s)) in got.iter().zip(want).enumerate() {
         assert_eq!(g.status, s.status, "{} ROI {k}: batched {g:?}\nsingle {s:?}", E::NAME);
         if !s.converged() {
             continue;
@@ -267,7 +275,7 @@ fn check_generic<E: Estimator>(w: usize, h: usize) {
             );
             let rel = (g.crlb_var[p] / s.crlb_var[p] - 1.0).abs();
             assert!(
-                rel < if tol < 1e-3 { 1e-6 } else { 1e-2 },
+                !crlb || rel < if tol < 1e-3 { 1e-6 } else { 1e-2 },
                 "{} ROI {k} CRLB{p}: {rel}",
                 E::NAME
             );
@@ -333,32 +341,7 @@ fn check_spline<E: Estimator>(w: usize, h: usize) {
         *start = model.start(&roi, w as f64 / 2.0 + 0.3, h as f64 / 2.0 - 0.2);
     }
     let (want, got) = single_and_batched::<_, E>(&model, &set, w, h);
-    let (mut same_iter, mut close) = (0, 0);
-    for (k, (g, s)) in got.iter().zip(&want).enumerate() {
-        assert_eq!(g.status, s.status, "{} ROI {k}: batched {g:?}\nsingle {s:?}", E::NAME);
-        if !s.converged() {
-            continue;
-        }
-        let tol = if g.iterations == s.iterations { 1e-8 } else { 0.05 };
-        for p in 0..5 {
-            let d = (g.theta[p] - s.theta[p]).abs() / s.var[p].sqrt();
-            assert!(
-                d < tol,
-                "{} ROI {k} θ{p}: {} vs {} ({d} σ)",
-                E::NAME,
-                g.theta[p],
-                s.theta[p]
-            );
-        }
-        close += 1;
-        same_iter += (g.iterations == s.iterations) as usize;
-    }
-    assert!(close > want.len() / 2, "{}: {close} converged", E::NAME);
-    assert!(
-        same_iter * 10 >= close * 9,
-        "{}: {same_iter} of {close} same iterations",
-        E::NAME
-    );
+    assert_agree::<E>(&want, &got, false);
 }
 
 #[test]
