@@ -1,0 +1,22 @@
+//! After localization: tables in, pictures and tables out. Post-processing
+//! reads localization tables (the `smlm-io` types), never movies.
+//!
+//! - [`render`]: a super-resolution image of a table — histogram (2-D
+//!   binning) or Gaussian (each localization a pixel-integrated Gaussian of
+//!   its own uncertainty, or of a fixed σ) — as a float32 TIFF with its
+//!   pixel size, or a PNG with a perceptual colour map, percentile contrast
+//!   and a scale bar.
+//! - [`filter`]: a small expression language over a table's columns.
+
+pub mod filter;
+pub mod render;
+
+/// What can go wrong; one line, naming what the user gave.
+#[derive(Debug, thiserror::Error)]
+pub enum PostError {
+    /// A request that cannot be met (bad option, empty region, …).
+    #[error("{0}")]
+    Invalid(String),
+    #[error(transparent)]
+    Io(#[from] smlm_io::IoError),
+}
