@@ -29,6 +29,10 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// Cramér–Rao bound of an integrated Gaussian under Poisson + read noise.
     Crlb(CrlbArgs),
+    /// Render a super-resolution image of a localization table (float32 TIFF or PNG).
+    Render(RenderArgs),
+    /// Keep the rows of a localization table for which an expression holds.
+    Filter(FilterArgs),
     /// Run the whole method on simulated data and print what sCMOS correction does.
     Demo(DemoArgs),
     /// Run the paper's simulation studies (Figs 2–7): CSV tables, PNG plots, index.md.
@@ -37,6 +41,56 @@ pub enum Command {
     Advise(AdviseArgs),
     /// Benchmark: simulate a realistic movie and time the whole pipeline on it.
     Bench(BenchArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum RenderMethodArg {
+    /// Localizations per pixel (2-D binning).
+    Histogram,
+    /// Each localization a Gaussian of its own uncertainty (or --sigma).
+    Gaussian,
+}
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct RenderArgs {
+    /// Localization table (CSV, as `smlm localize` or ThunderSTORM write it).
+    pub locs: PathBuf,
+    /// Image to write: .tif/.tiff (float32, localizations per pixel, with
+    /// its pixel size) or .png (a colour map, contrast and a scale bar).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Pixel size of the image (nm).
+    #[arg(long, value_name = "NM", default_value_t = 10.0)]
+    pub pixel_size: f64,
+    #[arg(long, value_enum, default_value_t = RenderMethodArg::Gaussian)]
+    pub method: RenderMethodArg,
+    /// σ (nm) of every localization's Gaussian instead of its uncertainty.
+    #[arg(long, value_name = "NM")]
+    pub sigma: Option<f64>,
+    /// Only this region, X0,Y0,X1,Y1 (nm); default: the table's extent.
+    #[arg(long, value_name = "X0,Y0,X1,Y1", value_parser = parse_region, allow_hyphen_values = true)]
+    pub region: Option<[f64; 4]>,
+    /// PNG contrast: the percentiles of the non-empty pixels at the ends of the colour map, LOW:HIGH.
+    #[arg(long, value_name = "LO:HI", value_parser = parse_range, default_value = "0:99.5")]
+    pub contrast: (f64, f64),
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+pub struct FilterArgs {
+    /// Localization table (CSV).
+    pub locs: PathBuf,
+    /// The condition rows must meet, e.g. 'uncertainty < 20 and intensity > 300
+    /// and converged == 1': columns by their header without the unit (or quoted
+    /// whole, "x [nm]"), numbers, < <= > >= == !=, and, or, not, parentheses.
+    #[arg(long = "where", value_name = "EXPR")]
+    pub expr: String,
+    /// The table to write (CSV).
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args)]
@@ -520,6 +574,15 @@ fn parse_background(s: &str) -> Result<smlm_pipeline::BackgroundMode, String> {
         },
         _ => Err(format!("expected constant, plane or temporal[:FRAMES], got '{s}'")),
     }
+}
+
+fn parse_region(s: &str) -> Result<[f64; 4], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected X0,Y0,X1,Y1 in nm, got \"{s}\""))?;
+    <[f64; 4]>::try_from(v).map_err(|_| format!("expected four numbers X0,Y0,X1,Y1 in nm, got \"{s}\""))
 }
 
 fn parse_range(s: &str) -> Result<(f64, f64), String> {

@@ -33,6 +33,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Localize(a) => localize(a),
         Command::Simulate(a) => simulate(a),
         Command::Crlb(a) => crlb(a),
+        Command::Render(a) => render(a),
+        Command::Filter(a) => filter(a),
         Command::Demo(a) => demo(a),
         Command::Validate(a) => validate(a),
         Command::Advise(a) => advise(a),
@@ -848,6 +850,88 @@ fn write_bead_stack(a: &SimulateArgs, sensor: &smlm_sim::SimCamera) -> Result<us
         );
     rec.write(&smlm_io::record::sidecar_path(&path))?;
     Ok(planes)
+}
+
+fn render(a: RenderArgs) -> Result<()> {
+    use smlm_post::render::{render, write_png, write_tiff, Contrast, Method, RenderSpec};
+    let ext = a.out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    let png = match ext.as_deref() {
+        Some("png") => true,
+        Some("tif" | "tiff") => false,
+        _ => bail!("--out {} must end in .tif, .tiff or .png", a.out.display()),
+    };
+    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    create_parent(&a.out)?;
+    let t0 = std::time::Instant::now();
+    let spec = RenderSpec {
+        pixel_nm: a.pixel_size,
+        region_nm: a.region,
+        method: match a.method {
+            RenderMethodArg::Histogram => Method::Histogram,
+            RenderMethodArg::Gaussian => Method::Gaussian { sigma_nm: a.sigma },
+        },
+        threads: threads(a.threads)?,
+    };
+    let img = render(&locs, &spec)?;
+    let secs = t0.elapsed().as_secs_f64();
+    let inside: f64 = img.data.iter().map(|&v| v as f64).sum();
+    let bar = if png {
+        let c = Contrast {
+            low_percentile: a.contrast.0,
+            high_percentile: a.contrast.1,
+        };
+        Some(write_png(&a.out, &img, &c)?)
+    } else {
+        write_tiff(&a.out, &img)?;
+        None
+    };
+    outln!(
+        "rendered {} localizations ({:.0} inside the image) as {}×{} px of {} nm in {secs:.2} s; wrote {}{}",
+        locs.len(),
+        inside,
+        img.width,
+        img.height,
+        img.pixel_nm,
+        a.out.display(),
+        bar.map_or(String::new(), |b| format!(" (scale bar {b} nm)"))
+    );
+    Ok(())
+}
+
+fn filter(a: FilterArgs) -> Result<()> {
+    use smlm_core::LocSink;
+    let expr = smlm_post::filter::parse(&a.expr)?;
+    let same = matches!((std::fs::canonicalize(&a.out), std::fs::canonicalize(&a.locs)), (Ok(p), Ok(q)) if p == q);
+    if same {
+        bail!("--out {} is the input table; choose another file", a.out.display());
+    }
+    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    let (kept, removed) = smlm_post::filter::apply(&locs, &expr);
+    create_parent(&a.out)?;
+    let three_d = locs.iter().any(|l| l.z_nm.is_finite());
+    let mut w = if three_d {
+        CsvLocWriter::create_3d(&a.out)?
+    } else {
+        CsvLocWriter::create(&a.out)?
+    };
+    for l in &kept {
+        w.push(l)?;
+    }
+    w.finish()?;
+    let conds = expr.conjuncts();
+    if conds.len() > 1 {
+        for (k, n) in removed.iter().enumerate() {
+            outln!("  condition {}: removed {n}", k + 1);
+        }
+    }
+    outln!(
+        "kept {} of {} rows ({} removed); wrote {}",
+        kept.len(),
+        locs.len(),
+        locs.len() - kept.len(),
+        a.out.display()
+    );
+    Ok(())
 }
 
 fn simulate(a: SimulateArgs) -> Result<()> {

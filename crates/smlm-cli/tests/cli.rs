@@ -1355,3 +1355,84 @@ fn localize_a_pupil_movie_with_a_calibrated_spline() {
         "--psf",
     );
 }
+
+/// `smlm render` and `smlm filter` on a localized simulation: the image
+/// holds every localization, the filter keeps what its expression says and
+/// counts what each condition removed; mistakes are one line.
+#[test]
+fn render_and_filter_a_table() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "64x64", "--frames", "20", "--photons", "300:3000"]);
+    let locs = t.path().join("locs.csv");
+    ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--out",
+        p(&locs),
+    ]);
+    let table = smlm_io::read_locs_csv(&locs).unwrap();
+    let tif = t.path().join("img.tif");
+    let said = ok(&["render", p(&locs), "--out", p(&tif), "--pixel-size", "20"]);
+    assert!(
+        said.contains(&format!("rendered {} localizations", table.len())),
+        "{said}"
+    );
+    let (_, _, img) = smlm_io::read_map(&tif).unwrap();
+    let sum: f64 = img.iter().map(|&v| v as f64).sum();
+    assert!(
+        (sum - table.len() as f64).abs() < 0.01 * table.len() as f64,
+        "{sum} vs {}",
+        table.len()
+    );
+    let png = t.path().join("img.png");
+    let said = ok(&[
+        "render",
+        p(&locs),
+        "--out",
+        p(&png),
+        "--method",
+        "histogram",
+        "--region",
+        "0,0,4480,4480",
+    ]);
+    assert!(
+        said.contains("448×448 px") && said.contains("scale bar 500 nm"),
+        "{said}"
+    );
+    let out = t.path().join("bright.csv");
+    let said = ok(&[
+        "filter",
+        p(&locs),
+        "--where",
+        "intensity > 1000 and uncertainty < 15",
+        "--out",
+        p(&out),
+    ]);
+    let kept = smlm_io::read_locs_csv(&out).unwrap();
+    let want = table
+        .iter()
+        .filter(|l| l.photons > 1000.0 && l.uncertainty_nm() < 15.0)
+        .count();
+    assert_eq!(kept.len(), want);
+    assert!(kept.len() < table.len() && !kept.is_empty(), "{said}");
+    assert!(
+        said.contains(&format!("kept {want} of {}", table.len())) && said.contains("condition 2"),
+        "{said}"
+    );
+    fails(
+        &["filter", p(&locs), "--where", "intensty > 3", "--out", p(&out)],
+        "no column \"intensty\"",
+    );
+    fails(
+        &["filter", p(&locs), "--where", "x < 3", "--out", p(&locs)],
+        "input table",
+    );
+    fails(&["render", p(&locs), "--out", p(&t.path().join("x.jpg"))], ".png");
+    fails(
+        &["render", p(&locs), "--out", p(&png), "--pixel-size", "0.001"],
+        "at most",
+    );
+}

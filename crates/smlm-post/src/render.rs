@@ -5,7 +5,7 @@
 //!   pixel-integrated Gaussian of its own lateral uncertainty (the mean of
 //!   `uncertainty_x/_y`, or a fixed σ), normalized to 1 — a picture whose
 //!   blur says how well each point is known (Baddeley et al., Microsc.
-//!   Microanal. 2010). Separable: ≤ 2·(8σ/pixel + 4) erf per localization.
+//!   Microanal. 2010). Separable: ≤ 2·(6σ/pixel + 4) erf per localization.
 //!
 //! Both sum to the number of localizations inside the region (the Gaussian
 //! less what falls past its edge), and run on several threads, each over
@@ -70,7 +70,7 @@ pub fn render(locs: &[Localization], spec: &RenderSpec) -> Result<Image, PostErr
             return bad(format!("--sigma must be a positive number of nm, got {s}"));
         }
     }
-    let finite: Vec<&Localization> = locs
+    let mut finite: Vec<&Localization> = locs
         .iter()
         .filter(|l| l.x_nm.is_finite() && l.y_nm.is_finite())
         .collect();
@@ -111,6 +111,20 @@ pub fn render(locs: &[Localization], spec: &RenderSpec) -> Result<Image, PostErr
             "the image would be {w}×{h} px at {} nm pixels (at most {MAX_PIXELS} px): use a larger --pixel-size or a --region",
             spec.pixel_nm
         ));
+    }
+    // Drawn tile by tile (64 px squares): neighbouring localizations touch
+    // the same cache lines, instead of one random row each; each thread
+    // gets a band of tiles.
+    if let Method::Gaussian { .. } = spec.method {
+        let tile = 64.0 * spec.pixel_nm;
+        let key = |l: &Localization| {
+            let (tx, ty) = (
+                ((l.x_nm - x0) / tile).max(0.0) as u64,
+                ((l.y_nm - y0) / tile).max(0.0) as u64,
+            );
+            (ty << 32) | tx.min(u32::MAX as u64)
+        };
+        finite.sort_unstable_by_key(|l| key(l));
     }
     let threads = spec.threads.clamp(1, 64).min(finite.len().max(1));
     let chunk = finite.len().div_ceil(threads).max(1);
@@ -191,24 +205,30 @@ fn draw(locs: &[&Localization], g: &Geom, method: Method) -> Vec<f32> {
     img
 }
 
+/// erf(u) to ~10⁻⁷ (smlm-fit's erfc with its fast exp): plenty for a picture.
+#[inline]
+fn erf(u: f64) -> f64 {
+    smlm_fit::gauss2d::erf_with_exp(u, smlm_fit::fastmath::exp(-u * u))
+}
+
 /// The pixel-integrated 1-D Gaussian of centre `c` and width `s` (px) on
 /// pixels 0..n: the first pixel and the count, weights into `out`. The
-/// window reaches 4σ + 1 px each side and is normalized to 1 before the
+/// window reaches 3σ + 1 px each side and is normalized to 1 before the
 /// image's edge clips it (what falls beyond the edge is lost, as it should).
 fn weights(c: f64, s: f64, n: usize, out: &mut Vec<f64>) -> (usize, usize) {
-    let r = (4.0 * s).ceil() + 1.0;
+    let r = (3.0 * s).ceil() + 1.0;
     let (a, b) = ((c - r).floor(), (c + r).ceil());
     let k = 1.0 / (std::f64::consts::SQRT_2 * s);
-    let total = 0.5 * (libm::erf((b - c) * k) - libm::erf((a - c) * k));
+    let total = 0.5 * (erf((b - c) * k) - erf((a - c) * k));
     let lo = a.max(0.0) as usize;
     let hi = (b.max(0.0) as usize).min(n);
     out.clear();
     if lo >= hi {
         return (0, 0);
     }
-    let mut e0 = libm::erf((lo as f64 - c) * k);
+    let mut e0 = erf((lo as f64 - c) * k);
     for i in lo..hi {
-        let e1 = libm::erf((i as f64 + 1.0 - c) * k);
+        let e1 = erf((i as f64 + 1.0 - c) * k);
         out.push(0.5 * (e1 - e0) / total);
         e0 = e1;
     }

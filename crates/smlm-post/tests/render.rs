@@ -74,7 +74,8 @@ fn a_gaussian_is_where_the_point_is_and_as_wide_as_its_uncertainty() {
             continue;
         }
         assert!(
-            (mx - 503.0).abs() < 1e-3 && (my - 397.0).abs() < 1e-3,
+            // (the 3σ + 1 px window, renormalized: ≤ 0.02 nm)
+            (mx - 503.0).abs() < 2e-2 && (my - 397.0).abs() < 2e-2,
             "σ {s}: centroid {mx}, {my}"
         );
         // A pixel-integrated Gaussian's variance is σ² + p²/12.
@@ -95,7 +96,7 @@ fn threads_do_not_change_the_picture() {
         s ^= s << 17;
         (s >> 11) as f64 / (1u64 << 53) as f64
     };
-    // Inside the region by more than 4σ + 1 px: nothing falls past its edge.
+    // Inside the region by more than 3σ + 2 px: nothing falls past its edge.
     let locs: Vec<Localization> = (0..20_000)
         .map(|_| at(150.0 + 700.0 * u(), 150.0 + 500.0 * u(), 3.0 + 20.0 * u()))
         .collect();
