@@ -8,6 +8,7 @@
 //!   and a scale bar.
 //! - [`filter`]: a small expression language over a table's columns.
 
+pub mod drift;
 pub mod filter;
 pub mod render;
 
