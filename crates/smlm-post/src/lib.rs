@@ -1,3 +1,5 @@
+#![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a > b)` deliberately catches NaN.
+
 //! After localization: tables in, pictures and tables out. Post-processing
 //! reads localization tables (the `smlm-io` types), never movies.
 //!
