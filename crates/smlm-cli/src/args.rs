@@ -33,6 +33,8 @@ pub enum Command {
     Render(RenderArgs),
     /// Keep the rows of a localization table for which an expression holds.
     Filter(FilterArgs),
+    /// Correct stage drift by redundant cross-correlation of time segments.
+    Drift(DriftArgs),
     /// Run the whole method on simulated data and print what sCMOS correction does.
     Demo(DemoArgs),
     /// Run the paper's simulation studies (Figs 2–7): CSV tables, PNG plots, index.md.
@@ -74,6 +76,28 @@ pub struct RenderArgs {
     /// PNG contrast: the percentiles of the non-empty pixels at the ends of the colour map, LOW:HIGH.
     #[arg(long, value_name = "LO:HI", value_parser = parse_range, default_value = "0:99.5")]
     pub contrast: (f64, f64),
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+pub struct DriftArgs {
+    /// Localization table (CSV).
+    pub locs: PathBuf,
+    /// The corrected table (CSV); the drift trace goes beside it as
+    /// <stem>.drift.csv and <stem>.drift.png.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of time segments cross-correlated (3–200).
+    #[arg(long, default_value_t = 10)]
+    pub segments: usize,
+    /// Bin of the segments' images (nm).
+    #[arg(long, value_name = "NM", default_value_t = 20.0)]
+    pub bin: f64,
+    /// The largest drift between two segments searched for (nm).
+    #[arg(long, value_name = "NM", default_value_t = 1000.0)]
+    pub max_drift: f64,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,

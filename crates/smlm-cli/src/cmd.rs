@@ -35,6 +35,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Crlb(a) => crlb(a),
         Command::Render(a) => render(a),
         Command::Filter(a) => filter(a),
+        Command::Drift(a) => drift(a),
         Command::Demo(a) => demo(a),
         Command::Validate(a) => validate(a),
         Command::Advise(a) => advise(a),
@@ -898,8 +899,64 @@ fn render(a: RenderArgs) -> Result<()> {
     Ok(())
 }
 
-fn filter(a: FilterArgs) -> Result<()> {
+/// Writes `locs` as a CSV table, 3-D when any row has a z.
+fn write_table(path: &Path, locs: &[smlm_core::Localization]) -> Result<()> {
     use smlm_core::LocSink;
+    let mut w = if locs.iter().any(|l| l.z_nm.is_finite()) {
+        CsvLocWriter::create_3d(path)?
+    } else {
+        CsvLocWriter::create(path)?
+    };
+    for l in locs {
+        w.push(l)?;
+    }
+    w.finish()?;
+    Ok(())
+}
+
+fn drift(a: DriftArgs) -> Result<()> {
+    use smlm_post::drift::{estimate, write_trace, DriftSpec};
+    let same = matches!((std::fs::canonicalize(&a.out), std::fs::canonicalize(&a.locs)), (Ok(p), Ok(q)) if p == q);
+    if same {
+        bail!("--out {} is the input table; choose another file", a.out.display());
+    }
+    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    let t0 = std::time::Instant::now();
+    let d = estimate(
+        &locs,
+        &DriftSpec {
+            segments: a.segments,
+            bin_nm: a.bin,
+            max_drift_nm: a.max_drift,
+            threads: threads(a.threads)?,
+        },
+    )?;
+    let secs = t0.elapsed().as_secs_f64();
+    create_parent(&a.out)?;
+    write_table(&a.out, &d.apply(&locs))?;
+    let stem = a.out.with_extension("");
+    let (csv, png) = (
+        std::path::PathBuf::from(format!("{}.drift.csv", stem.display())),
+        std::path::PathBuf::from(format!("{}.drift.png", stem.display())),
+    );
+    write_trace(&csv, &png, &d)?;
+    let (mut mx, mut my) = (0.0f64, 0.0f64);
+    for &(dx, dy) in &d.per_frame {
+        (mx, my) = (mx.max(dx.abs()), my.max(dy.abs()));
+    }
+    outln!(
+        "drift over {} frames: up to {mx:.1} nm in x, {my:.1} nm in y; {} segments, {} of {} pairs used, residual {:.2} nm rms; {secs:.2} s",
+        d.per_frame.len(),
+        d.segments.len(),
+        d.pairs_used,
+        d.pairs,
+        d.residual_rms_nm
+    );
+    outln!("wrote {}, {} and {}", a.out.display(), csv.display(), png.display());
+    Ok(())
+}
+
+fn filter(a: FilterArgs) -> Result<()> {
     let expr = smlm_post::filter::parse(&a.expr)?;
     let same = matches!((std::fs::canonicalize(&a.out), std::fs::canonicalize(&a.locs)), (Ok(p), Ok(q)) if p == q);
     if same {
@@ -908,16 +965,7 @@ fn filter(a: FilterArgs) -> Result<()> {
     let locs = smlm_io::read_locs_csv(&a.locs)?;
     let (kept, removed) = smlm_post::filter::apply(&locs, &expr);
     create_parent(&a.out)?;
-    let three_d = locs.iter().any(|l| l.z_nm.is_finite());
-    let mut w = if three_d {
-        CsvLocWriter::create_3d(&a.out)?
-    } else {
-        CsvLocWriter::create(&a.out)?
-    };
-    for l in &kept {
-        w.push(l)?;
-    }
-    w.finish()?;
+    write_table(&a.out, &kept)?;
     let conds = expr.conjuncts();
     if conds.len() > 1 {
         for (k, n) in removed.iter().enumerate() {

@@ -1436,3 +1436,71 @@ fn render_and_filter_a_table() {
         "at most",
     );
 }
+
+/// `smlm drift`: a table with an imposed drift of 300 nm in x comes back
+/// corrected, with its trace as CSV and PNG.
+#[test]
+fn drift_correction_of_a_table() {
+    use smlm_core::LocSink;
+    let t = tempfile::tempdir().unwrap();
+    let mut s = 99u64;
+    let mut u = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let sites: Vec<(f64, f64)> = (0..200).map(|_| (8000.0 * u(), 8000.0 * u())).collect();
+    let locs_path = t.path().join("drifting.csv");
+    let mut w = smlm_io::CsvLocWriter::create(&locs_path).unwrap();
+    let frames = 4000;
+    for f in 0..frames {
+        let dx = 300.0 * f as f64 / frames as f64;
+        for &(x, y) in &sites {
+            if u() < 0.02 {
+                let g = |u: &mut dyn FnMut() -> f64| {
+                    (-2.0 * u().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * u()).cos()
+                };
+                let (ex, ey) = (8.0 * g(&mut u), 8.0 * g(&mut u));
+                w.push(&smlm_core::Localization {
+                    frame: f,
+                    x_nm: x + dx + ex,
+                    y_nm: y + ey,
+                    unc_x_nm: 8.0,
+                    unc_y_nm: 8.0,
+                    ..Default::default()
+                })
+                .unwrap();
+            }
+        }
+    }
+    w.finish().unwrap();
+    let out = t.path().join("fixed.csv");
+    let said = ok(&["drift", p(&locs_path), "--out", p(&out), "--segments", "8"]);
+    assert!(said.contains("drift over 4000 frames"), "{said}");
+    let trace = std::fs::read_to_string(t.path().join("fixed.drift.csv")).unwrap();
+    let last: Vec<f64> = trace
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(last[0], 4000.0);
+    assert!(
+        (last[1] - 300.0 * 3999.0 / 4000.0).abs() < 10.0 && last[2].abs() < 10.0,
+        "{last:?}"
+    );
+    assert!(std::fs::metadata(t.path().join("fixed.drift.png")).unwrap().len() > 1000);
+    let fixed = smlm_io::read_locs_csv(&out).unwrap();
+    let before = smlm_io::read_locs_csv(&locs_path).unwrap();
+    assert_eq!(fixed.len(), before.len());
+    let late = |ls: &[smlm_core::Localization]| ls.iter().filter(|l| l.frame > 3500).map(|l| l.x_nm).sum::<f64>();
+    // The last frames move back by ~290 nm on average.
+    let n = before.iter().filter(|l| l.frame > 3500).count() as f64;
+    assert!(((late(&before) - late(&fixed)) / n - 281.0).abs() < 15.0);
+    fails(
+        &["drift", p(&locs_path), "--out", p(&out), "--segments", "1"],
+        "--segments",
+    );
+}

@@ -356,3 +356,53 @@ fn gauss_solve(mut a: Vec<f64>, mut b: Vec<f64>, m: usize) -> Option<Vec<f64>> {
     }
     Some(x)
 }
+
+/// Writes the drift trace: a CSV of frame (1-based), dx, dy (nm) and a PNG
+/// of both against frame with the segments' estimates as points.
+pub fn write_trace(csv: &std::path::Path, png: &std::path::Path, d: &Drift) -> Result<(), PostError> {
+    use smlm_plot::{LinePlot, Series, Style};
+    let mut text = String::from("\"frame\",\"dx [nm]\",\"dy [nm]\"\n");
+    for (k, (dx, dy)) in d.per_frame.iter().enumerate() {
+        text += &format!("{},{dx:.3},{dy:.3}\n", d.first_frame + k + 1);
+    }
+    let mut f = smlm_io::AtomicFile::create(csv)?;
+    use std::io::Write;
+    f.writer()
+        .write_all(text.as_bytes())
+        .map_err(|e| PostError::Invalid(format!("cannot write {}: {e}", csv.display())))?;
+    f.commit()?;
+    let frames = |k: usize| (d.first_frame + k + 1) as f64;
+    let every = (d.per_frame.len() / 2000).max(1);
+    let line = |axis: usize| -> Vec<(f64, f64)> {
+        d.per_frame
+            .iter()
+            .enumerate()
+            .step_by(every)
+            .map(|(k, v)| (frames(k), if axis == 0 { v.0 } else { v.1 }))
+            .collect()
+    };
+    let seg = |axis: usize| -> Vec<(f64, f64)> {
+        d.segments
+            .iter()
+            .map(|s| (s.0 + 1.0, if axis == 0 { s.1 } else { s.2 }))
+            .collect()
+    };
+    let plot = LinePlot {
+        title: format!(
+            "Drift (RCC, {} segments, pair residual {:.1} nm rms)",
+            d.segments.len(),
+            d.residual_rms_nm
+        ),
+        x_label: "frame".into(),
+        y_label: "drift (nm)".into(),
+        series: vec![
+            Series::new("x", line(0), Style::Line).with_color(0),
+            Series::new("y", line(1), Style::Line).with_color(1),
+            Series::new("", seg(0), Style::Points).with_color(0),
+            Series::new("", seg(1), Style::Points).with_color(1),
+        ],
+        ..LinePlot::default()
+    };
+    plot.render_png(png, 900, 500)
+        .map_err(|e| PostError::Invalid(e.to_string()))
+}
