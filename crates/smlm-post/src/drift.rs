@@ -16,6 +16,7 @@ use rustfft::num_complex::Complex;
 use rustfft::FftPlanner;
 use smlm_core::Localization;
 
+use crate::fourier::fft2;
 use crate::render::{render, Method, RenderSpec};
 use crate::PostError;
 
@@ -241,23 +242,6 @@ pub fn estimate(locs: &[Localization], spec: &DriftSpec) -> Result<Drift, PostEr
         pairs_used: used.iter().filter(|&&u| u).count(),
         pairs: total,
     })
-}
-
-/// A 2-D FFT in place (rows, then columns) of a size×size grid.
-fn fft2(data: &mut [Complex<f64>], size: usize, fft: &dyn rustfft::Fft<f64>) {
-    for row in data.chunks_exact_mut(size) {
-        fft.process(row);
-    }
-    let mut col = vec![Complex::new(0.0, 0.0); size];
-    for c in 0..size {
-        for r in 0..size {
-            col[r] = data[r * size + c];
-        }
-        fft.process(&mut col);
-        for r in 0..size {
-            data[r * size + c] = col[r];
-        }
-    }
 }
 
 /// The correlation's peak within ±`reach` bins of zero shift, refined by a

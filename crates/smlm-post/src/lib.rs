@@ -12,6 +12,8 @@
 
 pub mod drift;
 pub mod filter;
+mod fourier;
+pub mod frc;
 pub mod render;
 
 /// What can go wrong; one line, naming what the user gave.
