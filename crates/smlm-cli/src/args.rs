@@ -35,6 +35,8 @@ pub enum Command {
     Filter(FilterArgs),
     /// Correct stage drift by redundant cross-correlation of time segments.
     Drift(DriftArgs),
+    /// Fourier ring correlation resolution of a localization table.
+    Frc(FrcArgs),
     /// Run the whole method on simulated data and print what sCMOS correction does.
     Demo(DemoArgs),
     /// Run the paper's simulation studies (Figs 2–7): CSV tables, PNG plots, index.md.
@@ -101,6 +103,28 @@ pub struct DriftArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+pub struct FrcArgs {
+    /// Localization table (CSV).
+    pub locs: PathBuf,
+    /// Pixel of the two half images (nm); well below the resolution.
+    #[arg(long, value_name = "NM", default_value_t = 5.0)]
+    pub pixel_size: f64,
+    /// Split the table at random (repeated --repeats times), or into
+    /// alternating blocks of this many frames.
+    #[arg(long, value_name = "FRAMES")]
+    pub block_frames: Option<usize>,
+    /// Random splits averaged.
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
+    /// Random seed of the splits.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The FRC curve (CSV); a PNG goes beside it.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -36,6 +36,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Render(a) => render(a),
         Command::Filter(a) => filter(a),
         Command::Drift(a) => drift(a),
+        Command::Frc(a) => frc(a),
         Command::Demo(a) => demo(a),
         Command::Validate(a) => validate(a),
         Command::Advise(a) => advise(a),
@@ -953,6 +954,41 @@ fn drift(a: DriftArgs) -> Result<()> {
         d.residual_rms_nm
     );
     outln!("wrote {}, {} and {}", a.out.display(), csv.display(), png.display());
+    Ok(())
+}
+
+fn frc(a: FrcArgs) -> Result<()> {
+    use smlm_post::frc::{frc, write_curve, FrcSpec, Split};
+    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    let spec = FrcSpec {
+        pixel_nm: a.pixel_size,
+        split: a.block_frames.map_or(Split::Random, Split::FrameBlocks),
+        repeats: a.repeats,
+        seed: a.seed,
+    };
+    let t0 = std::time::Instant::now();
+    let r = frc(&locs, &spec)?;
+    let (m, sd) = r.resolution_nm();
+    let how = match spec.split {
+        Split::Random => format!("{} random splits", spec.repeats.max(1)),
+        Split::FrameBlocks(n) => format!("blocks of {n} frames"),
+    };
+    if m.is_finite() {
+        outln!(
+            "FRC resolution {m:.1} ± {sd:.1} nm ({how}, {} localizations, {} nm pixels; {:.1} s)",
+            locs.len(),
+            a.pixel_size,
+            t0.elapsed().as_secs_f64()
+        );
+    } else {
+        outln!("the FRC never fell below 1/7: the resolution is finer than 2 pixels of {} nm, or the halves do not correlate ({how})", a.pixel_size);
+    }
+    if let Some(out) = &a.out {
+        create_parent(out)?;
+        let png = out.with_extension("png");
+        write_curve(out, &png, &r)?;
+        outln!("wrote {} and {}", out.display(), png.display());
+    }
     Ok(())
 }
 

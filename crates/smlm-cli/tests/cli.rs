@@ -1504,3 +1504,53 @@ fn drift_correction_of_a_table() {
         "--segments",
     );
 }
+
+/// `smlm frc`: sites localized 20 times each with 12 nm precision give the
+/// FRC resolution its theory predicts (2πσ/√ln 57 ≈ 37.5 nm), and its curve.
+#[test]
+fn frc_of_a_table() {
+    use smlm_core::LocSink;
+    let t = tempfile::tempdir().unwrap();
+    let mut s = 17u64;
+    let mut u = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let path = t.path().join("sites.csv");
+    let mut w = smlm_io::CsvLocWriter::create(&path).unwrap();
+    for k in 0..1500 {
+        let (x, y) = (4000.0 * u(), 4000.0 * u());
+        for j in 0..20 {
+            let mut g = || (-2.0 * u().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * u()).cos();
+            let (ex, ey) = (12.0 * g(), 12.0 * g());
+            w.push(&smlm_core::Localization {
+                frame: k * 20 + j,
+                x_nm: x + ex,
+                y_nm: y + ey,
+                unc_x_nm: 12.0,
+                unc_y_nm: 12.0,
+                ..Default::default()
+            })
+            .unwrap();
+        }
+    }
+    w.finish().unwrap();
+    let curve = t.path().join("frc.csv");
+    let said = ok(&["frc", p(&path), "--out", p(&curve)]);
+    let r: f64 = said
+        .split("FRC resolution ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let theory = std::f64::consts::TAU * 12.0 / 57f64.ln().sqrt();
+    assert!((r / theory - 1.0).abs() < 0.1, "{said} vs {theory:.1}");
+    assert!(std::fs::read_to_string(&curve).unwrap().lines().count() > 100);
+    assert!(t.path().join("frc.png").exists());
+    fails(&["frc", p(&path), "--block-frames", "0"], "--block-frames");
+}

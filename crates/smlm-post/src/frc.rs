@@ -246,3 +246,39 @@ fn tukey(n: usize, alpha: f64) -> Vec<f64> {
         })
         .collect()
 }
+
+/// Writes the FRC curve of the first split: a CSV of q (1/nm) and FRC, and
+/// a PNG with the 1/7 threshold and the resolution.
+pub fn write_curve(csv: &std::path::Path, png: &std::path::Path, r: &Frc) -> Result<(), PostError> {
+    use smlm_plot::{LinePlot, Series, Style};
+    let mut text = String::from("\"q [1/nm]\",\"frc\"\n");
+    for (q, c) in r.q_per_nm.iter().zip(&r.curve) {
+        text += &format!("{q:.6},{c:.5}\n");
+    }
+    let mut f = smlm_io::AtomicFile::create(csv)?;
+    use std::io::Write;
+    f.writer()
+        .write_all(text.as_bytes())
+        .map_err(|e| PostError::Invalid(format!("cannot write {}: {e}", csv.display())))?;
+    f.commit()?;
+    let (m, sd) = r.resolution_nm();
+    let qmax = r.q_per_nm.last().copied().unwrap_or(1.0);
+    let plot = LinePlot {
+        title: format!("FRC resolution {m:.1} ± {sd:.1} nm"),
+        x_label: "spatial frequency (1/nm)".into(),
+        y_label: "FRC".into(),
+        series: vec![
+            Series::new(
+                "FRC",
+                r.q_per_nm.iter().copied().zip(r.curve.iter().copied()).collect(),
+                Style::Line,
+            )
+            .with_color(0),
+            Series::new("1/7", vec![(0.0, THRESHOLD), (qmax, THRESHOLD)], Style::Dashed).with_color(1),
+        ],
+        y_range: Some((-0.2, 1.05)),
+        ..LinePlot::default()
+    };
+    plot.render_png(png, 900, 500)
+        .map_err(|e| PostError::Invalid(e.to_string()))
+}
