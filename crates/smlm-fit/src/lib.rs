@@ -12,6 +12,8 @@
 //! - [`fisher`]/[`crlb`]: Cramér–Rao bounds under Poisson + per-pixel read noise.
 //! - [`Spline3d`]: the 3-D PSF of a bead calibration as an interpolating cubic
 //!   spline ([`SplinePsf`] of a [`PsfVolume`]; Babcock & Zhuang 2017, Li et al. 2018).
+//! - [`TwoColor`]: one emitter in the two channels of a split view
+//!   (ratiometric multi-colour), over the channels' ROIs stacked.
 
 // Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
@@ -28,6 +30,7 @@ pub mod linalg;
 pub mod lm;
 pub mod model;
 pub mod spline;
+pub mod two_color;
 
 pub use astig::{Astig3d, AstigCalibration, DefocusCurve};
 pub use batch::{FitBatch, LaneModel};
@@ -39,3 +42,4 @@ pub use gauss2d_plane::Gauss2dPlane;
 pub use lm::{crlb, fisher, fit, fit_within, FitOutput, FitStatus, LmConfig, PositionBox};
 pub use model::{NormalEq, PsfModel, Roi};
 pub use spline::{PsfVolume, Spline3d, SplineLanes, SplinePsf};
+pub use two_color::TwoColor;

@@ -1,0 +1,116 @@
+//! The joint two-channel model reaches its Cramér–Rao bound and measures
+//! the split ratio without bias (fixed seeds; tolerances from the standard
+//! errors: an efficient estimator's RMSE over n fits equals the CRLB with
+//! relative standard error ≈ 1/√(2n)).
+
+use smlm_fit::{crlb, fit, Estimator, LmConfig, Mle, PsfModel, Roi, TwoColor, Wls};
+
+mod common;
+use common::Rng;
+
+struct Stats {
+    rmse_x: f64,
+    crlb_x: f64,
+    rmse_y: f64,
+    crlb_y: f64,
+    ratio_bias: f64,
+    ratio_rmse: f64,
+    ratio_err: f64,
+    ok: usize,
+}
+
+fn run<E: Estimator>(photons: f64, ratio: f64, bg: f64, n: usize, seed: u64) -> Stats {
+    let (w, h, s) = (11usize, 11usize, 1.3);
+    let mut rng = Rng(seed);
+    let mut m = TwoColor::new(s);
+    // A small rotation and scale between the channels, the ROI half a pixel off.
+    let (c, sn) = (0.995 * 0.02f64.cos(), 0.995 * 0.02f64.sin());
+    m.set_map([[c, -sn], [sn, c]], [0.45, -0.35]);
+    let np = 2 * w * h;
+    let mut mu = vec![0.0; np];
+    let rn_e = 1.5;
+    let rn = vec![(rn_e * rn_e) as f32; np];
+    let (mut d, mut wt) = (vec![0.0f32; np], vec![0.0f32; np]);
+    let (mut sx, mut sy, mut cx, mut cy) = (0.0, 0.0, 0.0, 0.0);
+    let (mut rb, mut rs, mut re, mut ok) = (0.0, 0.0, 0.0, 0);
+    for _ in 0..n {
+        let (x, y) = (5.0 + rng.next_f64(), 5.0 + rng.next_f64());
+        let t = [x, y, photons * (1.0 - ratio), photons * ratio, bg, 1.3 * bg, s];
+        m.render(&t, w, 2 * h, &mut mu);
+        common::expose(&mut rng, &mu, rn_e, &rn, &mut d, &mut wt);
+        let roi = Roi {
+            width: w,
+            height: 2 * h,
+            data: &d,
+            weight: &wt,
+            rn_var_e2: &rn,
+        };
+        let start = m.start(&roi, 5.5, 5.5);
+        let out = fit::<_, E, 7>(&mut m, &roi, start, &LmConfig::default());
+        if !out.converged() {
+            continue;
+        }
+        ok += 1;
+        let cr = crlb(&mut m, &roi, &t);
+        sx += (out.theta[0] - x).powi(2);
+        sy += (out.theta[1] - y).powi(2);
+        cx += cr[0];
+        cy += cr[1];
+        // The ratio's error from the diagonal variances (its covariance term
+        // is small at these counts: N₁, N₂ share only σ and x, y).
+        let (r, v) = TwoColor::ratio(out.theta[2], out.theta[3], out.var[2], out.var[3], 0.0);
+        rb += r - ratio;
+        rs += (r - ratio).powi(2);
+        re += v;
+    }
+    let k = ok as f64;
+    Stats {
+        rmse_x: (sx / k).sqrt(),
+        crlb_x: (cx / k).sqrt(),
+        rmse_y: (sy / k).sqrt(),
+        crlb_y: (cy / k).sqrt(),
+        ratio_bias: rb / k,
+        ratio_rmse: (rs / k).sqrt(),
+        ratio_err: (re / k).sqrt(),
+        ok,
+    }
+}
+
+fn check(name: &str, st: &Stats, n: usize) {
+    eprintln!(
+        "{name}: x {:.4}/{:.4} px, y {:.4}/{:.4} px, ratio bias {:.5} rmse {:.4} err {:.4}, ok {}",
+        st.rmse_x, st.crlb_x, st.rmse_y, st.crlb_y, st.ratio_bias, st.ratio_rmse, st.ratio_err, st.ok
+    );
+    assert!(st.ok >= n * 99 / 100, "{name}: converged {}/{n}", st.ok);
+    let se = 1.0 / (2.0 * st.ok as f64).sqrt();
+    for (r, c) in [(st.rmse_x, st.crlb_x), (st.rmse_y, st.crlb_y)] {
+        // Within 10 % of the joint model's CRLB (3 standard errors).
+        assert!(r / c < 1.10 + 3.0 * se, "{name}: rmse {r} vs crlb {c}");
+        assert!(r / c > 1.0 - 3.0 * se, "{name}: rmse {r} below crlb {c}");
+    }
+    // The ratio is unbiased to 3 standard errors of its mean …
+    assert!(
+        st.ratio_bias.abs() < 3.0 * st.ratio_rmse / (st.ok as f64).sqrt(),
+        "{name}: ratio bias {}",
+        st.ratio_bias
+    );
+    // … and its reported error predicts its scatter (within 10 %).
+    assert!(
+        (st.ratio_err / st.ratio_rmse - 1.0).abs() < 0.10 + 3.0 * se,
+        "{name}: ratio err"
+    );
+}
+
+#[test]
+fn wls_reaches_the_joint_crlb() {
+    let n = 2000;
+    check("wls 2000 ph, r 0.3", &run::<Wls>(2000.0, 0.3, 10.0, n, 3), n);
+    check("wls 5000 ph, r 0.7", &run::<Wls>(5000.0, 0.7, 20.0, n, 5), n);
+}
+
+#[test]
+fn mle_reaches_the_joint_crlb() {
+    let n = 2000;
+    check("mle 1000 ph, r 0.3", &run::<Mle>(1000.0, 0.3, 5.0, n, 7), n);
+    check("mle 3000 ph, r 0.7", &run::<Mle>(3000.0, 0.7, 20.0, n, 9), n);
+}
