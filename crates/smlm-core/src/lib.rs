@@ -12,8 +12,10 @@ pub mod cancel;
 pub mod filter;
 pub mod frame;
 pub mod loc;
+pub mod split;
 pub mod stats;
 
 pub use camera::{Camera, CameraError, CameraRoi, BLEMISH_VARIANCE_E2};
 pub use frame::{clipped_window, FrameError, FrameSource, MappedU16, MemorySource, Strided};
 pub use loc::{LocSink, LocStatus, Localization, TruthRow};
+pub use split::{Affine, SplitLayout, SplitView};

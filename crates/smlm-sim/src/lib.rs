@@ -27,12 +27,14 @@ pub mod camera;
 pub mod pupil;
 pub mod scalar;
 pub mod scene;
+pub mod split;
 
 pub use beads::{BeadStack, BeadStackSpec, BeadTruth};
 pub use camera::{CameraSpec, SimCamera};
 pub use pupil::{PupilPsf, PupilSpec};
 pub use scalar::ScalarPsf;
 pub use scene::{BadPixel, Layout, Psf, Scene, SceneSpec};
+pub use split::{SplitScene, SplitSpec, SplitTruth};
 
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
