@@ -5,6 +5,9 @@
 //! [c, c+1) × [r, r+1) px from the channel's top-left pixel. Channel 1 is
 //! the left (or top) half, channel 2 the right (or bottom) half.
 
+// `!(a > b)` comparisons deliberately catch NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 /// How the two channels share the frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SplitLayout {
