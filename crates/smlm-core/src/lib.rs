@@ -18,4 +18,4 @@ pub mod stats;
 pub use camera::{Camera, CameraError, CameraRoi, BLEMISH_VARIANCE_E2};
 pub use frame::{clipped_window, FrameError, FrameSource, MappedU16, MemorySource, Strided};
 pub use loc::{LocSink, LocStatus, Localization, TruthRow};
-pub use split::{Affine, SplitLayout, SplitView};
+pub use split::{Affine, SplitLayout, SplitLoc, SplitView};

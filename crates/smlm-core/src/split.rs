@@ -167,6 +167,23 @@ impl Affine {
     }
 }
 
+/// One ratiometric localization: the joint fit's emitter in channel-1
+/// coordinates (`loc`: photons are N₁ + N₂, background b₁) and its
+/// per-channel terms.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SplitLoc {
+    pub loc: crate::Localization,
+    /// Photons (e⁻) in channel 1 and channel 2.
+    pub photons: [f64; 2],
+    /// Background (e⁻ per pixel) in channel 1 and channel 2.
+    pub background: [f64; 2],
+    /// N₂/(N₁ + N₂) and its standard error from the fit's covariance.
+    pub ratio: f64,
+    pub ratio_err: f64,
+    /// The dye assigned (1-based), 0 when ambiguous.
+    pub dye: usize,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

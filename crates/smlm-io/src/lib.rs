@@ -16,6 +16,7 @@ pub mod camera_dir;
 mod error;
 pub mod psf_file;
 pub mod record;
+pub mod split_file;
 pub mod table;
 mod tiff_parse;
 pub mod tiff_source;
@@ -26,6 +27,7 @@ pub use camera_dir::{load_camera, read_camera_toml, write_camera, write_camera_t
 pub use error::IoError;
 pub use psf_file::{read_psf, write_psf, PsfFile, SplineSamples};
 pub use record::{Record, Value};
+pub use split_file::{read_split, read_split_csv, write_split, write_split_csv, SplitFile};
 pub use table::{read_locs_csv, read_truth_csv, write_truth_csv, CsvLocWriter};
 pub use tiff_source::{Hyperstack, TiffSource};
 pub use tiff_write::{read_map, write_map_f32, StackWriter};

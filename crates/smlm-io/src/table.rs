@@ -45,7 +45,7 @@ const POW10: [u64; 10] = [
 ];
 
 /// Appends an unsigned integer in decimal.
-fn put_uint(buf: &mut Vec<u8>, mut v: u64) {
+pub(crate) fn put_uint(buf: &mut Vec<u8>, mut v: u64) {
     let mut digits = [0u8; 20];
     let mut i = digits.len();
     // u64::MAX has 20 digits, so the slots never run out.
@@ -62,7 +62,7 @@ fn put_uint(buf: &mut Vec<u8>, mut v: u64) {
 
 /// Appends `v` with `decimals` digits after the point (at most 9); NaN as
 /// `NaN`, infinities as `Infinity`/`-Infinity` (what Java and pandas read).
-fn put_fixed(buf: &mut Vec<u8>, v: f64, decimals: usize) {
+pub(crate) fn put_fixed(buf: &mut Vec<u8>, v: f64, decimals: usize) {
     if v.is_nan() {
         buf.extend_from_slice(b"NaN");
         return;
