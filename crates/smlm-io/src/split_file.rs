@@ -71,7 +71,7 @@ impl SplitFile {
         if self.pairs < 3 {
             return Err(format!("pairs must be at least 3, got {}", self.pairs));
         }
-        if !(self.residual_rms_nm >= 0.0) {
+        if self.residual_rms_nm.is_nan() || self.residual_rms_nm < 0.0 {
             return Err("residual_rms_nm must be ≥ 0".into());
         }
         self.layout
