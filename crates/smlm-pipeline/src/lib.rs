@@ -17,5 +17,6 @@ pub mod eval;
 pub mod localize;
 pub mod psf3d;
 pub mod psf_calibrate;
+pub mod split;
 
 pub use localize::{localize, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError, StageTimes, Summary};
