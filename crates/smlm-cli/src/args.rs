@@ -106,6 +106,54 @@ pub enum Calibrate {
     /// 3-D PSF from a bead z-stack: astigmatic defocus curves and a
     /// cubic-spline PSF in one smlm-psf file, with plots beside it.
     Psf(PsfCalArgs),
+    /// Split-view registration from bead frames: an affine map channel 2 →
+    /// channel 1 in one smlm-split TOML file (with its residual RMS).
+    Split(SplitCalArgs),
+}
+
+/// The two channels of a split view.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum SplitArg {
+    /// Channel 1 the left half, channel 2 the right half.
+    LeftRight,
+    /// Channel 1 the top half, channel 2 the bottom half.
+    TopBottom,
+}
+
+impl SplitArg {
+    pub fn layout(self) -> smlm_core::SplitLayout {
+        match self {
+            SplitArg::LeftRight => smlm_core::SplitLayout::LeftRight,
+            SplitArg::TopBottom => smlm_core::SplitLayout::TopBottom,
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct SplitCalArgs {
+    /// Bead frames (multi-page TIFF): fixed multicolour beads seen in both channels.
+    pub beads: PathBuf,
+    /// How the channels share the frame.
+    #[arg(long, value_enum)]
+    pub split: SplitArg,
+    /// Camera directory (camera.toml and maps) the beads were taken with.
+    #[arg(long)]
+    pub camera: PathBuf,
+    /// Pixel size in the sample (nm).
+    #[arg(long, value_name = "NM")]
+    pub pixel_size: f64,
+    /// The registration file to write (smlm-split TOML).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Sensor position of the frames' top-left pixel, column,row.
+    #[arg(long, value_name = "X,Y", value_parser = parse_origin)]
+    pub roi_origin: Option<(usize, usize)>,
+    /// Expected PSF full width at half maximum (nm).
+    #[arg(long, value_name = "NM", default_value_t = 230.0)]
+    pub psf_fwhm: f64,
+    /// Bead detection threshold (SNR of the DoG response on the summed frames).
+    #[arg(long, default_value_t = 10.0)]
+    pub threshold: f64,
 }
 
 #[derive(Debug, Args)]
@@ -285,6 +333,18 @@ pub struct LocalizeArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// A split view: two spectral channels on one chip, fitted jointly per
+    /// emitter (ratiometric multi-colour; 2-D, one thread); needs --registration.
+    #[arg(long, value_enum, requires = "registration", conflicts_with_all = ["psf", "background"])]
+    pub split: Option<SplitArg>,
+    /// The channel registration (smlm-split TOML, from `calibrate split`).
+    #[arg(long, value_name = "FILE", requires = "split")]
+    pub registration: Option<PathBuf>,
+    /// Split ratios N₂/(N₁+N₂) of the dyes, comma-separated: each
+    /// localization gets the dye (1-based) whose window (halfway to the
+    /// neighbouring ratios) holds its ratio ± 2 errors, else 0.
+    #[arg(long, value_name = "R1,R2,…", value_delimiter = ',', requires = "split")]
+    pub dyes: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -433,6 +493,26 @@ pub struct SimulateArgs {
     /// Random seed: the same seed gives the same sensor, emitters and noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// A split view (ratiometric multi-colour, Gaussian PSF, grid layout):
+    /// each dye's photons split by its ratio between the halves, channel 2
+    /// through the channel transform; also beads.tif for `calibrate split`.
+    #[arg(long, value_enum)]
+    pub split: Option<SplitArg>,
+    /// Split ratios N₂/(N₁+N₂) of the simulated dyes (--split).
+    #[arg(long, value_name = "R1,R2,…", value_delimiter = ',', default_value = "0.3,0.7")]
+    pub dyes: Vec<f64>,
+    /// Channel transform (--split): channel 2 → 1 shift (px).
+    #[arg(long, value_name = "DX,DY", value_parser = parse_shift, default_value = "2.7,-1.6", allow_hyphen_values = true)]
+    pub channel_shift: (f64, f64),
+    /// Channel transform: rotation of channel 2 → 1 (degrees).
+    #[arg(long, value_name = "DEG", default_value_t = 0.3, allow_hyphen_values = true)]
+    pub channel_rotation: f64,
+    /// Channel transform: scale of channel 2 → 1.
+    #[arg(long, default_value_t = 1.004)]
+    pub channel_scale: f64,
+    /// Bead frames for the registration (--split; beads at every emitter position).
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    pub bead_frames: usize,
 }
 
 #[derive(Debug, Args)]
@@ -489,6 +569,13 @@ fn parse_pair<T: std::str::FromStr>(s: &str, sep: &[char], what: &str) -> Result
             .parse::<T>()
             .map_err(|_| format!("expected {what} as whole pixel numbers, got '{s}'"))
     };
+    Ok((p(a)?, p(b)?))
+}
+
+fn parse_shift(s: &str) -> Result<(f64, f64), String> {
+    let bad = || format!("expected DX,DY (px), got '{s}'");
+    let (a, b) = s.split_once(',').ok_or_else(bad)?;
+    let p = |v: &str| v.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(bad);
     Ok((p(a)?, p(b)?))
 }
 

@@ -25,11 +25,15 @@ macro_rules! outln {
     }};
 }
 
+#[path = "split_cmd.rs"]
+mod split_cmd;
+
 pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Command::Calibrate(Calibrate::Dark(a)) => calibrate_dark(a),
         Command::Calibrate(Calibrate::Flat(a)) => calibrate_flat(a),
         Command::Calibrate(Calibrate::Psf(a)) => calibrate_psf(a),
+        Command::Calibrate(Calibrate::Split(a)) => split_cmd::calibrate_split(a),
         Command::Localize(a) => localize(a),
         Command::Simulate(a) => simulate(a),
         Command::Crlb(a) => crlb(a),
@@ -504,6 +508,9 @@ fn camera_region(
 }
 
 fn localize(a: LocalizeArgs) -> Result<()> {
+    if a.split.is_some() {
+        return split_cmd::localize_split(a);
+    }
     check_output(&a.out, &a.movie, &a.camera)?;
     let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
     // A 3-D calibration gives the PSF's width: detection and start at the
@@ -893,6 +900,9 @@ fn simulate(a: SimulateArgs) -> Result<()> {
         seed: a.seed,
         ..CameraSpec::default()
     };
+    if let Some(split) = a.split {
+        return split_cmd::simulate_split(&a, split, &cam_spec);
+    }
     let bad_pixel = (a.bad_pixel_read_noise.is_some() || a.bad_pixel_offset.is_some()).then_some(BadPixel {
         dx: a.bad_pixel_at.0,
         dy: a.bad_pixel_at.1,
