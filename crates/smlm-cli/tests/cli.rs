@@ -1355,3 +1355,234 @@ fn localize_a_pupil_movie_with_a_calibrated_spline() {
         "--psf",
     );
 }
+
+/// The truth table of `simulate --split`: (frame 0-based, x nm, y nm, dye).
+fn split_truth(path: &Path) -> Vec<(usize, f64, f64, usize)> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|s| s.parse().unwrap()).collect();
+            (v[0] as usize - 1, v[1], v[2], v[4] as usize)
+        })
+        .collect()
+}
+
+/// Ratiometric two-colour run: simulate a split view (dyes 0.3 and 0.7,
+/// 1000–3000 photons, a shifted, rotated and scaled channel 2), register it
+/// from the simulated beads, localize with the joint fit; dyes assigned,
+/// precision against the joint model's CRLB, registration residual.
+fn split_run(dir: &Path, split: &str, shift: &str, uncorrected: bool) {
+    let sim = dir.join("sim");
+    let (size, seed) = if split == "left-right" {
+        ("192x96", "5")
+    } else {
+        ("96x192", "6")
+    };
+    simulate(
+        &sim,
+        &[
+            "--split",
+            split,
+            "--size",
+            size,
+            "--frames",
+            "30",
+            "--pixel-size",
+            "100",
+            "--psf-fwhm",
+            "306",
+            "--spacing",
+            "10",
+            "--margin",
+            "7",
+            "--photons",
+            "1000:3000",
+            "--background",
+            "10",
+            "--channel-shift",
+            shift,
+            "--seed",
+            seed,
+        ],
+    );
+    let reg = dir.join("reg.toml");
+    let cam = sim.join("camera");
+    let out = ok(&[
+        "calibrate",
+        "split",
+        p(&sim.join("beads.tif")),
+        "--split",
+        split,
+        "--camera",
+        p(&cam),
+        "--pixel-size",
+        "100",
+        "--psf-fwhm",
+        "306",
+        "--out",
+        p(&reg),
+    ]);
+    assert!(out.contains("residual"), "{out}");
+    let r = smlm_io::read_split(&reg).unwrap();
+    assert!(
+        r.residual_rms_nm < 10.0,
+        "registration residual {} nm",
+        r.residual_rms_nm
+    );
+    assert!(r.pairs >= 20, "{} pairs", r.pairs);
+    let movie = sim.join("movie.tif");
+    let csv = dir.join("locs.csv");
+    let mut args = vec![
+        "localize",
+        p(&movie),
+        "--camera",
+        p(&cam),
+        "--out",
+        p(&csv),
+        "--split",
+        split,
+        "--registration",
+        p(&reg),
+        "--dyes",
+        "0.3,0.7",
+        "--psf-fwhm",
+        "306",
+    ];
+    if uncorrected {
+        args.push("--uncorrected");
+    }
+    ok(&args);
+    assert!(csv.with_extension("yaml").exists());
+    let locs = smlm_io::read_split_csv(&csv).unwrap();
+    let truth = split_truth(&sim.join("truth.csv"));
+    let (mut found, mut correct, mut se, mut cr) = (0usize, 0usize, 0.0, 0.0);
+    for &(f, x, y, dye) in &truth {
+        let best = locs
+            .iter()
+            .filter(|l| l.loc.frame == f)
+            .map(|l| (l, (l.loc.x_nm - x).powi(2) + (l.loc.y_nm - y).powi(2)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((l, d2)) = best.filter(|b| b.1 < 200.0 * 200.0) {
+            found += 1;
+            correct += (l.dye == dye) as usize;
+            se += d2;
+            cr += l.loc.crlb_x_nm.powi(2) + l.loc.crlb_y_nm.powi(2);
+        }
+    }
+    let (rmse, crlb) = ((se / found as f64).sqrt(), (cr / found as f64).sqrt());
+    eprintln!(
+        "{split} (uncorrected {uncorrected}): registration {:.2} nm, found {found}/{}, dyes {:.4}, rmse {rmse:.2} nm vs crlb {crlb:.2} nm",
+        r.residual_rms_nm,
+        truth.len(),
+        correct as f64 / found as f64
+    );
+    assert!(
+        found as f64 >= 0.99 * truth.len() as f64,
+        "found {found}/{}",
+        truth.len()
+    );
+    assert!(correct as f64 >= 0.95 * found as f64, "dyes {correct}/{found}");
+    // Within 10 % of the CRLB (3 standard errors of the RMSE over 2·found axes).
+    let se = 1.0 / (4.0 * found as f64).sqrt();
+    assert!(rmse / crlb < 1.10 + 3.0 * se, "rmse {rmse} vs crlb {crlb}");
+    assert!(rmse / crlb > 1.0 - 3.0 * se, "rmse {rmse} below crlb {crlb}");
+}
+
+#[test]
+fn split_view_dyes_with_camera_maps() {
+    let t = tempfile::tempdir().unwrap();
+    split_run(t.path(), "left-right", "2.7,-1.6", false);
+    // Mistakes get one line each.
+    let sim = t.path().join("sim");
+    let (movie, cam, reg) = (sim.join("movie.tif"), sim.join("camera"), t.path().join("reg.toml"));
+    let out = t.path().join("x.csv");
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&cam),
+            "--out",
+            p(&out),
+            "--split",
+            "top-bottom",
+            "--registration",
+            p(&reg),
+        ],
+        "registers a left-right split",
+    );
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&cam),
+            "--out",
+            p(&out),
+            "--split",
+            "left-right",
+        ],
+        "--registration",
+    );
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&cam),
+            "--out",
+            p(&out),
+            "--split",
+            "left-right",
+            "--registration",
+            p(&reg),
+            "--dyes",
+            "0.3,1.7",
+        ],
+        "between 0 and 1",
+    );
+    // No beads above the threshold: refused, saying how many pairs were found.
+    fails(
+        &[
+            "calibrate",
+            "split",
+            p(&sim.join("beads.tif")),
+            "--split",
+            "left-right",
+            "--camera",
+            p(&cam),
+            "--pixel-size",
+            "100",
+            "--out",
+            p(&t.path().join("r2.toml")),
+            "--threshold",
+            "1e9",
+        ],
+        "found 0 bead pairs",
+    );
+    assert!(!t.path().join("r2.toml").exists());
+    std::fs::write(&reg, "format = \"smlm-split\"\nversion = 7\n").unwrap();
+    fails(
+        &[
+            "localize",
+            p(&movie),
+            "--camera",
+            p(&cam),
+            "--out",
+            p(&out),
+            "--split",
+            "left-right",
+            "--registration",
+            p(&reg),
+        ],
+        "reg.toml",
+    );
+}
+
+#[test]
+fn split_view_dyes_uncorrected_top_bottom() {
+    let t = tempfile::tempdir().unwrap();
+    split_run(t.path(), "top-bottom", "-3.1,2.4", true);
+}
