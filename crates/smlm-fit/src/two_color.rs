@@ -18,7 +18,8 @@
 //! the nominal one).
 
 use crate::gauss2d::{sigma_range_px, start_at, Axes, Width, MIN_PHOTONS};
-use crate::model::{PsfModel, Roi};
+use crate::model::{NormalEq, PsfModel, Roi};
+use crate::Estimator;
 
 /// The joint two-channel Gaussian (see the module docs).
 #[derive(Debug, Clone)]
@@ -146,6 +147,47 @@ impl PsfModel<7> for TwoColor {
         near(t[6], s0) || near(t[6], s1) || (floor(t[2]) && floor(t[3])) || clamped(t[0], w) || clamped(t[1], h)
     }
 
+    /// Each channel's separable normal equations (the 2-D Gaussian's row
+    /// sums, [`Axes::normal_equations`]) in its own parameters [x_k, y_k,
+    /// N_k, b_k, σ_k], then carried into θ by the chain rule: J = Mₖᵀ·Jₖ
+    /// with Mₖ the 5×7 map of ∂(x_k, y_k, N_k, b_k, σ_k)/∂θ, so A = Σ MₖᵀAₖMₖ
+    /// and g = Σ Mₖᵀgₖ (the same sums as the generic path, ~2× faster).
+    fn normal_equations<E: Estimator>(&mut self, t: &[f64; 7], roi: &Roi) -> Option<NormalEq<7>> {
+        let (r1, r2) = halves(roi);
+        let (x, y, n1, n2, b1, b2, s) = (t[0], t[1], t[2], t[3], t[4], t[5], t[6]);
+        let w1 = Width::of(s);
+        let (c1, a1, g1) = self.ax1.normal_equations::<E>((x, w1), (y, w1), (n1, b1), &r1, false)?;
+        let (x2, y2) = self.map(x, y);
+        let w2 = Width::by_param(s * self.scale, self.scale);
+        let (c2, a2, g2) = self
+            .ax2
+            .normal_equations::<E>((x2, w2), (y2, w2), (n2, b2), &r2, false)?;
+        let l = self.lin;
+        let mut m1 = [[0.0; 7]; 5];
+        (m1[0][0], m1[1][1], m1[2][2], m1[3][4], m1[4][6]) = (1.0, 1.0, 1.0, 1.0, 1.0);
+        let mut m2 = [[0.0; 7]; 5];
+        (m2[0][0], m2[0][1], m2[1][0], m2[1][1]) = (l[0][0], l[0][1], l[1][0], l[1][1]);
+        (m2[2][3], m2[3][5], m2[4][6]) = (1.0, 1.0, 1.0);
+        let mut a = [[0.0; 7]; 7];
+        let mut g = [0.0; 7];
+        for (ak, gk, m) in [(&a1, &g1, &m1), (&a2, &g2, &m2)] {
+            // (Aₖ·Mₖ) first: 5×7.
+            let mut am = [[0.0; 7]; 5];
+            for p in 0..5 {
+                for q in 0..7 {
+                    am[p][q] = (0..5).map(|r| ak[p][r] * m[r][q]).sum();
+                }
+            }
+            for p in 0..7 {
+                g[p] += (0..5).map(|r| m[r][p] * gk[r]).sum::<f64>();
+                for q in 0..7 {
+                    a[p][q] += (0..5).map(|r| m[r][p] * am[r][q]).sum::<f64>();
+                }
+            }
+        }
+        Some((c1 + c2, a, g))
+    }
+
     /// `h` is the stacked height (2× a channel's).
     #[inline]
     fn eval<F: FnMut(usize, f64, &[f64; 7])>(&mut self, t: &[f64; 7], w: usize, h: usize, mut visit: F) {
@@ -221,6 +263,50 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn separable_normal_equations_equal_the_generic_ones() {
+        let mut m = model();
+        let (w, h) = (9, 18);
+        let t = [4.2, 3.9, 700.0, 900.0, 12.0, 9.0, 1.37];
+        let mut mu = vec![0.0; w * h];
+        m.render(&[4.0, 4.1, 650.0, 950.0, 11.0, 9.5, 1.3], w, h, &mut mu);
+        let d: Vec<f32> = mu
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (v + (i % 7) as f64 - 3.0) as f32)
+            .collect();
+        let wt: Vec<f32> = d.iter().map(|v| 1.0 / (2.0 + v.max(0.0) + 1.0)).collect();
+        let rn = vec![2.0f32; w * h];
+        let roi = Roi {
+            width: w,
+            height: h,
+            data: &d,
+            weight: &wt,
+            rn_var_e2: &rn,
+        };
+        fn same(a: NormalEq<7>, b: NormalEq<7>) {
+            let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (1.0 + x.abs().max(y.abs()));
+            assert!(close(a.0, b.0), "cost {} vs {}", a.0, b.0);
+            for p in 0..7 {
+                assert!(close(a.2[p], b.2[p]), "g[{p}] {} vs {}", a.2[p], b.2[p]);
+                for q in 0..7 {
+                    assert!(
+                        close(a.1[p][q], b.1[p][q]),
+                        "a[{p}][{q}] {} vs {}",
+                        a.1[p][q],
+                        b.1[p][q]
+                    );
+                }
+            }
+        }
+        let fast = m.normal_equations::<crate::Wls>(&t, &roi).unwrap();
+        let slow = crate::lm::normal_equations_generic::<_, crate::Wls, 7>(&mut m, &roi, &t).unwrap();
+        same(fast, slow);
+        let fast = m.normal_equations::<crate::Mle>(&t, &roi).unwrap();
+        let slow = crate::lm::normal_equations_generic::<_, crate::Mle, 7>(&mut m, &roi, &t).unwrap();
+        same(fast, slow);
     }
 
     #[test]

@@ -114,3 +114,81 @@ fn mle_reaches_the_joint_crlb() {
     check("mle 1000 ph, r 0.3", &run::<Mle>(1000.0, 0.3, 5.0, n, 7), n);
     check("mle 3000 ph, r 0.7", &run::<Mle>(3000.0, 0.7, 20.0, n, 9), n);
 }
+
+/// Cost of one joint fit against one 2-D single-channel fit of the same
+/// photons on a channel-sized ROI (`cargo test --release -p smlm-fit --test
+/// two_color cost -- --ignored --nocapture`): prints µs per fit.
+#[test]
+#[ignore = "timing, run by hand"]
+fn cost_per_fit_against_a_single_channel_fit() {
+    use smlm_fit::Gauss2d;
+    let (w, h, s, n) = (9usize, 9usize, 1.3, 20000);
+    let mut rng = Rng(17);
+    let mut tc = TwoColor::new(s);
+    tc.set_map([[1.0, 0.004], [-0.004, 1.0]], [0.3, -0.2]);
+    let mut g = Gauss2d::new(s);
+    let rn = vec![2.25f32; 2 * w * h];
+    let mk = |rng: &mut Rng, m: &mut dyn FnMut(&mut [f64]), len: usize| {
+        let mut mu = vec![0.0; len];
+        m(&mut mu);
+        let (mut d, mut wt) = (vec![0f32; len], vec![0f32; len]);
+        common::expose(rng, &mu, 1.5, &rn[..len], &mut d, &mut wt);
+        (d, wt)
+    };
+    let joint: Vec<_> = (0..64)
+        .map(|_| {
+            let t = [4.3, 4.6, 600.0, 1400.0, 10.0, 10.0, s];
+            mk(&mut rng, &mut |mu| tc.render(&t, w, 2 * h, mu), 2 * w * h)
+        })
+        .collect();
+    let single: Vec<_> = (0..64)
+        .map(|_| {
+            let t = [4.3, 4.6, 2000.0, 10.0, s];
+            mk(&mut rng, &mut |mu| g.render(&t, w, h, mu), w * h)
+        })
+        .collect();
+    fn time<E: Estimator>(
+        tc: &mut TwoColor,
+        g: &mut smlm_fit::Gauss2d,
+        joint: &[(Vec<f32>, Vec<f32>)],
+        single: &[(Vec<f32>, Vec<f32>)],
+        rn: &[f32],
+        n: usize,
+    ) -> (f64, f64) {
+        let (w, h) = (9, 9);
+        let t0 = std::time::Instant::now();
+        let mut it = 0u64;
+        for k in 0..n {
+            let (d, wt) = &joint[k % joint.len()];
+            let roi = Roi {
+                width: w,
+                height: 2 * h,
+                data: d,
+                weight: wt,
+                rn_var_e2: rn,
+            };
+            let st = tc.start(&roi, 4.5, 4.5);
+            it += fit::<_, E, 7>(tc, &roi, st, &LmConfig::default()).iterations as u64;
+        }
+        let tj = t0.elapsed().as_secs_f64() / n as f64 * 1e6;
+        let t0 = std::time::Instant::now();
+        for k in 0..n {
+            let (d, wt) = &single[k % single.len()];
+            let roi = Roi {
+                width: w,
+                height: h,
+                data: d,
+                weight: wt,
+                rn_var_e2: &rn[..w * h],
+            };
+            let st = g.start(&roi, 4.5, 4.5);
+            it += fit::<_, E, 5>(g, &roi, st, &LmConfig::default()).iterations as u64;
+        }
+        let ts = t0.elapsed().as_secs_f64() / n as f64 * 1e6;
+        assert!(it > 0);
+        (tj, ts)
+    }
+    let (jw, sw) = time::<Wls>(&mut tc, &mut g, &joint, &single, &rn, n);
+    let (jm, sm) = time::<Mle>(&mut tc, &mut g, &joint, &single, &rn, n);
+    eprintln!("9×9 per channel: WLS joint {jw:.2} µs vs 2-D {sw:.2} µs ({:.2}×); MLE joint {jm:.2} µs vs 2-D {sm:.2} µs ({:.2}×)", jw / sw, jm / sm);
+}
