@@ -270,12 +270,20 @@ fn mutual_pairs(
     out
 }
 
+/// Most beads per channel that vote (every k-th beyond it): the vote is
+/// over all pairs, so its memory grows as the product.
+const MAX_VOTERS: usize = 400;
+
 /// The coarse shift channel 2 → channel 1 (px) by a vote on displacements.
 fn vote_shift(a: &[(f64, f64)], b: &[(f64, f64)]) -> Option<(f64, f64)> {
     use std::collections::HashMap;
+    let every = |v: &[(f64, f64)]| -> Vec<(f64, f64)> {
+        v.iter().step_by(v.len().div_ceil(MAX_VOTERS).max(1)).copied().collect()
+    };
+    let (a, b) = (every(a), every(b));
     let mut bins: HashMap<(i64, i64), Vec<(f64, f64)>> = HashMap::new();
-    for &p in a {
-        for &q in b {
+    for &p in &a {
+        for &q in &b {
             let d = (p.0 - q.0, p.1 - q.1);
             bins.entry((d.0.floor() as i64, d.1.floor() as i64))
                 .or_default()
