@@ -10,8 +10,9 @@
 //! coarse shift), then as mutual nearest neighbours within 2 px of the
 //! shifted position; an affine channel 2 → channel 1 is fitted by least
 //! squares, pairs re-matched through it (within 1 px) and outliers beyond
-//! 3 robust standard deviations (1.4826·median |residual|, at least
-//! 0.02 px) dropped, until the set of pairs is stable.
+//! 3 robust standard deviations (σ = median |residual| / 1.1774, the
+//! Rayleigh median; at least 0.02 px) dropped, until the set of pairs is
+//! stable.
 //!
 //! Localization ([`localize_split`]): candidates are detected in both
 //! channels and channel 2's mapped into channel 1 (a dye sends most of its
