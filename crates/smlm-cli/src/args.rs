@@ -334,7 +334,7 @@ pub struct LocalizeArgs {
     #[arg(long)]
     pub threads: Option<usize>,
     /// A split view: two spectral channels on one chip, fitted jointly per
-    /// emitter (ratiometric multi-colour; 2-D, one thread); needs --registration.
+    /// emitter (ratiometric multi-colour; 2-D); needs --registration.
     #[arg(long, value_enum, requires = "registration", conflicts_with_all = ["psf", "background"])]
     pub split: Option<SplitArg>,
     /// The channel registration (smlm-split TOML, from `calibrate split`).

@@ -60,6 +60,7 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
         lm: LmConfig::default(),
         dyes: Vec::new(),
         keep_failed: false,
+        threads: 1,
     };
     create_parent(&a.out)?;
     let reg = smlm_pipeline::split::register(&mut src, &sc, &cfg)?;
@@ -152,6 +153,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         },
         dyes: a.dyes.clone(),
         keep_failed: a.keep_failed,
+        threads: super::threads(a.threads)?,
     };
     cfg.validate()?;
     let (sc, mode) = split_camera(&a.camera, &src, a.roi_origin, a.uncorrected, layout)?;
@@ -184,6 +186,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         .set("Pixelsize", pixel_size_nm)
         .set("mode", mode)
         .set("estimator", cfg.estimator.name())
+        .set("threads", cfg.threads)
         .set(
             "dyes",
             cfg.dyes.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(","),
@@ -210,11 +213,12 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         format!("; {}, unassigned {}", parts.join(", "), s.by_dye[0])
     };
     eprintln!(
-        "localized {} candidates in {} frames ({}, {mode}, {}, joint two-channel fits): wrote {}{dyes}; {} near a channel edge not fitted; {:.1} s, {:.0} loc/s; wrote {} and {}",
+        "localized {} candidates in {} frames ({}, {mode}, {}, joint two-channel fits, {} threads): wrote {}{dyes}; {} near a channel edge not fitted; {:.1} s, {:.0} loc/s; wrote {} and {}",
         s.localizations,
         s.frames,
         layout.name(),
         cfg.estimator.name(),
+        cfg.threads,
         s.written,
         s.edge_skipped,
         secs,

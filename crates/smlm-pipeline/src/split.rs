@@ -1,6 +1,6 @@
 //! Ratiometric multi-colour localization on a split view: the channel
 //! registration from bead frames, and the joint two-channel fit per
-//! emitter ([`smlm_fit::TwoColor`]) one frame at a time.
+//! emitter ([`smlm_fit::TwoColor`]) whole frames on worker threads.
 //!
 //! Registration ([`register`]): the bead frames are corrected (eq. 3) and
 //! summed per channel; beads are detected (DoG at constant SNR) and fitted
@@ -89,15 +89,20 @@ fn read_channels<S: FrameSource>(
 ) -> Result<(), PipelineError> {
     src.read(i, frame)
         .map_err(|err| PipelineError::Frame { index: i, err })?;
+    split_channels(sc, frame, src.width(), ch);
+    Ok(())
+}
+
+/// Both channels of a frame (ADU, `frame_w` px wide), corrected.
+fn split_channels(sc: &SplitCamera, frame: &[f32], frame_w: usize, ch: &mut [Channel; 2]) {
     let n = sc.view.width * sc.view.height;
     for (k, c) in ch.iter_mut().enumerate() {
         c.raw.resize(n, 0.0);
         c.d.resize(n, 0.0);
         c.e2.resize(n, 0.0);
-        sc.view.extract(k, frame, src.width(), &mut c.raw);
+        sc.view.extract(k, frame, frame_w, &mut c.raw);
         sc.cams[k].correct_and_noise(&c.raw, &mut c.d, &mut c.e2);
     }
-    Ok(())
 }
 
 fn detect(det: &mut Detector, d: &[f32], e2: &[f32], cam: &CameraRoi, out: &mut Vec<Candidate>) {
@@ -132,6 +137,8 @@ pub struct SplitConfig {
     pub dyes: Vec<f64>,
     /// Write untrusted and failed fits too.
     pub keep_failed: bool,
+    /// Worker threads of [`localize_split`] (≥ 1).
+    pub threads: usize,
 }
 
 impl SplitConfig {
@@ -452,52 +459,72 @@ struct Joint {
     rn: Vec<f32>,
 }
 
-/// Localizes every frame of `src` with the joint two-channel fit, passing
-/// each written localization to `sink` in frame order.
-pub fn localize_split<S: FrameSource>(
-    src: &mut S,
-    sc: &SplitCamera,
-    to_ch1: &Affine,
-    cfg: &SplitConfig,
-    mut sink: impl FnMut(&SplitLoc) -> Result<(), String>,
-    mut progress: impl FnMut(usize, usize),
-) -> Result<SplitSummary, PipelineError> {
-    cfg.validate()?;
-    let to_ch2 = to_ch1
-        .inverse()
-        .ok_or_else(|| PipelineError::Config("the registration's transform is singular".into()))?;
-    let (cw, chh) = (sc.view.width, sc.view.height);
-    let half = cfg.roi_half_size;
-    let side = 2 * half + 1;
-    let np = side * side;
-    let mut jt = Joint {
-        model: TwoColor::new(cfg.sigma_px()),
-        d: vec![0.0; 2 * np],
-        w: vec![0.0; 2 * np],
-        rn: vec![0.0; 2 * np],
-    };
-    let mut det = cfg.detector();
-    let mut frame = vec![0f32; src.width() * src.height()];
-    let mut ch: [Channel; 2] = Default::default();
-    let mut sum = SplitSummary {
-        by_dye: vec![0; cfg.dyes.len() + 1],
-        ..SplitSummary::default()
-    };
-    let (mut c1, mut c2) = (Vec::new(), Vec::new());
-    let total = src.len();
-    for fi in 0..total {
-        if smlm_core::cancel::requested() {
-            return Err(PipelineError::Interrupted);
+/// One frame's results.
+#[derive(Debug, Default)]
+struct FrameOut {
+    rows: Vec<SplitLoc>,
+    localizations: usize,
+    edge_skipped: usize,
+    by_status: [usize; LocStatus::ALL.len()],
+}
+
+/// A worker's buffers: the frame, both channels, the detector, the joint fit.
+struct Worker<'a> {
+    sc: &'a SplitCamera,
+    cfg: &'a SplitConfig,
+    to_ch1: &'a Affine,
+    to_ch2: Affine,
+    jt: Joint,
+    det: Detector,
+    frame: Vec<f32>,
+    ch: [Channel; 2],
+    c1: Vec<Candidate>,
+    c2: Vec<Candidate>,
+}
+
+impl<'a> Worker<'a> {
+    fn new(sc: &'a SplitCamera, cfg: &'a SplitConfig, to_ch1: &'a Affine, to_ch2: Affine, frame_px: usize) -> Self {
+        let side = 2 * cfg.roi_half_size + 1;
+        let np = side * side;
+        Worker {
+            sc,
+            cfg,
+            to_ch1,
+            to_ch2,
+            jt: Joint {
+                model: TwoColor::new(cfg.sigma_px()),
+                d: vec![0.0; 2 * np],
+                w: vec![0.0; 2 * np],
+                rn: vec![0.0; 2 * np],
+            },
+            det: cfg.detector(),
+            frame: vec![0f32; frame_px],
+            ch: Default::default(),
+            c1: Vec::new(),
+            c2: Vec::new(),
         }
-        read_channels(src, fi, sc, &mut frame, &mut ch)?;
-        c1.clear();
-        c2.clear();
-        detect(&mut det, &ch[0].d, &ch[0].e2, &sc.cams[0], &mut c1);
-        detect(&mut det, &ch[1].d, &ch[1].e2, &sc.cams[1], &mut c2);
+    }
+
+    /// Frame `fi`, read by `read` (ADU) into the worker's buffer: detection
+    /// in both channels, candidates merged, joint fits.
+    fn frame(
+        &mut self,
+        fi: usize,
+        frame_w: usize,
+        read: impl FnOnce(&mut [f32]) -> Result<(), smlm_core::FrameError>,
+    ) -> Result<FrameOut, PipelineError> {
+        let (sc, cfg) = (self.sc, self.cfg);
+        read(&mut self.frame).map_err(|err| PipelineError::Frame { index: fi, err })?;
+        split_channels(sc, &self.frame, frame_w, &mut self.ch);
+        let ch = &self.ch;
+        self.c1.clear();
+        self.c2.clear();
+        detect(&mut self.det, &ch[0].d, &ch[0].e2, &sc.cams[0], &mut self.c1);
+        detect(&mut self.det, &ch[1].d, &ch[1].e2, &sc.cams[1], &mut self.c2);
         // Channel 2's candidates in channel 1, merged by SNR.
-        let mut cands: Vec<(f64, f64, f64)> = c1.iter().map(|c| (c.x_px, c.y_px, c.snr)).collect();
-        cands.extend(c2.iter().map(|c| {
-            let (x, y) = to_ch1.apply(c.x_px, c.y_px);
+        let mut cands: Vec<(f64, f64, f64)> = self.c1.iter().map(|c| (c.x_px, c.y_px, c.snr)).collect();
+        cands.extend(self.c2.iter().map(|c| {
+            let (x, y) = self.to_ch1.apply(c.x_px, c.y_px);
             (x, y, c.snr)
         }));
         cands.sort_by(|a, b| b.2.total_cmp(&a.2));
@@ -509,9 +536,12 @@ pub fn localize_split<S: FrameSource>(
             }
         }
         kept.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.total_cmp(&b.0)));
-        let mut rows = Vec::new();
+        let (cw, chh) = (sc.view.width, sc.view.height);
+        let half = cfg.roi_half_size;
+        let side = 2 * half + 1;
+        let mut out = FrameOut::default();
         for &(x, y, snr) in &kept {
-            let (x2, y2) = to_ch2.apply(x, y);
+            let (x2, y2) = self.to_ch2.apply(x, y);
             let win = |x: f64, y: f64| -> Option<(usize, usize)> {
                 let (c, r) = (x.floor(), y.floor());
                 let h = half as f64;
@@ -519,31 +549,124 @@ pub fn localize_split<S: FrameSource>(
                     .then_some(((c - h) as usize, (r - h) as usize))
             };
             let (Some(o1), Some(o2)) = (win(x, y), win(x2, y2)) else {
-                sum.edge_skipped += 1;
+                out.edge_skipped += 1;
                 continue;
             };
-            let r = fit_one(&mut jt, &ch, sc, [o1, o2], &to_ch2, (x, y), side, cfg);
+            let r = fit_one(&mut self.jt, ch, sc, [o1, o2], &self.to_ch2, (x, y), side, cfg);
             let Some(mut s) = r else { continue };
             s.loc.frame = fi;
             s.loc.snr = snr;
             s.dye = assign_dye(&cfg.dyes, s.ratio, s.ratio_err);
-            sum.localizations += 1;
-            sum.by_status[s.loc.status.code() as usize] += 1;
+            out.localizations += 1;
+            out.by_status[s.loc.status.code() as usize] += 1;
             if s.loc.status.trusted() || cfg.keep_failed {
-                rows.push(s);
+                out.rows.push(s);
             }
         }
-        for s in &rows {
-            sink(s).map_err(PipelineError::Sink)?;
-            sum.written += 1;
-            if let Some(c) = sum.by_dye.get_mut(s.dye) {
-                *c += 1;
-            }
-        }
-        sum.frames += 1;
-        progress(fi + 1, total);
+        Ok(out)
     }
-    Ok(sum)
+}
+
+/// Localizes every frame of `src` with the joint two-channel fit on
+/// `cfg.threads` workers (each frame on one worker, its own fork of the
+/// source where the source has forks), passing each written localization
+/// to `sink` in frame order: the output does not depend on the threads.
+pub fn localize_split<S: FrameSource>(
+    src: &mut S,
+    sc: &SplitCamera,
+    to_ch1: &Affine,
+    cfg: &SplitConfig,
+    mut sink: impl FnMut(&SplitLoc) -> Result<(), String>,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<SplitSummary, PipelineError> {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::Relaxed};
+    use std::sync::Mutex;
+    cfg.validate()?;
+    let to_ch2 = to_ch1
+        .inverse()
+        .ok_or_else(|| PipelineError::Config("the registration's transform is singular".into()))?;
+    let mut sum = SplitSummary {
+        by_dye: vec![0; cfg.dyes.len() + 1],
+        ..SplitSummary::default()
+    };
+    let total = src.len();
+    let (fw, fh) = (src.width(), src.height());
+    let threads = cfg.threads.clamp(1, total.max(1));
+    let forks: Vec<Option<Box<dyn FrameSource>>> = (0..threads).map(|_| src.fork()).collect();
+    let shared = Mutex::new(src);
+    let (next, stop) = (AtomicUsize::new(0), AtomicBool::new(false));
+    let (tx, rx) = crossbeam_channel::bounded::<(usize, Result<FrameOut, PipelineError>)>(4 * threads);
+    let mut err: Option<PipelineError> = None;
+    std::thread::scope(|s| {
+        for mut fork in forks {
+            let (tx, next, stop, shared, to_ch2) = (tx.clone(), &next, &stop, &shared, to_ch2);
+            s.spawn(move || {
+                let mut wk = Worker::new(sc, cfg, to_ch1, to_ch2, fw * fh);
+                while !stop.load(Relaxed) {
+                    let fi = next.fetch_add(1, Relaxed);
+                    if fi >= total {
+                        break;
+                    }
+                    let r = wk.frame(fi, fw, |buf| match fork.as_mut() {
+                        Some(f) => f.read(fi, buf),
+                        None => shared.lock().unwrap_or_else(|e| e.into_inner()).read(fi, buf),
+                    });
+                    if tx.send((fi, r)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        // Results in frame order; after an error the rest is drained, not written.
+        let mut pending = std::collections::BTreeMap::new();
+        let mut want = 0;
+        for (fi, r) in rx.iter() {
+            if err.is_none() && smlm_core::cancel::requested() {
+                err = Some(PipelineError::Interrupted);
+            }
+            match r {
+                Ok(out) => {
+                    pending.insert(fi, out);
+                }
+                Err(e) => {
+                    err.get_or_insert(e);
+                }
+            }
+            if err.is_some() {
+                stop.store(true, Relaxed);
+                continue;
+            }
+            while let Some(out) = pending.remove(&want) {
+                for row in &out.rows {
+                    if let Err(e) = sink(row) {
+                        err.get_or_insert(PipelineError::Sink(e));
+                        stop.store(true, Relaxed);
+                        break;
+                    }
+                    sum.written += 1;
+                    if let Some(c) = sum.by_dye.get_mut(row.dye) {
+                        *c += 1;
+                    }
+                }
+                sum.localizations += out.localizations;
+                sum.edge_skipped += out.edge_skipped;
+                for (a, b) in sum.by_status.iter_mut().zip(out.by_status) {
+                    *a += b;
+                }
+                sum.frames += 1;
+                want += 1;
+                progress(want, total);
+                if err.is_some() {
+                    break;
+                }
+            }
+        }
+    });
+    match err {
+        Some(e) => Err(e),
+        None => Ok(sum),
+    }
 }
 
 /// The joint fit of one candidate at (x, y) (channel-1 px) on the ROIs at

@@ -75,6 +75,7 @@ fn run(uncorrected: bool, estimator: EstimatorKind, seed: u64) -> Run {
         lm: LmConfig::default(),
         dyes: vec![0.3, 0.7],
         keep_failed: false,
+        threads: 2,
     };
     let mut beads = source(10, |i, out| scene.render_beads(&sensor, 20000.0, i, out));
     let reg = register(&mut beads, &sc, &cfg).unwrap();
@@ -183,4 +184,103 @@ fn two_dyes_with_camera_maps() {
 #[test]
 fn two_dyes_uncorrected() {
     check("uncorrected, mle", &run(true, EstimatorKind::Mle, 51));
+}
+
+#[test]
+fn output_does_not_depend_on_the_threads() {
+    let sensor = SimCamera::new(&CameraSpec {
+        width: W,
+        height: H,
+        seed: 3,
+        ..CameraSpec::default()
+    });
+    let view = SplitLayout::LeftRight.view(W, H).unwrap();
+    let to_ch1 = Affine::similarity(1.0, 0.004, [1.2, 0.7]);
+    let scene = SplitScene::new(SplitSpec {
+        view,
+        to_ch1,
+        pixel_size_nm: 100.0,
+        sigma_nm: 130.0,
+        dyes: vec![0.2, 0.8],
+        photons: (300.0, 3000.0),
+        background_e: [10.0, 10.0],
+        spacing_px: 9.0,
+        margin_px: 6.0,
+        on_probability: 0.7,
+        seed: 4,
+    })
+    .unwrap();
+    let sc = SplitCamera::new(
+        &sensor.measured(),
+        (0, 0),
+        SplitLayout::LeftRight,
+        (W, H),
+        f32::INFINITY,
+    )
+    .unwrap();
+    let mut truth = Vec::new();
+    let movie = source(12, |i, out| scene.render(&sensor, i, out, &mut truth));
+    let rows = |threads: usize| {
+        let cfg = SplitConfig {
+            pixel_size_nm: 100.0,
+            psf_sigma_nm: 130.0,
+            roi_half_size: 4,
+            threshold_snr: 5.0,
+            min_distance_px: 3,
+            estimator: EstimatorKind::Mle,
+            lm: LmConfig::default(),
+            dyes: vec![0.2, 0.8],
+            keep_failed: true,
+            threads,
+        };
+        let mut m = MemorySource {
+            width: W,
+            height: H,
+            frames: movie.frames.clone(),
+        };
+        let mut out = Vec::new();
+        let s = localize_split(
+            &mut m,
+            &sc,
+            &to_ch1,
+            &cfg,
+            |l| {
+                out.push(*l);
+                Ok(())
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(s.frames, 12);
+        assert_eq!(s.written, out.len());
+        out
+    };
+    let one = rows(1);
+    assert!(one.len() > 200, "{} rows", one.len());
+    assert!(one.windows(2).all(|w| w[0].loc.frame <= w[1].loc.frame));
+    // Bit for bit (compared as text: z and failed fits' errors are NaN).
+    let text = |r: &[SplitLoc]| format!("{r:?}");
+    let three = rows(3);
+    assert_eq!(one.len(), three.len());
+    assert!(text(&one) == text(&three), "the rows differ with 3 threads");
+    // A sink that fails stops the run with its error.
+    let cfg = SplitConfig {
+        pixel_size_nm: 100.0,
+        psf_sigma_nm: 130.0,
+        roi_half_size: 4,
+        threshold_snr: 5.0,
+        min_distance_px: 3,
+        estimator: EstimatorKind::Wls,
+        lm: LmConfig::default(),
+        dyes: vec![],
+        keep_failed: false,
+        threads: 2,
+    };
+    let mut m = MemorySource {
+        width: W,
+        height: H,
+        frames: movie.frames.clone(),
+    };
+    let e = localize_split(&mut m, &sc, &to_ch1, &cfg, |_| Err("disk full".into()), |_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("disk full"), "{e}");
 }
