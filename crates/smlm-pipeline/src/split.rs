@@ -1,6 +1,6 @@
 //! Ratiometric multi-colour localization on a split view: the channel
 //! registration from bead frames, and the joint two-channel fit per
-//! emitter ([`smlm_fit::TwoColor`]) whole frames on worker threads.
+//! emitter ([`smlm_fit::TwoColor`]), whole frames on worker threads.
 //!
 //! Registration ([`register`]): the bead frames are corrected (eq. 3) and
 //! summed per channel; beads are detected (DoG at constant SNR) and fitted
@@ -33,8 +33,8 @@
 use smlm_core::{Affine, Camera, CameraRoi, FrameSource, LocStatus, Localization, SplitLayout, SplitLoc, SplitView};
 use smlm_detect::{Candidate, DetectConfig, DetectInput, Detector};
 use smlm_fit::{
-    fisher, fit_within, linalg::spd_inverse, Estimator, EstimatorKind, FitOutput, FitStatus, Gauss2d, LmConfig, Mle,
-    PositionBox, PsfModel, Roi, TwoColor, Wls,
+    fisher, fit_within, linalg::spd_inverse, EstimatorKind, FitOutput, FitStatus, Gauss2d, LmConfig, Mle, PositionBox,
+    PsfModel, Roi, TwoColor, Wls,
 };
 
 use crate::localize::PipelineError;
@@ -783,11 +783,6 @@ fn fit_one(
         ratio_err: err(rvar.sqrt()),
         dye: 0,
     })
-}
-
-/// Estimator-generic access for callers that time the joint fit.
-pub fn fit_joint<E: Estimator>(m: &mut TwoColor, roi: &Roi, start: [f64; 7], lm: &LmConfig) -> FitOutput<7> {
-    fit_within::<_, E, 7>(m, roi, start, lm, PositionBox::roi(roi.width, roi.height / 2))
 }
 
 #[cfg(test)]
