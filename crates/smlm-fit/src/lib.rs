@@ -27,6 +27,7 @@ pub mod gauss2d_plane;
 pub mod linalg;
 pub mod lm;
 pub mod model;
+pub mod multi;
 pub mod spline;
 
 pub use astig::{Astig3d, AstigCalibration, DefocusCurve};
@@ -38,4 +39,5 @@ pub use gauss2d_fixed::Gauss2dFixedSigma;
 pub use gauss2d_plane::Gauss2dPlane;
 pub use lm::{crlb, fisher, fit, fit_within, FitOutput, FitStatus, LmConfig, PositionBox};
 pub use model::{NormalEq, PsfModel, Roi};
+pub use multi::MultiGauss2d;
 pub use spline::{PsfVolume, Spline3d, SplineLanes, SplinePsf};

@@ -1,0 +1,202 @@
+//! k pixel-integrated 2-D Gaussians of one known width σ sharing a constant
+//! background: μ(r, c) = b + Σⱼ Nⱼ·Eₓ(c; xⱼ)·E_y(r; yⱼ), parameters
+//! θ = [x₁, y₁, N₁, x₂, y₂, N₂, …, b] (px, px, e⁻, …, e⁻/px), P = 3k + 1.
+//!
+//! The joint model of overlapping spots that multi-emitter fitting uses
+//! (3D-DAOSTORM: Babcock et al., Opt. Nanoscopy 2012; PYME's multi-emitter
+//! fit). σ is fixed at the PSF's width the run measured: with σ free, two
+//! overlapping emitters trade their separation against their widths (one
+//! wide spot looks like two narrow ones), which is exactly the ambiguity
+//! the joint fit must resolve; PYME and 3D-DAOSTORM's fixed-width mode
+//! fit it fixed too. Each emitter is separable (its own x and y profiles,
+//! 2(w + h + 2) erf per emitter per evaluation); the profiles live in
+//! scratch space allocated once, so evaluations allocate nothing.
+
+use crate::gauss2d::{border_median, Axes, Width, MIN_PHOTONS};
+use crate::model::{PsfModel, Roi};
+
+/// The most emitters one joint fit holds (P = 3k + 1 ≤ 25).
+pub const MAX_EMITTERS: usize = 8;
+
+/// Parameters of a joint model of `k` emitters: 3k + 1.
+pub const fn params(k: usize) -> usize {
+    3 * k + 1
+}
+
+/// k = (P − 1)/3 integrated Gaussians of width `sigma_px` on one background.
+#[derive(Debug, Clone)]
+pub struct MultiGauss2d<const P: usize> {
+    sigma_px: f64,
+    /// One emitter's axis profiles each (allocated once, in `new`).
+    axes: Vec<Axes>,
+}
+
+impl<const P: usize> MultiGauss2d<P> {
+    /// Emitters in the model.
+    pub const K: usize = (P - 1) / 3;
+
+    /// The model of (P − 1)/3 emitters of width `sigma_px`; panics unless
+    /// P = 3k + 1 with 1 ≤ k ≤ [`MAX_EMITTERS`] (a programming error).
+    pub fn new(sigma_px: f64) -> Self {
+        assert!(
+            P % 3 == 1 && (1..=MAX_EMITTERS).contains(&Self::K),
+            "P = 3k + 1 with 1 ≤ k ≤ {MAX_EMITTERS}"
+        );
+        MultiGauss2d {
+            sigma_px,
+            axes: (0..Self::K).map(|_| Axes::new()).collect(),
+        }
+    }
+
+    /// The fixed σ (px).
+    pub fn sigma_px(&self) -> f64 {
+        self.sigma_px
+    }
+
+    /// Start values for emitters at `pos` (px, ROI coordinates; at most k,
+    /// the first k are used; missing ones repeat the last): the background
+    /// as the median of the ROI's border, each emitter's photons from the
+    /// data above it at its pixel over the fraction of a spot that pixel
+    /// holds (an overestimate where spots overlap, which the fit corrects).
+    pub fn start_at(&self, roi: &Roi, pos: &[(f64, f64)]) -> [f64; P] {
+        let mut t = [0.0; P];
+        let b0 = border_median(roi);
+        t[P - 1] = b0;
+        let (w, h) = (roi.width, roi.height);
+        let s2 = std::f64::consts::SQRT_2 * self.sigma_px;
+        let frac = |v: f64, i: usize| 0.5 * (libm::erf((i as f64 + 1.0 - v) / s2) - libm::erf((i as f64 - v) / s2));
+        for j in 0..Self::K {
+            let (x, y) = pos[j.min(pos.len().saturating_sub(1))];
+            let c = (x.floor().max(0.0) as usize).min(w.saturating_sub(1));
+            let r = (y.floor().max(0.0) as usize).min(h.saturating_sub(1));
+            let peak = roi.data.get(r * w + c).map_or(0.0, |&d| d as f64 - b0);
+            let f = (frac(x, c) * frac(y, r)).max(1e-3);
+            t[3 * j] = x;
+            t[3 * j + 1] = y;
+            t[3 * j + 2] = (peak / f).max(10.0);
+        }
+        t
+    }
+
+    /// Expected e⁻ in every pixel (row-major) of a w×h ROI at θ.
+    pub fn render(&mut self, theta: &[f64; P], w: usize, h: usize, out: &mut [f64]) {
+        self.eval(theta, w, h, |i, mu, _| out[i] = mu);
+    }
+}
+
+impl<const P: usize> PsfModel<P> for MultiGauss2d<P> {
+    /// The first emitter's names and the background; the others repeat them.
+    const NAMES: [&'static str; P] = {
+        let mut n = ["x [px]"; P];
+        let mut j = 0;
+        while j + 3 < P {
+            n[j + 1] = "y [px]";
+            n[j + 2] = "photons [e-]";
+            j += 3;
+        }
+        n[P - 1] = "background [e-/px]";
+        n
+    };
+    const X: usize = 0;
+    const Y: usize = 1;
+    const PHOTONS: usize = 2;
+
+    /// Every emitter at (x, y) (use [`MultiGauss2d::start_at`] for distinct ones).
+    fn start(&self, roi: &Roi, x_px: f64, y_px: f64) -> [f64; P] {
+        self.start_at(roi, &[(x_px, y_px)])
+    }
+
+    /// As [`crate::Gauss2d`]: positions within a pixel beyond the ROI,
+    /// photons ≥ [`MIN_PHOTONS`], b ≥ 0.
+    fn constrain(&self, t: &mut [f64; P], roi: &Roi) {
+        let (w, h) = (roi.width as f64, roi.height as f64);
+        for j in 0..Self::K {
+            t[3 * j] = t[3 * j].clamp(-1.0, w + 1.0);
+            t[3 * j + 1] = t[3 * j + 1].clamp(-1.0, h + 1.0);
+            t[3 * j + 2] = t[3 * j + 2].max(MIN_PHOTONS);
+        }
+        t[P - 1] = t[P - 1].max(0.0);
+    }
+
+    /// Any emitter's photons at their floor or its position on its clamp.
+    fn at_bound(&self, t: &[f64; P], w: usize, h: usize) -> bool {
+        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
+        let clamped = |v: f64, n: usize| near(v, -1.0) || near(v, n as f64 + 1.0);
+        (0..Self::K)
+            .any(|j| t[3 * j + 2] <= MIN_PHOTONS * (1.0 + 1e-9) || clamped(t[3 * j], w) || clamped(t[3 * j + 1], h))
+    }
+
+    #[inline]
+    fn eval<F: FnMut(usize, f64, &[f64; P])>(&mut self, t: &[f64; P], w: usize, h: usize, mut visit: F) {
+        let wd = Width::of(self.sigma_px);
+        for (j, a) in self.axes.iter_mut().enumerate() {
+            a.fill((t[3 * j], wd), (t[3 * j + 1], wd), w, h, false);
+        }
+        let mut jac = [0.0; P];
+        jac[P - 1] = 1.0;
+        let b = t[P - 1];
+        for r in 0..h {
+            for c in 0..w {
+                let mut mu = b;
+                for (j, a) in self.axes.iter().enumerate() {
+                    let n = t[3 * j + 2];
+                    let (ex, ey) = (a.ex.e[c], a.ey.e[r]);
+                    let exy = ex * ey;
+                    mu += n * exy;
+                    jac[3 * j] = n * a.ex.de[c] * ey;
+                    jac[3 * j + 1] = n * ex * a.ey.de[r];
+                    jac[3 * j + 2] = exy;
+                }
+                visit(r * w + c, mu, &jac);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Gauss2d;
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let mut m = MultiGauss2d::<10>::new(1.2);
+        let (w, h) = (13, 11);
+        let t = [3.3, 4.2, 1500.0, 5.1, 6.35, 900.0, 9.4, 3.7, 2500.0, 11.0];
+        let mut jac = vec![[0.0; 10]; w * h];
+        m.eval(&t, w, h, |i, _, j| jac[i] = *j);
+        let render = |m: &mut MultiGauss2d<10>, t: &[f64; 10]| {
+            let mut v = vec![0.0; w * h];
+            m.render(t, w, h, &mut v);
+            v
+        };
+        for p in 0..10 {
+            let step = 1e-6 * t[p].abs().max(1.0);
+            let (mut tp, mut tm) = (t, t);
+            tp[p] += step;
+            tm[p] -= step;
+            let (up, dn) = (render(&mut m, &tp), render(&mut m, &tm));
+            for i in 0..w * h {
+                let fd = (up[i] - dn[i]) / (2.0 * step);
+                // As Gauss2d's test: the fast erf is smooth, positions looser.
+                let tol = 1e-6 * (1.0 + fd.abs()) * if p % 3 == 2 || p == 9 { 1.0 } else { 100.0 };
+                assert!((jac[i][p] - fd).abs() < tol, "p {p} px {i}: {} vs {fd}", jac[i][p]);
+            }
+        }
+    }
+
+    #[test]
+    fn one_emitter_is_the_gaussian_of_that_width() {
+        let (w, h) = (9, 8);
+        let mut one = MultiGauss2d::<4>::new(1.3);
+        let mut g = Gauss2d::new(1.3);
+        let (mut a, mut b) = (vec![0.0; w * h], vec![0.0; w * h]);
+        one.render(&[4.2, 3.6, 1000.0, 7.0], w, h, &mut a);
+        g.render(&[4.2, 3.6, 1000.0, 7.0, 1.3], w, h, &mut b);
+        assert_eq!(a, b);
+        assert_eq!(MultiGauss2d::<13>::NAMES[12], "background [e-/px]");
+        assert_eq!(MultiGauss2d::<13>::NAMES[7], "y [px]");
+        assert!(one.at_bound(&[4.0, 3.0, 1.0, 0.0], w, h));
+        assert!(!one.at_bound(&[4.0, 3.0, 100.0, 0.0], w, h));
+    }
+}
