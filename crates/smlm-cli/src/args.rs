@@ -285,6 +285,19 @@ pub struct LocalizeArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Fit overlapping spots jointly (2-D, constant background): candidates
+    /// whose ROIs overlap share one fit, emitters are added where the
+    /// residual has a significant peak (3D-DAOSTORM, PYME) and kept only if
+    /// they pass a likelihood-ratio test; the table gets a `group_size` column.
+    #[arg(long)]
+    pub multi_emitter: bool,
+    /// The most emitters in one joint fit (1 to 8).
+    #[arg(long, value_name = "N", default_value_t = 5, requires = "multi_emitter")]
+    pub max_emitters: usize,
+    /// An emitter is kept only if removing it raises the fit's cost (χ² or
+    /// deviance) by at least this much (default: the χ²(3 dof) 99.9 % quantile).
+    #[arg(long, value_name = "CHI2", default_value_t = smlm_pipeline::multi::CHI2_3DOF_999, requires = "multi_emitter")]
+    pub emitter_threshold: f64,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]

@@ -545,6 +545,10 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         keep_failed: a.keep_failed,
         background: a.background,
         psf3d,
+        multi: a.multi_emitter.then_some(smlm_pipeline::MultiEmitter {
+            max_emitters: a.max_emitters,
+            keep_delta_cost: a.emitter_threshold,
+        }),
     };
     cfg.validate()?;
     let tiff = open_movie(&a.movie)?;
@@ -568,7 +572,9 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     }
     // Create the output first: an unwritable path fails before any work.
     create_parent(&a.out)?;
-    let mut sink = if cfg.psf3d.is_some() {
+    let mut sink = if cfg.multi.is_some() {
+        CsvLocWriter::create_with_group_size(&a.out, cfg.psf3d.is_some())?
+    } else if cfg.psf3d.is_some() {
         CsvLocWriter::create_3d(&a.out)?
     } else {
         CsvLocWriter::create(&a.out)?
@@ -702,6 +708,15 @@ fn run_record(
                 ("max_iterations".into(), Value::Int(u64::from(cfg.lm.max_iter))),
                 ("threads".into(), Value::Int(cfg.threads as u64)),
                 ("keep_failed".into(), Value::Bool(cfg.keep_failed)),
+                ("multi_emitter".into(), Value::Bool(cfg.multi.is_some())),
+                (
+                    "max_emitters".into(),
+                    Value::Int(cfg.multi.map_or(1, |m| m.max_emitters) as u64),
+                ),
+                (
+                    "emitter_threshold".into(),
+                    Value::Num(cfg.multi.map_or(f64::NAN, |m| m.keep_delta_cost)),
+                ),
                 (
                     "saturation_adu".into(),
                     Value::Num(if roi.saturation_adu.is_finite() {

@@ -40,6 +40,9 @@ pub struct Localization {
     pub saturated_px: u32,
     /// Detection SNR of the candidate.
     pub snr: f64,
+    /// Emitters in the joint fit this row comes from (1: fitted alone;
+    /// `--multi-emitter` writes it as the `group_size` column).
+    pub group_size: u32,
 }
 
 /// How a fit ended, as written in the table's `status` column (a number, so

@@ -23,6 +23,29 @@ pub const fn params(k: usize) -> usize {
     3 * k + 1
 }
 
+/// Start values θ (3k + 1 of them, into `out`) for k = `pos.len()` emitters
+/// of width `sigma_px` at `pos` (px, ROI coordinates): the background as the
+/// median of the ROI's border, each emitter's photons from the data above it
+/// at its pixel over the fraction of a spot that pixel holds (an
+/// overestimate where spots overlap, which the fit corrects).
+pub fn start_values(roi: &Roi, sigma_px: f64, pos: &[(f64, f64)], out: &mut [f64]) {
+    let k = pos.len();
+    let b0 = border_median(roi);
+    out[3 * k] = b0;
+    let (w, h) = (roi.width, roi.height);
+    let s2 = std::f64::consts::SQRT_2 * sigma_px;
+    let frac = |v: f64, i: usize| 0.5 * (libm::erf((i as f64 + 1.0 - v) / s2) - libm::erf((i as f64 - v) / s2));
+    for (j, &(x, y)) in pos.iter().enumerate() {
+        let c = (x.floor().max(0.0) as usize).min(w.saturating_sub(1));
+        let r = (y.floor().max(0.0) as usize).min(h.saturating_sub(1));
+        let peak = roi.data.get(r * w + c).map_or(0.0, |&d| d as f64 - b0);
+        let f = (frac(x, c) * frac(y, r)).max(1e-3);
+        out[3 * j] = x;
+        out[3 * j + 1] = y;
+        out[3 * j + 2] = (peak / f).max(10.0);
+    }
+}
+
 /// k = (P − 1)/3 integrated Gaussians of width `sigma_px` on one background.
 #[derive(Debug, Clone)]
 pub struct MultiGauss2d<const P: usize> {
@@ -53,28 +76,15 @@ impl<const P: usize> MultiGauss2d<P> {
         self.sigma_px
     }
 
-    /// Start values for emitters at `pos` (px, ROI coordinates; at most k,
-    /// the first k are used; missing ones repeat the last): the background
-    /// as the median of the ROI's border, each emitter's photons from the
-    /// data above it at its pixel over the fraction of a spot that pixel
-    /// holds (an overestimate where spots overlap, which the fit corrects).
+    /// Start values for emitters at `pos` (see [`start_values`]; missing
+    /// emitters repeat the last position).
     pub fn start_at(&self, roi: &Roi, pos: &[(f64, f64)]) -> [f64; P] {
         let mut t = [0.0; P];
-        let b0 = border_median(roi);
-        t[P - 1] = b0;
-        let (w, h) = (roi.width, roi.height);
-        let s2 = std::f64::consts::SQRT_2 * self.sigma_px;
-        let frac = |v: f64, i: usize| 0.5 * (libm::erf((i as f64 + 1.0 - v) / s2) - libm::erf((i as f64 - v) / s2));
+        let mut p = [(0.0, 0.0); MAX_EMITTERS];
         for j in 0..Self::K {
-            let (x, y) = pos[j.min(pos.len().saturating_sub(1))];
-            let c = (x.floor().max(0.0) as usize).min(w.saturating_sub(1));
-            let r = (y.floor().max(0.0) as usize).min(h.saturating_sub(1));
-            let peak = roi.data.get(r * w + c).map_or(0.0, |&d| d as f64 - b0);
-            let f = (frac(x, c) * frac(y, r)).max(1e-3);
-            t[3 * j] = x;
-            t[3 * j + 1] = y;
-            t[3 * j + 2] = (peak / f).max(10.0);
+            p[j] = pos[j.min(pos.len().saturating_sub(1))];
         }
+        start_values(roi, self.sigma_px, &p[..Self::K], &mut t);
         t
     }
 

@@ -105,6 +105,8 @@ pub struct CsvLocWriter {
     rows: u64,
     /// 3-D columns ([`LOC_HEADER_3D`]).
     three_d: bool,
+    /// A last column `group_size` (multi-emitter runs).
+    group_size: bool,
 }
 
 impl CsvLocWriter {
@@ -130,6 +132,26 @@ impl CsvLocWriter {
             line: Vec::with_capacity(256),
             rows: 0,
             three_d,
+            group_size: false,
+        })
+    }
+
+    /// Creates the table (2-D or `three_d`) with a last column
+    /// `"group_size"`: the emitters in each row's joint fit (multi-emitter
+    /// fitting; 1 for a spot fitted alone).
+    pub fn create_with_group_size(path: &Path, three_d: bool) -> Result<Self, IoError> {
+        let mut out = AtomicFile::create(path)?;
+        let header = if three_d { LOC_HEADER_3D } else { LOC_HEADER };
+        out.write_all(header.as_bytes())
+            .and_then(|_| out.write_all(b",\"group_size\"\n"))
+            .map_err(|e| out.write_err(e))?;
+        Ok(CsvLocWriter {
+            out: Some(out),
+            path: path.to_path_buf(),
+            line: Vec::with_capacity(256),
+            rows: 0,
+            three_d,
+            group_size: true,
         })
     }
 
@@ -192,6 +214,10 @@ impl LocSink for CsvLocWriter {
         put_uint(b, u64::from(loc.status.code()));
         b.push(b',');
         put_uint(b, u64::from(loc.saturated_px));
+        if self.group_size {
+            b.push(b',');
+            put_uint(b, u64::from(loc.group_size));
+        }
         b.push(b'\n');
         if let Some(out) = self.out.as_mut() {
             if let Err(e) = out.write_all(&self.line) {
@@ -449,7 +475,7 @@ fn required(r: &CsvReader, cols: &Columns<'_>, name: &str) -> Result<usize, IoEr
 /// ThunderSTORM. Columns are found by name, in any order; `frame`, `x [nm]`
 /// and `y [nm]` are required. Absent float columns read as NaN (an absent
 /// `uncertainty_x/_y [nm]` falls back to `uncertainty [nm]`), absent `dof`
-/// `iterations` and `saturated_px` as 0, absent `status` as ok (a table of
+/// `iterations` and `saturated_px` as 0, absent `group_size` as 1, absent `status` as ok (a table of
 /// an earlier release: its `converged` column 0 reads as the iteration cap).
 pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
     let mut r = CsvReader::open(path)?;
@@ -478,6 +504,7 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
     let status = c.find(&["status"]);
     let saturated = c.find(&["saturated_px"]);
     let converged = c.find(&["converged"]);
+    let group = c.find(&["group_size"]);
 
     let mut locs = Vec::new();
     while r.next_record()? {
@@ -504,6 +531,7 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
             status: LocStatus::Ok,
             saturated_px: 0,
             snr: parse_f64(&r, snr, "snr")?,
+            group_size: 1,
         };
         if unc_x.is_some() {
             loc.unc_x_nm = parse_f64(&r, unc_x, "uncertainty_x [nm]")?;
@@ -522,6 +550,10 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
             let n = parse_count(&r, i, "saturated_px", 0.0)?;
             loc.saturated_px =
                 u32::try_from(n).map_err(|_| r.err(format!("column \"saturated_px\": {n} is too large")))?;
+        }
+        if let Some(i) = group {
+            let n = parse_count(&r, i, "group_size", 1.0)?;
+            loc.group_size = u32::try_from(n).map_err(|_| r.err(format!("column \"group_size\": {n} is too large")))?;
         }
         if let Some(i) = status {
             let n = parse_count(&r, i, "status", 0.0)?;

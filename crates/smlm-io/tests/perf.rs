@@ -37,6 +37,7 @@ fn csv_rows_per_second() {
             status: Default::default(),
             saturated_px: 0,
             snr: 25.3,
+            group_size: 1,
         };
         w.push(&l).unwrap();
     }

@@ -32,7 +32,35 @@ fn loc(k: usize) -> Localization {
         status: LocStatus::ALL[k % LocStatus::ALL.len()],
         saturated_px: (k % 4) as u32,
         snr: 21.4321,
+        group_size: 1 + (k % 3) as u32,
     }
+}
+
+#[test]
+fn group_size_column_only_when_asked_and_read_back() {
+    let d = tmp();
+    let (p, q) = (d.path().join("multi.csv"), d.path().join("plain.csv"));
+    let locs: Vec<Localization> = (0..6).map(loc).collect();
+    let mut w = CsvLocWriter::create_with_group_size(&p, false).unwrap();
+    let mut plain = CsvLocWriter::create(&q).unwrap();
+    for l in &locs {
+        w.push(l).unwrap();
+        plain.push(l).unwrap();
+    }
+    w.finish().unwrap();
+    plain.finish().unwrap();
+    let text = fs::read_to_string(&p).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], format!("{HEADER},\"group_size\""));
+    assert!(lines[3].ends_with(",3"), "{}", lines[3]);
+    let back = read_locs_csv(&p).unwrap();
+    assert_eq!(
+        back.iter().map(|l| l.group_size).collect::<Vec<_>>(),
+        [1, 2, 3, 1, 2, 3]
+    );
+    // The default table keeps its columns; its rows read back as fitted alone.
+    assert!(fs::read_to_string(&q).unwrap().starts_with(&format!("{HEADER}\n")));
+    assert!(read_locs_csv(&q).unwrap().iter().all(|l| l.group_size == 1));
 }
 
 #[test]

@@ -4,6 +4,7 @@
 //!
 //! - [`localize`]: workers (read, correct, detect, fit) → ordered sink.
 //! - [`calibrate`]: dark and flat series to camera maps (paper §2).
+//! - [`multi`]: joint fits of overlapping spots (`--multi-emitter`).
 //! - [`eval`]: matching to ground truth, precision, bias and CRLB.
 //! - [`demo`]: the paper's read-noise and hot-pixel cases on simulated data.
 
@@ -15,7 +16,9 @@ pub mod calibrate;
 pub mod demo;
 pub mod eval;
 pub mod localize;
+pub mod multi;
 pub mod psf3d;
 pub mod psf_calibrate;
 
 pub use localize::{localize, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError, StageTimes, Summary};
+pub use multi::MultiEmitter;

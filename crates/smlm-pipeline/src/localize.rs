@@ -14,6 +14,7 @@ use smlm_fit::{
     Gauss2dPlane, LaneModel, LmConfig, Mle, PositionBox, PsfModel, Roi, Spline3d, Wls,
 };
 
+use crate::multi::{MultiEmitter, MultiFitter};
 use crate::psf3d::Psf3d;
 use thiserror::Error;
 
@@ -88,6 +89,9 @@ pub struct LocalizeConfig {
     /// A 3-D PSF (the astigmatic Gaussian or a spline): fits give z (nm)
     /// too; σ comes from z. None: 2-D.
     pub psf3d: Option<Psf3d>,
+    /// Multi-emitter fitting ([`crate::multi`]): candidates whose ROIs
+    /// overlap are fitted jointly. None: one emitter per ROI.
+    pub multi: Option<MultiEmitter>,
 }
 
 impl Default for LocalizeConfig {
@@ -104,6 +108,7 @@ impl Default for LocalizeConfig {
             keep_failed: false,
             background: BackgroundMode::Constant,
             psf3d: None,
+            multi: None,
         }
     }
 }
@@ -162,6 +167,26 @@ impl LocalizeConfig {
                 "the minimum distance must be at most {MAX_MIN_DISTANCE_PX} px, got {}",
                 self.min_distance_px
             ));
+        }
+        if let Some(m) = &self.multi {
+            m.validate().map_err(PipelineError::Config)?;
+            if self.background != BackgroundMode::Constant {
+                return bad(format!(
+                    "multi-emitter fitting needs the constant background, not {}",
+                    self.background.name()
+                ));
+            }
+            if self.psf3d.is_some() {
+                return bad("multi-emitter fitting is 2-D only, so far (no 3-D PSF)".into());
+            }
+            if self.roi_half_size > MultiEmitter::MAX_ROI_HALF {
+                return bad(format!(
+                    "multi-emitter fitting needs an ROI half size of at most {} px (joint boxes of up to {} px), got {}",
+                    MultiEmitter::MAX_ROI_HALF,
+                    smlm_fit::gauss2d::MAX_SIDE,
+                    self.roi_half_size
+                ));
+            }
         }
         if self.lm.max_iter == 0 {
             return bad("the iteration cap must be at least 1 (every fit would fail)".into());
@@ -257,6 +282,8 @@ pub struct FrameWorker<'a> {
     /// The model for candidates within [`EDGE_PX`] of the frame edge: σ
     /// fixed at the movie's measured PSF width (see [`edge_sigma_px`]).
     edge: Option<Gauss2dFixedSigma>,
+    /// Joint fits of overlapping candidates (`cfg.multi`).
+    multi: Option<MultiFitter>,
     /// Rings of corrected rows (e⁻) and their noise (e⁻²): only the rows in
     /// use are held, so they stay in cache for any frame size.
     d: Vec<f32>,
@@ -290,6 +317,7 @@ impl<'a> FrameWorker<'a> {
             }),
             psf: Psf5::new(&cfg),
             plane: (cfg.background == BackgroundMode::Plane).then(|| Gauss2dPlane::new(s)),
+            multi: cfg.multi.map(|m| MultiFitter::new(m, s, cfg.threshold_snr, s)),
             cfg,
             edge: None,
             d: Vec::new(),
@@ -311,6 +339,9 @@ impl<'a> FrameWorker<'a> {
     pub fn set_edge_sigma(&mut self, sigma_px: Option<f64>) {
         let two_d = matches!(self.psf, Psf5::Gauss2d(_));
         self.edge = sigma_px.filter(|_| two_d).map(Gauss2dFixedSigma::new);
+        if let (Some(m), Some(s)) = (self.multi.as_mut(), sigma_px) {
+            m.set_sigma_px(s);
+        }
     }
 
     /// Localizes one raw frame (ADU) into `out` (after the tables of any
@@ -469,7 +500,26 @@ impl<'a> FrameWorker<'a> {
             left: n,
         });
         let p = self.cfg.pixel_size_nm;
+        // Multi-emitter: groups of overlapping candidates fitted jointly first.
+        let mut grouped = Vec::new();
+        if let Some(mf) = self.multi.as_mut() {
+            grouped.resize(n, false);
+            let max = self.cfg.multi.map_or(1, |m| m.max_emitters);
+            for g in crate::multi::groups(&self.rois.meta, &self.cands, max) {
+                let (rows, extra) = mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &self.cfg.lm, p);
+                let f = self.pending.back_mut().expect("this frame is pending");
+                for (k, l) in rows {
+                    f.locs[k] = l;
+                    f.left -= 1;
+                    grouped[k] = true;
+                }
+                f.locs.extend(extra);
+            }
+        }
         for k in 0..n {
+            if grouped.get(k).copied().unwrap_or(false) {
+                continue;
+            }
             let (c, m) = (self.cands[k], self.rois.meta[k]);
             if let Some(plane) = self.plane.as_mut() {
                 // Seven parameters: fitted one by one (no batched evaluation yet).
@@ -507,7 +557,41 @@ impl<'a> FrameWorker<'a> {
             };
             with_psf5!(&mut self.psf, b => b.fit::<E>(&mut fits, job, self.rois.roi(k)));
         }
-        self.fit_until::<E>(Some(frame));
+        if self.multi.is_some() {
+            // This frame's single fits finish now, while its ROIs are here:
+            // those that fit badly get a residual search (crate::multi).
+            self.fit_until::<E>(None);
+            self.recheck_singles::<E>(frame, &grouped);
+        } else {
+            self.fit_until::<E>(Some(frame));
+        }
+    }
+
+    /// Multi-emitter: a candidate fitted alone whose fit is poor (its cost
+    /// more than [`crate::multi::SINGLE_COST_SD`] standard deviations above
+    /// its degrees of freedom, or a failed fit) may hide a second emitter
+    /// within the detector's minimum distance: it is fitted again as a
+    /// group of one, and keeps its single fit unless an emitter from the
+    /// residual pays for itself. Fits that look fine are not touched.
+    fn recheck_singles<E: Estimator>(&mut self, frame: usize, grouped: &[bool]) {
+        let Some(mf) = self.multi.as_mut() else { return };
+        let Some(f) = self.pending.back_mut().filter(|f| f.frame == frame) else {
+            return;
+        };
+        let p = self.cfg.pixel_size_nm;
+        for (k, &g) in grouped.iter().enumerate() {
+            if g || !crate::multi::worth_a_second_look(&f.locs[k]) {
+                continue;
+            }
+            let (rows, extra) = mf.fit_group::<E>(frame, &[k], &self.cands, &self.rois, &self.cfg.lm, p);
+            if extra.is_empty() {
+                continue;
+            }
+            if let Some(&(_, l)) = rows.first() {
+                f.locs[k] = l;
+            }
+            f.locs.extend(extra);
+        }
     }
 
     /// Steps the batch until no frame but `keep` (None: no frame) has fits
@@ -748,24 +832,24 @@ struct Job {
 
 /// Where a candidate's ROI lies and what it holds.
 #[derive(Debug, Clone, Copy, Default)]
-struct RoiMeta {
+pub(crate) struct RoiMeta {
     /// Origin (px) and size (px) of the ROI, clipped at the frame edges.
-    c0: usize,
-    r0: usize,
-    w: usize,
-    h: usize,
+    pub(crate) c0: usize,
+    pub(crate) r0: usize,
+    pub(crate) w: usize,
+    pub(crate) h: usize,
     /// Mean read-noise variance of its good pixels (e⁻²).
-    rn_mean: f64,
+    pub(crate) rn_mean: f64,
     /// Offset of its pixels in the store.
-    at: usize,
+    pub(crate) at: usize,
     /// Sides the frame edge clipped: left, right, top, bottom.
-    clipped: [bool; 4],
+    pub(crate) clipped: [bool; 4],
     /// Saturated (censored) pixels in the ROI.
-    saturated: u32,
+    pub(crate) saturated: u32,
     /// Known background (e⁻/px) taken out of the ROI's data at the
     /// candidate's pixel beyond the fitted b (which holds the ROI's darkest
     /// level): b + this is the background under the emitter (0 without one).
-    bg_shift: f64,
+    pub(crate) bg_shift: f64,
 }
 
 /// How far (px) a fit's position may converge beyond a side of its ROI that
@@ -776,7 +860,7 @@ const CLIPPED_EDGE_MARGIN_PX: f64 = 1.0;
 
 impl RoiMeta {
     /// Where the fit's position must converge.
-    fn bounds(&self) -> PositionBox {
+    pub(crate) fn bounds(&self) -> PositionBox {
         PositionBox::clipped(self.w, self.h, self.clipped, CLIPPED_EDGE_MARGIN_PX)
     }
 }
@@ -784,11 +868,11 @@ impl RoiMeta {
 /// The fit ROIs of one frame's candidates: data (e⁻), WLS weights 1/ε²
 /// and σ²_RN (e⁻²), one after another.
 #[derive(Debug, Default)]
-struct RoiStore {
+pub(crate) struct RoiStore {
     d: Vec<f32>,
     w: Vec<f32>,
     rn: Vec<f32>,
-    meta: Vec<RoiMeta>,
+    pub(crate) meta: Vec<RoiMeta>,
 }
 
 impl RoiStore {
@@ -799,7 +883,7 @@ impl RoiStore {
         self.meta.clear();
     }
 
-    fn roi(&self, k: usize) -> Roi<'_> {
+    pub(crate) fn roi(&self, k: usize) -> Roi<'_> {
         let m = &self.meta[k];
         let px = m.at..m.at + m.w * m.h;
         Roi {
@@ -865,7 +949,12 @@ pub fn edge_sigma_px<S: FrameSource + ?Sized>(
     if n == 0 {
         return Ok(None);
     }
-    let mut worker = FrameWorker::new(cam, cfg.clone());
+    // (Single-emitter fits: a joint fit's σ is fixed, not measured.)
+    let one = LocalizeConfig {
+        multi: None,
+        ..cfg.clone()
+    };
+    let mut worker = FrameWorker::new(cam, one);
     let (mut buf, mut locs) = (vec![0.0f32; w * h], Vec::new());
     let (p, half) = (cfg.pixel_size_nm, cfg.roi_half_size as f64);
     let inside = |v: f64, size: usize| v >= half + 1.0 && v <= size as f64 - half - 1.0;
@@ -898,7 +987,7 @@ pub fn edge_sigma_px<S: FrameSource + ?Sized>(
 /// with the background under the emitter `bg` (e⁻/px). The first five
 /// parameters of every model are x, y, N, b, σ. A failed fit keeps its last
 /// parameters (where it ended) but has no errors: they are NaN.
-fn localization<const P: usize>(
+pub(crate) fn localization<const P: usize>(
     p: f64,
     frame: usize,
     c: &Candidate,
@@ -941,6 +1030,7 @@ fn localization<const P: usize>(
         status,
         saturated_px: m.saturated,
         snr: c.snr,
+        group_size: 1,
     }
 }
 

@@ -1,0 +1,624 @@
+//! Multi-emitter fitting (`--multi-emitter`): candidates whose fit ROIs
+//! overlap are fitted jointly, k integrated Gaussians of the run's measured
+//! σ on one constant background ([`MultiGauss2d`]), on the bounding box of
+//! their ROIs (pixels of the box outside every member's ROI are censored:
+//! they carry no weight, as blemishes). Then, as 3D-DAOSTORM's iterative
+//! peak finding (Babcock et al., Opt. Nanoscopy 2012) and PYME's
+//! multi-emitter fit do, emitters are added where the residual d − μ has a
+//! peak that the detector itself finds significant (the same DoG, per-pixel
+//! noise ε² and SNR threshold as on the frame), up to `max_emitters`.
+//!
+//! Model selection is a likelihood-ratio test: an emitter stays only if
+//! taking it out raises the fit's cost (the weighted χ² for WLS, the
+//! deviance for the MLE, both −2 ln L up to a constant) by at least
+//! `keep_delta_cost`. Under "no emitter there" the rise is χ²-distributed
+//! with 3 degrees of freedom (its x, y, N), so the default 16.27 is the
+//! 99.9 % quantile: one spurious emitter in a thousand tested. Added
+//! emitters pass the same test before they are accepted, and the weakest
+//! emitter of the final fit is tested (and removed, and the next weakest
+//! tested) until one pays for itself.
+//!
+//! A group of one is fitted exactly as without `--multi-emitter` (the
+//! batched path), so isolated emitters keep their results and speed. A
+//! component of overlapping ROIs larger than `max_emitters` (dense data
+//! chain ROIs across the frame) is split greedily: the strongest candidate
+//! left and the candidates whose ROIs overlap it, nearest first.
+
+use crate::localize::{localization, RoiMeta, RoiStore};
+use smlm_core::{LocStatus, Localization};
+use smlm_detect::{Candidate, DetectConfig, DetectInput, Detector};
+use smlm_fit::gauss2d::{MAX_SIDE, MIN_PHOTONS};
+use smlm_fit::multi::{start_values, MAX_EMITTERS};
+use smlm_fit::{fit_within, Estimator, FitOutput, FitStatus, LmConfig, MultiGauss2d, PositionBox, Roi};
+
+/// The χ² distribution's 99.9 % quantile at 3 degrees of freedom.
+pub const CHI2_3DOF_999: f64 = 16.266;
+
+/// A single fit is fitted again with a residual search when its cost
+/// (χ² or deviance, ≈ χ²(dof) for a good fit) exceeds dof by more than this
+/// many standard deviations √(2·dof).
+pub const SINGLE_COST_SD: f64 = 2.0;
+
+/// Whether a single-emitter fit's row suggests a second emitter in its ROI
+/// (see [`SINGLE_COST_SD`]): a poor fit, or one that failed to converge
+/// inside its ROI or ended on a bound.
+pub(crate) fn worth_a_second_look(l: &Localization) -> bool {
+    match l.status {
+        LocStatus::Ok | LocStatus::Saturated => {
+            let dof = l.dof as f64;
+            l.chi2 > dof + SINGLE_COST_SD * (2.0 * dof).sqrt()
+        }
+        LocStatus::AtBound | LocStatus::MaxIterations | LocStatus::LeftRoi => true,
+        _ => false,
+    }
+}
+
+/// Multi-emitter settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MultiEmitter {
+    /// Most emitters in one joint fit (1 to [`MAX_EMITTERS`]).
+    pub max_emitters: usize,
+    /// An emitter is kept only if removing it raises the cost (χ² or
+    /// deviance) by at least this much (see the module docs).
+    pub keep_delta_cost: f64,
+}
+
+impl Default for MultiEmitter {
+    fn default() -> Self {
+        MultiEmitter {
+            max_emitters: 5,
+            keep_delta_cost: CHI2_3DOF_999,
+        }
+    }
+}
+
+impl MultiEmitter {
+    /// The largest fit ROI half size (px) whose greedy groups stay within
+    /// MAX_SIDE: a seed's ROI and its neighbours' span 3(2h + 1) − 2 px.
+    pub const MAX_ROI_HALF: usize = (MAX_SIDE - 1) / 6;
+
+    pub fn validate(&self) -> Result<(), String> {
+        if !(1..=MAX_EMITTERS).contains(&self.max_emitters) {
+            return Err(format!(
+                "the most emitters per fit must be 1 to {MAX_EMITTERS}, got {}",
+                self.max_emitters
+            ));
+        }
+        if !(self.keep_delta_cost >= 0.0 && self.keep_delta_cost.is_finite()) {
+            return Err(format!(
+                "the emitter test's threshold must be a finite cost ≥ 0, got {}",
+                self.keep_delta_cost
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Where an emitter of a joint fit came from.
+#[derive(Debug, Clone, Copy)]
+enum Origin {
+    /// Candidate `k` of the frame.
+    Cand(usize),
+    /// A peak of the residual (box coordinates in its candidate).
+    Added(Candidate),
+}
+
+/// One joint fit's result, any k (θ: 3k emitter parameters, then b).
+#[derive(Debug, Clone, Copy)]
+struct Joint {
+    k: usize,
+    theta: [f64; 3 * MAX_EMITTERS + 1],
+    var: [f64; 3 * MAX_EMITTERS + 1],
+    crlb: [f64; 3 * MAX_EMITTERS + 1],
+    cost: f64,
+    dof: usize,
+    iterations: u32,
+    status: FitStatus,
+}
+
+/// `$body` with the const `$p` = 3k + 1 for k = `$k` in 1..=MAX_EMITTERS.
+macro_rules! with_p {
+    ($k:expr, $p:ident => $body:expr) => {
+        match $k {
+            1 => {
+                const $p: usize = 4;
+                $body
+            }
+            2 => {
+                const $p: usize = 7;
+                $body
+            }
+            3 => {
+                const $p: usize = 10;
+                $body
+            }
+            4 => {
+                const $p: usize = 13;
+                $body
+            }
+            5 => {
+                const $p: usize = 16;
+                $body
+            }
+            6 => {
+                const $p: usize = 19;
+                $body
+            }
+            7 => {
+                const $p: usize = 22;
+                $body
+            }
+            8 => {
+                const $p: usize = 25;
+                $body
+            }
+            k => unreachable!("{k} emitters in one fit"),
+        }
+    };
+}
+
+fn joint_fit<E: Estimator, const P: usize>(
+    sigma: f64,
+    roi: &Roi,
+    start: &[f64],
+    lm: &LmConfig,
+    b: PositionBox,
+) -> Joint {
+    let mut m = MultiGauss2d::<P>::new(sigma);
+    let mut s = [0.0; P];
+    s.copy_from_slice(&start[..P]);
+    let o: FitOutput<P> = fit_within::<_, E, P>(&mut m, roi, s, lm, b);
+    let mut j = Joint {
+        k: (P - 1) / 3,
+        theta: [0.0; 3 * MAX_EMITTERS + 1],
+        var: [f64::NAN; 3 * MAX_EMITTERS + 1],
+        crlb: [f64::NAN; 3 * MAX_EMITTERS + 1],
+        cost: o.cost,
+        dof: o.dof,
+        iterations: o.iterations,
+        status: o.status,
+    };
+    j.theta[..P].copy_from_slice(&o.theta);
+    j.var[..P].copy_from_slice(&o.var);
+    j.crlb[..P].copy_from_slice(&o.crlb_var);
+    j
+}
+
+fn render<const P: usize>(sigma: f64, theta: &[f64], w: usize, h: usize, out: &mut [f64]) {
+    let mut m = MultiGauss2d::<P>::new(sigma);
+    let mut t = [0.0; P];
+    t.copy_from_slice(&theta[..P]);
+    m.render(&t, w, h, out);
+}
+
+/// A worker's multi-emitter state: the PSF width, a detector for
+/// residuals, and the buffers of one group's box (reused).
+#[derive(Debug)]
+pub(crate) struct MultiFitter {
+    cfg: MultiEmitter,
+    sigma_px: f64,
+    detector: Detector,
+    /// The box's data (e⁻), weights 1/ε² and σ²_RN (e⁻²); covered pixels.
+    d: Vec<f32>,
+    w: Vec<f32>,
+    rn: Vec<f32>,
+    covered: Vec<bool>,
+    mu: Vec<f64>,
+    resid: Vec<f32>,
+    noise: Vec<f32>,
+    peaks: Vec<Candidate>,
+    /// The current box.
+    bx: Bounds,
+}
+
+/// The box of a group: origin and size (px, frame coordinates).
+#[derive(Debug, Clone, Copy, Default)]
+struct Bounds {
+    c0: usize,
+    r0: usize,
+    w: usize,
+    h: usize,
+}
+
+fn overlap(a: &RoiMeta, b: &RoiMeta) -> bool {
+    a.c0 < b.c0 + b.w && b.c0 < a.c0 + a.w && a.r0 < b.r0 + b.h && b.r0 < a.r0 + a.h
+}
+
+fn bounds_of(metas: &[RoiMeta], members: &[usize]) -> Bounds {
+    let c0 = members.iter().map(|&k| metas[k].c0).min().unwrap_or(0);
+    let r0 = members.iter().map(|&k| metas[k].r0).min().unwrap_or(0);
+    let c1 = members.iter().map(|&k| metas[k].c0 + metas[k].w).max().unwrap_or(0);
+    let r1 = members.iter().map(|&k| metas[k].r0 + metas[k].h).max().unwrap_or(0);
+    Bounds {
+        c0,
+        r0,
+        w: c1 - c0,
+        h: r1 - r0,
+    }
+}
+
+/// The groups (two or more candidates each) of a frame's candidates whose
+/// ROIs overlap, each at most `max` candidates in a box of at most
+/// MAX_SIDE px a side (see the module docs); candidates in none are fitted alone.
+pub(crate) fn groups(metas: &[RoiMeta], cands: &[Candidate], max: usize) -> Vec<Vec<usize>> {
+    let n = metas.len();
+    // Union–find over the overlap graph, pairs found by a sweep in rows.
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            p[i] = p[p[i]];
+            i = p[i];
+        }
+        i
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by_key(|&k| metas[k].r0);
+    for (a, &i) in order.iter().enumerate() {
+        for &j in &order[a + 1..] {
+            if metas[j].r0 >= metas[i].r0 + metas[i].h {
+                break;
+            }
+            if overlap(&metas[i], &metas[j]) {
+                let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
+                parent[ri.max(rj)] = ri.min(rj);
+            }
+        }
+    }
+    let mut comps: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
+    for k in 0..n {
+        let r = root(&mut parent, k);
+        comps.entry(r).or_default().push(k);
+    }
+    let mut out = Vec::new();
+    for (_, comp) in comps {
+        if comp.len() < 2 || max < 2 {
+            continue;
+        }
+        let b = bounds_of(metas, &comp);
+        if comp.len() <= max && b.w <= MAX_SIDE && b.h <= MAX_SIDE {
+            out.push(comp);
+            continue;
+        }
+        // Greedy split: strongest seed first, its overlapping neighbours nearest first.
+        let mut left = comp;
+        left.sort_by(|&a, &b| cands[b].snr.total_cmp(&cands[a].snr).then(a.cmp(&b)));
+        while let Some(&seed) = left.first() {
+            let c = cands[seed];
+            let mut near: Vec<usize> = left[1..]
+                .iter()
+                .copied()
+                .filter(|&j| overlap(&metas[seed], &metas[j]))
+                .collect();
+            let d2 = |j: usize| (cands[j].x_px - c.x_px).powi(2) + (cands[j].y_px - c.y_px).powi(2);
+            near.sort_by(|&a, &b| d2(a).total_cmp(&d2(b)).then(a.cmp(&b)));
+            near.truncate(max - 1);
+            let mut g = vec![seed];
+            g.extend_from_slice(&near);
+            left.retain(|k| !g.contains(k));
+            if g.len() >= 2 {
+                g.sort_unstable();
+                out.push(g);
+            }
+        }
+    }
+    out
+}
+
+/// A joint fit's emitters: (x px, y px, N e⁻) in box coordinates, and origins.
+type Emitters = Vec<((f64, f64, f64), Origin)>;
+
+impl MultiFitter {
+    pub(crate) fn new(cfg: MultiEmitter, sigma_px: f64, threshold_snr: f64, psf_sigma_px: f64) -> Self {
+        MultiFitter {
+            cfg,
+            sigma_px,
+            detector: Detector::new(DetectConfig {
+                psf_sigma_px,
+                threshold_snr,
+                min_distance_px: 1,
+                ..DetectConfig::default()
+            }),
+            d: Vec::new(),
+            w: Vec::new(),
+            rn: Vec::new(),
+            covered: Vec::new(),
+            mu: Vec::new(),
+            resid: Vec::new(),
+            noise: Vec::new(),
+            peaks: Vec::new(),
+            bx: Bounds::default(),
+        }
+    }
+
+    /// The PSF width (px) the joint model fixes.
+    pub(crate) fn set_sigma_px(&mut self, sigma_px: f64) {
+        self.sigma_px = sigma_px;
+    }
+
+    fn roi(&self) -> Roi<'_> {
+        Roi {
+            width: self.bx.w,
+            height: self.bx.h,
+            data: &self.d,
+            weight: &self.w,
+            rn_var_e2: &self.rn,
+        }
+    }
+
+    fn fit<E: Estimator>(&self, ems: &Emitters, b: f64, lm: &LmConfig, pb: PositionBox) -> Joint {
+        let roi = self.roi();
+        let k = ems.len();
+        let mut s = [0.0; 3 * MAX_EMITTERS + 1];
+        for (j, &((x, y, n), _)) in ems.iter().enumerate() {
+            (s[3 * j], s[3 * j + 1], s[3 * j + 2]) = (x, y, n);
+        }
+        s[3 * k] = b;
+        with_p!(k, P => joint_fit::<E, P>(self.sigma_px, &roi, &s, lm, pb))
+    }
+
+    /// The emitter of `f` that makes it untrustworthy: photons at their
+    /// floor, or a position outside the box `pb`; None if there is none.
+    fn bad_emitter(f: &Joint, pb: &PositionBox) -> Option<usize> {
+        (0..f.k).find(|&j| {
+            let (x, y, n) = (f.theta[3 * j], f.theta[3 * j + 1], f.theta[3 * j + 2]);
+            n <= MIN_PHOTONS * (1.0 + 1e-9) || !(x >= pb.x0 && x <= pb.x1 && y >= pb.y0 && y <= pb.y1)
+        })
+    }
+
+    /// `ems` at the parameters of fit `f` (same order).
+    fn update(ems: &mut Emitters, f: &Joint) {
+        for (j, e) in ems.iter_mut().enumerate() {
+            e.0 = (f.theta[3 * j], f.theta[3 * j + 1], f.theta[3 * j + 2]);
+        }
+    }
+
+    /// Fits `ems` from their current values, dropping emitters that end
+    /// on a bound or outside the box (and, while more than one is left,
+    /// the weakest of a fit that failed) and refitting.
+    fn fit_clean<E: Estimator>(&self, ems: &mut Emitters, b: f64, lm: &LmConfig, pb: PositionBox) -> Joint {
+        loop {
+            let f = self.fit::<E>(ems, b, lm, pb);
+            if ems.len() == 1 {
+                return f;
+            }
+            let drop = match f.status {
+                FitStatus::Converged | FitStatus::AtBound | FitStatus::LeftRoi => Self::bad_emitter(&f, &pb),
+                _ => (0..f.k).min_by(|&a, &c| ems[a].0 .2.total_cmp(&ems[c].0 .2)),
+            };
+            match drop {
+                Some(j) => {
+                    if f.status == FitStatus::Converged
+                        || f.status == FitStatus::AtBound
+                        || f.status == FitStatus::LeftRoi
+                    {
+                        Self::update(ems, &f);
+                    }
+                    ems.remove(j);
+                }
+                None => return f,
+            }
+        }
+    }
+
+    /// The most significant peak of the residual d − μ of fit `f` at least
+    /// 1 px from every emitter: (x, y) px in the box and its SNR.
+    fn residual_peak(&mut self, f: &Joint) -> Option<Candidate> {
+        let (w, h) = (self.bx.w, self.bx.h);
+        self.mu.resize(w * h, 0.0);
+        with_p!(f.k, P => render::<P>(self.sigma_px, &f.theta, w, h, &mut self.mu));
+        self.resid.clear();
+        self.noise.clear();
+        let mut fill = Vec::with_capacity(w * h);
+        for i in 0..w * h {
+            if self.covered[i] {
+                fill.push(1.0 / self.w[i]);
+            }
+        }
+        if fill.is_empty() {
+            return None;
+        }
+        let m = fill.len() / 2;
+        let fill_e2 = *fill.select_nth_unstable_by(m, |a, b| a.total_cmp(b)).1;
+        let mut min_e2 = f32::INFINITY;
+        for i in 0..w * h {
+            let (r, e2) = if self.covered[i] {
+                ((self.d[i] as f64 - self.mu[i]) as f32, 1.0 / self.w[i])
+            } else {
+                (0.0, fill_e2)
+            };
+            min_e2 = min_e2.min(e2);
+            self.resid.push(r);
+            self.noise.push(e2);
+        }
+        self.peaks.clear();
+        let input = DetectInput {
+            width: w,
+            height: h,
+            d_e: &self.resid,
+            noise_e2: &self.noise,
+            blemish_idx: &[],
+            blemish: &[],
+            fill_var_e2: fill_e2,
+            min_noise_e2: min_e2,
+        };
+        self.detector.detect(&input, &mut self.peaks);
+        let far = |c: &Candidate| (0..f.k).all(|j| (c.x_px - f.theta[3 * j]).hypot(c.y_px - f.theta[3 * j + 1]) >= 1.0);
+        self.peaks
+            .iter()
+            .filter(|c| self.covered[c.row * w + c.col] && far(c))
+            .max_by(|a, b| a.snr.total_cmp(&b.snr))
+            .copied()
+    }
+
+    /// Fits one group of candidates (indices into `cands`, ROIs in `store`)
+    /// jointly (see the module docs). Returns the rows of its candidates
+    /// (by index; a candidate whose emitter did not pay for itself gets
+    /// status 7 duplicate) and the rows of emitters added from the residual.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn fit_group<E: Estimator>(
+        &mut self,
+        frame: usize,
+        group: &[usize],
+        cands: &[Candidate],
+        store: &RoiStore,
+        lm: &LmConfig,
+        pixel_size_nm: f64,
+    ) -> (Vec<(usize, Localization)>, Vec<Localization>) {
+        let bx = bounds_of(&store.meta, group);
+        self.bx = bx;
+        let n = bx.w * bx.h;
+        let censored = 1.0 / smlm_core::BLEMISH_VARIANCE_E2;
+        self.d.clear();
+        self.d.resize(n, 0.0);
+        self.w.clear();
+        self.w.resize(n, censored);
+        self.rn.clear();
+        self.rn.resize(n, smlm_core::BLEMISH_VARIANCE_E2);
+        self.covered.clear();
+        self.covered.resize(n, false);
+        let mut meta = RoiMeta {
+            c0: bx.c0,
+            r0: bx.r0,
+            w: bx.w,
+            h: bx.h,
+            ..RoiMeta::default()
+        };
+        let (mut rn_sum, mut rn_w) = (0.0, 0.0);
+        for &k in group {
+            let m = store.meta[k];
+            let roi = store.roi(k);
+            for r in 0..m.h {
+                for c in 0..m.w {
+                    let (i, j) = ((m.r0 + r - bx.r0) * bx.w + m.c0 + c - bx.c0, r * m.w + c);
+                    self.d[i] = roi.data[j];
+                    self.w[i] = roi.weight[j];
+                    self.rn[i] = roi.rn_var_e2[j];
+                    self.covered[i] = true;
+                }
+            }
+            for s in 0..4 {
+                meta.clipped[s] |= m.clipped[s];
+            }
+            meta.saturated = meta.saturated.max(m.saturated);
+            let a = (m.w * m.h) as f64;
+            rn_sum += m.rn_mean * a;
+            rn_w += a;
+        }
+        meta.rn_mean = if rn_w > 0.0 { rn_sum / rn_w } else { 0.0 };
+        let pb = meta.bounds();
+        let pos: Vec<(f64, f64)> = group
+            .iter()
+            .map(|&k| (cands[k].x_px - bx.c0 as f64, cands[k].y_px - bx.r0 as f64))
+            .collect();
+        let mut s = [0.0; 3 * MAX_EMITTERS + 1];
+        start_values(&self.roi(), self.sigma_px, &pos, &mut s);
+        let mut ems: Emitters = group
+            .iter()
+            .enumerate()
+            .map(|(j, &k)| ((s[3 * j], s[3 * j + 1], s[3 * j + 2]), Origin::Cand(k)))
+            .collect();
+        let b0 = s[3 * group.len()];
+        let usable = |f: &Joint| f.status == FitStatus::Converged && Self::bad_emitter(f, &pb).is_none();
+        let mut cur = self.fit_clean::<E>(&mut ems, b0, lm, pb);
+        Self::update(&mut ems, &cur);
+        // Emitters added where the residual has a significant peak.
+        while usable(&cur) && ems.len() < self.cfg.max_emitters {
+            let Some(peak) = self.residual_peak(&cur) else { break };
+            let n0 =
+                (self.resid[peak.row * bx.w + peak.col] as f64 * 2.0 * std::f64::consts::PI * self.sigma_px.powi(2))
+                    .max(10.0);
+            let mut trial = ems.clone();
+            trial.push(((peak.x_px, peak.y_px, n0), Origin::Added(peak)));
+            let f = self.fit::<E>(&trial, cur.theta[3 * cur.k], lm, pb);
+            if usable(&f) && cur.cost - f.cost >= self.cfg.keep_delta_cost {
+                Self::update(&mut trial, &f);
+                (ems, cur) = (trial, f);
+            } else {
+                break;
+            }
+        }
+        // The weakest emitter must pay for itself (the likelihood-ratio test).
+        while usable(&cur) && ems.len() > 1 {
+            let j = (0..ems.len())
+                .min_by(|&a, &c| ems[a].0 .2.total_cmp(&ems[c].0 .2))
+                .unwrap_or(0);
+            let mut trial = ems.clone();
+            trial.remove(j);
+            let f = self.fit::<E>(&trial, cur.theta[3 * cur.k], lm, pb);
+            if usable(&f) && f.cost - cur.cost < self.cfg.keep_delta_cost {
+                Self::update(&mut trial, &f);
+                (ems, cur) = (trial, f);
+            } else {
+                break;
+            }
+        }
+        // Rows: one per emitter, from the joint model; left-out candidates duplicates.
+        let k = cur.k as u32;
+        let b = cur.theta[3 * cur.k];
+        let (vb, cb) = (cur.var[3 * cur.k], cur.crlb[3 * cur.k]);
+        let (mut rows, mut extra) = (Vec::new(), Vec::new());
+        for (j, &(_, origin)) in ems.iter().enumerate() {
+            let e = |v: &[f64]| [v[3 * j], v[3 * j + 1], v[3 * j + 2]];
+            let (t, v, c) = (e(&cur.theta), e(&cur.var), e(&cur.crlb));
+            let o = FitOutput::<5> {
+                theta: [t[0], t[1], t[2], b, self.sigma_px],
+                var: [v[0], v[1], v[2], vb, 0.0],
+                crlb_var: [c[0], c[1], c[2], cb, 0.0],
+                cost: cur.cost,
+                dof: cur.dof,
+                iterations: cur.iterations,
+                status: cur.status,
+            };
+            let cand = match origin {
+                Origin::Cand(i) => cands[i],
+                Origin::Added(p) => Candidate {
+                    row: p.row + bx.r0,
+                    col: p.col + bx.c0,
+                    x_px: p.x_px + bx.c0 as f64,
+                    y_px: p.y_px + bx.r0 as f64,
+                    snr: p.snr,
+                },
+            };
+            let mut l = localization(pixel_size_nm, frame, &cand, &meta, &o, b);
+            l.group_size = k;
+            match origin {
+                Origin::Cand(i) => rows.push((i, l)),
+                Origin::Added(_) => extra.push(l),
+            }
+        }
+        for &i in group {
+            if !rows.iter().any(|r| r.0 == i) {
+                let c = cands[i];
+                let nan = f64::NAN;
+                rows.push((
+                    i,
+                    Localization {
+                        frame,
+                        x_nm: c.x_px * pixel_size_nm,
+                        y_nm: c.y_px * pixel_size_nm,
+                        z_nm: nan,
+                        unc_z_nm: nan,
+                        crlb_z_nm: nan,
+                        sigma_nm: self.sigma_px * pixel_size_nm,
+                        photons: nan,
+                        background: b,
+                        bkgstd: nan,
+                        unc_x_nm: nan,
+                        unc_y_nm: nan,
+                        crlb_x_nm: nan,
+                        crlb_y_nm: nan,
+                        unc_photons: nan,
+                        chi2: cur.cost,
+                        dof: cur.dof,
+                        iterations: cur.iterations,
+                        status: LocStatus::Duplicate,
+                        saturated_px: meta.saturated,
+                        snr: c.snr,
+                        group_size: k,
+                    },
+                ));
+            }
+        }
+        (rows, extra)
+    }
+}
