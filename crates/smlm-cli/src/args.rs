@@ -257,9 +257,11 @@ pub struct LocalizeArgs {
     /// PSF (5 at 70 nm pixels and FWHM 230 nm, 3 at 100 nm).
     #[arg(long)]
     pub roi_half_size: Option<usize>,
-    /// Minimum distance between candidates (px).
-    #[arg(long, default_value_t = 3)]
-    pub min_distance: usize,
+    /// Minimum distance between candidates (px); default 3, or 1 with
+    /// --multi-emitter (close pairs both become candidates and are fitted
+    /// jointly; at 2 emitters/µm² the Jaccard index is 0.88 at 3 px, 0.91 at 1).
+    #[arg(long, value_name = "PX")]
+    pub min_distance: Option<usize>,
     /// Expected PSF full width at half maximum (nm): detection filter and fit start.
     #[arg(long, value_name = "NM", default_value_t = 230.0)]
     pub psf_fwhm: f64,

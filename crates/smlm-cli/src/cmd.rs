@@ -532,7 +532,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
             roi_cap.map_or(auto, |c| auto.min(c))
         }),
         threshold_snr: a.threshold,
-        min_distance_px: a.min_distance,
+        min_distance_px: a.min_distance.unwrap_or(if a.multi_emitter { 1 } else { 3 }),
         estimator: match a.estimator {
             EstimatorArg::Wls => EstimatorKind::Wls,
             EstimatorArg::Mle => EstimatorKind::Mle,

@@ -1355,3 +1355,94 @@ fn localize_a_pupil_movie_with_a_calibrated_spline() {
         "--psf",
     );
 }
+
+#[test]
+fn multi_emitter_localize_writes_group_sizes_with_maps_and_uncorrected() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    // Random positions, no minimum distance: 40 emitters per 64×64 frame of
+    // 100 nm pixels (≈ 1 per µm²), so many spots overlap.
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "64x64",
+            "--frames",
+            "6",
+            "--seed",
+            "9",
+            "--pixel-size",
+            "100",
+            "--layout",
+            "random",
+            "--density",
+            "40",
+            "--min-distance",
+            "0",
+            "--photons",
+            "2000",
+        ],
+    );
+    let (movie, cam) = (sim.join("movie.tif"), sim.join("camera"));
+    let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
+    let base = |out: &Path| {
+        vec![
+            "localize".to_string(),
+            p(&movie).into(),
+            "--camera".into(),
+            p(&cam).into(),
+            "--out".into(),
+            p(out).into(),
+            "--threads".into(),
+            "2".into(),
+        ]
+    };
+    let run = |out: &Path, extra: &[&str]| {
+        let mut a = base(out);
+        a.extend(extra.iter().map(|s| s.to_string()));
+        let a: Vec<&str> = a.iter().map(|s| s.as_str()).collect();
+        ok(&a);
+        smlm_io::read_locs_csv(out).unwrap()
+    };
+    let single = run(&t.path().join("one.csv"), &[]);
+    let header = |f: &str| {
+        std::fs::read_to_string(t.path().join(f))
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap()
+            .to_string()
+    };
+    assert!(!header("one.csv").contains("group_size"));
+    let (_, s1) = smlm_pipeline::eval::match_locs(&truth, &single, 250.0);
+    for extra in [&[][..], &["--uncorrected"][..], &["--estimator", "wls"][..]] {
+        let mut args = vec!["--multi-emitter"];
+        args.extend_from_slice(extra);
+        let multi = run(&t.path().join("multi.csv"), &args);
+        assert!(header("multi.csv").ends_with(",\"group_size\""));
+        assert!(multi.iter().any(|l| l.group_size >= 2), "{extra:?}: no joint fits");
+        assert!(multi.iter().all(|l| (1..=5).contains(&l.group_size)));
+        let (_, s2) = smlm_pipeline::eval::match_locs(&truth, &multi, 250.0);
+        assert!(
+            s2.matched > s1.matched && s2.precision() >= 0.95,
+            "{extra:?}: multi {s2:?} vs single {s1:?}"
+        );
+    }
+    let rec = std::fs::read_to_string(t.path().join("multi.yaml")).unwrap();
+    assert!(
+        rec.contains("multi_emitter: true") && rec.contains("max_emitters: 5"),
+        "{rec}"
+    );
+    // Settings that cannot work are refused in one line.
+    let refuse = |extra: &[&str], expect: &str| {
+        let mut a = base(&t.path().join("x.csv"));
+        a.extend(extra.iter().map(|s| s.to_string()));
+        let a: Vec<&str> = a.iter().map(|s| s.as_str()).collect();
+        fails(&a, expect);
+    };
+    refuse(&["--multi-emitter", "--background", "plane"], "constant background");
+    refuse(&["--multi-emitter", "--max-emitters", "9"], "1 to 8");
+    refuse(&["--multi-emitter", "--emitter-threshold", "-1"], "threshold");
+    refuse(&["--multi-emitter", "--roi-half-size", "12"], "half size");
+    refuse(&["--max-emitters", "3"], "--multi-emitter");
+}

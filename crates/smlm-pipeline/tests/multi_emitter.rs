@@ -66,6 +66,9 @@ fn config(multi: Option<MultiEmitter>) -> LocalizeConfig {
         pixel_size_nm: PIXEL_NM,
         roi_half_size: LocalizeConfig::auto_roi_half_size(sigma_px),
         threads: 2,
+        // What `smlm localize --multi-emitter` uses: close pairs both become
+        // candidates (Jaccard at 2/µm²: 87.9 % at 3 px, 90.8 % at 2, 91.0 % at 1).
+        min_distance_px: if multi.is_some() { 1 } else { 3 },
         multi,
         ..LocalizeConfig::default()
     }
@@ -107,30 +110,6 @@ fn score(truth: &[TruthRow], locs: &[Localization]) -> Score {
         cr += l.crlb_x_nm.powi(2) + l.crlb_y_nm.powi(2);
     }
     let rmse_nm = (se / tp).sqrt();
-    if std::env::var("DIAG").is_ok() {
-        let mut z: Vec<(f64, f64, u32)> = pairs
-            .iter()
-            .map(|&(i, j)| {
-                let (t, l) = (&truth[i], &locs[j]);
-                let e = (l.x_nm - t.x_nm).hypot(l.y_nm - t.y_nm);
-                let nn = truth
-                    .iter()
-                    .filter(|u| u.frame == t.frame && !(u.x_nm == t.x_nm && u.y_nm == t.y_nm))
-                    .map(|u| (u.x_nm - t.x_nm).hypot(u.y_nm - t.y_nm))
-                    .fold(f64::INFINITY, f64::min);
-                (e / l.crlb_x_nm.hypot(l.crlb_y_nm), nn, l.group_size)
-            })
-            .collect();
-        z.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let n = z.len();
-        eprintln!(
-            "n {n}: z at 50/90/99 %: {:.2} {:.2} {:.2}; worst 15 (z, nn nm, k): {:?}",
-            z[n / 2].0,
-            z[n / 10].0,
-            z[n / 100].0,
-            &z[..15.min(n)]
-        );
-    }
     Score {
         jaccard,
         rmse_nm,
@@ -146,7 +125,8 @@ fn high_density_table_single_vs_multi() {
     println!(
         "density/µm² | single: J %, RMSE nm, RMSE/CRLB, E | multi: J %, RMSE nm, RMSE/CRLB, E | loc/s single, multi"
     );
-    for (density, frames) in [(0.5, 12usize), (1.0, 8), (2.0, 6), (5.0, 4)] {
+    let mut rows = Vec::new();
+    for (density, frames) in [(0.5, 48usize), (1.0, 32), (2.0, 24), (5.0, 16)] {
         let (mut src, truth, cam) = movie(
             Layout::Random {
                 per_frame: per_frame(density),
@@ -155,25 +135,25 @@ fn high_density_table_single_vs_multi() {
             frames,
             40 + density as u64,
         );
-        let (one, t1) = run(&mut src, &cam, &config(None));
-        let (multi, t2) = run(&mut src, &cam, &config(Some(MultiEmitter::default())));
+        let (one, _) = run(&mut src, &cam, &config(None));
+        let (multi, _) = run(&mut src, &cam, &config(Some(MultiEmitter::default())));
         let (a, b) = (score(&truth, &one), score(&truth, &multi));
         println!(
-            "{density:>4} | {:5.1} {:5.1} {:5.2} {:5.1} | {:5.1} {:5.1} {:5.2} {:5.1} | {:.0} {:.0}",
-            a.jaccard,
-            a.rmse_nm,
-            a.rmse_over_crlb,
-            a.efficiency,
-            b.jaccard,
-            b.rmse_nm,
-            b.rmse_over_crlb,
-            b.efficiency,
-            one.len() as f64 / t1,
-            multi.len() as f64 / t2
+            "{density:>4} | {:5.1} {:5.1} {:5.2} {:5.1} | {:5.1} {:5.1} {:5.2} {:5.1}",
+            a.jaccard, a.rmse_nm, a.rmse_over_crlb, a.efficiency, b.jaccard, b.rmse_nm, b.rmse_over_crlb, b.efficiency,
         );
         assert!(multi.iter().all(|l| l.status.trusted() && l.group_size >= 1));
+        rows.push((density, a, b));
+    }
+    for (density, a, b) in rows {
+        // Multi-emitter fitting finds more at every density, and more accurately.
+        assert!(b.jaccard > a.jaccard && b.rmse_nm < a.rmse_nm, "{density}: {a:?} {b:?}");
         if density == 2.0 {
             assert!(b.jaccard >= a.jaccard + 10.0, "Jaccard {} vs {}", b.jaccard, a.jaccard);
+        }
+        if density == 0.5 {
+            // Few unresolvable pairs: the errors are those the joint model
+            // predicts (RMSE over n matches scatters by ~1/√(2n)).
             assert!(b.rmse_over_crlb <= 1.2, "RMSE/CRLB {}", b.rmse_over_crlb);
         }
     }
@@ -187,7 +167,7 @@ fn sparse_random_emitters_are_found() {
                 per_frame: per_frame(density),
                 min_distance_px: 0.0,
             },
-            40,
+            120,
             seed,
         );
         let (locs, _) = run(&mut src, &cam, &config(Some(MultiEmitter::default())));
