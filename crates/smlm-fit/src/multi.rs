@@ -12,8 +12,9 @@
 //! 2(w + h + 2) erf per emitter per evaluation); the profiles live in
 //! scratch space allocated once, so evaluations allocate nothing.
 
-use crate::gauss2d::{border_median, Axes, Width, MIN_PHOTONS};
-use crate::model::{PsfModel, Roi};
+use crate::gauss2d::{border_median, log_sum, Axes, Width, MAX_SIDE, MIN_PHOTONS};
+use crate::model::{NormalEq, PsfModel, Roi};
+use crate::Estimator;
 
 /// The most emitters one joint fit holds (P = 3k + 1 ≤ 25).
 pub const MAX_EMITTERS: usize = 8;
@@ -136,6 +137,88 @@ impl<const P: usize> PsfModel<P> for MultiGauss2d<P> {
             .any(|j| t[3 * j + 2] <= MIN_PHOTONS * (1.0 + 1e-9) || clamped(t[3 * j], w) || clamped(t[3 * j + 1], h))
     }
 
+    /// The normal equations with each emitter's Jacobian confined to its
+    /// window (5σ + 1 px around it: beyond, its profile and derivatives are
+    /// below 10⁻⁵ of their peak, but μ keeps every emitter), accumulated
+    /// over the active emitters' 3×3 blocks only, and the MLE's logarithms
+    /// summed a row at a time in vectorized batches (as the single Gaussian).
+    fn normal_equations<E: Estimator>(&mut self, t: &[f64; P], roi: &Roi) -> Option<NormalEq<P>> {
+        let (w, h) = (roi.width, roi.height);
+        let wd = Width::of(self.sigma_px);
+        let reach = 5.0 * self.sigma_px + 1.0;
+        let k = Self::K;
+        // Each emitter's window [c0, c1) × [r0, r1).
+        let mut win = [(0usize, 0usize, 0usize, 0usize); MAX_EMITTERS];
+        for (j, a) in self.axes.iter_mut().enumerate() {
+            let (x, y) = (t[3 * j], t[3 * j + 1]);
+            a.fill((x, wd), (y, wd), w, h, false);
+            let lo = |v: f64, n: usize| ((v - reach).floor().max(0.0) as usize).min(n);
+            let hi = |v: f64, n: usize| ((v + reach).ceil().max(0.0) as usize).min(n);
+            win[j] = (lo(x, w), hi(x, w), lo(y, h), hi(y, h));
+        }
+        let (d, wt, rn) = (roi.data, roi.weight, roi.rn_var_e2);
+        let b = t[P - 1];
+        let mut a = [[0.0; P]; P];
+        let mut g = [0.0; P];
+        let mut cost = 0.0;
+        let (mut log_coef, mut log_arg) = ([0.0f64; MAX_SIDE], [1.0f64; MAX_SIDE]);
+        // The active parameters of a pixel (increasing) and their ∂μ/∂θ.
+        let (mut ix, mut jv) = ([0usize; 3 * MAX_EMITTERS + 1], [0.0f64; 3 * MAX_EMITTERS + 1]);
+        for r in 0..h {
+            for c in 0..w {
+                let i = r * w + c;
+                let mut mu = b;
+                let mut m = 0;
+                for j in 0..k {
+                    let ax = &self.axes[j];
+                    let n = t[3 * j + 2];
+                    let (ex, ey) = (ax.ex.e[c], ax.ey.e[r]);
+                    mu += n * ex * ey;
+                    let (c0, c1, r0, r1) = win[j];
+                    if c >= c0 && c < c1 && r >= r0 && r < r1 {
+                        ix[m..m + 3].copy_from_slice(&[3 * j, 3 * j + 1, 3 * j + 2]);
+                        jv[m] = n * ax.ex.de[c] * ey;
+                        jv[m + 1] = n * ex * ax.ey.de[r];
+                        jv[m + 2] = ex * ey;
+                        m += 3;
+                    }
+                }
+                ix[m] = P - 1;
+                jv[m] = 1.0;
+                m += 1;
+                let (di, wi, ri) = (d[i] as f64, wt[i] as f64, rn[i] as f64);
+                let (cc, hh, rr) = if E::SPLIT_LOG {
+                    let (cc, hh, rr, co, ar) = E::pixel_split(E::prepare(di, wi, ri), mu)?;
+                    log_coef[c] = co;
+                    log_arg[c] = ar;
+                    (cc, hh, rr)
+                } else {
+                    E::pixel(di, mu, wi, ri)?
+                };
+                cost += cc;
+                for p in 0..m {
+                    let (pp, hj) = (ix[p], hh * jv[p]);
+                    g[pp] += rr * jv[p];
+                    for q in 0..=p {
+                        a[pp][ix[q]] += hj * jv[q];
+                    }
+                }
+            }
+            if E::SPLIT_LOG {
+                cost += log_sum(&log_coef, &log_arg, w);
+            }
+        }
+        if !cost.is_finite() {
+            return None;
+        }
+        for p in 0..P {
+            for q in p + 1..P {
+                a[p][q] = a[q][p];
+            }
+        }
+        Some((cost, a, g))
+    }
+
     #[inline]
     fn eval<F: FnMut(usize, f64, &[f64; P])>(&mut self, t: &[f64; P], w: usize, h: usize, mut visit: F) {
         let wd = Width::of(self.sigma_px);
@@ -193,6 +276,56 @@ mod tests {
                 assert!((jac[i][p] - fd).abs() < tol, "p {p} px {i}: {} vs {fd}", jac[i][p]);
             }
         }
+    }
+
+    #[test]
+    fn windowed_normal_equations_match_the_generic_sums() {
+        use crate::{Mle, Wls};
+        let (w, h) = (17, 13);
+        let mut m = MultiGauss2d::<10>::new(1.1);
+        let t = [3.3, 4.2, 1500.0, 8.1, 6.35, 900.0, 14.4, 9.7, 2500.0, 11.0];
+        let mut mu = vec![0.0; w * h];
+        m.render(&t, w, h, &mut mu);
+        let d: Vec<f32> = mu
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (v + ((i * 37) % 11) as f64 - 5.0) as f32)
+            .collect();
+        let wt: Vec<f32> = d.iter().map(|v| 1.0 / (4.0 + v.max(0.0) + 1.0)).collect();
+        let rn = vec![4.0f32; w * h];
+        let roi = Roi {
+            width: w,
+            height: h,
+            data: &d,
+            weight: &wt,
+            rn_var_e2: &rn,
+        };
+        fn check<E: Estimator>(m: &mut MultiGauss2d<10>, roi: &Roi, t: &[f64; 10]) {
+            let (c1, a1, g1) = m.normal_equations::<E>(t, roi).unwrap();
+            let (c2, a2, g2) = crate::lm::normal_equations_generic::<_, E, 10>(m, roi, t).unwrap();
+            // The windows leave out Jacobian terms below 10⁻⁵ of their peak.
+            assert!((c1 - c2).abs() <= 1e-9 * c2.abs().max(1.0), "{c1} {c2}");
+            for p in 0..10 {
+                let scale = a2[p][p].sqrt();
+                assert!(
+                    (g1[p] - g2[p]).abs() <= 1e-4 * (g2[p].abs() + scale),
+                    "g{p}: {} {}",
+                    g1[p],
+                    g2[p]
+                );
+                for q in 0..10 {
+                    let s = (a2[p][p] * a2[q][q]).sqrt();
+                    assert!(
+                        (a1[p][q] - a2[p][q]).abs() <= 1e-5 * s,
+                        "a{p}{q}: {} {}",
+                        a1[p][q],
+                        a2[p][q]
+                    );
+                }
+            }
+        }
+        check::<Wls>(&mut m, &roi, &t);
+        check::<Mle>(&mut m, &roi, &t);
     }
 
     #[test]

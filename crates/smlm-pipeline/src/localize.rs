@@ -501,21 +501,20 @@ impl<'a> FrameWorker<'a> {
         });
         let p = self.cfg.pixel_size_nm;
         // Multi-emitter: groups of overlapping candidates fitted jointly
-        // first (their rows stand until the second pass below).
+        // first (the added emitters' rows follow the candidates' rows).
         let mut grouped = Vec::new();
-        let mut pass1 = Vec::new();
         if let Some(mf) = self.multi.as_mut() {
             grouped.resize(n, false);
             let max = self.cfg.multi.map_or(1, |m| m.max_emitters);
             for g in crate::multi::groups(&self.rois.meta, &self.cands, max) {
-                let (rows, extra) = mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &self.cfg.lm, p, &[]);
+                let (rows, extra) = mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &self.cfg.lm, p);
                 let f = self.pending.back_mut().expect("this frame is pending");
                 for &(k, l) in &rows {
                     f.locs[k] = l;
                     f.left -= 1;
                     grouped[k] = true;
                 }
-                pass1.push((g, rows, extra));
+                f.locs.extend(extra);
             }
         }
         for k in 0..n {
@@ -564,48 +563,8 @@ impl<'a> FrameWorker<'a> {
             // those that fit badly get a residual search (crate::multi).
             self.fit_until::<E>(None);
             self.recheck_singles::<E>(frame, &grouped);
-            self.refit_groups::<E>(frame, n, &grouped, pass1);
         } else {
             self.fit_until::<E>(Some(frame));
-        }
-    }
-
-    /// Multi-emitter, second pass: each group is fitted again with every
-    /// other emitter of the frame found so far (single fits, the other
-    /// groups' first-pass fits) subtracted from its data, as 3D-DAOSTORM
-    /// fits each emitter with its neighbours' current models in the
-    /// background: spots of a neighbour that is not in the group (a split
-    /// component, or a spot just outside the box) no longer pull its fit.
-    fn refit_groups<E: Estimator>(&mut self, frame: usize, n: usize, grouped: &[bool], pass1: Vec<Pass1>) {
-        let Some(mf) = self.multi.as_mut() else { return };
-        let Some(f) = self.pending.back_mut().filter(|f| f.frame == frame) else {
-            return;
-        };
-        let p = self.cfg.pixel_size_nm;
-        let at = |l: &Localization| (l.x_nm / p, l.y_nm / p, l.photons);
-        // (x px, y px, N) of every trusted emitter, and its group (None: alone).
-        let mut all: Vec<((f64, f64, f64), Option<usize>)> = Vec::new();
-        for (k, l) in f.locs.iter().enumerate() {
-            if l.status.trusted() && (k >= n || !grouped[k]) {
-                all.push((at(l), None));
-            }
-        }
-        for (gi, (_, rows, extra)) in pass1.iter().enumerate() {
-            for l in rows.iter().map(|r| &r.1).chain(extra) {
-                if l.status.trusted() {
-                    all.push((at(l), Some(gi)));
-                }
-            }
-        }
-        let mut others = Vec::new();
-        for (gi, (g, _, _)) in pass1.iter().enumerate() {
-            others.clear();
-            others.extend(all.iter().filter(|e| e.1 != Some(gi)).map(|e| e.0));
-            let (rows, extra) = mf.fit_group::<E>(frame, g, &self.cands, &self.rois, &self.cfg.lm, p, &others);
-            for (k, l) in rows {
-                f.locs[k] = l;
-            }
-            f.locs.extend(extra);
         }
     }
 
@@ -625,7 +584,7 @@ impl<'a> FrameWorker<'a> {
             if g || !crate::multi::worth_a_second_look(&f.locs[k]) {
                 continue;
             }
-            let (rows, extra) = mf.fit_group::<E>(frame, &[k], &self.cands, &self.rois, &self.cfg.lm, p, &[]);
+            let (rows, extra) = mf.fit_group::<E>(frame, &[k], &self.cands, &self.rois, &self.cfg.lm, p);
             if extra.is_empty() {
                 continue;
             }
@@ -664,9 +623,6 @@ impl<'a> FrameWorker<'a> {
         }
     }
 }
-
-/// A group's first-pass fit: its candidates, their rows and the added emitters' rows.
-type Pass1 = (Vec<usize>, Vec<(usize, Localization)>, Vec<Localization>);
 
 /// Marks [`LocStatus::Duplicate`] every trusted fit of a frame that lies
 /// within 1 px of a trusted fit with a higher detection SNR: two candidates

@@ -330,7 +330,7 @@ impl MultiFitter {
         }
     }
 
-    /// The PSF width (px) the joint model fixes.
+    /// Sets the PSF width (px) the joint model fixes.
     pub(crate) fn set_sigma_px(&mut self, sigma_px: f64) {
         self.sigma_px = sigma_px;
     }
@@ -400,38 +400,6 @@ impl MultiFitter {
         }
     }
 
-    /// Subtracts the spots of `others` (x px, y px, N e⁻, frame
-    /// coordinates; width σ) from the box's covered pixels, those within 4σ.
-    fn subtract(&mut self, others: &[(f64, f64, f64)]) {
-        let (bx, reach) = (self.bx, 4.0 * self.sigma_px);
-        let s2 = std::f64::consts::SQRT_2 * self.sigma_px;
-        let (mut ex, mut ey) = ([0.0f64; MAX_SIDE], [0.0f64; MAX_SIDE]);
-        let profile = |e: &mut [f64; MAX_SIDE], v: f64, n: usize| {
-            let mut lo = libm::erf(-v / s2);
-            for (i, slot) in e.iter_mut().enumerate().take(n) {
-                let hi = libm::erf((i as f64 + 1.0 - v) / s2);
-                *slot = 0.5 * (hi - lo);
-                lo = hi;
-            }
-        };
-        for &(x, y, n) in others {
-            let (x, y) = (x - bx.c0 as f64, y - bx.r0 as f64);
-            if !(x > -reach && x < bx.w as f64 + reach && y > -reach && y < bx.h as f64 + reach) || !n.is_finite() {
-                continue;
-            }
-            profile(&mut ex, x, bx.w);
-            profile(&mut ey, y, bx.h);
-            for r in 0..bx.h {
-                for c in 0..bx.w {
-                    let i = r * bx.w + c;
-                    if self.covered[i] {
-                        self.d[i] -= (n * ex[c] * ey[r]) as f32;
-                    }
-                }
-            }
-        }
-    }
-
     /// The most significant peak of the residual d − μ of fit `f` at least
     /// 1 px from every emitter: (x, y) px in the box and its SNR.
     fn residual_peak(&mut self, f: &Joint) -> Option<Candidate> {
@@ -486,8 +454,6 @@ impl MultiFitter {
     /// jointly (see the module docs). Returns the rows of its candidates
     /// (by index; a candidate whose emitter did not pay for itself gets
     /// status 7 duplicate) and the rows of emitters added from the residual.
-    /// `others` (x px, y px, N e⁻ in frame coordinates) are emitters fitted
-    /// elsewhere whose spots are subtracted from the box's data first.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn fit_group<E: Estimator>(
         &mut self,
@@ -497,7 +463,6 @@ impl MultiFitter {
         store: &RoiStore,
         lm: &LmConfig,
         pixel_size_nm: f64,
-        others: &[(f64, f64, f64)],
     ) -> (Vec<(usize, Localization)>, Vec<Localization>) {
         let bx = bounds_of(&store.meta, group);
         self.bx = bx;
@@ -540,7 +505,6 @@ impl MultiFitter {
             rn_w += a;
         }
         meta.rn_mean = if rn_w > 0.0 { rn_sum / rn_w } else { 0.0 };
-        self.subtract(others);
         let pb = meta.bounds();
         let pos: Vec<(f64, f64)> = group
             .iter()
