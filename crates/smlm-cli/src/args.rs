@@ -407,9 +407,11 @@ pub struct LocalizeArgs {
     /// PSF (5 at 70 nm pixels and FWHM 230 nm, 3 at 100 nm).
     #[arg(long)]
     pub roi_half_size: Option<usize>,
-    /// Minimum distance between candidates (px).
-    #[arg(long, default_value_t = 3)]
-    pub min_distance: usize,
+    /// Minimum distance between candidates (px); default 3, or 1 with
+    /// --multi-emitter (close pairs both become candidates and are fitted
+    /// jointly; at 2 emitters/µm² the Jaccard index is 0.88 at 3 px, 0.91 at 1).
+    #[arg(long, value_name = "PX")]
+    pub min_distance: Option<usize>,
     /// Expected PSF full width at half maximum (nm): detection filter and fit start.
     #[arg(long, value_name = "NM", default_value_t = 230.0)]
     pub psf_fwhm: f64,
@@ -447,6 +449,19 @@ pub struct LocalizeArgs {
     /// neighbouring ratios) holds its ratio ± 2 errors, else 0.
     #[arg(long, value_name = "R1,R2,…", value_delimiter = ',', requires = "split")]
     pub dyes: Vec<f64>,
+    /// Fit overlapping spots jointly (2-D, constant background): candidates
+    /// whose ROIs overlap share one fit, emitters are added where the
+    /// residual has a significant peak (3D-DAOSTORM, PYME) and kept only if
+    /// they pass a likelihood-ratio test; the table gets a `group_size` column.
+    #[arg(long)]
+    pub multi_emitter: bool,
+    /// The most emitters in one joint fit (1 to 8).
+    #[arg(long, value_name = "N", default_value_t = 5, requires = "multi_emitter")]
+    pub max_emitters: usize,
+    /// An emitter is kept only if removing it raises the fit's cost (χ² or
+    /// deviance) by at least this much (default: the χ²(3 dof) 99.9 % quantile).
+    #[arg(long, value_name = "CHI2", default_value_t = smlm_pipeline::multi::CHI2_3DOF_999, requires = "multi_emitter")]
+    pub emitter_threshold: f64,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]

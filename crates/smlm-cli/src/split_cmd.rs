@@ -142,7 +142,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
             .roi_half_size
             .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(sigma_nm / pixel_size_nm)),
         threshold_snr: a.threshold,
-        min_distance_px: a.min_distance,
+        min_distance_px: a.min_distance.unwrap_or(3),
         estimator: match a.estimator {
             EstimatorArg::Wls => EstimatorKind::Wls,
             EstimatorArg::Mle => EstimatorKind::Mle,

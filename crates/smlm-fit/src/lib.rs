@@ -29,6 +29,7 @@ pub mod gauss2d_plane;
 pub mod linalg;
 pub mod lm;
 pub mod model;
+pub mod multi;
 pub mod spline;
 pub mod two_color;
 
@@ -41,5 +42,6 @@ pub use gauss2d_fixed::Gauss2dFixedSigma;
 pub use gauss2d_plane::Gauss2dPlane;
 pub use lm::{crlb, fisher, fit, fit_within, FitOutput, FitStatus, LmConfig, PositionBox};
 pub use model::{NormalEq, PsfModel, Roi};
+pub use multi::MultiGauss2d;
 pub use spline::{PsfVolume, Spline3d, SplineLanes, SplinePsf};
 pub use two_color::TwoColor;

@@ -263,6 +263,7 @@ pub fn read_split_csv(path: &Path) -> Result<Vec<SplitLoc>, IoError> {
             z_nm: f64::NAN,
             unc_z_nm: f64::NAN,
             crlb_z_nm: f64::NAN,
+            group_size: 1,
         };
         rows.push(SplitLoc {
             loc,

@@ -759,6 +759,7 @@ fn fit_one(
         z_nm: f64::NAN,
         unc_z_nm: f64::NAN,
         crlb_z_nm: f64::NAN,
+        group_size: 1,
         sigma_nm: t[6] * p,
         photons: t[2] + t[3],
         background: t[4],
