@@ -176,6 +176,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
     smlm_io::write_split_csv(&a.out, &rows)?;
+    let png = smlm_validate::split_plots::write(&a.out, &rows, &cfg.dyes)?;
     let record_path = smlm_io::record::sidecar_path(&a.out);
     let mut rec = smlm_io::Record::new();
     rec.set("smlm", env!("CARGO_PKG_VERSION"))
@@ -213,7 +214,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         format!("; {}, unassigned {}", parts.join(", "), s.by_dye[0])
     };
     eprintln!(
-        "localized {} candidates in {} frames ({}, {mode}, {}, joint two-channel fits, {} threads): wrote {}{dyes}; {} near a channel edge not fitted; {:.1} s, {:.0} loc/s; wrote {} and {}",
+        "localized {} candidates in {} frames ({}, {mode}, {}, joint two-channel fits, {} threads): wrote {}{dyes}; {} near a channel edge not fitted; {:.1} s, {:.0} loc/s; wrote {}, {} and {}",
         s.localizations,
         s.frames,
         layout.name(),
@@ -224,6 +225,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         secs,
         s.localizations as f64 / secs.max(1e-9),
         a.out.display(),
+        png.display(),
         record_path.display()
     );
     Ok(())

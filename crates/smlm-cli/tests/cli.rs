@@ -1455,6 +1455,7 @@ fn split_run(dir: &Path, split: &str, shift: &str, uncorrected: bool) {
     }
     ok(&args);
     assert!(csv.with_extension("yaml").exists());
+    assert!(dir.join("locs.ratio.png").exists());
     let locs = smlm_io::read_split_csv(&csv).unwrap();
     let truth = split_truth(&sim.join("truth.csv"));
     let (mut found, mut correct, mut se, mut cr) = (0usize, 0usize, 0.0, 0.0);

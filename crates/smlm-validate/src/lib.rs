@@ -15,6 +15,7 @@ pub mod experiment;
 pub mod figures;
 pub mod psf_plots;
 pub mod report;
+pub mod split_plots;
 
 pub use experiment::{run_condition, Condition, Correction, Outcome, TruePsf};
 pub use figures::{run_all, Check, Figure, Scale};
