@@ -189,3 +189,43 @@ pub fn truth_crlb(
         })
         .collect()
 }
+
+/// Detection and accuracy at high density, as the SMLM challenge scores
+/// them (Sage et al., Nat. Methods 2019).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct DensityScore {
+    /// Jaccard index TP/(TP + FP + FN) (%), matches within the tolerance.
+    pub jaccard_pct: f64,
+    /// Lateral RMSE of the matched pairs, √(mean dx² + dy²) (nm).
+    pub rmse_nm: f64,
+    /// That RMSE over the rms CRLB the fits report for the same coordinates.
+    pub rmse_over_crlb: f64,
+    /// Lateral efficiency E = 100 − √((100 − J)² + α²·RMSE²), α = 1 %/nm.
+    pub efficiency: f64,
+    pub recall: f64,
+    pub precision: f64,
+}
+
+/// [`DensityScore`] of `locs` against `truth`, one-to-one matches within
+/// `radius_nm` (250 nm in the SMLM challenge).
+pub fn density_score(truth: &[TruthRow], locs: &[Localization], radius_nm: f64) -> DensityScore {
+    let (pairs, det) = match_locs(truth, locs, radius_nm);
+    let tp = det.matched as f64;
+    let (fp, fn_) = ((det.locs - det.matched) as f64, (det.truths - det.matched) as f64);
+    let jaccard_pct = 100.0 * tp / (tp + fp + fn_).max(1.0);
+    let (mut se, mut cr) = (0.0, 0.0);
+    for &(i, j) in &pairs {
+        let (t, l) = (&truth[i], &locs[j]);
+        se += (l.x_nm - t.x_nm).powi(2) + (l.y_nm - t.y_nm).powi(2);
+        cr += l.crlb_x_nm.powi(2) + l.crlb_y_nm.powi(2);
+    }
+    let rmse_nm = (se / tp).sqrt();
+    DensityScore {
+        jaccard_pct,
+        rmse_nm,
+        rmse_over_crlb: (se / cr).sqrt(),
+        efficiency: 100.0 - ((100.0 - jaccard_pct).powi(2) + rmse_nm.powi(2)).sqrt(),
+        recall: det.recall(),
+        precision: det.precision(),
+    }
+}

@@ -6,7 +6,7 @@
 //! E = 100 − √((100 − J)² + α²·RMSE²), α = 1 %/nm. Run with --release.
 
 use smlm_core::{LocStatus, Localization, MemorySource, TruthRow};
-use smlm_pipeline::eval::match_locs;
+use smlm_pipeline::eval::{density_score, DensityScore};
 use smlm_pipeline::{LocalizeConfig, MultiEmitter};
 use smlm_sim::scene::{Layout, Psf, Scene, SceneSpec};
 use smlm_sim::{CameraSpec, SimCamera};
@@ -15,6 +15,10 @@ const PIXEL_NM: f64 = 100.0;
 const SIDE_PX: usize = 64;
 const MARGIN_PX: f64 = 4.0;
 const TOLERANCE_NM: f64 = 250.0;
+
+fn score(truth: &[TruthRow], locs: &[Localization]) -> DensityScore {
+    density_score(truth, locs, TOLERANCE_NM)
+}
 
 /// A movie of `frames` frames at `density` emitters/µm² (random layout), or
 /// on a grid `grid_px` apart; its frames (ADU), truth and camera.
@@ -83,43 +87,6 @@ fn run(src: &mut MemorySource, cam: &SimCamera, cfg: &LocalizeConfig) -> (Vec<Lo
     (locs, s)
 }
 
-/// Jaccard (%), lateral RMSE (nm, √(mean dx² + dy²)), RMSE over the rms CRLB
-/// of the same coordinates, efficiency, recall, precision.
-#[derive(Debug, Clone, Copy)]
-struct Score {
-    jaccard: f64,
-    rmse_nm: f64,
-    rmse_over_crlb: f64,
-    efficiency: f64,
-    recall: f64,
-    precision: f64,
-}
-
-fn score(truth: &[TruthRow], locs: &[Localization]) -> Score {
-    let (pairs, det) = match_locs(truth, locs, TOLERANCE_NM);
-    let (tp, fp, fn_) = (
-        det.matched as f64,
-        (det.locs - det.matched) as f64,
-        (det.truths - det.matched) as f64,
-    );
-    let jaccard = 100.0 * tp / (tp + fp + fn_);
-    let (mut se, mut cr) = (0.0, 0.0);
-    for &(i, j) in &pairs {
-        let (t, l) = (&truth[i], &locs[j]);
-        se += (l.x_nm - t.x_nm).powi(2) + (l.y_nm - t.y_nm).powi(2);
-        cr += l.crlb_x_nm.powi(2) + l.crlb_y_nm.powi(2);
-    }
-    let rmse_nm = (se / tp).sqrt();
-    Score {
-        jaccard,
-        rmse_nm,
-        rmse_over_crlb: (se / cr).sqrt(),
-        efficiency: 100.0 - ((100.0 - jaccard).powi(2) + rmse_nm.powi(2)).sqrt(),
-        recall: det.recall(),
-        precision: det.precision(),
-    }
-}
-
 #[test]
 fn high_density_table_single_vs_multi() {
     println!(
@@ -140,16 +107,31 @@ fn high_density_table_single_vs_multi() {
         let (a, b) = (score(&truth, &one), score(&truth, &multi));
         println!(
             "{density:>4} | {:5.1} {:5.1} {:5.2} {:5.1} | {:5.1} {:5.1} {:5.2} {:5.1}",
-            a.jaccard, a.rmse_nm, a.rmse_over_crlb, a.efficiency, b.jaccard, b.rmse_nm, b.rmse_over_crlb, b.efficiency,
+            a.jaccard_pct,
+            a.rmse_nm,
+            a.rmse_over_crlb,
+            a.efficiency,
+            b.jaccard_pct,
+            b.rmse_nm,
+            b.rmse_over_crlb,
+            b.efficiency,
         );
         assert!(multi.iter().all(|l| l.status.trusted() && l.group_size >= 1));
         rows.push((density, a, b));
     }
     for (density, a, b) in rows {
         // Multi-emitter fitting finds more at every density, and more accurately.
-        assert!(b.jaccard > a.jaccard && b.rmse_nm < a.rmse_nm, "{density}: {a:?} {b:?}");
+        assert!(
+            b.jaccard_pct > a.jaccard_pct && b.rmse_nm < a.rmse_nm,
+            "{density}: {a:?} {b:?}"
+        );
         if density == 2.0 {
-            assert!(b.jaccard >= a.jaccard + 10.0, "Jaccard {} vs {}", b.jaccard, a.jaccard);
+            assert!(
+                b.jaccard_pct >= a.jaccard_pct + 10.0,
+                "Jaccard {} vs {}",
+                b.jaccard_pct,
+                a.jaccard_pct
+            );
         }
         if density == 0.5 {
             // Few unresolvable pairs: the errors are those the joint model

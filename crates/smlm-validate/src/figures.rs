@@ -81,13 +81,14 @@ fn info(name: impl Into<String>, passed: bool, detail: impl Into<String>) -> Che
 pub fn run_all(scale: Scale, threads: usize, progress: &mut dyn FnMut(&str)) -> Vec<Figure> {
     let mut out = Vec::new();
     type FigFn = fn(Scale, usize) -> Figure;
-    let figs: [(&str, FigFn); 6] = [
+    let figs: [(&str, FigFn); 7] = [
         ("Fig. 2", fig2),
         ("Fig. 3", fig3),
         ("Fig. 4", fig4),
         ("Fig. 5", fig5),
         ("Fig. 6", fig6),
         ("Fig. 7", fig7),
+        ("Multi-emitter", crate::density::fig_multi),
     ];
     for (name, f) in figs {
         progress(&format!("{name}: simulating…"));

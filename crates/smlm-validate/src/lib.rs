@@ -11,6 +11,7 @@
 
 pub mod advise;
 pub mod bench;
+pub mod density;
 pub mod experiment;
 pub mod figures;
 pub mod psf_plots;
