@@ -31,7 +31,7 @@ pub enum Command {
     Crlb(CrlbArgs),
     /// Run the whole method on simulated data and print what sCMOS correction does.
     Demo(DemoArgs),
-    /// Run the paper's simulation studies (Figs 2–7): CSV tables, PNG plots, index.md.
+    /// Run the paper's simulation studies (Figs 2–7) and the multi-emitter density study: CSV tables, PNG plots, index.md.
     Validate(ValidateArgs),
     /// Predict what uncorrected fitting would cost on your camera at your photon levels.
     Advise(AdviseArgs),

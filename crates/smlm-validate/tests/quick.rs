@@ -7,7 +7,7 @@ use smlm_validate::{run_all, Scale};
 #[test]
 fn quick_validation_passes_its_checks_and_writes_the_report() {
     let figs = run_all(Scale::Quick, 2, &mut |m| eprintln!("{m}"));
-    assert_eq!(figs.len(), 6);
+    assert_eq!(figs.len(), 7);
     let mut failed = Vec::new();
     for f in &figs {
         assert!(!f.checks.is_empty(), "{} has no checks", f.id);
@@ -38,6 +38,8 @@ fn quick_validation_passes_its_checks_and_writes_the_report() {
         "fig7_axial_precision.png",
         "fig7_3d_spline.csv",
         "fig7_spline_axial_precision.png",
+        "multi_emitter_density.csv",
+        "multi_emitter_density.png",
     ] {
         assert!(dir.path().join(f).exists(), "{f} missing");
     }
