@@ -39,6 +39,18 @@ fn p(path: &Path) -> &str {
     path.to_str().unwrap()
 }
 
+/// A seeded uniform generator for the tables the tests make.
+struct Xorshift(u64);
+
+impl Xorshift {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 fn read_map(path: &Path) -> Vec<f32> {
     smlm_io::read_map(path).unwrap().2
 }
@@ -1443,13 +1455,8 @@ fn render_and_filter_a_table() {
 fn drift_correction_of_a_table() {
     use smlm_core::LocSink;
     let t = tempfile::tempdir().unwrap();
-    let mut s = 99u64;
-    let mut u = || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut r = Xorshift(99);
+    let mut u = || r.uniform();
     let sites: Vec<(f64, f64)> = (0..200).map(|_| (8000.0 * u(), 8000.0 * u())).collect();
     let locs_path = t.path().join("drifting.csv");
     let mut w = smlm_io::CsvLocWriter::create(&locs_path).unwrap();
@@ -1511,13 +1518,8 @@ fn drift_correction_of_a_table() {
 fn frc_of_a_table() {
     use smlm_core::LocSink;
     let t = tempfile::tempdir().unwrap();
-    let mut s = 17u64;
-    let mut u = || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut r = Xorshift(17);
+    let mut u = || r.uniform();
     let path = t.path().join("sites.csv");
     let mut w = smlm_io::CsvLocWriter::create(&path).unwrap();
     for k in 0..1500 {
