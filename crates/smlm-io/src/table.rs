@@ -112,38 +112,27 @@ pub struct CsvLocWriter {
 impl CsvLocWriter {
     /// Creates the (temporary) output and writes the header.
     pub fn create(path: &Path) -> Result<Self, IoError> {
-        Self::create_with(path, false)
+        Self::create_with(path, false, false)
     }
 
     /// [`create`](Self::create) for 3-D localizations (`z [nm]` and its errors).
     pub fn create_3d(path: &Path) -> Result<Self, IoError> {
-        Self::create_with(path, true)
-    }
-
-    fn create_with(path: &Path, three_d: bool) -> Result<Self, IoError> {
-        let mut out = AtomicFile::create(path)?;
-        let header = if three_d { LOC_HEADER_3D } else { LOC_HEADER };
-        out.write_all(header.as_bytes())
-            .and_then(|_| out.write_all(b"\n"))
-            .map_err(|e| out.write_err(e))?;
-        Ok(CsvLocWriter {
-            out: Some(out),
-            path: path.to_path_buf(),
-            line: Vec::with_capacity(256),
-            rows: 0,
-            three_d,
-            group_size: false,
-        })
+        Self::create_with(path, true, false)
     }
 
     /// Creates the table (2-D or `three_d`) with a last column
     /// `"group_size"`: the emitters in each row's joint fit (multi-emitter
     /// fitting; 1 for a spot fitted alone).
     pub fn create_with_group_size(path: &Path, three_d: bool) -> Result<Self, IoError> {
+        Self::create_with(path, three_d, true)
+    }
+
+    fn create_with(path: &Path, three_d: bool, group_size: bool) -> Result<Self, IoError> {
         let mut out = AtomicFile::create(path)?;
         let header = if three_d { LOC_HEADER_3D } else { LOC_HEADER };
+        let end: &[u8] = if group_size { b",\"group_size\"\n" } else { b"\n" };
         out.write_all(header.as_bytes())
-            .and_then(|_| out.write_all(b",\"group_size\"\n"))
+            .and_then(|_| out.write_all(end))
             .map_err(|e| out.write_err(e))?;
         Ok(CsvLocWriter {
             out: Some(out),
@@ -151,7 +140,7 @@ impl CsvLocWriter {
             line: Vec::with_capacity(256),
             rows: 0,
             three_d,
-            group_size: true,
+            group_size,
         })
     }
 
