@@ -49,6 +49,23 @@ impl Xorshift {
         self.0 ^= self.0 << 17;
         (self.0 >> 11) as f64 / (1u64 << 53) as f64
     }
+
+    /// A standard normal draw (Box–Muller).
+    fn normal(&mut self) -> f64 {
+        (-2.0 * self.uniform().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * self.uniform()).cos()
+    }
+
+    /// A localization of the site (x, y) nm in `frame`, with precision σ nm.
+    fn localize(&mut self, x: f64, y: f64, sigma: f64, frame: usize) -> smlm_core::Localization {
+        smlm_core::Localization {
+            frame,
+            x_nm: x + sigma * self.normal(),
+            y_nm: y + sigma * self.normal(),
+            unc_x_nm: sigma,
+            unc_y_nm: sigma,
+            ..Default::default()
+        }
+    }
 }
 
 fn read_map(path: &Path) -> Vec<f32> {
@@ -1456,28 +1473,15 @@ fn drift_correction_of_a_table() {
     use smlm_core::LocSink;
     let t = tempfile::tempdir().unwrap();
     let mut r = Xorshift(99);
-    let mut u = || r.uniform();
-    let sites: Vec<(f64, f64)> = (0..200).map(|_| (8000.0 * u(), 8000.0 * u())).collect();
+    let sites: Vec<(f64, f64)> = (0..200).map(|_| (8000.0 * r.uniform(), 8000.0 * r.uniform())).collect();
     let locs_path = t.path().join("drifting.csv");
     let mut w = smlm_io::CsvLocWriter::create(&locs_path).unwrap();
     let frames = 4000;
     for f in 0..frames {
         let dx = 300.0 * f as f64 / frames as f64;
         for &(x, y) in &sites {
-            if u() < 0.02 {
-                let g = |u: &mut dyn FnMut() -> f64| {
-                    (-2.0 * u().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * u()).cos()
-                };
-                let (ex, ey) = (8.0 * g(&mut u), 8.0 * g(&mut u));
-                w.push(&smlm_core::Localization {
-                    frame: f,
-                    x_nm: x + dx + ex,
-                    y_nm: y + ey,
-                    unc_x_nm: 8.0,
-                    unc_y_nm: 8.0,
-                    ..Default::default()
-                })
-                .unwrap();
+            if r.uniform() < 0.02 {
+                w.push(&r.localize(x + dx, y, 8.0, f)).unwrap();
             }
         }
     }
@@ -1519,23 +1523,12 @@ fn frc_of_a_table() {
     use smlm_core::LocSink;
     let t = tempfile::tempdir().unwrap();
     let mut r = Xorshift(17);
-    let mut u = || r.uniform();
     let path = t.path().join("sites.csv");
     let mut w = smlm_io::CsvLocWriter::create(&path).unwrap();
     for k in 0..1500 {
-        let (x, y) = (4000.0 * u(), 4000.0 * u());
+        let (x, y) = (4000.0 * r.uniform(), 4000.0 * r.uniform());
         for j in 0..20 {
-            let mut g = || (-2.0 * u().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * u()).cos();
-            let (ex, ey) = (12.0 * g(), 12.0 * g());
-            w.push(&smlm_core::Localization {
-                frame: k * 20 + j,
-                x_nm: x + ex,
-                y_nm: y + ey,
-                unc_x_nm: 12.0,
-                unc_y_nm: 12.0,
-                ..Default::default()
-            })
-            .unwrap();
+            w.push(&r.localize(x, y, 12.0, k * 20 + j)).unwrap();
         }
     }
     w.finish().unwrap();
