@@ -230,7 +230,7 @@ fn localize_writes_thunderstorm_csv_with_the_pixel_centre_convention() {
     let text = std::fs::read_to_string(&csv).unwrap();
     let header = text.lines().next().unwrap();
     assert!(header.starts_with(
-        r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]""#
+        r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty_xy [nm]""#
     ));
     let locs = smlm_io::read_locs_csv(&csv).unwrap();
     let truth = smlm_io::read_truth_csv(&sim.join("truth.csv")).unwrap();
@@ -1871,4 +1871,55 @@ fn multi_emitter_localize_writes_group_sizes_with_maps_and_uncorrected() {
     refuse(&["--multi-emitter", "--emitter-threshold", "-1"], "threshold");
     refuse(&["--multi-emitter", "--roi-half-size", "12"], "half size");
     refuse(&["--max-emitters", "3"], "--multi-emitter");
+}
+
+/// Picasso 0.11.3's `csv2hdf` takes smlm's 2-D CSV (ThunderSTORM's
+/// `uncertainty_xy [nm]` header) with the same rows and coordinates. Needs
+/// Picasso (`bash bench/setup_picasso.sh`); skipped with a message without it.
+#[test]
+fn picasso_csv2hdf_reads_smlm_tables() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let (picasso, python) = (
+        root.join("bench/.venv/bin/picasso"),
+        root.join("bench/.venv/bin/python"),
+    );
+    if !picasso.exists() || !python.exists() {
+        eprintln!(
+            "skipped: no Picasso at {} (bash bench/setup_picasso.sh installs it)",
+            picasso.display()
+        );
+        return;
+    }
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "64x64", "--frames", "10"]);
+    let locs = t.path().join("locs.csv");
+    ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--out",
+        p(&locs),
+    ]);
+    let o = Command::new(&picasso)
+        .args(["csv2hdf", "-p", "70", p(&locs)])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "csv2hdf: {}", String::from_utf8_lossy(&o.stderr));
+    let h5 = t.path().join("locs_locs.hdf5");
+    let script = format!(
+        "import h5py; l = h5py.File('{}', 'r')['locs'][:]; print(len(l)); print(' '.join(repr(float(v)) for v in l['x'][:5]))",
+        h5.display()
+    );
+    let o = Command::new(&python).args(["-c", &script]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    let mut lines = out.lines();
+    let table = smlm_io::read_locs_csv(&locs).unwrap();
+    assert_eq!(lines.next().unwrap().parse::<usize>().unwrap(), table.len());
+    for (v, l) in lines.next().unwrap().split(' ').zip(&table) {
+        let x_px: f64 = v.parse().unwrap();
+        assert!((x_px * 70.0 - l.x_nm).abs() < 0.01, "{x_px} px vs {} nm", l.x_nm);
+    }
 }

@@ -120,7 +120,7 @@ impl Localization {
         self.status.trusted()
     }
 
-    /// The ThunderSTORM "uncertainty [nm]": the mean of the x and y errors.
+    /// The ThunderSTORM "uncertainty_xy [nm]": the mean of the x and y errors.
     pub fn uncertainty_nm(&self) -> f64 {
         0.5 * (self.unc_x_nm + self.unc_y_nm)
     }

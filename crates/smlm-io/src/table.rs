@@ -13,12 +13,12 @@ use smlm_core::{LocSink, LocStatus, Localization, TruthRow};
 use crate::{AtomicFile, IoError};
 
 /// The header of a localization table (one line, no newline).
-pub const LOC_HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
+pub const LOC_HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty_xy [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
 
 /// The header of a 3-D localization table: `z [nm]` after `y [nm]` (as
 /// ThunderSTORM writes 3-D tables), its uncertainty and CRLB after the
 /// lateral ones.
-pub const LOC_HEADER_3D: &str = r#""id","frame","x [nm]","y [nm]","z [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","uncertainty_z [nm]","crlb_x [nm]","crlb_y [nm]","crlb_z [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
+pub const LOC_HEADER_3D: &str = r#""id","frame","x [nm]","y [nm]","z [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty_xy [nm]","uncertainty_x [nm]","uncertainty_y [nm]","uncertainty_z [nm]","crlb_x [nm]","crlb_y [nm]","crlb_z [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
 
 /// The header of a 3-D ground-truth table (one line, no newline).
 pub const TRUTH_HEADER_3D: &str = r#""frame","x [nm]","y [nm]","z [nm]","photons","background""#;
@@ -463,7 +463,8 @@ fn required(r: &CsvReader, cols: &Columns<'_>, name: &str) -> Result<usize, IoEr
 /// Reads a localization table written by [`CsvLocWriter`] or by
 /// ThunderSTORM. Columns are found by name, in any order; `frame`, `x [nm]`
 /// and `y [nm]` are required. Absent float columns read as NaN (an absent
-/// `uncertainty_x/_y [nm]` falls back to `uncertainty [nm]`), absent `dof`
+/// `uncertainty_x/_y [nm]` falls back to `uncertainty_xy [nm]`, or an older
+/// ThunderSTORM's `uncertainty [nm]`), absent `dof`
 /// `iterations` and `saturated_px` as 0, absent `group_size` as 1, absent `status` as ok (a table of
 /// an earlier release: its `converged` column 0 reads as the iteration cap).
 pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
@@ -477,7 +478,7 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
     let photons = c.find(&["intensity [photon]"]);
     let offset = c.find(&["offset [photon]"]);
     let bkgstd = c.find(&["bkgstd [photon]"]);
-    let unc = c.find(&["uncertainty [nm]", "uncertainty_xy [nm]"]);
+    let unc = c.find(&["uncertainty_xy [nm]", "uncertainty [nm]"]);
     let unc_x = c.find(&["uncertainty_x [nm]"]);
     let unc_y = c.find(&["uncertainty_y [nm]"]);
     let crlb_x = c.find(&["crlb_x [nm]"]);
@@ -497,7 +498,7 @@ pub fn read_locs_csv(path: &Path) -> Result<Vec<Localization>, IoError> {
 
     let mut locs = Vec::new();
     while r.next_record()? {
-        let u = parse_f64(&r, unc, "uncertainty [nm]")?;
+        let u = parse_f64(&r, unc, "uncertainty_xy [nm]")?;
         let mut loc = Localization {
             frame: parse_count(&r, frame, "frame", 1.0)? as usize - 1,
             x_nm: parse_f64(&r, Some(x), "x [nm]")?,

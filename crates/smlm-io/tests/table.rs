@@ -7,7 +7,7 @@ fn tmp() -> tempfile::TempDir {
     tempfile::tempdir().unwrap()
 }
 
-const HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
+const HEADER: &str = r#""id","frame","x [nm]","y [nm]","sigma [nm]","intensity [photon]","offset [photon]","bkgstd [photon]","uncertainty_xy [nm]","uncertainty_x [nm]","uncertainty_y [nm]","crlb_x [nm]","crlb_y [nm]","intensity_err [photon]","snr","chi2","dof","iterations","status","saturated_px""#;
 
 fn loc(k: usize) -> Localization {
     Localization {
@@ -157,7 +157,7 @@ fn thunderstorm_files_and_any_column_order() {
     let p = d.path().join("ts.csv");
     fs::write(
         &p,
-        "\u{feff}\"id\",\"frame\",\"x [nm]\",\"y [nm]\",\"sigma [nm]\",\"intensity [photon]\",\"offset [photon]\",\"bkgstd [photon]\",\"uncertainty [nm]\"\r\n\
+        "\u{feff}\"id\",\"frame\",\"x [nm]\",\"y [nm]\",\"sigma [nm]\",\"intensity [photon]\",\"offset [photon]\",\"bkgstd [photon]\",\"uncertainty_xy [nm]\"\r\n\
          1.0,1.0,100.5,200.25,120.0,900.0,10.0,3.0,12.0\r\n\
          2.0,3.0,101.5,201.25,121.0,901.0,11.0,3.5,13.0\r\n\r\n",
     )

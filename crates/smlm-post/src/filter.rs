@@ -32,7 +32,7 @@ const COLUMNS: &[(&str, &str, Getter)] = &[
     ("intensity", "intensity [photon]", |l| l.photons),
     ("offset", "offset [photon]", |l| l.background),
     ("bkgstd", "bkgstd [photon]", |l| l.bkgstd),
-    ("uncertainty", "uncertainty [nm]", |l| l.uncertainty_nm()),
+    ("uncertainty", "uncertainty_xy [nm]", |l| l.uncertainty_nm()),
     ("uncertainty_x", "uncertainty_x [nm]", |l| l.unc_x_nm),
     ("uncertainty_y", "uncertainty_y [nm]", |l| l.unc_y_nm),
     ("uncertainty_z", "uncertainty_z [nm]", |l| l.unc_z_nm),
