@@ -189,9 +189,7 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
     if a.out.extension().is_none_or(|e| e != "toml") {
         bail!("--out {} must name a .toml file (the smlm-psf format)", a.out.display());
     }
-    let same =
-        |x: &Path, y: &Path| matches!((std::fs::canonicalize(x), std::fs::canonicalize(y)), (Ok(p), Ok(q)) if p == q);
-    if same(&a.out, &a.beads) {
+    if same_file(&a.out, &a.beads) {
         bail!("--out {} is the bead stack; choose another file", a.out.display());
     }
     let tiff = open_movie(&a.beads)?;
@@ -312,14 +310,23 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
     Ok(())
 }
 
+/// Whether two paths name one existing file.
+fn same_file(a: &Path, b: &Path) -> bool {
+    matches!((std::fs::canonicalize(a), std::fs::canonicalize(b)), (Ok(x), Ok(y)) if x == y)
+}
+
+/// Refuses an output table that would replace its input table.
+fn check_table_output(out: &Path, input: &Path) -> Result<()> {
+    if same_file(out, input) {
+        bail!("--out {} is the input table; choose another file", out.display());
+    }
+    Ok(())
+}
+
 /// Refuses an output path that would replace the input movie or a file of
 /// the camera directory.
 fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
-    let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
-        (Ok(x), Ok(y)) => x == y,
-        _ => false,
-    };
-    if same(out, movie) {
+    if same_file(out, movie) {
         bail!("--out {} is the input movie; choose another file", out.display());
     }
     // The table's run record goes beside it as <stem>.yaml.
@@ -331,7 +338,7 @@ fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
             record.display()
         );
     }
-    if record == smlm_io::record::sidecar_path(movie) || same(&record, &smlm_io::record::sidecar_path(movie)) {
+    if record == smlm_io::record::sidecar_path(movie) || same_file(&record, &smlm_io::record::sidecar_path(movie)) {
         bail!(
             "--out {}: its run record {} would replace the movie's record; choose another name",
             out.display(),
@@ -345,7 +352,7 @@ fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
         "flatfield.tif",
         "blemish.tif",
     ] {
-        if same(out, &camera.join(name)) {
+        if same_file(out, &camera.join(name)) {
             bail!(
                 "--out {} would replace the camera's {name}; choose another file",
                 out.display()
@@ -939,10 +946,7 @@ fn write_table(path: &Path, locs: &[smlm_core::Localization]) -> Result<()> {
 
 fn drift(a: DriftArgs) -> Result<()> {
     use smlm_post::drift::{estimate, write_trace, DriftSpec};
-    let same = matches!((std::fs::canonicalize(&a.out), std::fs::canonicalize(&a.locs)), (Ok(p), Ok(q)) if p == q);
-    if same {
-        bail!("--out {} is the input table; choose another file", a.out.display());
-    }
+    check_table_output(&a.out, &a.locs)?;
     let locs = smlm_io::read_locs_csv(&a.locs)?;
     let t0 = std::time::Instant::now();
     let d = estimate(
@@ -1016,10 +1020,7 @@ fn frc(a: FrcArgs) -> Result<()> {
 
 fn filter(a: FilterArgs) -> Result<()> {
     let expr = smlm_post::filter::parse(&a.expr)?;
-    let same = matches!((std::fs::canonicalize(&a.out), std::fs::canonicalize(&a.locs)), (Ok(p), Ok(q)) if p == q);
-    if same {
-        bail!("--out {} is the input table; choose another file", a.out.display());
-    }
+    check_table_output(&a.out, &a.locs)?;
     let locs = smlm_io::read_locs_csv(&a.locs)?;
     let (kept, removed) = smlm_post::filter::apply(&locs, &expr);
     create_parent(&a.out)?;
