@@ -448,9 +448,16 @@ impl<const P: usize> LmLane<P> {
     }
 
     /// The fit's result with Cramér–Rao variances `crlb_var`; a converged
-    /// position outside its box is [`FitStatus::LeftRoi`].
+    /// position outside its box is [`FitStatus::LeftRoi`], and a converged
+    /// fit whose covariance or Fisher information cannot be inverted (a
+    /// variance not finite: a parameter the data do not determine, as an
+    /// emitter stacked on another) is [`FitStatus::Singular`], not a result
+    /// without errors.
     fn done(&self, crlb_var: [f64; P]) -> Step<P> {
         let mut status = self.status;
+        if status == FitStatus::Converged && !self.var.iter().chain(&crlb_var).all(|v| v.is_finite()) {
+            status = FitStatus::Singular;
+        }
         if status == FitStatus::Converged {
             let (x, y) = (self.theta[self.xy.0], self.theta[self.xy.1]);
             if !self.bounds.contains(x, y) {

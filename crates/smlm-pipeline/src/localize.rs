@@ -503,18 +503,20 @@ impl<'a> FrameWorker<'a> {
         // Multi-emitter: groups of overlapping candidates fitted jointly
         // first (the added emitters' rows follow the candidates' rows).
         let mut grouped = Vec::new();
+        let mut joint: Vec<(Vec<usize>, Vec<Localization>)> = Vec::new();
         if let Some(mf) = self.multi.as_mut() {
             grouped.resize(n, false);
             let max = self.cfg.multi.map_or(1, |m| m.max_emitters);
-            for g in crate::multi::groups(&self.rois.meta, &self.cands, max) {
-                let (rows, extra) = mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &self.cfg.lm, p);
+            let link = crate::multi::LINK_SIGMA * mf.sigma_px();
+            for g in crate::multi::groups(&self.rois.meta, &self.cands, max, link) {
+                let (rows, extra) = mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &[], &self.cfg.lm, p);
                 let f = self.pending.back_mut().expect("this frame is pending");
                 for &(k, l) in &rows {
                     f.locs[k] = l;
                     f.left -= 1;
                     grouped[k] = true;
                 }
-                f.locs.extend(extra);
+                joint.push((g, extra));
             }
         }
         for k in 0..n {
@@ -559,38 +561,87 @@ impl<'a> FrameWorker<'a> {
             with_psf5!(&mut self.psf, b => b.fit::<E>(&mut fits, job, self.rois.roi(k)));
         }
         if self.multi.is_some() {
-            // This frame's single fits finish now, while its ROIs are here:
-            // those that fit badly get a residual search (crate::multi).
+            // This frame's single fits finish now, while its ROIs are here.
             self.fit_until::<E>(None);
-            self.recheck_singles::<E>(frame, &grouped);
+            self.refit_jointly::<E>(frame, joint, &grouped);
         } else {
             self.fit_until::<E>(Some(frame));
         }
     }
 
-    /// Multi-emitter: a candidate fitted alone whose fit is poor (its cost
-    /// more than [`crate::multi::SINGLE_COST_SD`] standard deviations above
-    /// its degrees of freedom, or a failed fit) may hide a second emitter
-    /// within the detector's minimum distance: it is fitted again as a
-    /// group of one, and keeps its single fit unless an emitter from the
-    /// residual pays for itself. Fits that look fine are not touched.
-    fn recheck_singles<E: Estimator>(&mut self, frame: usize, grouped: &[bool]) {
+    /// Multi-emitter, once a frame's first fits are done: every group
+    /// (its candidates and the rows of the emitters its residual added), every
+    /// single fit whose ROI overlaps another's, and every other single fit
+    /// that fits poorly (its cost more than [`crate::multi::SINGLE_COST_SD`]
+    /// standard deviations above its degrees of freedom, or a failed fit:
+    /// it may hide a second emitter within the detector's minimum
+    /// distance) is fitted again, in turn, with the light of every other
+    /// trusted fit of the frame (at its latest values) held fixed in its
+    /// box, [`crate::multi::REFIT_PASSES`] times over the frame (as
+    /// 3D-DAOSTORM iterates): a group cut from a dense cluster no longer
+    /// pulls its emitters toward neighbours it does not model, and an
+    /// emitter added in one group is a neighbour, not a new emitter, for
+    /// the next. A poor single fit keeps its single fit unless an emitter
+    /// from the residual paid for itself; isolated good fits are not touched.
+    fn refit_jointly<E: Estimator>(
+        &mut self,
+        frame: usize,
+        mut joint: Vec<(Vec<usize>, Vec<Localization>)>,
+        grouped: &[bool],
+    ) {
         let Some(mf) = self.multi.as_mut() else { return };
         let Some(f) = self.pending.back_mut().filter(|f| f.frame == frame) else {
             return;
         };
         let p = self.cfg.pixel_size_nm;
-        for (k, &g) in grouped.iter().enumerate() {
-            if g || !crate::multi::worth_a_second_look(&f.locs[k]) {
+        let n = f.locs.len();
+        // The single fits refitted, and the rows of the poor ones, kept unless
+        // their refit adds an emitter.
+        let mut kept: Vec<(usize, Localization)> = Vec::new();
+        for (k, c) in crate::multi::crowded(&self.rois.meta).into_iter().enumerate() {
+            if grouped[k] {
                 continue;
             }
-            let (rows, extra) = mf.fit_group::<E>(frame, &[k], &self.cands, &self.rois, &self.cfg.lm, p);
-            if extra.is_empty() {
-                continue;
+            if c {
+                joint.push((vec![k], Vec::new()));
+            } else if crate::multi::worth_a_second_look(&f.locs[k]) {
+                kept.push((joint.len(), f.locs[k]));
+                joint.push((vec![k], Vec::new()));
             }
-            if let Some(&(_, l)) = rows.first() {
-                f.locs[k] = l;
+        }
+        let emitter = |l: &Localization| {
+            (l.status.trusted() && l.photons.is_finite()).then_some((l.x_nm / p, l.y_nm / p, l.photons))
+        };
+        let mut member = vec![usize::MAX; n];
+        for (gi, (g, _)) in joint.iter().enumerate() {
+            for &k in g {
+                member[k] = gi;
             }
+        }
+        let mut nb = Vec::new();
+        for _ in 0..crate::multi::REFIT_PASSES {
+            for gi in 0..joint.len() {
+                nb.clear();
+                nb.extend((0..n).filter(|&k| member[k] != gi).filter_map(|k| emitter(&f.locs[k])));
+                for (gj, (_, extra)) in joint.iter().enumerate() {
+                    if gj != gi {
+                        nb.extend(extra.iter().filter_map(emitter));
+                    }
+                }
+                let g = &joint[gi].0;
+                let (rows, extra) = mf.fit_group::<E>(frame, g, &self.cands, &self.rois, &nb, &self.cfg.lm, p);
+                for (k, l) in rows {
+                    f.locs[k] = l;
+                }
+                joint[gi].1 = extra;
+            }
+        }
+        for (gi, l) in kept {
+            if joint[gi].1.is_empty() {
+                f.locs[joint[gi].0[0]] = l;
+            }
+        }
+        for (_, extra) in joint {
             f.locs.extend(extra);
         }
     }

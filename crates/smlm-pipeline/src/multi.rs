@@ -1,28 +1,37 @@
-//! Multi-emitter fitting (`--multi-emitter`): candidates whose fit ROIs
-//! overlap are fitted jointly, k integrated Gaussians of the run's measured
-//! σ on one constant background ([`MultiGauss2d`]), on the bounding box of
-//! their ROIs (pixels of the box outside every member's ROI are censored:
-//! they carry no weight, as blemishes). Then, as 3D-DAOSTORM's iterative
-//! peak finding (Babcock et al., Opt. Nanoscopy 2012) and PYME's
-//! multi-emitter fit do, emitters are added where the residual d − μ has a
-//! peak that the detector itself finds significant (the same DoG, per-pixel
-//! noise ε² and SNR threshold as on the frame), up to `max_emitters`.
+//! Multi-emitter fitting (`--multi-emitter`): candidates closer than
+//! [`LINK_SIGMA`]·σ whose fit ROIs overlap are fitted jointly, k integrated
+//! Gaussians of the run's measured σ on one constant background
+//! ([`MultiGauss2d`]), on the bounding box of their ROIs (pixels of the box
+//! outside every member's ROI are censored: they carry no weight, as
+//! blemishes). Then, as 3D-DAOSTORM's iterative peak finding (Babcock et
+//! al., Opt. Nanoscopy 2012) and PYME's multi-emitter fit do, emitters are
+//! added where the residual d − μ has a peak that the detector itself finds
+//! significant (the same DoG, per-pixel noise ε² and SNR threshold as on
+//! the frame), and an emitter whose neighbourhood still fits badly is tried
+//! as two (a split along the residual's long axis: a pair closer than ~2σ
+//! leaves no residual peak of its own), up to `max_emitters`.
+//!
+//! Once every fit of a frame is done, each group, each single fit whose ROI
+//! overlaps another's and each poor single fit is fitted again with the
+//! light of all other fits held fixed in its box ([`REFIT_PASSES`] passes,
+//! as 3D-DAOSTORM iterates over all peaks): without that, a group cut from
+//! a dense cluster pulls its emitters toward neighbours it does not model.
 //!
 //! Model selection is a likelihood-ratio test: an emitter stays only if
 //! taking it out raises the fit's cost (the weighted χ² for WLS, the
 //! deviance for the MLE, both −2 ln L up to a constant) by at least
 //! `keep_delta_cost`. Under "no emitter there" the rise is χ²-distributed
 //! with 3 degrees of freedom (its x, y, N), so the default 16.27 is the
-//! 99.9 % quantile: one spurious emitter in a thousand tested. Added
-//! emitters pass the same test before they are accepted, and the weakest
-//! emitter of the final fit is tested (and removed, and the next weakest
-//! tested) until one pays for itself.
+//! 99.9 % quantile: one spurious emitter in a thousand tested. Added and
+//! split emitters pass the same test before they are accepted, and the
+//! weakest emitter of the final fit is tested (and removed, and the next
+//! weakest tested) until one pays for itself.
 //!
-//! A group of one is fitted exactly as without `--multi-emitter` (the
-//! batched path), so isolated emitters keep their results and speed. A
-//! component of overlapping ROIs larger than `max_emitters` (dense data
-//! chain ROIs across the frame) is split greedily: the strongest candidate
-//! left and the candidates whose ROIs overlap it, nearest first.
+//! A candidate whose ROI overlaps no other and whose single fit is good is
+//! fitted exactly as without `--multi-emitter` (the batched path), so
+//! isolated emitters keep their results and speed. A group larger than
+//! `max_emitters` or than MAX_SIDE px is split greedily: the strongest
+//! candidate left and its linked candidates, nearest first.
 
 use crate::localize::{localization, RoiMeta, RoiStore};
 use smlm_core::{LocStatus, Localization};
@@ -33,6 +42,28 @@ use smlm_fit::{fit_within, Estimator, FitOutput, FitStatus, LmConfig, MultiGauss
 
 /// The χ² distribution's 99.9 % quantile at 3 degrees of freedom.
 pub const CHI2_3DOF_999: f64 = 16.266;
+
+/// How many times every group is fitted again with its neighbours' light
+/// held fixed (see `refit_groups` in the localizer).
+pub const REFIT_PASSES: usize = 3;
+
+/// Emitters of one fit closer than this many σ are one too many (see
+/// `bad_emitter`).
+pub const MIN_SEPARATION_SIGMA: f64 = 0.5;
+
+/// An emitter's neighbourhood is tried as two emitters when its cost
+/// exceeds its pixel count by this many standard deviations.
+pub const SPLIT_EXCESS_SD: f64 = 2.0;
+
+/// How many of a fit's worst-fitting emitters are tried as two, worst first.
+const SPLIT_TRIES: usize = 1;
+
+/// Candidates closer than this many σ are fitted in one group; farther
+/// ones whose ROIs overlap are each other's fixed neighbours (see
+/// `refit_jointly` in the localizer). At 2 emitters/µm² (100 nm pixels,
+/// σ = 0.98 px) 5σ gave RMSE/CRLB 1.78, against 3.0 for every overlapping
+/// ROI in one group (groups then fill up and cannot add emitters).
+pub const LINK_SIGMA: f64 = 5.0;
 
 /// A single fit is fitted again with a residual search when its cost
 /// (χ² or deviance, ≈ χ²(dof) for a good fit) exceeds dof by more than this
@@ -207,6 +238,9 @@ pub(crate) struct MultiFitter {
     resid: Vec<f32>,
     noise: Vec<f32>,
     peaks: Vec<Candidate>,
+    /// The expected e⁻ of the neighbours in the box, and one neighbour's.
+    others: Vec<f64>,
+    one: Vec<f64>,
     /// The current box.
     bx: Bounds,
 }
@@ -237,10 +271,13 @@ fn bounds_of(metas: &[RoiMeta], members: &[usize]) -> Bounds {
     }
 }
 
-/// The groups (two or more candidates each) of a frame's candidates whose
-/// ROIs overlap, each at most `max` candidates in a box of at most
+/// The groups (two or more candidates each) of a frame's candidates linked
+/// by overlapping ROIs and a distance under `link_px`, each at most `max` candidates in a box of at most
 /// MAX_SIDE px a side (see the module docs); candidates in none are fitted alone.
-pub(crate) fn groups(metas: &[RoiMeta], cands: &[Candidate], max: usize) -> Vec<Vec<usize>> {
+pub(crate) fn groups(metas: &[RoiMeta], cands: &[Candidate], max: usize, link_px: f64) -> Vec<Vec<usize>> {
+    let near = |i: usize, j: usize| {
+        overlap(&metas[i], &metas[j]) && (cands[i].x_px - cands[j].x_px).hypot(cands[i].y_px - cands[j].y_px) < link_px
+    };
     let n = metas.len();
     // Union–find over the overlap graph, pairs found by a sweep in rows.
     let mut parent: Vec<usize> = (0..n).collect();
@@ -258,7 +295,7 @@ pub(crate) fn groups(metas: &[RoiMeta], cands: &[Candidate], max: usize) -> Vec<
             if metas[j].r0 >= metas[i].r0 + metas[i].h {
                 break;
             }
-            if overlap(&metas[i], &metas[j]) {
+            if near(i, j) {
                 let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
                 parent[ri.max(rj)] = ri.min(rj);
             }
@@ -284,11 +321,7 @@ pub(crate) fn groups(metas: &[RoiMeta], cands: &[Candidate], max: usize) -> Vec<
         left.sort_by(|&a, &b| cands[b].snr.total_cmp(&cands[a].snr).then(a.cmp(&b)));
         while let Some(&seed) = left.first() {
             let c = cands[seed];
-            let mut near: Vec<usize> = left[1..]
-                .iter()
-                .copied()
-                .filter(|&j| overlap(&metas[seed], &metas[j]))
-                .collect();
+            let mut near: Vec<usize> = left[1..].iter().copied().filter(|&j| near(seed, j)).collect();
             let d2 = |j: usize| (cands[j].x_px - c.x_px).powi(2) + (cands[j].y_px - c.y_px).powi(2);
             near.sort_by(|&a, &b| d2(a).total_cmp(&d2(b)).then(a.cmp(&b)));
             near.truncate(max - 1);
@@ -304,8 +337,37 @@ pub(crate) fn groups(metas: &[RoiMeta], cands: &[Candidate], max: usize) -> Vec<
     out
 }
 
-/// A joint fit's emitters: (x px, y px, N e⁻) in box coordinates, and origins.
-type Emitters = Vec<((f64, f64, f64), Origin)>;
+/// An emitter fitted outside a group: x, y (px, frame coordinates) and N (e⁻).
+pub(crate) type Neighbour = (f64, f64, f64);
+
+/// How far (px, in units of σ) from a box a neighbour's light is still
+/// subtracted: beyond 4σ it is < 10⁻⁴ of its photons a pixel.
+const NEIGHBOUR_REACH_SIGMA: f64 = 4.0;
+
+/// Which candidates' ROIs overlap another candidate's ROI.
+pub(crate) fn crowded(metas: &[RoiMeta]) -> Vec<bool> {
+    let n = metas.len();
+    let mut out = vec![false; n];
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by_key(|&k| metas[k].r0);
+    for (a, &i) in order.iter().enumerate() {
+        for &j in &order[a + 1..] {
+            if metas[j].r0 >= metas[i].r0 + metas[i].h {
+                break;
+            }
+            if overlap(&metas[i], &metas[j]) {
+                (out[i], out[j]) = (true, true);
+            }
+        }
+    }
+    out
+}
+
+/// One emitter of a joint fit: x, y (px, box coordinates) and N (e⁻).
+type Emitter = (f64, f64, f64);
+
+/// A joint fit's emitters and their origins.
+type Emitters = Vec<(Emitter, Origin)>;
 
 impl MultiFitter {
     pub(crate) fn new(cfg: MultiEmitter, sigma_px: f64, threshold_snr: f64, psf_sigma_px: f64) -> Self {
@@ -326,8 +388,15 @@ impl MultiFitter {
             resid: Vec::new(),
             noise: Vec::new(),
             peaks: Vec::new(),
+            others: Vec::new(),
+            one: Vec::new(),
             bx: Bounds::default(),
         }
+    }
+
+    /// The PSF width (px) the joint model fixes.
+    pub(crate) fn sigma_px(&self) -> f64 {
+        self.sigma_px
     }
 
     /// Sets the PSF width (px) the joint model fixes.
@@ -357,11 +426,20 @@ impl MultiFitter {
     }
 
     /// The emitter of `f` that makes it untrustworthy: photons at their
-    /// floor, or a position outside the box `pb`; None if there is none.
-    fn bad_emitter(f: &Joint, pb: &PositionBox) -> Option<usize> {
+    /// floor, a position outside the box `pb`, or closer than
+    /// [`MIN_SEPARATION_SIGMA`]·σ to a brighter emitter (two stacked
+    /// emitters share their photons in any ratio: their positions are not
+    /// determined, and their CRLB runs to 10⁵ nm); None if there is none.
+    fn bad_emitter(sigma_px: f64, f: &Joint, pb: &PositionBox) -> Option<usize> {
+        let at = |j: usize| (f.theta[3 * j], f.theta[3 * j + 1], f.theta[3 * j + 2]);
+        let min_d = MIN_SEPARATION_SIGMA * sigma_px;
         (0..f.k).find(|&j| {
-            let (x, y, n) = (f.theta[3 * j], f.theta[3 * j + 1], f.theta[3 * j + 2]);
-            n <= MIN_PHOTONS * (1.0 + 1e-9) || !(x >= pb.x0 && x <= pb.x1 && y >= pb.y0 && y <= pb.y1)
+            let (x, y, n) = at(j);
+            let stacked = (0..f.k).any(|i| {
+                let (xi, yi, ni) = at(i);
+                i != j && (ni > n || (ni == n && i < j)) && (x - xi).hypot(y - yi) < min_d
+            });
+            stacked || n <= MIN_PHOTONS * (1.0 + 1e-9) || !(x >= pb.x0 && x <= pb.x1 && y >= pb.y0 && y <= pb.y1)
         })
     }
 
@@ -382,7 +460,9 @@ impl MultiFitter {
                 return f;
             }
             let drop = match f.status {
-                FitStatus::Converged | FitStatus::AtBound | FitStatus::LeftRoi => Self::bad_emitter(&f, &pb),
+                FitStatus::Converged | FitStatus::AtBound | FitStatus::LeftRoi => {
+                    Self::bad_emitter(self.sigma_px, &f, &pb)
+                }
                 _ => (0..f.k).min_by(|&a, &c| ems[a].0 .2.total_cmp(&ems[c].0 .2)),
             };
             match drop {
@@ -450,8 +530,126 @@ impl MultiFitter {
             .copied()
     }
 
+    /// The emitter of fit `f` whose neighbourhood (pixels within 3σ) fits
+    /// worst, if its cost exceeds the pixel count by more than
+    /// [`SPLIT_EXCESS_SD`] standard deviations √(2n): the one that may be
+    /// two emitters fitted as one. Returns it and the start of its split:
+    /// two emitters of half its photons at ±a along the axis where the
+    /// residual's second moment is largest. A pair s apart along u fitted
+    /// by one PSF of fixed σ leaves N·s²/4 of second moment along u (the
+    /// data's N(σ² + s²/4) less the model's Nσ²), so a = s/2 =
+    /// √((λ_max − λ_min)/N), kept within [0.3σ, 1.5σ].
+    fn split_starts<E: Estimator>(&mut self, f: &Joint) -> Vec<(usize, [Emitter; 2])> {
+        let (w, h) = (self.bx.w, self.bx.h);
+        self.mu.resize(w * h, 0.0);
+        with_p!(f.k, P => render::<P>(self.sigma_px, &f.theta, w, h, &mut self.mu));
+        let r = 3.0 * self.sigma_px;
+        let mut bad: Vec<(f64, usize)> = Vec::new();
+        for j in 0..f.k {
+            let (x, y) = (f.theta[3 * j], f.theta[3 * j + 1]);
+            let (mut cost, mut n) = (0.0, 0usize);
+            for row in 0..h {
+                for col in 0..w {
+                    let i = row * w + col;
+                    let (dx, dy) = (col as f64 + 0.5 - x, row as f64 + 0.5 - y);
+                    if !self.covered[i] || dx * dx + dy * dy > r * r {
+                        continue;
+                    }
+                    let px = E::pixel(self.d[i] as f64, self.mu[i], self.w[i] as f64, self.rn[i] as f64);
+                    cost += px.map_or(0.0, |p| p.0);
+                    n += 1;
+                }
+            }
+            if n == 0 {
+                continue;
+            }
+            let z = (cost - n as f64) / (2.0 * n as f64).sqrt();
+            if z > SPLIT_EXCESS_SD {
+                bad.push((z, j));
+            }
+        }
+        bad.sort_by(|a, b| b.0.total_cmp(&a.0));
+        bad.truncate(SPLIT_TRIES);
+        let mut out = Vec::new();
+        for &(_, j) in &bad {
+            let [a, b] = self.split_of(f, j);
+            out.push((j, [a, b]));
+        }
+        out
+    }
+
+    /// The split start of emitter `j` of `f` (see [`Self::split_starts`]); `mu` is `f` rendered.
+    fn split_of(&self, f: &Joint, j: usize) -> [Emitter; 2] {
+        let (w, h) = (self.bx.w, self.bx.h);
+        let r = 3.0 * self.sigma_px;
+        let (x, y, n) = (f.theta[3 * j], f.theta[3 * j + 1], f.theta[3 * j + 2]);
+        let (mut mxx, mut mxy, mut myy) = (0.0, 0.0, 0.0);
+        for row in 0..h {
+            for col in 0..w {
+                let i = row * w + col;
+                let (dx, dy) = (col as f64 + 0.5 - x, row as f64 + 0.5 - y);
+                if !self.covered[i] || dx * dx + dy * dy > r * r {
+                    continue;
+                }
+                let res = self.d[i] as f64 - self.mu[i];
+                (mxx, mxy, myy) = (mxx + res * dx * dx, mxy + res * dx * dy, myy + res * dy * dy);
+            }
+        }
+        // The symmetric 2×2 moment's eigen-decomposition.
+        let (tr, det) = (mxx + myy, mxx * myy - mxy * mxy);
+        let disc = (tr * tr / 4.0 - det).max(0.0).sqrt();
+        let (l1, l2) = (tr / 2.0 + disc, tr / 2.0 - disc);
+        let angle = 0.5 * (2.0 * mxy).atan2(mxx - myy);
+        let a = ((l1 - l2).max(0.0) / n.max(1.0))
+            .sqrt()
+            .clamp(0.3 * self.sigma_px, 1.5 * self.sigma_px);
+        let (ux, uy) = (a * angle.cos(), a * angle.sin());
+        [(x + ux, y + uy, n / 2.0), (x - ux, y - uy, n / 2.0)]
+    }
+
+    /// Takes the light of emitters fitted outside the group out of the box
+    /// (they are held fixed, as 3D-DAOSTORM holds every peak's neighbours):
+    /// with their expected e⁻ o, the data become d − o and the read-noise
+    /// variance σ²_RN + o, so that the WLS residual is d − o − μ and the
+    /// MLE's shifted Poisson compares d + σ²_RN with μ + o + σ²_RN, exactly
+    /// the model with the neighbours in it; the weights 1/ε² stay those of
+    /// the data (eq. 9), and the CRLB counts the neighbours' photons as
+    /// noise.
+    fn subtract(&mut self, neighbours: &[Neighbour]) {
+        let (w, h) = (self.bx.w, self.bx.h);
+        let reach = NEIGHBOUR_REACH_SIGMA * self.sigma_px + 1.0;
+        let (c0, r0) = (self.bx.c0 as f64, self.bx.r0 as f64);
+        self.others.clear();
+        self.others.resize(w * h, 0.0);
+        self.one.resize(w * h, 0.0);
+        let mut any = false;
+        for &(x, y, n) in neighbours {
+            let (x, y) = (x - c0, y - r0);
+            let near = x > -reach && x < w as f64 + reach && y > -reach && y < h as f64 + reach;
+            if !(near && n > 0.0 && n.is_finite()) {
+                continue;
+            }
+            render::<4>(self.sigma_px, &[x, y, n, 0.0], w, h, &mut self.one);
+            for (o, v) in self.others.iter_mut().zip(&self.one) {
+                *o += v;
+            }
+            any = true;
+        }
+        if !any {
+            return;
+        }
+        for i in 0..w * h {
+            if self.covered[i] {
+                let o = self.others[i] as f32;
+                self.d[i] -= o;
+                self.rn[i] += o;
+            }
+        }
+    }
+
     /// Fits one group of candidates (indices into `cands`, ROIs in `store`)
-    /// jointly (see the module docs). Returns the rows of its candidates
+    /// jointly (see the module docs), with the light of `neighbours` (fits
+    /// outside the group) taken out of its box. Returns the rows of its candidates
     /// (by index; a candidate whose emitter did not pay for itself gets
     /// status 7 duplicate) and the rows of emitters added from the residual.
     #[allow(clippy::too_many_arguments)]
@@ -461,6 +659,7 @@ impl MultiFitter {
         group: &[usize],
         cands: &[Candidate],
         store: &RoiStore,
+        neighbours: &[Neighbour],
         lm: &LmConfig,
         pixel_size_nm: f64,
     ) -> (Vec<(usize, Localization)>, Vec<Localization>) {
@@ -505,6 +704,7 @@ impl MultiFitter {
             rn_w += a;
         }
         meta.rn_mean = if rn_w > 0.0 { rn_sum / rn_w } else { 0.0 };
+        self.subtract(neighbours);
         let pb = meta.bounds();
         let pos: Vec<(f64, f64)> = group
             .iter()
@@ -518,7 +718,8 @@ impl MultiFitter {
             .map(|(j, &k)| ((s[3 * j], s[3 * j + 1], s[3 * j + 2]), Origin::Cand(k)))
             .collect();
         let b0 = s[3 * group.len()];
-        let usable = |f: &Joint| f.status == FitStatus::Converged && Self::bad_emitter(f, &pb).is_none();
+        let sigma = self.sigma_px;
+        let usable = |f: &Joint| f.status == FitStatus::Converged && Self::bad_emitter(sigma, f, &pb).is_none();
         let mut cur = self.fit_clean::<E>(&mut ems, b0, lm, pb);
         Self::update(&mut ems, &cur);
         // Emitters added where the residual has a significant peak.
@@ -536,6 +737,36 @@ impl MultiFitter {
             } else {
                 break;
             }
+        }
+        // An emitter whose neighbourhood fits badly may be two: split it.
+        'split: while usable(&cur) && ems.len() < self.cfg.max_emitters {
+            for (j, [a, b2]) in self.split_starts::<E>(&cur) {
+                let snr = match ems[j].1 {
+                    Origin::Cand(i) => cands[i].snr,
+                    Origin::Added(p) => p.snr,
+                };
+                let mut trial = ems.clone();
+                trial[j].0 = a;
+                let (col, row) = (
+                    (b2.0.max(0.0) as usize).min(bx.w - 1),
+                    (b2.1.max(0.0) as usize).min(bx.h - 1),
+                );
+                let c = Candidate {
+                    row,
+                    col,
+                    x_px: b2.0,
+                    y_px: b2.1,
+                    snr,
+                };
+                trial.push((b2, Origin::Added(c)));
+                let f = self.fit::<E>(&trial, cur.theta[3 * cur.k], lm, pb);
+                if usable(&f) && cur.cost - f.cost >= self.cfg.keep_delta_cost {
+                    Self::update(&mut trial, &f);
+                    (ems, cur) = (trial, f);
+                    continue 'split;
+                }
+            }
+            break;
         }
         // The weakest emitter must pay for itself (the likelihood-ratio test).
         while usable(&cur) && ems.len() > 1 {

@@ -71,7 +71,7 @@ fn config(multi: Option<MultiEmitter>) -> LocalizeConfig {
         roi_half_size: LocalizeConfig::auto_roi_half_size(sigma_px),
         threads: 2,
         // What `smlm localize --multi-emitter` uses: close pairs both become
-        // candidates (Jaccard at 2/µm²: 87.9 % at 3 px, 90.8 % at 2, 91.0 % at 1).
+        // candidates.
         min_distance_px: if multi.is_some() { 1 } else { 3 },
         multi,
         ..LocalizeConfig::default()
