@@ -37,6 +37,8 @@ pub enum Command {
     Drift(DriftArgs),
     /// Fourier ring correlation resolution of a localization table.
     Frc(FrcArgs),
+    /// Link a molecule's localizations in consecutive frames into one event (inverse-variance weighted).
+    Merge(MergeArgs),
     /// Run the whole method on simulated data and print what sCMOS correction does.
     Demo(DemoArgs),
     /// Run the paper's simulation studies (Figs 2–7) and the multi-emitter density study: CSV tables, PNG plots, index.md.
@@ -103,6 +105,24 @@ pub struct DriftArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Localization table (CSV).
+    pub locs: PathBuf,
+    /// The merged table (CSV), with last columns detections, first_frame, last_frame.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A fixed linking radius (nm); default: --sigmas × the pair's combined uncertainty.
+    #[arg(long, value_name = "NM")]
+    pub radius: Option<f64>,
+    /// Without --radius: the linking radius in units of √(σ_event² + σ_loc²).
+    #[arg(long, default_value_t = 3.0)]
+    pub sigmas: f64,
+    /// Dark frames an event may skip and still be continued.
+    #[arg(long, value_name = "FRAMES", default_value_t = 1)]
+    pub gap: usize,
 }
 
 #[derive(Debug, Args)]

@@ -41,6 +41,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Filter(a) => filter(a),
         Command::Drift(a) => drift(a),
         Command::Frc(a) => frc(a),
+        Command::Merge(a) => merge(a),
         Command::Demo(a) => demo(a),
         Command::Validate(a) => validate(a),
         Command::Advise(a) => advise(a),
@@ -980,6 +981,43 @@ fn drift(a: DriftArgs) -> Result<()> {
         d.residual_rms_nm
     );
     outln!("wrote {}, {} and {}", a.out.display(), csv.display(), png.display());
+    Ok(())
+}
+
+fn merge(a: MergeArgs) -> Result<()> {
+    use smlm_post::merge::{merge, MergeSpec};
+    check_table_output(&a.out, &a.locs)?;
+    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    let t0 = std::time::Instant::now();
+    let spec = MergeSpec {
+        radius_nm: a.radius,
+        sigmas: a.sigmas,
+        gap_frames: a.gap,
+    };
+    let (events, s) = merge(&locs, &spec)?;
+    let secs = t0.elapsed().as_secs_f64();
+    create_parent(&a.out)?;
+    let mut w = CsvLocWriter::create_merged(&a.out, locs.iter().any(|l| l.z_nm.is_finite()))?;
+    for e in &events {
+        w.push_merged(&e.loc, e.detections, e.last_frame)?;
+    }
+    smlm_core::LocSink::finish(&mut w)?;
+    let radius = match a.radius {
+        Some(r) => format!("radius {r} nm"),
+        None => format!(
+            "radius {} × the combined uncertainty, at most {:.1} nm",
+            a.sigmas, s.radius_cap_nm
+        ),
+    };
+    outln!(
+        "merged {} localizations into {} events ({} of more than one frame; {} untrusted rows passed through unlinked); {radius}, gaps up to {} frames; {secs:.2} s",
+        s.rows,
+        s.events,
+        s.linked_events,
+        s.untrusted,
+        a.gap
+    );
+    outln!("wrote {}", a.out.display());
     Ok(())
 }
 

@@ -1923,3 +1923,69 @@ fn picasso_csv2hdf_reads_smlm_tables() {
         assert!((x_px * 70.0 - l.x_nm).abs() < 0.01, "{x_px} px vs {} nm", l.x_nm);
     }
 }
+
+/// `smlm merge`: molecules on for 1–5 consecutive frames, 15 nm precision
+/// per frame, 2 µm apart: each becomes one event, at precision 15/√n nm,
+/// with its frame count; the table reads back (render, filter take it).
+#[test]
+fn merge_links_a_molecule_over_its_frames() {
+    use smlm_core::LocSink;
+    let t = tempfile::tempdir().unwrap();
+    let mut r = Xorshift(5);
+    let path = t.path().join("blinks.csv");
+    let mut w = smlm_io::CsvLocWriter::create(&path).unwrap();
+    let mut truth = Vec::new();
+    let mut rows = Vec::new();
+    for k in 0..400usize {
+        let (x, y) = (2000.0 * (k % 20) as f64 + 1000.0, 2000.0 * (k / 20) as f64 + 1000.0);
+        let (start, on) = ((r.uniform() * 50.0) as usize, 1 + (r.uniform() * 5.0) as usize);
+        for f in start..start + on {
+            rows.push(r.localize(x, y, 15.0, f));
+        }
+        truth.push((x, y, on));
+    }
+    rows.sort_by_key(|l| l.frame);
+    for l in &rows {
+        w.push(l).unwrap();
+    }
+    w.finish().unwrap();
+    let out = t.path().join("merged.csv");
+    let said = ok(&["merge", p(&path), "--out", p(&out)]);
+    assert!(
+        said.contains(&format!("merged {} localizations into", rows.len())),
+        "{said}"
+    );
+    let header = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        header
+            .lines()
+            .next()
+            .unwrap()
+            .ends_with("\"detections\",\"first_frame\",\"last_frame\""),
+        "{}",
+        header.lines().next().unwrap()
+    );
+    let ev = smlm_io::read_locs_csv(&out).unwrap();
+    // At 3σ a row is cut from its event with chance ≈ 1.1 %.
+    assert!(
+        ev.len() >= truth.len() && ev.len() as f64 <= truth.len() as f64 * 1.05 + 3.0,
+        "{}",
+        ev.len()
+    );
+    // Errors over the merged uncertainty: N(0, 1) per axis (5 standard errors).
+    let mut z2 = 0.0;
+    for e in &ev {
+        let (tx, ty) = (
+            (e.x_nm / 2000.0).floor() * 2000.0 + 1000.0,
+            (e.y_nm / 2000.0).floor() * 2000.0 + 1000.0,
+        );
+        z2 += ((e.x_nm - tx) / e.unc_x_nm).powi(2) + ((e.y_nm - ty) / e.unc_y_nm).powi(2);
+    }
+    let n = 2.0 * ev.len() as f64;
+    assert!((z2 / n - 1.0).abs() < 5.0 * (2.0 / n).sqrt(), "{}", z2 / n);
+    let again = t.path().join("again.csv");
+    let said = ok(&["merge", p(&out), "--out", p(&again), "--radius", "100", "--gap", "0"]);
+    assert!(said.contains("radius 100 nm"), "{said}");
+    fails(&["merge", p(&path), "--out", p(&path)], "input table");
+    fails(&["merge", p(&path), "--out", p(&again), "--radius=-3"], "radius");
+}

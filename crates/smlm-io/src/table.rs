@@ -107,6 +107,8 @@ pub struct CsvLocWriter {
     three_d: bool,
     /// A last column `group_size` (multi-emitter runs).
     group_size: bool,
+    /// Last columns `detections`, `first_frame`, `last_frame` (merged events).
+    merged: bool,
 }
 
 impl CsvLocWriter {
@@ -127,10 +129,26 @@ impl CsvLocWriter {
         Self::create_with(path, three_d, true)
     }
 
+    /// Creates a table of merged events (2-D or `three_d`): rows go in by
+    /// [`push_merged`](Self::push_merged), with last columns `"detections"`
+    /// (the localizations merged, ThunderSTORM's name), `"first_frame"` and
+    /// `"last_frame"` (1-based, as `frame`, which is the first).
+    pub fn create_merged(path: &Path, three_d: bool) -> Result<Self, IoError> {
+        let mut w = Self::create_with_end(path, three_d, b",\"detections\",\"first_frame\",\"last_frame\"\n")?;
+        w.merged = true;
+        Ok(w)
+    }
+
     fn create_with(path: &Path, three_d: bool, group_size: bool) -> Result<Self, IoError> {
+        let end: &[u8] = if group_size { b",\"group_size\"\n" } else { b"\n" };
+        let mut w = Self::create_with_end(path, three_d, end)?;
+        w.group_size = group_size;
+        Ok(w)
+    }
+
+    fn create_with_end(path: &Path, three_d: bool, end: &[u8]) -> Result<Self, IoError> {
         let mut out = AtomicFile::create(path)?;
         let header = if three_d { LOC_HEADER_3D } else { LOC_HEADER };
-        let end: &[u8] = if group_size { b",\"group_size\"\n" } else { b"\n" };
         out.write_all(header.as_bytes())
             .and_then(|_| out.write_all(end))
             .map_err(|e| out.write_err(e))?;
@@ -140,8 +158,21 @@ impl CsvLocWriter {
             line: Vec::with_capacity(256),
             rows: 0,
             three_d,
-            group_size,
+            group_size: false,
+            merged: false,
         })
+    }
+
+    /// Writes one merged event: `loc` (its frame the first), how many
+    /// localizations it merges and its last frame (0-based).
+    pub fn push_merged(&mut self, loc: &Localization, detections: u32, last_frame: usize) -> Result<(), IoError> {
+        if !self.merged {
+            return Err(IoError::BadInput {
+                path: self.path.clone(),
+                detail: "not a table of merged events".into(),
+            });
+        }
+        self.push_with(loc, Some((detections, last_frame)))
     }
 
     /// Rows written so far.
@@ -161,6 +192,23 @@ impl LocSink for CsvLocWriter {
     type Error = IoError;
 
     fn push(&mut self, loc: &Localization) -> Result<(), IoError> {
+        if self.merged {
+            return self.push_with(loc, Some((1, loc.frame)));
+        }
+        self.push_with(loc, None)
+    }
+
+    /// Flushes and renames the table into place.
+    fn finish(&mut self) -> Result<(), IoError> {
+        match self.out.take() {
+            Some(out) => out.commit(),
+            None => Err(self.finished()),
+        }
+    }
+}
+
+impl CsvLocWriter {
+    fn push_with(&mut self, loc: &Localization, merged: Option<(u32, usize)>) -> Result<(), IoError> {
         if self.out.is_none() {
             return Err(self.finished());
         }
@@ -207,6 +255,14 @@ impl LocSink for CsvLocWriter {
             b.push(b',');
             put_uint(b, u64::from(loc.group_size));
         }
+        if let Some((n, last)) = merged {
+            b.push(b',');
+            put_uint(b, u64::from(n));
+            b.push(b',');
+            put_uint(b, loc.frame as u64 + 1);
+            b.push(b',');
+            put_uint(b, last as u64 + 1);
+        }
         b.push(b'\n');
         if let Some(out) = self.out.as_mut() {
             if let Err(e) = out.write_all(&self.line) {
@@ -215,14 +271,6 @@ impl LocSink for CsvLocWriter {
         }
         self.rows += 1;
         Ok(())
-    }
-
-    /// Flushes and renames the table into place.
-    fn finish(&mut self) -> Result<(), IoError> {
-        match self.out.take() {
-            Some(out) => out.commit(),
-            None => Err(self.finished()),
-        }
     }
 }
 

@@ -9,11 +9,13 @@
 //!   pixel size, or a PNG with a perceptual colour map, percentile contrast
 //!   and a scale bar.
 //! - [`filter`]: a small expression language over a table's columns.
+//! - [`merge`]: events over consecutive frames linked and merged.
 
 pub mod drift;
 pub mod filter;
 mod fourier;
 pub mod frc;
+pub mod merge;
 pub mod render;
 
 /// What can go wrong; one line, naming what the user gave.
