@@ -179,6 +179,10 @@ pub struct BenchArgs {
     pub threads: Option<usize>,
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
+    /// Also time multi-emitter fitting against single fits on dense movies
+    /// (0.5 and 2 emitters/µm², random positions).
+    #[arg(long)]
+    pub multi_emitter: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1631,6 +1631,7 @@ fn bench(a: BenchArgs) -> Result<()> {
         per_frame: a.density,
         threads: threads(a.threads)?,
         seed: a.seed,
+        multi_emitter: a.multi_emitter,
     };
     let report = smlm_validate::bench::run_bench(&spec, &mut |m| eprintln!("{m}")).map_err(anyhow::Error::msg)?;
     outln!("{report}");

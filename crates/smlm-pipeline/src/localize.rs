@@ -14,7 +14,7 @@ use smlm_fit::{
     Gauss2dPlane, LaneModel, LmConfig, Mle, PositionBox, PsfModel, Roi, Spline3d, Wls,
 };
 
-use crate::multi::{MultiEmitter, MultiFitter};
+use crate::multi::{MultiEmitter, MultiFitter, Neighbour};
 use crate::psf3d::Psf3d;
 use thiserror::Error;
 
@@ -508,8 +508,13 @@ impl<'a> FrameWorker<'a> {
             grouped.resize(n, false);
             let max = self.cfg.multi.map_or(1, |m| m.max_emitters);
             let link = crate::multi::LINK_SIGMA * mf.sigma_px();
-            for g in crate::multi::groups(&self.rois.meta, &self.cands, max, link) {
-                let (rows, extra) = mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &[], &self.cfg.lm, p);
+            let gmax = max.min(crate::multi::GROUP_CANDIDATES);
+            for g in crate::multi::groups(&self.rois.meta, &self.cands, gmax, link) {
+                let Some((rows, extra)) =
+                    mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &[], 0.0, &self.cfg.lm, p)
+                else {
+                    continue;
+                };
                 let f = self.pending.back_mut().expect("this frame is pending");
                 for &(k, l) in &rows {
                     f.locs[k] = l;
@@ -598,14 +603,20 @@ impl<'a> FrameWorker<'a> {
         // The single fits refitted, and the rows of the poor ones, kept unless
         // their refit adds an emitter.
         let mut kept: Vec<(usize, Localization)> = Vec::new();
+        // Groups and poor single fits are always refitted; good crowded single
+        // fits only where their neighbours' light matters.
+        let mut min_chi2 = vec![0.0; joint.len()];
         for (k, c) in crate::multi::crowded(&self.rois.meta).into_iter().enumerate() {
             if grouped[k] {
                 continue;
             }
+            let poor = crate::multi::worth_a_second_look(&f.locs[k]);
             if c {
+                min_chi2.push(if poor { 0.0 } else { crate::multi::NEIGHBOUR_MIN_CHI2 });
                 joint.push((vec![k], Vec::new()));
-            } else if crate::multi::worth_a_second_look(&f.locs[k]) {
+            } else if poor {
                 kept.push((joint.len(), f.locs[k]));
+                min_chi2.push(0.0);
                 joint.push((vec![k], Vec::new()));
             }
         }
@@ -618,9 +629,40 @@ impl<'a> FrameWorker<'a> {
                 member[k] = gi;
             }
         }
+        let boxes: Vec<[f64; 4]> = joint
+            .iter()
+            .map(|(g, _)| crate::multi::unit_box(&self.rois.meta, g))
+            .collect();
+        let reach = crate::multi::NEIGHBOUR_REACH_SIGMA * mf.sigma_px() + 1.0;
+        let near = |a: usize, b: usize| {
+            let (u, v) = (boxes[a], boxes[b]);
+            u[0] < v[2] + reach && v[0] < u[2] + reach && u[1] < v[3] + reach && v[1] < u[3] + reach
+        };
+        let emitters_of = |locs: &[Localization], (g, extra): &(Vec<usize>, Vec<Localization>)| -> Vec<Neighbour> {
+            g.iter()
+                .map(|&k| &locs[k])
+                .chain(extra)
+                .map(|l| (l.x_nm / p, l.y_nm / p, l.photons))
+                .collect()
+        };
+        let same = |a: &[Neighbour], b: &[Neighbour]| {
+            let tol = crate::multi::UNCHANGED_PX;
+            a.len() == b.len()
+                && a.iter().zip(b).all(|(u, v)| {
+                    (u.0 - v.0).abs() <= tol && (u.1 - v.1).abs() <= tol && (u.2 - v.2).abs() <= tol * u.2.abs()
+                        || (u.2.is_nan() && v.2.is_nan())
+                })
+        };
+        // Whether a unit's emitters changed in the last pass (the first fits: all new).
+        let mut changed = vec![true; joint.len()];
         let mut nb = Vec::new();
-        for _ in 0..crate::multi::REFIT_PASSES {
+        for pass in 0..crate::multi::REFIT_PASSES {
+            let mut now = vec![false; joint.len()];
             for gi in 0..joint.len() {
+                let due = pass == 0 || (0..joint.len()).any(|gj| gj != gi && (changed[gj] || now[gj]) && near(gi, gj));
+                if !due {
+                    continue;
+                }
                 nb.clear();
                 nb.extend((0..n).filter(|&k| member[k] != gi).filter_map(|k| emitter(&f.locs[k])));
                 for (gj, (_, extra)) in joint.iter().enumerate() {
@@ -629,12 +671,19 @@ impl<'a> FrameWorker<'a> {
                     }
                 }
                 let g = &joint[gi].0;
-                let (rows, extra) = mf.fit_group::<E>(frame, g, &self.cands, &self.rois, &nb, &self.cfg.lm, p);
+                let Some((rows, extra)) =
+                    mf.fit_group::<E>(frame, g, &self.cands, &self.rois, &nb, min_chi2[gi], &self.cfg.lm, p)
+                else {
+                    continue;
+                };
+                let before = emitters_of(&f.locs, &joint[gi]);
                 for (k, l) in rows {
                     f.locs[k] = l;
                 }
                 joint[gi].1 = extra;
+                now[gi] = !same(&before, &emitters_of(&f.locs, &joint[gi]));
             }
+            changed = now;
         }
         for (gi, l) in kept {
             if joint[gi].1.is_empty() {

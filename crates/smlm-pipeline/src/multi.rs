@@ -47,6 +47,18 @@ pub const CHI2_3DOF_999: f64 = 16.266;
 /// held fixed (see `refit_groups` in the localizer).
 pub const REFIT_PASSES: usize = 3;
 
+/// How far (px) beyond a group box's sides inside the frame an emitter of
+/// a joint fit may lie (the model allows 1 px).
+/// At 2/µm²: 0.5 px RMSE/CRLB 1.68, 0.8 px 1.52, 1.0 px 1.53 (0 px: 1.75).
+pub const OUTSIDE_BOX_PX: f64 = 0.8;
+
+/// The most candidates a group starts with: fewer than `max_emitters`, so
+/// that emitters found in the residual can still be added; the rest of a
+/// cluster goes to other groups, which see each other as fixed neighbours.
+/// At 2/µm² (5 emitters a fit) 3 gave RMSE/CRLB 1.50, 4 1.51, 5 1.52, 2 1.78 (measured with
+/// the other settings here).
+pub const GROUP_CANDIDATES: usize = 3;
+
 /// Emitters of one fit closer than this many σ are one too many (see
 /// `bad_emitter`).
 pub const MIN_SEPARATION_SIGMA: f64 = 0.5;
@@ -342,7 +354,22 @@ pub(crate) type Neighbour = (f64, f64, f64);
 
 /// How far (px, in units of σ) from a box a neighbour's light is still
 /// subtracted: beyond 4σ it is < 10⁻⁴ of its photons a pixel.
-const NEIGHBOUR_REACH_SIGMA: f64 = 4.0;
+pub(crate) const NEIGHBOUR_REACH_SIGMA: f64 = 4.0;
+
+/// A single fit whose ROI overlaps another's is refitted only if its
+/// neighbours' light adds at least this much to its cost (Σ o²/ε²; under
+/// 1 the fit moves by well under its error).
+pub const NEIGHBOUR_MIN_CHI2: f64 = 1.0;
+
+/// A refitted unit whose emitters moved less than this (px; photons by
+/// this fraction) has not changed: its neighbours are not refitted for it.
+pub const UNCHANGED_PX: f64 = 0.01;
+
+/// The box (px: c0, r0, c1, r1) of a group's ROIs.
+pub(crate) fn unit_box(metas: &[RoiMeta], members: &[usize]) -> [f64; 4] {
+    let b = bounds_of(metas, members);
+    [b.c0 as f64, b.r0 as f64, (b.c0 + b.w) as f64, (b.r0 + b.h) as f64]
+}
 
 /// Which candidates' ROIs overlap another candidate's ROI.
 pub(crate) fn crowded(metas: &[RoiMeta]) -> Vec<bool> {
@@ -362,6 +389,9 @@ pub(crate) fn crowded(metas: &[RoiMeta]) -> Vec<bool> {
     }
     out
 }
+
+/// A group's rows: its candidates' (by index) and the emitters added to it.
+pub(crate) type GroupRows = (Vec<(usize, Localization)>, Vec<Localization>);
 
 /// One emitter of a joint fit: x, y (px, box coordinates) and N (e⁻).
 type Emitter = (f64, f64, f64);
@@ -615,7 +645,10 @@ impl MultiFitter {
     /// the model with the neighbours in it; the weights 1/ε² stay those of
     /// the data (eq. 9), and the CRLB counts the neighbours' photons as
     /// noise.
-    fn subtract(&mut self, neighbours: &[Neighbour]) {
+    ///
+    /// Returns Σ o²/ε² over the box: how much the neighbours would add to
+    /// the cost if they were ignored.
+    fn subtract(&mut self, neighbours: &[Neighbour]) -> f64 {
         let (w, h) = (self.bx.w, self.bx.h);
         let reach = NEIGHBOUR_REACH_SIGMA * self.sigma_px + 1.0;
         let (c0, r0) = (self.bx.c0 as f64, self.bx.r0 as f64);
@@ -636,22 +669,27 @@ impl MultiFitter {
             any = true;
         }
         if !any {
-            return;
+            return 0.0;
         }
+        let mut chi2 = 0.0;
         for i in 0..w * h {
             if self.covered[i] {
-                let o = self.others[i] as f32;
-                self.d[i] -= o;
-                self.rn[i] += o;
+                let o = self.others[i];
+                chi2 += o * o * self.w[i] as f64;
+                self.d[i] -= o as f32;
+                self.rn[i] += o as f32;
             }
         }
+        chi2
     }
 
     /// Fits one group of candidates (indices into `cands`, ROIs in `store`)
     /// jointly (see the module docs), with the light of `neighbours` (fits
     /// outside the group) taken out of its box. Returns the rows of its candidates
     /// (by index; a candidate whose emitter did not pay for itself gets
-    /// status 7 duplicate) and the rows of emitters added from the residual.
+    /// status 7 duplicate) and the rows of emitters added from the residual;
+    /// None, without fitting, if the neighbours' light adds less than
+    /// `min_neighbour_chi2` to the box's cost (Σ o²/ε²).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn fit_group<E: Estimator>(
         &mut self,
@@ -660,9 +698,10 @@ impl MultiFitter {
         cands: &[Candidate],
         store: &RoiStore,
         neighbours: &[Neighbour],
+        min_neighbour_chi2: f64,
         lm: &LmConfig,
         pixel_size_nm: f64,
-    ) -> (Vec<(usize, Localization)>, Vec<Localization>) {
+    ) -> Option<GroupRows> {
         let bx = bounds_of(&store.meta, group);
         self.bx = bx;
         let n = bx.w * bx.h;
@@ -704,8 +743,22 @@ impl MultiFitter {
             rn_w += a;
         }
         meta.rn_mean = if rn_w > 0.0 { rn_sum / rn_w } else { 0.0 };
-        self.subtract(neighbours);
-        let pb = meta.bounds();
+        if self.subtract(neighbours) < min_neighbour_chi2 {
+            return None;
+        }
+        // Emitters may sit up to OUTSIDE_BOX_PX beyond the box's inner
+        // sides: one just outside it (not detected, its light in the box's
+        // edge pixels) is found from the residual and fitted from the
+        // pixels there are, its CRLB from those pixels.
+        let pb = {
+            let mut b = meta.bounds();
+            let e = |clipped: bool| if clipped { 0.0 } else { OUTSIDE_BOX_PX };
+            b.x0 -= e(meta.clipped[0]);
+            b.x1 += e(meta.clipped[1]);
+            b.y0 -= e(meta.clipped[2]);
+            b.y1 += e(meta.clipped[3]);
+            b
+        };
         let pos: Vec<(f64, f64)> = group
             .iter()
             .map(|&k| (cands[k].x_px - bx.c0 as f64, cands[k].y_px - bx.r0 as f64))
@@ -850,6 +903,6 @@ impl MultiFitter {
                 ));
             }
         }
-        (rows, extra)
+        Some((rows, extra))
     }
 }

@@ -21,6 +21,9 @@ pub struct BenchSpec {
     pub per_frame: f64,
     pub threads: usize,
     pub seed: u64,
+    /// Also time multi-emitter fitting against single-emitter fitting on
+    /// dense movies (the density study's, [`crate::density`]).
+    pub multi_emitter: bool,
 }
 
 /// One timed localization run.
@@ -41,6 +44,8 @@ pub struct BenchReport {
     pub rmse_x_nm: f64,
     pub crlb_x_nm: f64,
     pub peak_rss_mb: Option<f64>,
+    /// With `multi_emitter`: the dense movies' runs, single and multi.
+    pub dense: Vec<crate::density::DensityRow>,
 }
 
 /// Peak resident memory of this process (MB), from /proc/self/status.
@@ -49,6 +54,10 @@ pub fn peak_rss_mb() -> Option<f64> {
     let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
+}
+
+fn loc_s(s: &Summary) -> f64 {
+    s.localizations as f64 / s.seconds
 }
 
 /// Simulates the movie into `spec.dir` and runs the localizer on it.
@@ -172,7 +181,20 @@ pub fn run_bench(spec: &BenchSpec, progress: &mut dyn FnMut(&str)) -> Result<Ben
     let (pairs, detection) = match_locs(&truth, &locs, cfg.pixel_size_nm);
     let crlb = truth_crlb(&truth, &roi, cfg.pixel_size_nm, cfg.psf_sigma_px(), cfg.roi_half_size);
     let e = error_stats(&truth, &locs, &pairs, Some(&crlb));
+    let mut dense = Vec::new();
+    if spec.multi_emitter {
+        for (d, frames) in [(0.5, 400usize), (2.0, 100)] {
+            let row = crate::density::run_density(d, frames, spec.seed + 100, spec.threads)?;
+            progress(&format!(
+                "multi-emitter at {d} emitters/µm²: {:.0} vs {:.0} loc/s",
+                loc_s(&row.multi_run),
+                loc_s(&row.single_run)
+            ));
+            dense.push(row);
+        }
+    }
     Ok(BenchReport {
+        dense,
         spec: spec.clone(),
         sim_seconds,
         movie_bytes,
@@ -237,6 +259,24 @@ impl fmt::Display for BenchReport {
             self.crlb_x_nm,
             self.rmse_x_nm / self.crlb_x_nm
         )?;
+        if !self.dense.is_empty() {
+            writeln!(f, "multi-emitter fitting, random positions (no minimum distance), 96×96 px of 100 nm, 1000–5000 photons, {} threads:", s.threads)?;
+            writeln!(f, "| emitters/µm² | frames | single: loc/s | Jaccard % | multi: loc/s | Jaccard % | RMSE/CRLB | time per localization, multi / single |")?;
+            writeln!(f, "|---|---|---|---|---|---|---|---|")?;
+            for r in &self.dense {
+                let (a, b) = (loc_s(&r.single_run), loc_s(&r.multi_run));
+                writeln!(
+                    f,
+                    "| {} | {} | {a:.0} | {:.1} | {b:.0} | {:.1} | {:.2} | {:.1}× |",
+                    r.density_um2,
+                    r.single_run.frames,
+                    r.single.jaccard_pct,
+                    r.multi.jaccard_pct,
+                    r.multi.rmse_over_crlb,
+                    a / b
+                )?;
+            }
+        }
         match self.peak_rss_mb {
             Some(m) => write!(f, "peak RSS of this process (simulation and localization): {m:.0} MB"),
             None => write!(f, "peak RSS: not available on this system"),

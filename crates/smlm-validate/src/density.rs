@@ -28,6 +28,9 @@ pub struct DensityRow {
     pub emitters: usize,
     pub single: DensityScore,
     pub multi: DensityScore,
+    /// Each run's localizer summary (candidates, rows written, seconds).
+    pub single_run: smlm_pipeline::Summary,
+    pub multi_run: smlm_pipeline::Summary,
 }
 
 /// Simulates and scores one density over `frames` frames.
@@ -73,7 +76,7 @@ pub fn run_density(density_um2: f64, frames: usize, seed: u64, threads: usize) -
         .for_roi(0, 0, SIDE_PX, SIDE_PX)
         .map_err(|e| e.to_string())?;
     let sigma_px = 230.0 / 2.354_820_045 / PIXEL_NM;
-    let mut run = |multi: Option<MultiEmitter>| -> Result<DensityScore, String> {
+    let mut run = |multi: Option<MultiEmitter>| -> Result<(DensityScore, smlm_pipeline::Summary), String> {
         let cfg = LocalizeConfig {
             pixel_size_nm: PIXEL_NM,
             roi_half_size: LocalizeConfig::auto_roi_half_size(sigma_px),
@@ -84,16 +87,18 @@ pub fn run_density(density_um2: f64, frames: usize, seed: u64, threads: usize) -
             ..LocalizeConfig::default()
         };
         let mut locs: Vec<Localization> = Vec::new();
-        smlm_pipeline::localize(&mut src, &roi, &cfg, &mut locs, |_, _| {}).map_err(|e| e.to_string())?;
-        Ok(density_score(&truth, &locs, TOLERANCE_NM))
+        let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut locs, |_, _| {}).map_err(|e| e.to_string())?;
+        Ok((density_score(&truth, &locs, TOLERANCE_NM), s))
     };
-    let single = run(None)?;
-    let multi = run(Some(MultiEmitter::default()))?;
+    let (single, single_run) = run(None)?;
+    let (multi, multi_run) = run(Some(MultiEmitter::default()))?;
     Ok(DensityRow {
         density_um2,
         emitters: truth.len(),
         single,
         multi,
+        single_run,
+        multi_run,
     })
 }
 
@@ -161,7 +166,7 @@ pub fn fig_multi(scale: Scale, threads: usize) -> Figure {
                 name: "lateral RMSE ≤ 1.2 × the fits' CRLB at 2 emitters/µm²".into(),
                 passed: b.rmse_over_crlb <= 1.2,
                 detail: format!(
-                    "RMSE/CRLB = {:.2} ({:.1} nm): pairs closer than ~σ merge within the 250 nm tolerance",
+                    "RMSE/CRLB = {:.2} ({:.1} nm): a few close pairs fitted as one or split unevenly (gross errors within the 250 nm tolerance)",
                     b.rmse_over_crlb, b.rmse_nm
                 ),
                 informational: true,
