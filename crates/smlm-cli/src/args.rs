@@ -480,7 +480,7 @@ pub struct LocalizeArgs {
     #[arg(long)]
     pub multi_emitter: bool,
     /// The most emitters in one joint fit (1 to 8).
-    #[arg(long, value_name = "N", default_value_t = 5, requires = "multi_emitter")]
+    #[arg(long, value_name = "N", default_value_t = 8, requires = "multi_emitter")]
     pub max_emitters: usize,
     /// An emitter is kept only if removing it raises the fit's cost (χ² or
     /// deviance) by at least this much (default: the χ²(3 dof) 99.9 % quantile).

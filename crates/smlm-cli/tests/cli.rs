@@ -1847,7 +1847,7 @@ fn multi_emitter_localize_writes_group_sizes_with_maps_and_uncorrected() {
         let multi = run(&t.path().join("multi.csv"), &args);
         assert!(header("multi.csv").ends_with(",\"group_size\""));
         assert!(multi.iter().any(|l| l.group_size >= 2), "{extra:?}: no joint fits");
-        assert!(multi.iter().all(|l| (1..=5).contains(&l.group_size)));
+        assert!(multi.iter().all(|l| (1..=8).contains(&l.group_size)));
         let (_, s2) = smlm_pipeline::eval::match_locs(&truth, &multi, 250.0);
         assert!(
             s2.matched > s1.matched && s2.precision() >= 0.95,
@@ -1856,7 +1856,7 @@ fn multi_emitter_localize_writes_group_sizes_with_maps_and_uncorrected() {
     }
     let rec = std::fs::read_to_string(t.path().join("multi.yaml")).unwrap();
     assert!(
-        rec.contains("multi_emitter: true") && rec.contains("max_emitters: 5"),
+        rec.contains("multi_emitter: true") && rec.contains("max_emitters: 8"),
         "{rec}"
     );
     // Settings that cannot work are refused in one line.

@@ -511,7 +511,7 @@ impl<'a> FrameWorker<'a> {
             let gmax = max.min(crate::multi::GROUP_CANDIDATES);
             for g in crate::multi::groups(&self.rois.meta, &self.cands, gmax, link) {
                 let Some((rows, extra)) =
-                    mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &[], 0.0, &self.cfg.lm, p)
+                    mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &[], &[], 0.0, &self.cfg.lm, p)
                 else {
                     continue;
                 };
@@ -670,10 +670,18 @@ impl<'a> FrameWorker<'a> {
                         nb.extend(extra.iter().filter_map(emitter));
                     }
                 }
-                let g = &joint[gi].0;
-                let Some((rows, extra)) =
-                    mf.fit_group::<E>(frame, g, &self.cands, &self.rois, &nb, min_chi2[gi], &self.cfg.lm, p)
-                else {
+                let (g, starts) = (&joint[gi].0, &joint[gi].1);
+                let Some((rows, extra)) = mf.fit_group::<E>(
+                    frame,
+                    g,
+                    &self.cands,
+                    &self.rois,
+                    &nb,
+                    starts,
+                    min_chi2[gi],
+                    &self.cfg.lm,
+                    p,
+                ) else {
                     continue;
                 };
                 let before = emitters_of(&f.locs, &joint[gi]);
@@ -682,6 +690,31 @@ impl<'a> FrameWorker<'a> {
                 }
                 joint[gi].1 = extra;
                 now[gi] = !same(&before, &emitters_of(&f.locs, &joint[gi]));
+            }
+            // An added emitter belongs to the unit with the nearest
+            // candidate: fitted there, next pass, jointly with it rather
+            // than as its fixed neighbour.
+            for u in 0..joint.len() {
+                let mut k = 0;
+                while k < joint[u].1.len() {
+                    let l = joint[u].1[k];
+                    let (x, y) = (l.x_nm / p, l.y_nm / p);
+                    let d = |v: usize| {
+                        joint[v]
+                            .0
+                            .iter()
+                            .map(|&c| (self.cands[c].x_px - x).hypot(self.cands[c].y_px - y))
+                            .fold(f64::INFINITY, f64::min)
+                    };
+                    let best = (0..joint.len()).min_by(|&a, &b| d(a).total_cmp(&d(b))).unwrap_or(u);
+                    if best != u && d(best) < d(u) {
+                        joint[u].1.remove(k);
+                        joint[best].1.push(l);
+                        (now[u], now[best]) = (true, true);
+                    } else {
+                        k += 1;
+                    }
+                }
             }
             changed = now;
         }

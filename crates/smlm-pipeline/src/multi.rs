@@ -64,8 +64,10 @@ pub const GROUP_CANDIDATES: usize = 3;
 pub const MIN_SEPARATION_SIGMA: f64 = 0.5;
 
 /// An emitter's neighbourhood is tried as two emitters when its cost
-/// exceeds its pixel count by this many standard deviations.
-pub const SPLIT_EXCESS_SD: f64 = 2.0;
+/// exceeds its pixel count by this many standard deviations (the
+/// likelihood-ratio test then decides). At 2/µm²: 3 SD gave RMSE/CRLB
+/// 1.27, 2 SD 1.23, 1.5 SD 1.19, 1 SD 1.18, any emitter (no threshold) 1.20.
+pub const SPLIT_EXCESS_SD: f64 = 1.0;
 
 /// How many of a fit's worst-fitting emitters are tried as two, worst first.
 const SPLIT_TRIES: usize = 1;
@@ -99,7 +101,8 @@ pub(crate) fn worth_a_second_look(l: &Localization) -> bool {
 /// Multi-emitter settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MultiEmitter {
-    /// Most emitters in one joint fit (1 to [`MAX_EMITTERS`]).
+    /// Most emitters in one joint fit (1 to [`MAX_EMITTERS`]). Default 8:
+    /// at 2/µm² groups of 5 fill up (RMSE/CRLB 1.43 against 1.23 with 8).
     pub max_emitters: usize,
     /// An emitter is kept only if removing it raises the cost (χ² or
     /// deviance) by at least this much (see the module docs).
@@ -109,7 +112,7 @@ pub struct MultiEmitter {
 impl Default for MultiEmitter {
     fn default() -> Self {
         MultiEmitter {
-            max_emitters: 5,
+            max_emitters: 8,
             keep_delta_cost: CHI2_3DOF_999,
         }
     }
@@ -687,7 +690,8 @@ impl MultiFitter {
     /// jointly (see the module docs), with the light of `neighbours` (fits
     /// outside the group) taken out of its box. Returns the rows of its candidates
     /// (by index; a candidate whose emitter did not pay for itself gets
-    /// status 7 duplicate) and the rows of emitters added from the residual;
+    /// status 7 duplicate) and the rows of emitters added from the residual
+    /// (`starts`: rows of emitters added to it before, fitted from there);
     /// None, without fitting, if the neighbours' light adds less than
     /// `min_neighbour_chi2` to the box's cost (Σ o²/ε²).
     #[allow(clippy::too_many_arguments)]
@@ -698,6 +702,7 @@ impl MultiFitter {
         cands: &[Candidate],
         store: &RoiStore,
         neighbours: &[Neighbour],
+        starts: &[Localization],
         min_neighbour_chi2: f64,
         lm: &LmConfig,
         pixel_size_nm: f64,
@@ -759,10 +764,21 @@ impl MultiFitter {
             b.y1 += e(meta.clipped[3]);
             b
         };
-        let pos: Vec<(f64, f64)> = group
+        // The candidates, then the emitters an earlier pass added here
+        // (brightest first, as many as fit).
+        let mut pos: Vec<(f64, f64)> = group
             .iter()
             .map(|&k| (cands[k].x_px - bx.c0 as f64, cands[k].y_px - bx.r0 as f64))
             .collect();
+        let mut prior: Vec<&Localization> = starts.iter().collect();
+        prior.sort_by(|a, b| b.photons.total_cmp(&a.photons));
+        prior.truncate(self.cfg.max_emitters.saturating_sub(group.len()));
+        let (c0, r0) = (bx.c0 as f64, bx.r0 as f64);
+        pos.extend(
+            prior
+                .iter()
+                .map(|l| (l.x_nm / pixel_size_nm - c0, l.y_nm / pixel_size_nm - r0)),
+        );
         let mut s = [0.0; 3 * MAX_EMITTERS + 1];
         start_values(&self.roi(), self.sigma_px, &pos, &mut s);
         let mut ems: Emitters = group
@@ -770,7 +786,19 @@ impl MultiFitter {
             .enumerate()
             .map(|(j, &k)| ((s[3 * j], s[3 * j + 1], s[3 * j + 2]), Origin::Cand(k)))
             .collect();
-        let b0 = s[3 * group.len()];
+        for (i, l) in prior.iter().enumerate() {
+            let j = group.len() + i;
+            let (x, y) = (s[3 * j], s[3 * j + 1]);
+            let c = Candidate {
+                row: (y.max(0.0) as usize).min(bx.h - 1),
+                col: (x.max(0.0) as usize).min(bx.w - 1),
+                x_px: x,
+                y_px: y,
+                snr: l.snr,
+            };
+            ems.push(((x, y, s[3 * j + 2]), Origin::Added(c)));
+        }
+        let b0 = s[3 * pos.len()];
         let sigma = self.sigma_px;
         let usable = |f: &Joint| f.status == FitStatus::Converged && Self::bad_emitter(sigma, f, &pb).is_none();
         let mut cur = self.fit_clean::<E>(&mut ems, b0, lm, pb);
