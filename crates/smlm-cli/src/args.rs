@@ -60,7 +60,8 @@ pub enum RenderMethodArg {
 #[derive(Debug, Args)]
 #[command(allow_negative_numbers = true)]
 pub struct RenderArgs {
-    /// Localization table (CSV, as `smlm localize` or ThunderSTORM write it).
+    /// Localization table (CSV, as `smlm localize` or ThunderSTORM write it,
+    /// or Picasso HDF5 .hdf5/.h5 with its .yaml).
     pub locs: PathBuf,
     /// Image to write: .tif/.tiff (float32, localizations per pixel, with
     /// its pixel size) or .png (a colour map, contrast and a scale bar).
@@ -87,12 +88,17 @@ pub struct RenderArgs {
 
 #[derive(Debug, Args)]
 pub struct DriftArgs {
-    /// Localization table (CSV).
+    /// Localization table (.csv, or Picasso .hdf5/.h5).
     pub locs: PathBuf,
-    /// The corrected table (CSV); the drift trace goes beside it as
-    /// <stem>.drift.csv and <stem>.drift.png.
+    /// The corrected table (.csv, or Picasso .hdf5 with its .yaml); the
+    /// drift trace goes beside it as <stem>.drift.csv and <stem>.drift.png.
     #[arg(long)]
     pub out: PathBuf,
+    /// Camera pixel size (nm) of an HDF5 --out (Picasso's x, y are in camera
+    /// pixels): default the input's — an HDF5 table's .yaml, or the
+    /// Pixelsize in a CSV table's run record <stem>.yaml.
+    #[arg(long, value_name = "NM")]
+    pub pixel_size: Option<f64>,
     /// Number of time segments cross-correlated (3–200).
     #[arg(long, default_value_t = 10)]
     pub segments: usize,
@@ -109,11 +115,17 @@ pub struct DriftArgs {
 
 #[derive(Debug, Args)]
 pub struct MergeArgs {
-    /// Localization table (CSV).
+    /// Localization table (.csv, or Picasso .hdf5/.h5).
     pub locs: PathBuf,
-    /// The merged table (CSV), with last columns detections, first_frame, last_frame.
+    /// The merged table (.csv, or Picasso .hdf5 with its .yaml), with last
+    /// columns detections, first_frame, last_frame (HDF5: detections, last_frame).
     #[arg(long)]
     pub out: PathBuf,
+    /// Camera pixel size (nm) of an HDF5 --out (Picasso's x, y are in camera
+    /// pixels): default the input's — an HDF5 table's .yaml, or the
+    /// Pixelsize in a CSV table's run record <stem>.yaml.
+    #[arg(long, value_name = "NM")]
+    pub pixel_size: Option<f64>,
     /// A fixed linking radius (nm); default: --sigmas × the pair's combined uncertainty.
     #[arg(long, value_name = "NM")]
     pub radius: Option<f64>,
@@ -127,7 +139,7 @@ pub struct MergeArgs {
 
 #[derive(Debug, Args)]
 pub struct FrcArgs {
-    /// Localization table (CSV).
+    /// Localization table (.csv, or Picasso .hdf5/.h5).
     pub locs: PathBuf,
     /// Pixel of the two half images (nm); well below the resolution.
     #[arg(long, value_name = "NM", default_value_t = 5.0)]
@@ -149,16 +161,21 @@ pub struct FrcArgs {
 
 #[derive(Debug, Args)]
 pub struct FilterArgs {
-    /// Localization table (CSV).
+    /// Localization table (.csv, or Picasso .hdf5/.h5).
     pub locs: PathBuf,
     /// The condition rows must meet, e.g. 'uncertainty < 20 and intensity > 300
     /// and converged == 1': columns by their header without the unit (or quoted
     /// whole, "x [nm]"), numbers, < <= > >= == !=, and, or, not, parentheses.
     #[arg(long = "where", value_name = "EXPR")]
     pub expr: String,
-    /// The table to write (CSV).
+    /// The table to write (.csv, or Picasso .hdf5 with its .yaml).
     #[arg(long)]
     pub out: PathBuf,
+    /// Camera pixel size (nm) of an HDF5 --out (Picasso's x, y are in camera
+    /// pixels): default the input's — an HDF5 table's .yaml, or the
+    /// Pixelsize in a CSV table's run record <stem>.yaml.
+    #[arg(long, value_name = "NM")]
+    pub pixel_size: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -397,8 +414,9 @@ pub struct LocalizeArgs {
     /// movie's record (MOVIE.yaml, as `smlm simulate` and Picasso write it).
     #[arg(long, value_name = "NM")]
     pub pixel_size: Option<f64>,
-    /// Output CSV (ThunderSTORM columns first); its run record goes beside it
-    /// as the same name with .yaml.
+    /// Output table: .csv (ThunderSTORM columns first) or .hdf5/.h5 (Picasso's
+    /// /locs table); its run record goes beside it as the same name with
+    /// .yaml (for HDF5 it is also Picasso's metadata file).
     #[arg(long)]
     pub out: PathBuf,
     /// Sensor position of the movie's top-left pixel, column,row (needed when

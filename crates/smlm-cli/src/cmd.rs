@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use smlm_core::calibrate::BlemishRule;
 use smlm_core::{Camera, FrameSource};
 use smlm_fit::{EstimatorKind, Gauss2d, LmConfig, Roi};
-use smlm_io::{CameraToml, CsvLocWriter, StackWriter, TiffSource};
+use smlm_io::{CameraToml, PicassoMeta, StackWriter, TableColumns, TableFormat, TableWriter, TiffSource};
 use smlm_pipeline::demo::{demo_cases, format_table, run_arms, Arm};
 use smlm_pipeline::LocalizeConfig;
 use std::io::IsTerminal;
@@ -591,13 +591,19 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     }
     // Create the output first: an unwritable path fails before any work.
     create_parent(&a.out)?;
-    let mut sink = if cfg.multi.is_some() {
-        CsvLocWriter::create_with_group_size(&a.out, cfg.psf3d.is_some())?
-    } else if cfg.psf3d.is_some() {
-        CsvLocWriter::create_3d(&a.out)?
-    } else {
-        CsvLocWriter::create(&a.out)?
+    let cols = TableColumns {
+        three_d: cfg.psf3d.is_some(),
+        group_size: cfg.multi.is_some(),
+        merged: false,
     };
+    // An HDF5 table's run record (written last) is also its Picasso metadata.
+    let meta = PicassoMeta {
+        width_px: w as u64,
+        height_px: h as u64,
+        frames: n as u64,
+        pixel_size_nm,
+    };
+    let mut sink = TableWriter::create(&a.out, cols, Some(meta))?;
     let pb = bar(n, "frames");
     let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut sink, |f, l| {
         pb.set_position(f as u64);
@@ -892,7 +898,7 @@ fn render(a: RenderArgs) -> Result<()> {
         Some("tif" | "tiff") => false,
         _ => bail!("--out {} must end in .tif, .tiff or .png", a.out.display()),
     };
-    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    let locs = smlm_io::read_table(&a.locs)?;
     create_parent(&a.out)?;
     let t0 = std::time::Instant::now();
     let spec = RenderSpec {
@@ -930,28 +936,72 @@ fn render(a: RenderArgs) -> Result<()> {
     Ok(())
 }
 
-/// Writes `locs` as a CSV table, 3-D when any row has a z.
-fn write_table(path: &Path, locs: &[smlm_core::Localization]) -> Result<()> {
-    use smlm_core::LocSink;
-    let mut w = if locs.iter().any(|l| l.z_nm.is_finite()) {
-        CsvLocWriter::create_3d(path)?
-    } else {
-        CsvLocWriter::create(path)?
-    };
-    for l in locs {
-        w.push(l)?;
+/// A table read for a table-to-table command, with what an HDF5 output
+/// needs to know (the pixel size, image size and frames).
+struct InputTable {
+    locs: Vec<smlm_core::Localization>,
+    meta: Option<PicassoMeta>,
+}
+
+/// Reads the input table (CSV or Picasso HDF5) of `filter`, `drift`,
+/// `merge`; refuses an output that would replace the input or, for an HDF5
+/// output, the input's .yaml.
+fn read_input_table(input: &Path, out: &Path) -> Result<InputTable> {
+    check_table_output(out, input)?;
+    if TableFormat::of(out) == TableFormat::PicassoHdf5 {
+        let (side_in, side_out) = (smlm_io::record::sidecar_path(input), smlm_io::record::sidecar_path(out));
+        if side_out == side_in || same_file(&side_out, &side_in) || same_file(&side_out, input) {
+            bail!(
+                "--out {}: its Picasso metadata file {} would replace the input's; choose another name",
+                out.display(),
+                side_out.display()
+            );
+        }
     }
-    w.finish()?;
-    Ok(())
+    let (locs, meta) = smlm_io::read_table_meta(input)?;
+    Ok(InputTable { locs, meta })
+}
+
+/// The metadata of an HDF5 output table made from `input` (None for CSV):
+/// --pixel-size, else the input's (an HDF5 table's .yaml, a CSV table's run
+/// record), enlarged to hold every output row.
+fn output_meta(
+    out: &Path,
+    input: &Path,
+    t: &InputTable,
+    pixel_size: Option<f64>,
+    rows: &[smlm_core::Localization],
+) -> Result<Option<PicassoMeta>> {
+    if TableFormat::of(out) != TableFormat::PicassoHdf5 {
+        return Ok(None);
+    }
+    let record = smlm_io::record::sidecar_path(input);
+    let known = match t.meta {
+        Some(m) => Some(m),
+        None => smlm_io::read_sidecar(&record)?,
+    };
+    let meta = match (pixel_size, known) {
+        (Some(p), _) if !(p.is_finite() && p > 0.0) => bail!("--pixel-size must be a positive number of nm, got {p}"),
+        (Some(p), Some(k)) => PicassoMeta { pixel_size_nm: p, ..k },
+        (Some(p), None) => PicassoMeta::from_extent(rows, p),
+        (None, Some(k)) => k,
+        (None, None) => bail!(
+            "--out {} is a Picasso HDF5 table (x, y in camera pixels): give the camera pixel size with --pixel-size NM ({} has no Pixelsize{})",
+            out.display(),
+            input.display(),
+            if record.exists() { format!(", nor has {}", record.display()) } else { String::new() }
+        ),
+    };
+    Ok(Some(meta.covering(rows)))
 }
 
 fn drift(a: DriftArgs) -> Result<()> {
     use smlm_post::drift::{estimate, write_trace, DriftSpec};
-    check_table_output(&a.out, &a.locs)?;
-    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    let input = read_input_table(&a.locs, &a.out)?;
+    let locs = &input.locs;
     let t0 = std::time::Instant::now();
     let d = estimate(
-        &locs,
+        locs,
         &DriftSpec {
             segments: a.segments,
             bin_nm: a.bin,
@@ -961,7 +1011,9 @@ fn drift(a: DriftArgs) -> Result<()> {
     )?;
     let secs = t0.elapsed().as_secs_f64();
     create_parent(&a.out)?;
-    write_table(&a.out, &d.apply(&locs))?;
+    let fixed = d.apply(locs);
+    let meta = output_meta(&a.out, &a.locs, &input, a.pixel_size, &fixed)?;
+    smlm_io::write_table(&a.out, &fixed, meta)?;
     let stem = a.out.with_extension("");
     let (csv, png) = (
         std::path::PathBuf::from(format!("{}.drift.csv", stem.display())),
@@ -986,18 +1038,25 @@ fn drift(a: DriftArgs) -> Result<()> {
 
 fn merge(a: MergeArgs) -> Result<()> {
     use smlm_post::merge::{merge, MergeSpec};
-    check_table_output(&a.out, &a.locs)?;
-    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    let input = read_input_table(&a.locs, &a.out)?;
+    let locs = &input.locs;
     let t0 = std::time::Instant::now();
     let spec = MergeSpec {
         radius_nm: a.radius,
         sigmas: a.sigmas,
         gap_frames: a.gap,
     };
-    let (events, s) = merge(&locs, &spec)?;
+    let (events, s) = merge(locs, &spec)?;
     let secs = t0.elapsed().as_secs_f64();
     create_parent(&a.out)?;
-    let mut w = CsvLocWriter::create_merged(&a.out, locs.iter().any(|l| l.z_nm.is_finite()))?;
+    let rows: Vec<_> = events.iter().map(|e| e.loc).collect();
+    let meta = output_meta(&a.out, &a.locs, &input, a.pixel_size, &rows)?;
+    let cols = TableColumns {
+        three_d: locs.iter().any(|l| l.z_nm.is_finite()),
+        group_size: false,
+        merged: true,
+    };
+    let mut w = TableWriter::create(&a.out, cols, meta)?;
     for e in &events {
         w.push_merged(&e.loc, e.detections, e.last_frame)?;
     }
@@ -1023,7 +1082,7 @@ fn merge(a: MergeArgs) -> Result<()> {
 
 fn frc(a: FrcArgs) -> Result<()> {
     use smlm_post::frc::{frc, write_curve, FrcSpec, Split};
-    let locs = smlm_io::read_locs_csv(&a.locs)?;
+    let locs = smlm_io::read_table(&a.locs)?;
     let spec = FrcSpec {
         pixel_nm: a.pixel_size,
         split: a.block_frames.map_or(Split::Random, Split::FrameBlocks),
@@ -1058,11 +1117,12 @@ fn frc(a: FrcArgs) -> Result<()> {
 
 fn filter(a: FilterArgs) -> Result<()> {
     let expr = smlm_post::filter::parse(&a.expr)?;
-    check_table_output(&a.out, &a.locs)?;
-    let locs = smlm_io::read_locs_csv(&a.locs)?;
-    let (kept, removed) = smlm_post::filter::apply(&locs, &expr);
+    let input = read_input_table(&a.locs, &a.out)?;
+    let locs = &input.locs;
+    let (kept, removed) = smlm_post::filter::apply(locs, &expr);
     create_parent(&a.out)?;
-    write_table(&a.out, &kept)?;
+    let meta = output_meta(&a.out, &a.locs, &input, a.pixel_size, &kept)?;
+    smlm_io::write_table(&a.out, &kept, meta)?;
     let conds = expr.conjuncts();
     if conds.len() > 1 {
         for (k, n) in removed.iter().enumerate() {

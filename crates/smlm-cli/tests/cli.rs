@@ -1989,3 +1989,232 @@ fn merge_links_a_molecule_over_its_frames() {
     fails(&["merge", p(&path), "--out", p(&path)], "input table");
     fails(&["merge", p(&path), "--out", p(&again), "--radius=-3"], "radius");
 }
+
+/// `localize --out locs.hdf5` writes Picasso's table and metadata with the
+/// same rows as the CSV (x_px = x_nm / pixel − 0.5); render, filter, merge,
+/// drift and frc read it, and CSV ↔ HDF5 conversions through filter keep
+/// every row and value.
+#[test]
+fn hdf5_tables_round_trip_through_the_commands() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "64x64", "--frames", "20"]);
+    let (csv, h5) = (t.path().join("locs.csv"), t.path().join("h5/locs.hdf5"));
+    for out in [&csv, &h5] {
+        ok(&[
+            "localize",
+            p(&sim.join("movie.tif")),
+            "--camera",
+            p(&sim.join("camera")),
+            "--out",
+            p(out),
+        ]);
+    }
+    let yaml = std::fs::read_to_string(t.path().join("h5/locs.yaml")).unwrap();
+    for key in ["Width: 64\n", "Height: 64\n", "Frames: 20\n", "Pixelsize: 70.0\n"] {
+        assert!(yaml.contains(key), "{key} not in {yaml}");
+    }
+    let a = smlm_io::read_locs_csv(&csv).unwrap();
+    let (b, meta) = smlm_io::read_picasso_hdf5(&h5).unwrap();
+    assert!(a.len() > 100, "{}", a.len());
+    assert_eq!(a.len(), b.len());
+    assert_eq!(meta.pixel_size_nm, 70.0);
+    let same = |a: &[smlm_core::Localization], b: &[smlm_core::Localization], tol: f64| {
+        assert_eq!(a.len(), b.len());
+        for (u, v) in a.iter().zip(b) {
+            assert_eq!(
+                (u.frame, u.status, u.iterations, u.dof),
+                (v.frame, v.status, v.iterations, v.dof)
+            );
+            assert!(
+                (u.x_nm - v.x_nm).abs() < tol && (u.y_nm - v.y_nm).abs() < tol,
+                "{u:?} vs {v:?}"
+            );
+            for (x, y) in [
+                (u.photons, v.photons),
+                (u.unc_x_nm, v.unc_x_nm),
+                (u.sigma_nm, v.sigma_nm),
+                (u.chi2, v.chi2),
+            ] {
+                assert!((x - y).abs() <= 1e-3 + 1e-6 * y.abs(), "{x} vs {y}");
+            }
+        }
+    };
+    // The CSV has 3 decimals (nm); the HDF5 file f64 pixels.
+    same(&a, &b, 6e-4);
+    // Raw Picasso pixels: the first row's x in the file is x_nm / 70 − 0.5.
+    let raw = std::fs::read(&h5).unwrap();
+    let x_px = (b[0].x_nm / 70.0 - 0.5).to_le_bytes();
+    assert!(
+        raw.windows(8).any(|w| w == x_px),
+        "x in Picasso's pixel-centre convention"
+    );
+    let said = ok(&["render", p(&h5), "--out", p(&t.path().join("r.png"))]);
+    assert!(said.contains(&format!("rendered {} localizations", b.len())), "{said}");
+    // HDF5 → CSV → HDF5 (the pixel size from the CSV's run record) → CSV.
+    let (c2, h2, c3) = (t.path().join("c2.csv"), t.path().join("h2.h5"), t.path().join("c3.csv"));
+    ok(&["filter", p(&h5), "--where", "snr > 0", "--out", p(&c2)]);
+    ok(&["filter", p(&csv), "--where", "snr > 0", "--out", p(&h2)]);
+    ok(&["filter", p(&h2), "--where", "snr > 0", "--out", p(&c3)]);
+    same(&smlm_io::read_locs_csv(&c2).unwrap(), &a, 6e-4);
+    same(&smlm_io::read_picasso_hdf5(&h2).unwrap().0, &a, 1e-6);
+    same(&smlm_io::read_locs_csv(&c3).unwrap(), &a, 6e-4);
+    let merged = t.path().join("m.hdf5");
+    let said = ok(&["merge", p(&h5), "--out", p(&merged)]);
+    assert!(said.contains(&format!("merged {} localizations", b.len())), "{said}");
+    assert!(!smlm_io::read_picasso_hdf5(&merged).unwrap().0.is_empty());
+    ok(&["drift", p(&h5), "--out", p(&t.path().join("d.hdf5")), "--segments", "3"]);
+    ok(&["frc", p(&h5)]);
+    // A CSV without a run record has no pixel size; nor may the output's
+    // metadata replace the input's record.
+    let bare = t.path().join("bare/locs.csv");
+    std::fs::create_dir_all(bare.parent().unwrap()).unwrap();
+    std::fs::copy(&csv, &bare).unwrap();
+    let to = t.path().join("bare/x.hdf5");
+    fails(
+        &["filter", p(&bare), "--where", "snr > 0", "--out", p(&to)],
+        "--pixel-size",
+    );
+    ok(&[
+        "filter",
+        p(&bare),
+        "--where",
+        "snr > 0",
+        "--out",
+        p(&to),
+        "--pixel-size",
+        "70",
+    ]);
+    same(&smlm_io::read_picasso_hdf5(&to).unwrap().0, &a, 1e-6);
+    fails(
+        &[
+            "filter",
+            p(&csv),
+            "--where",
+            "snr > 0",
+            "--out",
+            p(&t.path().join("locs.h5")),
+        ],
+        "metadata",
+    );
+    // Not an HDF5 file: one line.
+    std::fs::write(t.path().join("fake.hdf5"), "frame,x,y\n").unwrap();
+    fails(
+        &[
+            "render",
+            p(&t.path().join("fake.hdf5")),
+            "--out",
+            p(&t.path().join("f.png")),
+        ],
+        "not a readable HDF5",
+    );
+}
+
+/// Picasso 0.11.3's `io.load_locs` opens smlm's HDF5 table with the same
+/// rows and coordinates (< 0.01 nm) and renders it; a table Picasso writes
+/// (`io.save_locs`) opens in smlm, with its .yaml or, without it, from the
+/// metadata Picasso embeds. Needs Picasso (`bash bench/setup_picasso.sh`);
+/// skipped with a message without it.
+#[test]
+fn picasso_and_smlm_open_each_others_hdf5_tables() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let python = root.join("bench/.venv/bin/python");
+    if !python.exists() {
+        eprintln!(
+            "skipped: no Picasso at {} (bash bench/setup_picasso.sh installs it)",
+            python.display()
+        );
+        return;
+    }
+    let work = root.join("bench/.work");
+    let py = |script: &str| {
+        let o = Command::new(&python)
+            .args(["-c", script])
+            .env("HOME", work.join("home"))
+            .env("NUMBA_CACHE_DIR", work.join("numba_cache"))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "python: {}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "64x64", "--frames", "20"]);
+    let h5 = t.path().join("locs.hdf5");
+    ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--out",
+        p(&h5),
+    ]);
+    let (ours, _) = smlm_io::read_picasso_hdf5(&h5).unwrap();
+    let out = py(&format!(
+        "from picasso import io, render\n\
+         l, info = io.load_locs({h5:?})\n\
+         n, img = render.render(l, info, disp_px_size=10)\n\
+         print(len(l), n)\n\
+         print(' '.join(f'{{f}},{{x!r}},{{y!r}}' for f, x, y in zip(l['frame'], l['x'], l['y'])))",
+        h5 = p(&h5)
+    ));
+    let mut lines = out.lines();
+    let counts: Vec<usize> = lines.next().unwrap().split(' ').map(|v| v.parse().unwrap()).collect();
+    assert_eq!(
+        counts,
+        vec![ours.len(), ours.len()],
+        "rows loaded and rendered by Picasso"
+    );
+    let rows: Vec<&str> = lines.next().unwrap().split(' ').collect();
+    assert_eq!(rows.len(), ours.len());
+    for (r, l) in rows.iter().zip(&ours) {
+        let v: Vec<f64> = r.split(',').map(|s| s.parse().unwrap()).collect();
+        assert_eq!(v[0] as usize, l.frame);
+        assert!(
+            ((v[1] + 0.5) * 70.0 - l.x_nm).abs() < 0.01,
+            "{} px vs {} nm",
+            v[1],
+            l.x_nm
+        );
+        assert!(
+            ((v[2] + 0.5) * 70.0 - l.y_nm).abs() < 0.01,
+            "{} px vs {} nm",
+            v[2],
+            l.y_nm
+        );
+    }
+    // Picasso writes a table (its own dtypes: x, y float32).
+    let pic = t.path().join("pic.hdf5");
+    py(&format!(
+        "import numpy as np, pandas as pd\n\
+         from picasso import io\n\
+         n = 6\n\
+         f4 = lambda v: np.asarray(v, np.float32)\n\
+         df = pd.DataFrame({{'frame': np.arange(n, dtype=np.uint32) // 2, 'x': f4([1.25, 2.5, 10, 20.75, 30, 63.2]),\n\
+           'y': f4([5, 6, 7, 8, 9, 10.5]), 'photons': f4([1500] * n), 'sx': f4([1.1] * n), 'sy': f4([1.3] * n),\n\
+           'bg': f4([10] * n), 'lpx': f4([0.05] * n), 'lpy': f4([0.06] * n), 'ellipticity': f4([0.15] * n),\n\
+           'net_gradient': f4([5000] * n), 'iterations': np.full(n, 4, np.int32)}})\n\
+         io.save_locs({pic:?}, df, [{{'Width': 64, 'Height': 64, 'Frames': 3}}, {{'Generated by': 'Picasso Localize', 'Pixelsize': 130}}])",
+        pic = p(&pic)
+    ));
+    let check = |locs: &[smlm_core::Localization]| {
+        assert_eq!(locs.len(), 6);
+        let x = [1.25f32, 2.5, 10.0, 20.75, 30.0, 63.2];
+        for (i, l) in locs.iter().enumerate() {
+            assert_eq!(l.frame, i / 2);
+            assert!(((x[i] as f64 + 0.5) * 130.0 - l.x_nm).abs() < 1e-9, "{l:?}");
+            assert!((l.sigma_nm - (1.1f32 as f64 * 1.3f32 as f64).sqrt() * 130.0).abs() < 1e-6);
+            assert!((l.unc_y_nm - 0.06f32 as f64 * 130.0).abs() < 1e-6 && l.iterations == 4);
+        }
+    };
+    let (locs, meta) = smlm_io::read_picasso_hdf5(&pic).unwrap();
+    check(&locs);
+    assert_eq!(
+        (meta.width_px, meta.height_px, meta.frames, meta.pixel_size_nm),
+        (64, 64, 3, 130.0)
+    );
+    std::fs::remove_file(t.path().join("pic.yaml")).unwrap();
+    check(&smlm_io::read_picasso_hdf5(&pic).unwrap().0);
+    let said = ok(&["render", p(&pic), "--out", p(&t.path().join("pic.tif"))]);
+    assert!(said.contains("rendered 6 localizations"), "{said}");
+}
