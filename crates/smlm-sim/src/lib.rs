@@ -13,7 +13,9 @@
 //! pupil-function PSF with exact defocus, astigmatism and spherical
 //! aberration ([`PupilPsf`]), a 3-D ground truth that is neither a
 //! Gaussian nor a spline; with it, simulated bead z-stacks for PSF
-//! calibration ([`BeadStack`]).
+//! calibration ([`BeadStack`]). Structures: DNA-PAINT movies of fixed
+//! binding sites with binding kinetics and stage drift ([`PaintMovie`],
+//! e.g. [`nanorulers`]).
 
 // Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
 #![allow(
@@ -24,6 +26,7 @@
 
 pub mod beads;
 pub mod camera;
+pub mod paint;
 pub mod pupil;
 pub mod scalar;
 pub mod scene;
@@ -31,6 +34,7 @@ pub mod split;
 
 pub use beads::{BeadStack, BeadStackSpec, BeadTruth};
 pub use camera::{CameraSpec, SimCamera};
+pub use paint::{nanorulers, OnEvent, PaintMovie, PaintSpec, Ruler, RulerSpec};
 pub use pupil::{PupilPsf, PupilSpec};
 pub use scalar::ScalarPsf;
 pub use scene::{BadPixel, Layout, Psf, Scene, SceneSpec};
