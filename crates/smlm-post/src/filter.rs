@@ -33,6 +33,8 @@ const COLUMNS: &[(&str, &str, Getter)] = &[
     ("offset", "offset [photon]", |l| l.background),
     ("bkgstd", "bkgstd [photon]", |l| l.bkgstd),
     ("uncertainty", "uncertainty_xy [nm]", |l| l.uncertainty_nm()),
+    // The header's own name without its unit, as for every other column.
+    ("uncertainty_xy", "uncertainty_xy [nm]", |l| l.uncertainty_nm()),
     ("uncertainty_x", "uncertainty_x [nm]", |l| l.unc_x_nm),
     ("uncertainty_y", "uncertainty_y [nm]", |l| l.unc_y_nm),
     ("uncertainty_z", "uncertainty_z [nm]", |l| l.unc_z_nm),
@@ -47,6 +49,7 @@ const COLUMNS: &[(&str, &str, Getter)] = &[
     ("status", "status", |l| l.status.code() as f64),
     ("saturated_px", "saturated_px", |l| l.saturated_px as f64),
     ("converged", "converged", |l| f64::from(u8::from(l.status.trusted()))),
+    ("group_size", "group_size", |l| l.group_size as f64),
 ];
 
 /// A parsed expression.

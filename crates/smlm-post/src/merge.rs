@@ -258,6 +258,18 @@ impl Open {
     }
 }
 
+/// Takes event `k` out of grid cell `cell`, and the cell out of the grid
+/// when it empties (else every cell ever visited stays: 10⁷ of them for a
+/// 10⁷-row table).
+fn unlist(grid: &mut HashMap<(i64, i64), Vec<usize>>, cell: (i64, i64), k: usize) {
+    if let Some(v) = grid.get_mut(&cell) {
+        v.retain(|&e| e != k);
+        if v.is_empty() {
+            grid.remove(&cell);
+        }
+    }
+}
+
 /// The `q` quantile of `v` (sorted in place; NaN-free).
 fn quantile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
@@ -336,9 +348,7 @@ pub fn merge(locs: &[Localization], spec: &MergeSpec) -> Result<(Vec<Event>, Mer
             .collect();
         for k in stale {
             if let Some(o) = open[k].take() {
-                if let Some(v) = grid.get_mut(&o.cell) {
-                    v.retain(|&e| e != k);
-                }
+                unlist(&mut grid, o.cell, k);
                 done.push((o.first_row, o.event()));
                 free.push(k);
             }
@@ -390,9 +400,7 @@ pub fn merge(locs: &[Localization], spec: &MergeSpec) -> Result<(Vec<Event>, Mer
             let c = cell_of(x, y);
             if c != o.cell {
                 let old = std::mem::replace(&mut o.cell, c);
-                if let Some(v) = grid.get_mut(&old) {
-                    v.retain(|&e| e != k);
-                }
+                unlist(&mut grid, old, k);
                 grid.entry(c).or_default().push(k);
             }
         }
