@@ -303,19 +303,12 @@ pub(crate) fn groups(metas: &[RoiMeta], cands: &[Candidate], max: usize, link_px
         }
         i
     }
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by_key(|&k| metas[k].r0);
-    for (a, &i) in order.iter().enumerate() {
-        for &j in &order[a + 1..] {
-            if metas[j].r0 >= metas[i].r0 + metas[i].h {
-                break;
-            }
-            if near(i, j) {
-                let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
-                parent[ri.max(rj)] = ri.min(rj);
-            }
+    overlapping_pairs(metas, |i, j| {
+        if near(i, j) {
+            let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
+            parent[ri.max(rj)] = ri.min(rj);
         }
-    }
+    });
     let mut comps: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
     for k in 0..n {
         let r = root(&mut parent, k);
@@ -374,11 +367,9 @@ pub(crate) fn unit_box(metas: &[RoiMeta], members: &[usize]) -> [f64; 4] {
     [b.c0 as f64, b.r0 as f64, (b.c0 + b.w) as f64, (b.r0 + b.h) as f64]
 }
 
-/// Which candidates' ROIs overlap another candidate's ROI.
-pub(crate) fn crowded(metas: &[RoiMeta]) -> Vec<bool> {
-    let n = metas.len();
-    let mut out = vec![false; n];
-    let mut order: Vec<usize> = (0..n).collect();
+/// Calls `f(i, j)` for every pair of ROIs that overlap (a sweep in rows).
+fn overlapping_pairs(metas: &[RoiMeta], mut f: impl FnMut(usize, usize)) {
+    let mut order: Vec<usize> = (0..metas.len()).collect();
     order.sort_by_key(|&k| metas[k].r0);
     for (a, &i) in order.iter().enumerate() {
         for &j in &order[a + 1..] {
@@ -386,10 +377,16 @@ pub(crate) fn crowded(metas: &[RoiMeta]) -> Vec<bool> {
                 break;
             }
             if overlap(&metas[i], &metas[j]) {
-                (out[i], out[j]) = (true, true);
+                f(i, j);
             }
         }
     }
+}
+
+/// Which candidates' ROIs overlap another candidate's ROI.
+pub(crate) fn crowded(metas: &[RoiMeta]) -> Vec<bool> {
+    let mut out = vec![false; metas.len()];
+    overlapping_pairs(metas, |i, j| (out[i], out[j]) = (true, true));
     out
 }
 
