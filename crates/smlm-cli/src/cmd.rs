@@ -943,7 +943,7 @@ struct InputTable {
     meta: Option<PicassoMeta>,
 }
 
-/// Reads the input table (CSV or Picasso HDF5) of `filter`, `drift`,
+/// Reads the input table (CSV, Picasso HDF5 or Parquet) of `filter`, `drift`,
 /// `merge`; refuses an output that would replace the input or, for an HDF5
 /// output, the input's .yaml.
 fn read_input_table(input: &Path, out: &Path) -> Result<InputTable> {
@@ -962,7 +962,8 @@ fn read_input_table(input: &Path, out: &Path) -> Result<InputTable> {
     Ok(InputTable { locs, meta })
 }
 
-/// The metadata of an HDF5 output table made from `input` (None for CSV):
+/// The metadata of an HDF5 output table made from `input` (None for CSV;
+/// for Parquet the input's own, if any):
 /// --pixel-size, else the input's (an HDF5 table's .yaml, a CSV table's run
 /// record), enlarged to hold every output row.
 fn output_meta(
@@ -972,8 +973,11 @@ fn output_meta(
     pixel_size: Option<f64>,
     rows: &[smlm_core::Localization],
 ) -> Result<Option<PicassoMeta>> {
-    if TableFormat::of(out) != TableFormat::PicassoHdf5 {
-        return Ok(None);
+    match TableFormat::of(out) {
+        TableFormat::PicassoHdf5 => {}
+        // A Parquet table keeps what the input knew (in its schema metadata).
+        TableFormat::Parquet => return Ok(t.meta.map(|m| m.covering(rows))),
+        TableFormat::Csv => return Ok(None),
     }
     let record = smlm_io::record::sidecar_path(input);
     let known = match t.meta {

@@ -2218,3 +2218,187 @@ fn picasso_and_smlm_open_each_others_hdf5_tables() {
     let said = ok(&["render", p(&pic), "--out", p(&t.path().join("pic.tif"))]);
     assert!(said.contains("rendered 6 localizations"), "{said}");
 }
+
+/// `localize --out locs.parquet` writes the same rows as the CSV (exact f64
+/// in Parquet, 3 decimals in CSV); render, filter, merge, drift and frc read
+/// it, and Parquet → CSV → Parquet through filter keeps every row.
+#[cfg(feature = "parquet")]
+#[test]
+fn parquet_tables_round_trip_through_the_commands() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "64x64", "--frames", "20"]);
+    let (csv, pq) = (t.path().join("locs.csv"), t.path().join("pq/locs.parquet"));
+    for out in [&csv, &pq] {
+        ok(&[
+            "localize",
+            p(&sim.join("movie.tif")),
+            "--camera",
+            p(&sim.join("camera")),
+            "--out",
+            p(out),
+        ]);
+    }
+    let a = smlm_io::read_locs_csv(&csv).unwrap();
+    let (b, meta) = smlm_io::read_parquet_table(&pq).unwrap();
+    assert!(a.len() > 100, "{}", a.len());
+    assert_eq!(
+        meta.map(|m| (m.width_px, m.height_px, m.frames, m.pixel_size_nm)),
+        Some((64, 64, 20, 70.0))
+    );
+    let same = |a: &[smlm_core::Localization], b: &[smlm_core::Localization], tol: f64| {
+        assert_eq!(a.len(), b.len());
+        for (u, v) in a.iter().zip(b) {
+            assert_eq!(
+                (u.frame, u.status, u.iterations, u.dof, u.saturated_px),
+                (v.frame, v.status, v.iterations, v.dof, v.saturated_px)
+            );
+            for (x, y) in [
+                (u.x_nm, v.x_nm),
+                (u.y_nm, v.y_nm),
+                (u.photons, v.photons),
+                (u.unc_x_nm, v.unc_x_nm),
+                (u.sigma_nm, v.sigma_nm),
+                (u.background, v.background),
+                (u.chi2, v.chi2),
+            ] {
+                assert!((x - y).abs() <= tol + 1e-9 * y.abs(), "{x} vs {y}");
+            }
+        }
+    };
+    // The CSV rounds to 3 decimals (χ², SNR 4).
+    same(&a, &b, 5.0001e-4);
+    let said = ok(&["render", p(&pq), "--out", p(&t.path().join("r.png"))]);
+    assert!(said.contains(&format!("rendered {} localizations", b.len())), "{said}");
+    // Parquet → Parquet is exact; Parquet → CSV → Parquet as the CSV.
+    let (p2, c2, p3) = (
+        t.path().join("p2.parquet"),
+        t.path().join("c2.csv"),
+        t.path().join("p3.parquet"),
+    );
+    ok(&["filter", p(&pq), "--where", "snr > 0", "--out", p(&p2)]);
+    ok(&["filter", p(&p2), "--where", "snr > 0", "--out", p(&c2)]);
+    ok(&["filter", p(&c2), "--where", "snr > 0", "--out", p(&p3)]);
+    let (b2, meta2) = smlm_io::read_parquet_table(&p2).unwrap();
+    assert_eq!(b2.len(), b.len());
+    // Debug prints the shortest round-trip text, so equal text is equal bits (and NaN == NaN).
+    if let Some((u, v)) = b2.iter().zip(&b).find(|(u, v)| format!("{u:?}") != format!("{v:?}")) {
+        panic!("Parquet → Parquet is bit for bit: {u:?} vs {v:?}");
+    }
+    assert_eq!(meta2, meta, "the metadata goes along");
+    same(&smlm_io::read_locs_csv(&c2).unwrap(), &a, 0.0);
+    same(&smlm_io::read_parquet_table(&p3).unwrap().0, &a, 0.0);
+    // Parquet → HDF5 needs no --pixel-size: it is in the Parquet metadata.
+    ok(&[
+        "filter",
+        p(&pq),
+        "--where",
+        "snr > 0",
+        "--out",
+        p(&t.path().join("h.hdf5")),
+    ]);
+    let merged = t.path().join("m.parquet");
+    let said = ok(&["merge", p(&pq), "--out", p(&merged)]);
+    assert!(said.contains(&format!("merged {} localizations", b.len())), "{said}");
+    let m = smlm_io::read_parquet_table(&merged).unwrap().0;
+    assert!(!m.is_empty() && m.len() <= b.len());
+    ok(&[
+        "drift",
+        p(&pq),
+        "--out",
+        p(&t.path().join("d.parquet")),
+        "--segments",
+        "3",
+    ]);
+    ok(&["frc", p(&pq)]);
+    // Not a Parquet file: one line.
+    std::fs::write(t.path().join("fake.parquet"), "frame,x,y\n").unwrap();
+    fails(
+        &[
+            "render",
+            p(&t.path().join("fake.parquet")),
+            "--out",
+            p(&t.path().join("f.png")),
+        ],
+        "not a readable Parquet table",
+    );
+}
+
+/// pandas (through pyarrow) reads smlm's Parquet table: the CSV's column
+/// names, the same values bit for bit, units in the schema metadata.
+/// Needs a Python with pyarrow and pandas ($SMLM_PYTHON, bench/.venv or
+/// python3); skipped with a message without one.
+#[cfg(feature = "parquet")]
+#[test]
+fn pandas_reads_smlm_parquet_tables() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut candidates: Vec<std::path::PathBuf> = std::env::var_os("SMLM_PYTHON").map(Into::into).into_iter().collect();
+    candidates.push(root.join("bench/.venv/bin/python"));
+    candidates.push("python3".into());
+    let Some(python) = candidates.into_iter().find(|py| {
+        Command::new(py)
+            .args(["-c", "import pyarrow, pandas"])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+    }) else {
+        eprintln!("skipped: no Python with pyarrow and pandas (set SMLM_PYTHON, or pip install pyarrow pandas)");
+        return;
+    };
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, &["--size", "48x48", "--frames", "10"]);
+    let pq = t.path().join("locs.parquet");
+    ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--out",
+        p(&pq),
+    ]);
+    let (locs, _) = smlm_io::read_parquet_table(&pq).unwrap();
+    let script = r#"
+import sys, json, pandas as pd, pyarrow.parquet as pq
+df = pd.read_parquet(sys.argv[1])
+md = pq.read_schema(sys.argv[1]).metadata
+units = json.loads(md[b"smlm.units"])
+assert units["x [nm]"] == "nm" and units["intensity [photon]"] == "photon", units
+print(",".join(df.columns))
+print(str(df["frame"].dtype), str(df["x [nm]"].dtype), float(md[b"smlm.pixel_size_nm"]))
+for r in df.itertuples(index=False):
+    print(r[1], repr(r[2]), repr(r[3]), repr(r[5]))
+"#;
+    let o = Command::new(&python).args(["-c", script, p(&pq)]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = String::from_utf8(o.stdout).unwrap();
+    let mut lines = out.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(|n| format!("\"{n}\"")).collect();
+    assert_eq!(header.join(","), smlm_io::table::LOC_HEADER);
+    assert_eq!(lines.next().unwrap(), "int64 float64 70.0");
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), locs.len());
+    for (r, l) in rows.iter().zip(&locs) {
+        let f: Vec<&str> = r.split(' ').collect();
+        assert_eq!(f[0], (l.frame + 1).to_string());
+        // repr() is the shortest round-trip text: parsed back it is the same f64.
+        for (text, v) in [(f[1], l.x_nm), (f[2], l.y_nm), (f[3], l.photons)] {
+            assert_eq!(text.parse::<f64>().unwrap().to_bits(), v.to_bits(), "{text} vs {v}");
+        }
+    }
+    eprintln!("pandas read {} rows from {} identically", rows.len(), python.display());
+}
+
+/// Without the `parquet` feature a `.parquet` path is a one-line error that
+/// says how to rebuild.
+#[cfg(not(feature = "parquet"))]
+#[test]
+fn parquet_paths_without_the_feature_say_how_to_rebuild() {
+    let t = tempfile::tempdir().unwrap();
+    let f = t.path().join("locs.parquet");
+    std::fs::write(&f, b"PAR1").unwrap();
+    fails(
+        &["render", p(&f), "--out", p(&t.path().join("r.png"))],
+        "rebuild with `cargo build --release --features parquet`",
+    );
+}

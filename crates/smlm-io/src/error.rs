@@ -75,6 +75,12 @@ pub enum IoError {
     /// Maps that the camera model rejects (NaN, negative variance, bad gain).
     #[error("invalid camera in {}: {err}", .path.display())]
     Camera { path: PathBuf, err: CameraError },
+    /// A Parquet table that cannot be read (corrupt, truncated, bad columns).
+    #[error("{} is not a readable Parquet table: {detail}", .path.display())]
+    Parquet { path: PathBuf, detail: String },
+    /// A `.parquet` path in a build without the `parquet` feature.
+    #[error("{}: this build has no Parquet support; rebuild with `cargo build --release --features parquet`", .path.display())]
+    NoParquet { path: PathBuf },
     /// A malformed table row or header.
     #[error("{}, line {line}: {detail}", .path.display())]
     Csv { path: PathBuf, line: usize, detail: String },
@@ -101,6 +107,8 @@ impl IoError {
             | IoError::Config { path, .. }
             | IoError::CameraDir { path, .. }
             | IoError::Camera { path, .. }
+            | IoError::Parquet { path, .. }
+            | IoError::NoParquet { path }
             | IoError::Csv { path, .. } => path,
         }
     }

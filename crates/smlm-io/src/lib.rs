@@ -3,7 +3,8 @@
 //! [`smlm_core::FrameSource`], writing TIFF stacks and float32 maps, the
 //! camera directory (`camera.toml` + offset/variance/flat-field/blemish
 //! maps) that describes an sCMOS camera, and localization / ground-truth
-//! tables as ThunderSTORM-compatible CSV or Picasso HDF5 (`/locs` + `.yaml`).
+//! tables as ThunderSTORM-compatible CSV, Picasso HDF5 (`/locs` + `.yaml`)
+//! or, with the cargo feature `parquet`, Apache Parquet.
 //!
 //! Every writer goes through [`AtomicFile`], so a failed run never leaves a
 //! half-written output. Every error is an [`IoError`] whose message is one
@@ -14,6 +15,8 @@
 pub mod atomic;
 pub mod camera_dir;
 mod error;
+#[cfg(feature = "parquet")]
+pub mod parquet_table;
 pub mod picasso_hdf5;
 pub mod psf_file;
 pub mod record;
@@ -27,6 +30,8 @@ pub mod tiff_write;
 pub use atomic::AtomicFile;
 pub use camera_dir::{load_camera, read_camera_toml, write_camera, write_camera_toml, CameraToml};
 pub use error::IoError;
+#[cfg(feature = "parquet")]
+pub use parquet_table::{read_parquet_table, ParquetLocWriter};
 pub use picasso_hdf5::{
     read_picasso_hdf5, read_sidecar, write_picasso_hdf5, write_picasso_hdf5_merged, PicassoHdf5Writer, PicassoMeta,
 };

@@ -13,10 +13,12 @@ use crate::{read_locs_csv, CsvLocWriter, IoError};
 pub enum TableFormat {
     Csv,
     PicassoHdf5,
+    /// Apache Parquet (readable and writable only with the `parquet` feature).
+    Parquet,
 }
 
 impl TableFormat {
-    /// `.hdf5`/`.h5` (any case) is Picasso HDF5; anything else is CSV
+    /// `.hdf5`/`.h5` (any case) is Picasso HDF5, `.parquet` Parquet; anything else is CSV
     /// (smlm's tables have always been CSV whatever their name).
     pub fn of(path: &Path) -> TableFormat {
         match path
@@ -26,17 +28,20 @@ impl TableFormat {
             .as_deref()
         {
             Some("hdf5" | "h5") => TableFormat::PicassoHdf5,
+            Some("parquet") => TableFormat::Parquet,
             _ => TableFormat::Csv,
         }
     }
 }
 
-/// Reads a localization table, CSV or Picasso HDF5 by its extension.
+/// Reads a localization table, CSV, Picasso HDF5 or Parquet by its extension.
 pub fn read_table(path: &Path) -> Result<Vec<Localization>, IoError> {
     Ok(read_table_meta(path)?.0)
 }
 
-/// [`read_table`], with the Picasso metadata of an HDF5 table (None for CSV).
+/// [`read_table`], with the Picasso metadata of an HDF5 table (None for CSV;
+/// for Parquet the pixel size, image size and frames of its schema metadata
+/// when it has them).
 pub fn read_table_meta(path: &Path) -> Result<(Vec<Localization>, Option<PicassoMeta>), IoError> {
     match TableFormat::of(path) {
         TableFormat::Csv => Ok((read_locs_csv(path)?, None)),
@@ -44,6 +49,12 @@ pub fn read_table_meta(path: &Path) -> Result<(Vec<Localization>, Option<Picasso
             let (locs, meta) = read_picasso_hdf5(path)?;
             Ok((locs, Some(meta)))
         }
+        #[cfg(feature = "parquet")]
+        TableFormat::Parquet => crate::parquet_table::read_parquet_table(path),
+        #[cfg(not(feature = "parquet"))]
+        TableFormat::Parquet => Err(IoError::NoParquet {
+            path: path.to_path_buf(),
+        }),
     }
 }
 
@@ -59,16 +70,19 @@ pub struct TableColumns {
     pub merged: bool,
 }
 
-/// A table output, CSV or Picasso HDF5 by the extension of its path.
+/// A table output, CSV, Picasso HDF5 or Parquet by the extension of its path.
 #[derive(Debug)]
 pub enum TableWriter {
     Csv(CsvLocWriter),
     Hdf5(PicassoHdf5Writer),
+    #[cfg(feature = "parquet")]
+    Parquet(Box<crate::parquet_table::ParquetLocWriter>),
 }
 
 impl TableWriter {
     /// Creates the output at `path`. An HDF5 table needs `meta` (its pixel
-    /// size converts nm to Picasso's pixels); a CSV table ignores it.
+    /// size converts nm to Picasso's pixels); a Parquet table stores it in its
+    /// schema metadata when given; a CSV table ignores it.
     pub fn create(path: &Path, cols: TableColumns, meta: Option<PicassoMeta>) -> Result<TableWriter, IoError> {
         match TableFormat::of(path) {
             TableFormat::Csv => Ok(TableWriter::Csv(if cols.merged {
@@ -91,6 +105,14 @@ impl TableWriter {
                     PicassoHdf5Writer::create(path, meta)?
                 }))
             }
+            #[cfg(feature = "parquet")]
+            TableFormat::Parquet => Ok(TableWriter::Parquet(Box::new(
+                crate::parquet_table::ParquetLocWriter::create(path, cols, meta)?,
+            ))),
+            #[cfg(not(feature = "parquet"))]
+            TableFormat::Parquet => Err(IoError::NoParquet {
+                path: path.to_path_buf(),
+            }),
         }
     }
 
@@ -99,6 +121,8 @@ impl TableWriter {
         match self {
             TableWriter::Csv(w) => w.push_merged(loc, detections, last_frame),
             TableWriter::Hdf5(w) => w.push_merged(loc, detections, last_frame),
+            #[cfg(feature = "parquet")]
+            TableWriter::Parquet(w) => w.push_merged(loc, detections, last_frame),
         }
     }
 }
@@ -109,17 +133,21 @@ impl LocSink for TableWriter {
         match self {
             TableWriter::Csv(w) => w.push(loc),
             TableWriter::Hdf5(w) => w.push(loc),
+            #[cfg(feature = "parquet")]
+            TableWriter::Parquet(w) => w.push(loc),
         }
     }
     fn finish(&mut self) -> Result<(), IoError> {
         match self {
             TableWriter::Csv(w) => w.finish(),
             TableWriter::Hdf5(w) => w.finish(),
+            #[cfg(feature = "parquet")]
+            TableWriter::Parquet(w) => w.finish(),
         }
     }
 }
 
-/// Writes `locs` to `path` (CSV or HDF5 by extension), 3-D when any row has a z.
+/// Writes `locs` to `path` (CSV, HDF5 or Parquet by extension), 3-D when any row has a z.
 pub fn write_table(path: &Path, locs: &[Localization], meta: Option<PicassoMeta>) -> Result<(), IoError> {
     let cols = TableColumns {
         three_d: locs.iter().any(|l| l.z_nm.is_finite()),
