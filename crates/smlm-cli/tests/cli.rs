@@ -80,6 +80,14 @@ fn calibrate_dark(sim: &Path, cam: &Path, extra: &[&str]) -> String {
     ok(&args)
 }
 
+/// `smlm localize SIM/movie.tif --camera SIM/camera --out OUT [extra]`; its output.
+fn localize_sim(sim: &Path, out: &Path, extra: &[&str]) -> String {
+    let (movie, camera) = (sim.join("movie.tif"), sim.join("camera"));
+    let mut args = vec!["localize", p(&movie), "--camera", p(&camera), "--out", p(out)];
+    args.extend_from_slice(extra);
+    ok(&args)
+}
+
 fn simulate(dir: &Path, extra: &[&str]) {
     let mut args = vec!["simulate", "--out", p(dir)];
     args.extend_from_slice(extra);
@@ -1394,14 +1402,7 @@ fn render_and_filter_a_table() {
     let sim = t.path().join("sim");
     simulate(&sim, &["--size", "64x64", "--frames", "20", "--photons", "300:3000"]);
     let locs = t.path().join("locs.csv");
-    ok(&[
-        "localize",
-        p(&sim.join("movie.tif")),
-        "--camera",
-        p(&sim.join("camera")),
-        "--out",
-        p(&locs),
-    ]);
+    localize_sim(&sim, &locs, &[]);
     let table = smlm_io::read_locs_csv(&locs).unwrap();
     let tif = t.path().join("img.tif");
     let said = ok(&["render", p(&locs), "--out", p(&tif), "--pixel-size", "20"]);
@@ -1894,14 +1895,7 @@ fn picasso_csv2hdf_reads_smlm_tables() {
     let sim = t.path().join("sim");
     simulate(&sim, &["--size", "64x64", "--frames", "10"]);
     let locs = t.path().join("locs.csv");
-    ok(&[
-        "localize",
-        p(&sim.join("movie.tif")),
-        "--camera",
-        p(&sim.join("camera")),
-        "--out",
-        p(&locs),
-    ]);
+    localize_sim(&sim, &locs, &[]);
     let o = Command::new(&picasso)
         .args(["csv2hdf", "-p", "70", p(&locs)])
         .output()
@@ -2141,14 +2135,7 @@ fn picasso_and_smlm_open_each_others_hdf5_tables() {
     let sim = t.path().join("sim");
     simulate(&sim, &["--size", "64x64", "--frames", "20"]);
     let h5 = t.path().join("locs.hdf5");
-    ok(&[
-        "localize",
-        p(&sim.join("movie.tif")),
-        "--camera",
-        p(&sim.join("camera")),
-        "--out",
-        p(&h5),
-    ]);
+    localize_sim(&sim, &h5, &[]);
     let (ours, _) = smlm_io::read_picasso_hdf5(&h5).unwrap();
     let out = py(&format!(
         "from picasso import io, render\n\
@@ -2349,14 +2336,7 @@ fn pandas_reads_smlm_parquet_tables() {
     let sim = t.path().join("sim");
     simulate(&sim, &["--size", "48x48", "--frames", "10"]);
     let pq = t.path().join("locs.parquet");
-    ok(&[
-        "localize",
-        p(&sim.join("movie.tif")),
-        "--camera",
-        p(&sim.join("camera")),
-        "--out",
-        p(&pq),
-    ]);
+    localize_sim(&sim, &pq, &[]);
     let (locs, _) = smlm_io::read_parquet_table(&pq).unwrap();
     let script = r#"
 import sys, json, pandas as pd, pyarrow.parquet as pq
