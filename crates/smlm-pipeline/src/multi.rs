@@ -573,23 +573,15 @@ impl MultiFitter {
         let (w, h) = (self.bx.w, self.bx.h);
         self.mu.resize(w * h, 0.0);
         with_p!(f.k, P => render::<P>(self.sigma_px, &f.theta, w, h, &mut self.mu));
-        let r = 3.0 * self.sigma_px;
         let mut bad: Vec<(f64, usize)> = Vec::new();
         for j in 0..f.k {
             let (x, y) = (f.theta[3 * j], f.theta[3 * j + 1]);
             let (mut cost, mut n) = (0.0, 0usize);
-            for row in 0..h {
-                for col in 0..w {
-                    let i = row * w + col;
-                    let (dx, dy) = (col as f64 + 0.5 - x, row as f64 + 0.5 - y);
-                    if !self.covered[i] || dx * dx + dy * dy > r * r {
-                        continue;
-                    }
-                    let px = E::pixel(self.d[i] as f64, self.mu[i], self.w[i] as f64, self.rn[i] as f64);
-                    cost += px.map_or(0.0, |p| p.0);
-                    n += 1;
-                }
-            }
+            self.near_pixels(x, y, |i, _, _| {
+                let px = E::pixel(self.d[i] as f64, self.mu[i], self.w[i] as f64, self.rn[i] as f64);
+                cost += px.map_or(0.0, |p| p.0);
+                n += 1;
+            });
             if n == 0 {
                 continue;
             }
@@ -608,23 +600,30 @@ impl MultiFitter {
         out
     }
 
-    /// The split start of emitter `j` of `f` (see [`Self::split_starts`]); `mu` is `f` rendered.
-    fn split_of(&self, f: &Joint, j: usize) -> [Emitter; 2] {
+    /// Calls `f(i, dx, dy)` for every covered box pixel within 3σ of (x, y)
+    /// (px, box coordinates): its index and offset from (x, y).
+    fn near_pixels(&self, x: f64, y: f64, mut f: impl FnMut(usize, f64, f64)) {
         let (w, h) = (self.bx.w, self.bx.h);
         let r = 3.0 * self.sigma_px;
-        let (x, y, n) = (f.theta[3 * j], f.theta[3 * j + 1], f.theta[3 * j + 2]);
-        let (mut mxx, mut mxy, mut myy) = (0.0, 0.0, 0.0);
         for row in 0..h {
             for col in 0..w {
                 let i = row * w + col;
                 let (dx, dy) = (col as f64 + 0.5 - x, row as f64 + 0.5 - y);
-                if !self.covered[i] || dx * dx + dy * dy > r * r {
-                    continue;
+                if self.covered[i] && dx * dx + dy * dy <= r * r {
+                    f(i, dx, dy);
                 }
-                let res = self.d[i] as f64 - self.mu[i];
-                (mxx, mxy, myy) = (mxx + res * dx * dx, mxy + res * dx * dy, myy + res * dy * dy);
             }
         }
+    }
+
+    /// The split start of emitter `j` of `f` (see [`Self::split_starts`]); `mu` is `f` rendered.
+    fn split_of(&self, f: &Joint, j: usize) -> [Emitter; 2] {
+        let (x, y, n) = (f.theta[3 * j], f.theta[3 * j + 1], f.theta[3 * j + 2]);
+        let (mut mxx, mut mxy, mut myy) = (0.0, 0.0, 0.0);
+        self.near_pixels(x, y, |i, dx, dy| {
+            let res = self.d[i] as f64 - self.mu[i];
+            (mxx, mxy, myy) = (mxx + res * dx * dx, mxy + res * dx * dy, myy + res * dy * dy);
+        });
         // The symmetric 2×2 moment's eigen-decomposition.
         let (tr, det) = (mxx + myy, mxx * myy - mxy * mxy);
         let disc = (tr * tr / 4.0 - det).max(0.0).sqrt();
