@@ -828,18 +828,23 @@ pub fn parse() -> Result<Cli, ExitCode> {
                     })
                 }
                 _ => {
-                    let text = e.render().to_string();
-                    let msg: Vec<&str> = text
-                        .lines()
-                        .map(str::trim)
-                        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information"))
-                        .collect();
-                    let msg = msg.join(" ");
-                    let msg = msg.strip_prefix("error: ").unwrap_or(&msg);
-                    eprintln!("error: {msg} (see '{} --help')", command_path());
+                    eprintln!("error: {} (see '{} --help')", clap_message(&e), command_path());
                     Err(ExitCode::from(2))
                 }
             }
         }
     }
+}
+
+/// A clap error as one line, without its usage and help lines or the
+/// leading `error: `.
+pub fn clap_message(e: &clap::Error) -> String {
+    let text = e.render().to_string();
+    let msg: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .collect();
+    let msg = msg.join(" ");
+    msg.strip_prefix("error: ").unwrap_or(&msg).to_string()
 }

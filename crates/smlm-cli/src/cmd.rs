@@ -387,7 +387,7 @@ fn create_parent(out: &Path) -> Result<()> {
 }
 
 /// The pixel size (nm): --pixel-size, else the movie record's `Pixelsize`.
-fn pixel_size(a: &LocalizeArgs) -> Result<(f64, &'static str)> {
+pub fn pixel_size(a: &LocalizeArgs) -> Result<(f64, &'static str)> {
     if let Some(p) = a.pixel_size {
         return Ok((p, "--pixel-size"));
     }
@@ -407,7 +407,7 @@ fn pixel_size(a: &LocalizeArgs) -> Result<(f64, &'static str)> {
 }
 
 /// One channel / slice of an ImageJ hyperstack, or the movie as it is.
-fn select_pages(src: TiffSource, a: &LocalizeArgs) -> Result<Box<dyn FrameSource>> {
+pub fn select_pages(src: TiffSource, a: &LocalizeArgs) -> Result<Box<dyn FrameSource>> {
     let Some(hs) = src.hyperstack() else {
         if a.channel.is_some_and(|c| c != 1) || a.slice.is_some_and(|z| z != 1) {
             bail!(
@@ -493,8 +493,32 @@ fn camera_region(
     what: &str,
 ) -> Result<(Camera, smlm_core::CameraRoi)> {
     let toml = smlm_io::read_camera_toml(camera)?;
-    let mut cam = smlm_io::load_camera(camera, Some((w, h)))?;
+    // (A uniform camera is as large as the region it must cover.)
+    let sensor = origin.map_or((w, h), |(x0, y0)| (x0 + w, y0 + h));
+    let cam = smlm_io::load_camera(camera, Some(sensor))?;
     note_unusable(&cam);
+    camera_roi(
+        cam,
+        toml.saturation,
+        (w, h),
+        origin,
+        uncorrected,
+        saturation_default,
+        what,
+    )
+}
+
+/// [`camera_region`] for a camera already loaded (`saturation_adu`: its
+/// camera.toml's level).
+pub fn camera_roi(
+    mut cam: Camera,
+    saturation_adu: Option<f64>,
+    (w, h): (usize, usize),
+    origin: Option<(usize, usize)>,
+    uncorrected: bool,
+    saturation_default: Option<f32>,
+    what: &str,
+) -> Result<(Camera, smlm_core::CameraRoi)> {
     let (x0, y0) = match origin {
         Some(o) => o,
         None if !cam.uniform && w <= cam.width && h <= cam.height && (cam.width, cam.height) != (w, h) => bail!(
@@ -504,27 +528,20 @@ fn camera_region(
         ),
         None => (0, 0),
     };
-    if origin.is_some() {
-        cam = smlm_io::load_camera(camera, Some((x0 + w, y0 + h)))?;
-    }
     if uncorrected {
         cam = cam.medians();
     }
     let mut roi = cam.for_roi(x0, y0, w, h)?;
-    roi.saturation_adu = toml
-        .saturation
+    roi.saturation_adu = saturation_adu
         .map(|s| s as f32)
         .or(saturation_default)
         .unwrap_or(f32::INFINITY);
     Ok((cam, roi))
 }
 
-fn localize(a: LocalizeArgs) -> Result<()> {
-    if a.split.is_some() {
-        return split_cmd::localize_split(a);
-    }
-    check_output(&a.out, &a.movie, &a.camera)?;
-    let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
+/// The pipeline's settings from `smlm localize`'s options at a pixel size
+/// (nm), checked (the Python package builds its runs with this too).
+pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeConfig> {
     // A 3-D calibration gives the PSF's width: detection and start at the
     // middle of its range, ROIs for its widest spot (and, for a spline,
     // within its extent: beyond, it is 0).
@@ -570,6 +587,16 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         }),
     };
     cfg.validate()?;
+    Ok(cfg)
+}
+
+fn localize(a: LocalizeArgs) -> Result<()> {
+    if a.split.is_some() {
+        return split_cmd::localize_split(a);
+    }
+    check_output(&a.out, &a.movie, &a.camera)?;
+    let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
+    let cfg = localize_config(&a, pixel_size_nm)?;
     let tiff = open_movie(&a.movie)?;
     let saturation_default = tiff.sample_max_adu();
     let is_float = tiff.is_float();
@@ -1407,7 +1434,8 @@ fn check_numbers(items: &[(&str, f64, f64)], max: f64) -> Result<()> {
     Ok(())
 }
 
-fn crlb(a: CrlbArgs) -> Result<()> {
+/// `smlm crlb`'s common checks; the ROI's side (px).
+fn crlb_roi_side(a: &CrlbArgs) -> Result<usize> {
     check_numbers(
         &[
             ("--photons", a.photons, f64::MIN_POSITIVE),
@@ -1423,9 +1451,13 @@ fn crlb(a: CrlbArgs) -> Result<()> {
         bail!("--roi-half-size must be 1 to {max} px, got {}", a.roi_half_size);
     }
     let side = 2 * a.roi_half_size + 1;
-    if let Some(path) = &a.psf {
-        return crlb_3d(&a, path, side);
-    }
+    Ok(side)
+}
+
+/// The CRLB variances of `smlm crlb`'s 2-D model (x, y px², photons e⁻²,
+/// background (e⁻/px)², σ px²), its options checked.
+pub fn crlb_2d(a: &CrlbArgs) -> Result<[f64; 5]> {
+    let side = crlb_roi_side(a)?;
     let sigma_nm = match a.sigma {
         Some(s) => {
             check_numbers(&[("--sigma", s, f64::MIN_POSITIVE)], 1e9)?;
@@ -1444,7 +1476,16 @@ fn crlb(a: CrlbArgs) -> Result<()> {
             }
         );
     }
-    let v = crlb_at_centre(&mut Gauss2d::new(s_px), &a, side, s_px);
+    Ok(crlb_at_centre(&mut Gauss2d::new(s_px), a, side, s_px))
+}
+
+fn crlb(a: CrlbArgs) -> Result<()> {
+    if let Some(path) = &a.psf {
+        let side = crlb_roi_side(&a)?;
+        return crlb_3d(&a, path, side);
+    }
+    let v = crlb_2d(&a)?;
+    let side = 2 * a.roi_half_size + 1;
     let p = a.pixel_size;
     outln!(
         "CRLB of the pixel-integrated Gaussian (x, y, photons, background, σ free; {side}×{side} px ROI, emitter at the centre of the central pixel; Poisson + {} e⁻ read noise):",

@@ -4,8 +4,7 @@
 // `!(a > b)` comparisons deliberately reject NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-mod args;
-mod cmd;
+use smlm_cli::{args, cmd, one_line};
 
 use std::io::Write;
 use std::process::ExitCode;
@@ -123,12 +122,3 @@ fn install_stop_handler() {
 
 #[cfg(not(unix))]
 fn install_stop_handler() {}
-
-/// Joins a multi-line message into one line.
-pub fn one_line(s: &str) -> String {
-    s.lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .collect::<Vec<_>>()
-        .join("; ")
-}

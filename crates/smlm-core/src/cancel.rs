@@ -15,3 +15,9 @@ pub fn request() {
 pub fn requested() -> bool {
     REQUESTED.load(Ordering::Relaxed)
 }
+
+/// Clears a stop request, for a library caller (the Python package) that
+/// stopped one run on Ctrl-C and goes on with the next.
+pub fn reset() {
+    REQUESTED.store(false, Ordering::SeqCst);
+}

@@ -76,6 +76,32 @@ impl<T: FrameSource + ?Sized> FrameSource for Box<T> {
     }
 }
 
+/// A borrowed source is a source (a `&mut dyn FrameSource` handed to a
+/// generic stage).
+impl<T: FrameSource + ?Sized> FrameSource for &mut T {
+    fn len(&self) -> usize {
+        (**self).len()
+    }
+    fn width(&self) -> usize {
+        (**self).width()
+    }
+    fn height(&self) -> usize {
+        (**self).height()
+    }
+    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+        (**self).read(index, out)
+    }
+    fn read_u16(&mut self, index: usize, out: &mut [u16]) -> Result<bool, FrameError> {
+        (**self).read_u16(index, out)
+    }
+    fn map_u16(&mut self, index: usize) -> Result<Option<Box<dyn MappedU16>>, FrameError> {
+        (**self).map_u16(index)
+    }
+    fn fork(&self) -> Option<Box<dyn FrameSource>> {
+        (**self).fork()
+    }
+}
+
 /// A uint16 frame held in a source's memory (see [`FrameSource::map_u16`]).
 pub trait MappedU16: Send {
     /// The frame's samples (ADU), row-major.

@@ -14,6 +14,7 @@
 
 pub mod atomic;
 pub mod camera_dir;
+pub mod columns;
 mod error;
 #[cfg(feature = "parquet")]
 pub mod parquet_table;

@@ -21,5 +21,8 @@ pub mod psf3d;
 pub mod psf_calibrate;
 pub mod split;
 
-pub use localize::{localize, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError, StageTimes, Summary};
+pub use localize::{
+    edge_sigma_px, localize, localize_with_edge_sigma, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError,
+    StageTimes, Summary, EDGE_SIGMA_FRAMES,
+};
 pub use multi::MultiEmitter;

@@ -1064,7 +1064,7 @@ fn with_z(o: &FitOutput<5>, sigma_px: f64) -> FitOutput<5> {
 }
 
 /// At most this many frames are read to measure the PSF's width ([`edge_sigma_px`]),
-const EDGE_SIGMA_FRAMES: usize = 64;
+pub const EDGE_SIGMA_FRAMES: usize = 64;
 /// until this many full-ROI fits are in: their median σ then scatters by
 /// ~0.2 % (a σ 1 % off biases a fit 0.6 px from a corner by ~1 nm);
 const EDGE_SIGMA_ENOUGH: usize = 200;
@@ -1459,6 +1459,27 @@ pub fn localize<S, K>(
     cam: &CameraRoi,
     cfg: &LocalizeConfig,
     sink: &mut K,
+    progress: impl FnMut(usize, usize),
+) -> Result<Summary, PipelineError>
+where
+    S: FrameSource,
+    K: LocSink,
+    K::Error: std::fmt::Display,
+{
+    localize_with_edge_sigma(source, cam, cfg, None, sink, progress)
+}
+
+/// [`localize`] with the PSF width for edge fits given (`Some(σ px)`, or
+/// `Some(None)`: σ free there) instead of measured on this source: a movie
+/// localized in pieces (the Python package's Dask chunks) measures it once
+/// on the whole movie ([`edge_sigma_px`]), so every piece fits its edges
+/// as one run over the whole movie would.
+pub fn localize_with_edge_sigma<S, K>(
+    source: &mut S,
+    cam: &CameraRoi,
+    cfg: &LocalizeConfig,
+    edge_sigma: Option<Option<f64>>,
+    sink: &mut K,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Summary, PipelineError>
 where
@@ -1498,7 +1519,10 @@ where
     // Edge fits need the PSF's width: measured first, on a few frames, for
     // the constant-background model (the others keep σ free at the edges).
     let edge_sigma = if cfg.background == BackgroundMode::Constant && cfg.psf3d.is_none() {
-        edge_sigma_px(source, cam, cfg)?
+        match edge_sigma {
+            Some(given) => given,
+            None => edge_sigma_px(source, cam, cfg)?,
+        }
     } else {
         None
     };

@@ -1,0 +1,522 @@
+//! `localize`, `simulate`, `crlb`, `read_movie`: keyword options become
+//! the CLI's own argument structs (`threshold=4` is `--threshold 4`), so
+//! Python gets every option of the `smlm` command with the same checks and
+//! messages; the work runs in the same library calls, with the GIL
+//! released.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use numpy::{IntoPyArray, PyArray3};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyTuple};
+use smlm_cli::args::{Cli, Command, CrlbArgs, LocalizeArgs, SimulateArgs};
+use smlm_core::{FrameError, FrameSource, LocStatus, Localization};
+use smlm_io::{PicassoMeta, TableColumns};
+use smlm_pipeline::LocalizeConfig;
+
+use crate::camera::Camera;
+use crate::errors::{from_anyhow, from_err, value};
+use crate::movie::Movie;
+use crate::table::Table;
+
+/// How often a progress callback is called, at most.
+const PROGRESS_EVERY: Duration = Duration::from_millis(200);
+
+/// `--name value` arguments from keyword options: `_` becomes `-`, True a
+/// bare flag, False and None leave the option out, a tuple or list is
+/// joined with commas (`roi_origin=(3, 4)` is `--roi-origin 3,4`).
+fn option_args(options: Option<&Bound<'_, PyDict>>, reserved: &[&str]) -> PyResult<Vec<String>> {
+    let mut out = Vec::new();
+    let Some(options) = options else { return Ok(out) };
+    for (k, v) in options.iter() {
+        let k: String = k.extract()?;
+        if reserved.contains(&k.as_str()) {
+            return Err(value(format!(
+                "{k}= is not an option here (it is an argument of the function itself)"
+            )));
+        }
+        let flag = format!("--{}", k.replace('_', "-"));
+        if v.is_none() {
+            continue;
+        }
+        if let Ok(b) = v.cast::<pyo3::types::PyBool>() {
+            if b.is_true() {
+                out.push(flag);
+            }
+            continue;
+        }
+        let text = if v.is_instance_of::<PyTuple>() || v.is_instance_of::<PyList>() {
+            let parts: Vec<String> = v
+                .try_iter()?
+                .map(|x| x.and_then(|x| Ok(x.str()?.to_string())))
+                .collect::<PyResult<_>>()?;
+            parts.join(",")
+        } else {
+            v.str()?.to_string()
+        };
+        out.push(flag);
+        out.push(text);
+    }
+    Ok(out)
+}
+
+/// Parses `smlm <argv…>` into the CLI's arguments (an error is one line).
+fn parse(argv: Vec<String>, what: &str) -> PyResult<Command> {
+    let mut full = vec!["smlm".to_string()];
+    full.extend(argv);
+    Cli::try_parse_from_args(full)
+        .map(|c| c.cmd)
+        .map_err(|e| value(format!("{what}: {}", smlm_cli::args::clap_message(&e))))
+}
+
+trait TryParse {
+    fn try_parse_from_args(argv: Vec<String>) -> Result<Cli, clap::Error>;
+}
+impl TryParse for Cli {
+    fn try_parse_from_args(argv: Vec<String>) -> Result<Cli, clap::Error> {
+        <Cli as clap::Parser>::try_parse_from(argv)
+    }
+}
+
+/// A camera argument: an `smlm.Camera` or a camera directory's path.
+fn camera_of(obj: &Bound<'_, PyAny>) -> PyResult<Camera> {
+    if let Ok(c) = obj.cast::<Camera>() {
+        return Ok(c.get().clone());
+    }
+    let p: PathBuf = obj
+        .py()
+        .import("os")?
+        .getattr("fspath")?
+        .call1((obj,))
+        .and_then(|p| p.extract())
+        .map_err(|_| {
+            value(format!(
+                "camera must be an smlm.Camera or a camera directory's path, got {}",
+                crate::source::type_name(obj)
+            ))
+        })?;
+    let cam = smlm_io::load_camera(&p, None).map_err(from_err)?;
+    let meta = smlm_io::read_camera_toml(&p).map_err(from_err)?;
+    Ok(Camera { cam, meta })
+}
+
+/// Whether `obj` names a file (str or os.PathLike).
+fn is_path(obj: &Bound<'_, PyAny>) -> PyResult<Option<PathBuf>> {
+    if obj.is_instance_of::<pyo3::types::PyString>() || obj.hasattr("__fspath__")? {
+        let p: PathBuf = obj.py().import("os")?.getattr("fspath")?.call1((obj,))?.extract()?;
+        return Ok(Some(p));
+    }
+    Ok(None)
+}
+
+/// The run's arguments and settings from `localize`'s arguments.
+fn setup(
+    movie: &Bound<'_, PyAny>,
+    pixel_size: Option<f64>,
+    options: Option<&Bound<'_, PyDict>>,
+) -> PyResult<(LocalizeArgs, LocalizeConfig, f64, Option<PathBuf>)> {
+    let path = is_path(movie)?;
+    let movie_arg = path.as_ref().map_or("<array>".to_string(), |p| p.display().to_string());
+    let mut argv = vec![
+        "localize".to_string(),
+        movie_arg,
+        "--camera".into(),
+        "<camera>".into(),
+        "--out".into(),
+        "<table>.csv".into(),
+    ];
+    if let Some(p) = pixel_size {
+        argv.push("--pixel-size".into());
+        argv.push(p.to_string());
+    }
+    argv.extend(option_args(options, &["movie", "camera", "out", "pixel_size"])?);
+    let Command::Localize(a) = parse(argv, "localize")? else {
+        return Err(value("internal: not a localize command"));
+    };
+    let ps = match (a.pixel_size, &path) {
+        (Some(p), _) => p,
+        (None, Some(_)) => smlm_cli::cmd::pixel_size(&a).map_err(from_anyhow)?.0,
+        (None, None) => {
+            return Err(value(
+                "pixel_size (nm) is required for a movie given as an array or frames",
+            ))
+        }
+    };
+    let cfg = smlm_cli::cmd::localize_config(&a, ps).map_err(from_anyhow)?;
+    Ok((a, cfg, ps, path))
+}
+
+/// Calls Python's progress callback at most every [`PROGRESS_EVERY`] and
+/// turns Ctrl-C (or an exception in the callback) into a stop request.
+struct Progress {
+    cb: Option<Py<PyAny>>,
+    total: usize,
+    last: Instant,
+    err: Mutex<Option<PyErr>>,
+}
+
+impl Progress {
+    fn tick(&mut self, frames: usize, locs: usize, last: bool) {
+        if !last && self.last.elapsed() < PROGRESS_EVERY {
+            return;
+        }
+        self.last = Instant::now();
+        Python::attach(|py| {
+            let r = py.check_signals().and_then(|_| match &self.cb {
+                Some(cb) => cb.call1(py, (frames, self.total, locs)).map(|_| ()),
+                None => Ok(()),
+            });
+            if let Err(e) = r {
+                if let Ok(mut g) = self.err.lock() {
+                    g.get_or_insert(e);
+                }
+                smlm_core::cancel::request();
+            }
+        });
+    }
+    fn take(&self) -> Option<PyErr> {
+        self.err.lock().ok().and_then(|mut g| g.take())
+    }
+}
+
+/// Localizes `movie` (numpy array frames × rows × columns of any integer or
+/// float dtype, an iterable of 2-D frames, or a TIFF path) with `camera`
+/// (an `smlm.Camera` or a camera directory) at `pixel_size` nm, with the
+/// options of `smlm localize` as keywords.
+#[pyfunction]
+#[pyo3(signature = (movie, camera, pixel_size=None, progress=None, _frame_offset=0, _edge_sigma=None, _edge_sigma_free=false, **options))]
+#[allow(clippy::too_many_arguments)]
+pub fn localize(
+    py: Python<'_>,
+    movie: &Bound<'_, PyAny>,
+    camera: &Bound<'_, PyAny>,
+    pixel_size: Option<f64>,
+    progress: Option<Py<PyAny>>,
+    _frame_offset: usize,
+    _edge_sigma: Option<f64>,
+    _edge_sigma_free: bool,
+    options: Option<&Bound<'_, PyDict>>,
+) -> PyResult<Table> {
+    let (a, cfg, ps, path) = setup(movie, pixel_size, options)?;
+    let cam = camera_of(camera)?;
+    if a.split.is_some() {
+        let Some(path) = path else {
+            return Err(value(
+                "split-view localization (split=…) needs the movie as a TIFF path",
+            ));
+        };
+        return localize_split_via_cli(py, a, &cam, path);
+    }
+    let m = Movie::from_py(movie, Some(&a))?;
+    let edge = if _edge_sigma_free {
+        Some(None)
+    } else {
+        _edge_sigma.map(Some)
+    };
+    let mut prog = Progress {
+        cb: progress,
+        total: 0,
+        last: Instant::now(),
+        err: Mutex::new(None),
+    };
+    let mut locs: Vec<Localization> = Vec::new();
+    let run = m.run(py, &mut |src, sat, _float| {
+        let (w, h, n) = (src.width(), src.height(), src.len());
+        prog.total = n;
+        let (_, roi) = smlm_cli::cmd::camera_roi(
+            cam.cam.clone(),
+            cam.meta.saturation,
+            (w, h),
+            a.roi_origin,
+            a.uncorrected,
+            sat,
+            "movie",
+        )
+        .map_err(|e| format!("{e:#}"))?;
+        let s = smlm_pipeline::localize_with_edge_sigma(&mut &mut *src, &roi, &cfg, edge, &mut locs, |f, l| {
+            prog.tick(f, l, false)
+        })
+        .map_err(|e| e.to_string())?;
+        prog.tick(n, s.written, true);
+        Ok((s, w, h, n))
+    });
+    if let Some(e) = prog.take() {
+        smlm_core::cancel::reset();
+        return Err(e);
+    }
+    let (s, w, h, n) = run?;
+    for l in &mut locs {
+        l.frame += _frame_offset;
+    }
+    let mut summary = vec![
+        ("frames".to_string(), s.frames as f64),
+        ("localizations".to_string(), s.localizations as f64),
+        ("converged".to_string(), s.converged as f64),
+        ("written".to_string(), s.written as f64),
+        ("seconds".to_string(), s.seconds),
+        ("loc_per_s".to_string(), s.localizations as f64 / s.seconds.max(1e-9)),
+        ("edge_sigma_px".to_string(), s.edge_sigma_px.unwrap_or(f64::NAN)),
+    ];
+    for st in LocStatus::ALL {
+        summary.push((format!("status_{}", st.name()), s.by_status[st.code() as usize] as f64));
+    }
+    Ok(Table {
+        locs,
+        cols: TableColumns {
+            three_d: cfg.psf3d.is_some(),
+            group_size: cfg.multi.is_some(),
+            merged: false,
+        },
+        meta: Some(PicassoMeta {
+            width_px: w as u64,
+            height_px: h as u64,
+            frames: n as u64,
+            pixel_size_nm: ps,
+        }),
+        summary: Some(summary),
+    })
+}
+
+/// A split view runs the CLI's own path: camera saved to a temporary
+/// directory, table written to a temporary Parquet file and read back.
+fn localize_split_via_cli(py: Python<'_>, mut a: LocalizeArgs, cam: &Camera, movie: PathBuf) -> PyResult<Table> {
+    let dir = tempdir()?;
+    let camdir = dir.join("camera");
+    std::fs::create_dir_all(&camdir).map_err(|e| value(e.to_string()))?;
+    smlm_io::write_camera(&camdir, &cam.cam, &cam.meta).map_err(from_err)?;
+    a.movie = movie;
+    a.camera = camdir;
+    a.out = dir.join("table.csv");
+    let out = a.out.clone();
+    let r = py.detach(|| {
+        smlm_cli::cmd::run(Cli {
+            cmd: Command::Localize(a),
+        })
+    });
+    let t = r.map_err(from_anyhow).and_then(|_| crate::table::read_table(py, out));
+    let _ = std::fs::remove_dir_all(&dir);
+    t
+}
+
+fn tempdir() -> PyResult<PathBuf> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    let d = std::env::temp_dir().join(format!(
+        "smlm-py-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&d).map_err(|e| value(format!("cannot create {}: {e}", d.display())))?;
+    Ok(d)
+}
+
+/// Frames `j·n/k` of a movie of `n` frames (the ones [`edge_sigma_px`]
+/// reads), held in memory.
+///
+/// [`edge_sigma_px`]: smlm_pipeline::edge_sigma_px
+struct Sampled {
+    n: usize,
+    w: usize,
+    h: usize,
+    frames: Vec<(usize, Vec<f32>)>,
+}
+
+impl FrameSource for Sampled {
+    fn len(&self) -> usize {
+        self.n
+    }
+    fn width(&self) -> usize {
+        self.w
+    }
+    fn height(&self) -> usize {
+        self.h
+    }
+    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+        match self.frames.iter().find(|f| f.0 == index) {
+            Some(f) if f.1.len() == out.len() => {
+                out.copy_from_slice(&f.1);
+                Ok(())
+            }
+            _ => Err(FrameError::OutOfRange { index, len: self.n }),
+        }
+    }
+}
+
+/// The frame indices the PSF width for edge fits is measured on, in a
+/// movie of `n` frames.
+#[pyfunction]
+pub fn _edge_sigma_frames(n: usize) -> Vec<usize> {
+    let k = smlm_pipeline::EDGE_SIGMA_FRAMES.min(n);
+    (0..k).map(|j| j * n / k).collect()
+}
+
+/// The PSF width (px) for edge fits of a movie of `n_frames` frames, from
+/// its frames `_edge_sigma_frames(n_frames)` (`sample`, in that order), as
+/// a whole-movie run measures it; None when too few fits are trusted.
+#[pyfunction]
+#[pyo3(signature = (sample, n_frames, camera, pixel_size, **options))]
+pub fn _edge_sigma(
+    py: Python<'_>,
+    sample: &Bound<'_, PyAny>,
+    n_frames: usize,
+    camera: &Bound<'_, PyAny>,
+    pixel_size: f64,
+    options: Option<&Bound<'_, PyDict>>,
+) -> PyResult<Option<f64>> {
+    let (a, cfg, _, _) = setup(sample, Some(pixel_size), options)?;
+    let cam = camera_of(camera)?;
+    let idx = _edge_sigma_frames(n_frames);
+    let m = Movie::from_py(sample, Some(&a))?;
+    m.run(py, &mut |src, sat, _| {
+        let (w, h) = (src.width(), src.height());
+        if src.len() != idx.len() {
+            return Err(format!("the sample has {} frames; expected {}", src.len(), idx.len()));
+        }
+        let mut frames = Vec::new();
+        for (j, &i) in idx.iter().enumerate() {
+            let mut f = vec![0.0f32; w * h];
+            src.read(j, &mut f).map_err(|e| e.to_string())?;
+            frames.push((i, f));
+        }
+        let (_, roi) = smlm_cli::cmd::camera_roi(
+            cam.cam.clone(),
+            cam.meta.saturation,
+            (w, h),
+            a.roi_origin,
+            a.uncorrected,
+            sat,
+            "movie",
+        )
+        .map_err(|e| format!("{e:#}"))?;
+        let mut s = Sampled {
+            n: n_frames,
+            w,
+            h,
+            frames,
+        };
+        if cfg.background != smlm_pipeline::BackgroundMode::Constant || cfg.psf3d.is_some() {
+            return Ok(None);
+        }
+        smlm_pipeline::edge_sigma_px(&mut s, &roi, &cfg).map_err(|e| e.to_string())
+    })
+}
+
+/// Simulates an sCMOS movie with `smlm simulate`'s options into the
+/// directory `out` (movie.tif, camera/, truth.csv); returns their paths.
+#[pyfunction]
+#[pyo3(signature = (out, **options))]
+pub fn simulate<'py>(
+    py: Python<'py>,
+    out: PathBuf,
+    options: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let mut argv = vec!["simulate".to_string(), "--out".into(), out.display().to_string()];
+    argv.extend(option_args(options, &["out"])?);
+    let cmd = parse(argv, "simulate")?;
+    let Command::Simulate(a) = cmd else {
+        return Err(value("internal: not a simulate command"));
+    };
+    let _: &SimulateArgs = &a;
+    py.detach(|| {
+        smlm_cli::cmd::run(Cli {
+            cmd: Command::Simulate(a),
+        })
+    })
+    .map_err(from_anyhow)?;
+    let d = PyDict::new(py);
+    let pathlib = py.import("pathlib")?.getattr("Path")?;
+    for (k, f) in [("movie", "movie.tif"), ("camera", "camera"), ("truth", "truth.csv")] {
+        d.set_item(k, pathlib.call1((out.join(f),))?)?;
+    }
+    for (k, f) in [("dark", "dark.tif"), ("flat", "flat.tif")] {
+        if out.join(f).exists() {
+            d.set_item(k, pathlib.call1((out.join(f),))?)?;
+        }
+    }
+    Ok(d)
+}
+
+/// The Cramér–Rao bound of the 2-D model (`smlm crlb`'s options as
+/// keywords: psf_fwhm, sigma, read_noise, roi_half_size): a dict of
+/// "x [nm]", "y [nm]", "photons", "background", "sigma [nm]" (standard
+/// deviations).
+#[pyfunction]
+#[pyo3(signature = (photons, background, pixel_size, **options))]
+pub fn crlb<'py>(
+    py: Python<'py>,
+    photons: f64,
+    background: f64,
+    pixel_size: f64,
+    options: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let mut argv = vec![
+        "crlb".to_string(),
+        "--photons".into(),
+        photons.to_string(),
+        "--background".into(),
+        background.to_string(),
+        "--pixel-size".into(),
+        pixel_size.to_string(),
+    ];
+    argv.extend(option_args(options, &["photons", "background", "pixel_size"])?);
+    let Command::Crlb(a) = parse(argv, "crlb")? else {
+        return Err(value("internal: not a crlb command"));
+    };
+    let a: CrlbArgs = a;
+    if a.psf.is_some() {
+        return Err(value(
+            "crlb: the 3-D bound (psf=…) is `smlm crlb --psf` on the command line",
+        ));
+    }
+    let v = smlm_cli::cmd::crlb_2d(&a).map_err(from_anyhow)?;
+    let p = a.pixel_size;
+    let d = PyDict::new(py);
+    d.set_item("x [nm]", v[0].sqrt() * p)?;
+    d.set_item("y [nm]", v[1].sqrt() * p)?;
+    d.set_item("photons", v[2].sqrt())?;
+    d.set_item("background", v[3].sqrt())?;
+    d.set_item("sigma [nm]", v[4].sqrt() * p)?;
+    Ok(d)
+}
+
+/// A TIFF movie's frames as a numpy array (frames × rows × columns):
+/// uint16 for a uint16 movie, else float32 (ADU).
+#[pyfunction]
+pub fn read_movie<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {
+    if !Path::new(&path).exists() {
+        return Err(crate::errors::raise(
+            crate::errors::Kind::NotFound,
+            format!("no movie {}", path.display()),
+        ));
+    }
+    let mut src = smlm_io::TiffSource::open(&path).map_err(from_err)?;
+    let (w, h, n) = (src.width(), src.height(), src.len());
+    let u16s = py.detach(|| -> Result<Option<Vec<u16>>, FrameError> {
+        let mut v = vec![0u16; w * h * n];
+        for i in 0..n {
+            if !src.read_u16(i, &mut v[i * w * h..(i + 1) * w * h])? {
+                return Ok(None);
+            }
+        }
+        Ok(Some(v))
+    });
+    let shape = (n, h, w);
+    let bad = |e: String| value(format!("{}: {e}", path.display()));
+    if let Some(v) = u16s.map_err(|e| bad(e.to_string()))? {
+        let a = numpy::ndarray::Array3::from_shape_vec(shape, v).map_err(|e| bad(e.to_string()))?;
+        return Ok(a.into_pyarray(py).into_any());
+    }
+    let v = py.detach(|| -> Result<Vec<f32>, FrameError> {
+        let mut v = vec![0f32; w * h * n];
+        for i in 0..n {
+            src.read(i, &mut v[i * w * h..(i + 1) * w * h])?;
+        }
+        Ok(v)
+    });
+    let a = numpy::ndarray::Array3::from_shape_vec(shape, v.map_err(|e| bad(e.to_string()))?)
+        .map_err(|e| bad(e.to_string()))?;
+    let a: Bound<'py, PyArray3<f32>> = a.into_pyarray(py);
+    Ok(a.into_any())
+}
