@@ -1,6 +1,6 @@
 //! File formats of smlm: reading camera movies (multi-page TIFF and
 //! BigTIFF, including ImageJ and OME-TIFF stacks) as a
-//! [`smlm_core::FrameSource`], writing TIFF stacks and float32 maps, the
+//! [`smlm_core::FrameSource`] with their acquisition metadata ([`ome`]), writing TIFF stacks and float32 maps, the
 //! camera directory (`camera.toml` + offset/variance/flat-field/blemish
 //! maps) that describes an sCMOS camera, and localization / ground-truth
 //! tables as ThunderSTORM-compatible CSV, Picasso HDF5 (`/locs` + `.yaml`)
@@ -15,6 +15,7 @@
 pub mod atomic;
 pub mod camera_dir;
 mod error;
+pub mod ome;
 #[cfg(feature = "parquet")]
 pub mod parquet_table;
 pub mod picasso_hdf5;
@@ -30,6 +31,7 @@ pub mod tiff_write;
 pub use atomic::AtomicFile;
 pub use camera_dir::{load_camera, read_camera_toml, write_camera, write_camera_toml, CameraToml};
 pub use error::IoError;
+pub use ome::MovieMetadata;
 #[cfg(feature = "parquet")]
 pub use parquet_table::{read_parquet_table, ParquetLocWriter};
 pub use picasso_hdf5::{
@@ -40,5 +42,5 @@ pub use record::{Record, Value};
 pub use split_file::{read_split, read_split_csv, write_split, write_split_csv, SplitFile};
 pub use table::{read_locs_csv, read_truth_csv, write_truth_csv, CsvLocWriter};
 pub use table_format::{read_table, read_table_meta, write_table, TableColumns, TableFormat, TableWriter};
-pub use tiff_source::{Hyperstack, TiffSource};
+pub use tiff_source::{read_metadata, Hyperstack, TiffSource};
 pub use tiff_write::{read_map, write_map_f32, StackWriter};

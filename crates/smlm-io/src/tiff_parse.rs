@@ -108,14 +108,18 @@ pub(crate) mod tag {
     pub const SAMPLES_PER_PIXEL: u16 = 277;
     pub const ROWS_PER_STRIP: u16 = 278;
     pub const STRIP_BYTE_COUNTS: u16 = 279;
+    pub const X_RESOLUTION: u16 = 282;
+    pub const Y_RESOLUTION: u16 = 283;
     pub const PREDICTOR: u16 = 317;
     pub const TILE_WIDTH: u16 = 322;
     pub const TILE_OFFSETS: u16 = 324;
     pub const TILE_BYTE_COUNTS: u16 = 325;
     pub const SAMPLE_FORMAT: u16 = 339;
+    /// Micro-Manager's per-image JSON metadata (a private tag).
+    pub const MICROMANAGER: u16 = 51123;
 
     /// Tags kept by [`super::Walker`]; anything else is skipped.
-    pub const WANTED: [u16; 16] = [
+    pub const WANTED: [u16; 19] = [
         NEW_SUBFILE_TYPE,
         IMAGE_WIDTH,
         IMAGE_LENGTH,
@@ -132,6 +136,9 @@ pub(crate) mod tag {
         TILE_OFFSETS,
         TILE_BYTE_COUNTS,
         SAMPLE_FORMAT,
+        X_RESOLUTION,
+        Y_RESOLUTION,
+        MICROMANAGER,
     ];
 }
 
@@ -376,6 +383,18 @@ impl<'a> Walker<'a> {
             (8, [a, b, c, d, e, f, g, h, ..]) => order.u64([*a, *b, *c, *d, *e, *f, *g, *h]),
             _ => return Err(ParseError::Corrupt(format!("tag {} has no value", e.tag))),
         })
+    }
+
+    /// The first value of a RATIONAL tag (numerator / denominator); None
+    /// for another field type or a zero denominator.
+    pub(crate) fn rational(&mut self, e: &Entry) -> PResult<Option<f64>> {
+        if e.typ != 5 || e.count == 0 {
+            return Ok(None);
+        }
+        self.value_bytes(e, 8, 1)?;
+        let s = &self.scratch;
+        let (n, d) = (self.order.u32(arr(s, 0)), self.order.u32(arr(s, 4)));
+        Ok((d != 0).then(|| f64::from(n) / f64::from(d)))
     }
 
     /// The first `max` bytes of an ASCII (or byte) tag.

@@ -14,14 +14,18 @@ use memmap2::Mmap;
 use smlm_core::{FrameError, FrameSource};
 use tiff::decoder::{Decoder, Limits};
 
+use crate::ome::{self, MovieMetadata};
 use crate::tiff_parse::{self, tag, Bytes, Ifd, Order, ParseError, Walker};
 use crate::IoError;
 
 /// Largest frame accepted (px).
 pub const MAX_FRAME_PIXELS: u64 = 1 << 28;
 
-/// How many bytes of page 0's ImageDescription are looked at (ImageJ header).
-const DESCRIPTION_PREFIX: u64 = 4096;
+/// Reading limit for page 0's ImageDescription (an ImageJ header, or
+/// OME-XML, which for long multi-dimensional series runs to megabytes) and
+/// its Micro-Manager JSON (tag 51123): bytes beyond this are not read, and
+/// metadata found only there are treated as absent.
+pub const METADATA_LIMIT_BYTES: u64 = 16 << 20;
 
 /// The sample type of a page (one grayscale sample per pixel).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -103,6 +107,8 @@ pub struct TiffSource {
     imagej_big: bool,
     /// ImageJ hyperstack dimensions, where page 0's description gives them.
     hyperstack: Option<Hyperstack>,
+    /// Acquisition metadata of page 0 (OME-XML, Micro-Manager, ImageJ).
+    metadata: std::sync::Arc<MovieMetadata>,
     /// Shared with this source's forks.
     pages: std::sync::Arc<[Page]>,
     raw: Option<Raw>,
@@ -285,6 +291,7 @@ impl TiffSource {
         let mut pages: Vec<Page> = Vec::new();
         let mut format: Option<Format> = None;
         let mut description: Vec<u8> = Vec::new();
+        let mut metadata = MovieMetadata::default();
         let mut ifd_index = 0usize;
         let mut ifd0_at = 0u64;
         while let Some(at) = walker.next_ifd(&mut s.ifd).map_err(conv)? {
@@ -292,10 +299,7 @@ impl TiffSource {
             ifd_index += 1;
             if this == 0 {
                 ifd0_at = at;
-                if let Some(e) = s.ifd.get(tag::IMAGE_DESCRIPTION).copied() {
-                    // A broken description does not make the pixels unreadable.
-                    description = walker.ascii_prefix(&e, DESCRIPTION_PREFIX).unwrap_or_default();
-                }
+                (description, metadata) = page0_metadata(&mut walker, &s.ifd);
             }
             let Some((f, data)) = parse_page(&mut walker, &mut s, pages.len(), len).map_err(conv)? else {
                 continue; // reduced-resolution page (thumbnail)
@@ -383,10 +387,17 @@ impl TiffSource {
             big,
             imagej_big,
             hyperstack: imagej_hyperstack(&description),
+            metadata: std::sync::Arc::new(metadata),
             pages: pages.into(),
             raw,
             coded,
         })
+    }
+
+    /// The acquisition metadata of page 0 (pixel size, exposure, ROI
+    /// origin, OME dimensions), where the file carries them; see [`crate::ome`].
+    pub fn metadata(&self) -> &MovieMetadata {
+        &self.metadata
     }
 
     /// The ImageJ hyperstack dimensions (channels, z slices, time frames)
@@ -612,6 +623,7 @@ impl FrameSource for TiffSource {
             big: self.big,
             imagej_big: self.imagej_big,
             hyperstack: self.hyperstack,
+            metadata: self.metadata.clone(),
             pages: self.pages.clone(),
             raw,
             coded,
@@ -770,6 +782,61 @@ fn imagej_hyperstack(desc: &[u8]) -> Option<Hyperstack> {
         slices: z.unwrap_or(1),
         frames: t.unwrap_or(1),
     })
+}
+
+/// Page 0's ImageDescription (up to [`METADATA_LIMIT_BYTES`]) and the
+/// metadata read from it, its Micro-Manager tag and its resolution. A broken
+/// tag does not make the pixels unreadable: it is read as absent.
+fn page0_metadata(w: &mut Walker<'_>, ifd: &Ifd) -> (Vec<u8>, MovieMetadata) {
+    let mut ascii = |t: u16| -> Vec<u8> {
+        match ifd.get(t).copied() {
+            Some(e) => w.ascii_prefix(&e, METADATA_LIMIT_BYTES).unwrap_or_default(),
+            None => Vec::new(),
+        }
+    };
+    let description = ascii(tag::IMAGE_DESCRIPTION);
+    let mm = ascii(tag::MICROMANAGER);
+    let text = |b: &[u8]| String::from_utf8_lossy(b.split(|&c| c == 0).next().unwrap_or_default()).into_owned();
+    let (desc, mm) = (text(&description), text(&mm));
+    let mut m = MovieMetadata::default();
+    ome::read_ome_xml(&desc, &mut m);
+    ome::read_micromanager_json(&mm, &mut m);
+    let mut res = |t: u16| ifd.get(t).copied().and_then(|e| w.rational(&e).ok().flatten());
+    let (xr, yr) = (res(tag::X_RESOLUTION), res(tag::Y_RESOLUTION));
+    ome::read_imagej(&desc, xr, yr, &mut m);
+    (description, m)
+}
+
+/// The metadata of a movie's first page only (one directory read; cheap
+/// for a long movie): see [`TiffSource::metadata`].
+pub fn read_metadata(path: &Path) -> Result<MovieMetadata, IoError> {
+    let p = || path.to_path_buf();
+    let file = File::open(path).map_err(|err| IoError::Open {
+        what: "movie",
+        path: p(),
+        err,
+    })?;
+    let len = file.metadata().map_err(|err| IoError::Read { path: p(), err })?.len();
+    if len == 0 {
+        return Err(IoError::Empty { path: p() });
+    }
+    let conv = |e: ParseError| match e {
+        ParseError::NotTiff => IoError::NotTiff { path: p() },
+        ParseError::Truncated(detail) => IoError::Truncated { path: p(), detail },
+        ParseError::Io(err) => IoError::Read { path: p(), err },
+        ParseError::Corrupt(detail) | ParseError::Unsupported(detail) => IoError::Corrupt { path: p(), detail },
+        ParseError::TooLarge { width, height } => IoError::TooLarge {
+            path: p(),
+            width,
+            height,
+        },
+    };
+    let mut walker = Walker::new(Bytes::File(&file), len).map_err(conv)?;
+    let mut ifd = Ifd::default();
+    match walker.next_ifd(&mut ifd).map_err(conv)? {
+        Some(_) => Ok(page0_metadata(&mut walker, &ifd).1),
+        None => Err(IoError::NoPages { path: p() }),
+    }
 }
 
 /// `images=N` from an ImageJ ImageDescription ("ImageJ=1.x\nimages=N\n…").

@@ -51,6 +51,7 @@ impl Kind {
 }
 
 /// TIFF field types used here.
+const ASCII: u16 = 2;
 const SHORT: u16 = 3;
 const LONG: u16 = 4;
 const LONG8: u16 = 16;
@@ -73,16 +74,17 @@ impl Layout {
             8
         }
     }
-    fn ifd_len(self) -> u64 {
+    /// Bytes of an IFD of `entries` entries.
+    fn ifd_len(self, entries: u64) -> u64 {
         if self.big {
-            8 + ENTRIES * 20 + 8
+            8 + entries * 20 + 8
         } else {
-            2 + ENTRIES * 12 + 4
+            2 + entries * 12 + 4
         }
     }
     /// Offset of the next-IFD field from the start of an IFD.
-    fn next_field(self) -> u64 {
-        self.ifd_len() - if self.big { 8 } else { 4 }
+    fn next_field(self, entries: u64) -> u64 {
+        self.ifd_len(entries) - if self.big { 8 } else { 4 }
     }
 }
 
@@ -105,6 +107,8 @@ pub struct StackWriter {
     /// Reused pixel and directory bytes.
     pixels: Vec<u8>,
     ifd: Vec<u8>,
+    /// ASCII tags of page 0 (ImageDescription, …), sorted by tag.
+    page0_ascii: Vec<(u16, Vec<u8>)>,
 }
 
 impl StackWriter {
@@ -134,7 +138,38 @@ impl StackWriter {
             last_next_field: 0,
             pixels: Vec::new(),
             ifd: Vec::new(),
+            page0_ascii: Vec::new(),
         })
+    }
+
+    /// Gives page 0 an ImageDescription (tag 270): an ImageJ header or
+    /// OME-XML, which readers take the pixel size and more from. Only
+    /// before the first frame is pushed.
+    pub fn set_description(&mut self, text: &str) -> Result<(), IoError> {
+        self.set_ascii_tag(270, text)
+    }
+
+    /// Gives page 0 an ASCII tag (e.g. 270 ImageDescription, or 51123,
+    /// Micro-Manager's JSON metadata); only before the first frame is
+    /// pushed, and not one of the image-structure tags this writer sets.
+    pub fn set_ascii_tag(&mut self, tag: u16, text: &str) -> Result<(), IoError> {
+        if self.frames > 0 {
+            return Err(self.bad(format!("tag {tag} was set after the first frame")));
+        }
+        if matches!(tag, 256..=259 | 262 | 273 | 277..=279 | 284 | 339) {
+            return Err(self.bad(format!("tag {tag} is set by the writer itself")));
+        }
+        if text.len() as u64 > u64::from(u32::MAX) / 2 {
+            return Err(self.bad(format!("tag {tag} is longer than 2 GiB")));
+        }
+        let mut bytes = text.as_bytes().to_vec();
+        // NUL-terminated, and too long to fit in the entry itself (so that
+        // it is always stored after the IFD).
+        bytes.resize(bytes.len().max(8) + 1, 0);
+        self.page0_ascii.retain(|(t, _)| *t != tag);
+        self.page0_ascii.push((tag, bytes));
+        self.page0_ascii.sort_by_key(|(t, _)| *t);
+        Ok(())
     }
 
     /// Frames pushed so far.
@@ -241,10 +276,24 @@ impl StackWriter {
             }
         };
         let ifd_pos = self.pos;
-        let data_pos = ifd_pos + layout.ifd_len();
+        // Page 0's ASCII tags: their values follow the IFD (each on a word
+        // boundary), before the pixels.
+        let ascii = if self.frames == 0 {
+            std::mem::take(&mut self.page0_ascii)
+        } else {
+            Vec::new()
+        };
+        let entries_n = ENTRIES + ascii.len() as u64;
+        let mut at = ifd_pos + layout.ifd_len(entries_n);
+        let mut ascii_at = Vec::with_capacity(ascii.len());
+        for (_, v) in &ascii {
+            ascii_at.push(at);
+            at += v.len() as u64 + v.len() as u64 % 2;
+        }
+        let data_pos = at;
         let pad = frame_bytes % 2; // keep every IFD on a word boundary
         let next = data_pos + frame_bytes + pad;
-        if !layout.big && next + layout.ifd_len() > u64::from(u32::MAX) {
+        if !layout.big && next + layout.ifd_len(ENTRIES) > u64::from(u32::MAX) {
             return Err(self.bad(format!(
                 "the stack outgrew classic TIFF (4 GiB) at frame {}; give a larger expected_frames (got {}) so that it is written as BigTIFF",
                 self.frames, self.expected_frames
@@ -255,11 +304,11 @@ impl StackWriter {
         let b = &mut self.ifd;
         b.clear();
         if layout.big {
-            b.extend_from_slice(&ENTRIES.to_le_bytes());
+            b.extend_from_slice(&entries_n.to_le_bytes());
         } else {
-            b.extend_from_slice(&(ENTRIES as u16).to_le_bytes());
+            b.extend_from_slice(&(entries_n as u16).to_le_bytes());
         }
-        let entries: [(u16, u16, u64); ENTRIES as usize] = [
+        let fixed: [(u16, u16, u64); ENTRIES as usize] = [
             (256, LONG, w),                     // ImageWidth
             (257, LONG, h),                     // ImageLength
             (258, SHORT, kind.bytes() * 8),     // BitsPerSample
@@ -272,8 +321,18 @@ impl StackWriter {
             (284, SHORT, 1),                    // PlanarConfiguration: chunky
             (339, SHORT, kind.sample_format()), // SampleFormat
         ];
-        for (tag, typ, value) in entries {
-            push_entry(b, layout.big, tag, typ, value);
+        // Entries in ascending tag order, as TIFF requires.
+        let mut entries: Vec<(u16, u16, u64, u64)> = fixed.iter().map(|&(t, ty, v)| (t, ty, 1, v)).collect();
+        for ((tag, v), &off) in ascii.iter().zip(&ascii_at) {
+            entries.push((*tag, ASCII, v.len() as u64, off));
+        }
+        entries.sort_by_key(|e| e.0);
+        for (tag, typ, count, value) in entries {
+            if typ == ASCII {
+                push_offset_entry(b, layout.big, tag, typ, count, value);
+            } else {
+                push_entry(b, layout.big, tag, typ, value);
+            }
         }
         if layout.big {
             b.extend_from_slice(&next.to_le_bytes());
@@ -283,10 +342,19 @@ impl StackWriter {
         let w = self.out.writer();
         let r = w
             .write_all(&self.ifd)
+            .and_then(|_| {
+                for (_, v) in &ascii {
+                    w.write_all(v)?;
+                    if v.len() % 2 == 1 {
+                        w.write_all(&[0])?;
+                    }
+                }
+                Ok(())
+            })
             .and_then(|_| w.write_all(&self.pixels))
             .and_then(|_| if pad == 1 { w.write_all(&[0]) } else { Ok(()) });
         r.map_err(|e| self.out.write_err(e))?;
-        self.last_next_field = ifd_pos + layout.next_field();
+        self.last_next_field = ifd_pos + layout.next_field(entries_n);
         self.pos = next;
         self.frames += 1;
         Ok(())
@@ -311,6 +379,19 @@ fn push_entry(b: &mut Vec<u8>, big: bool, tag: u16, typ: u16, value: u64) {
     };
     b.extend_from_slice(bytes.get(..n).unwrap_or_default());
     b.resize(b.len() + (field - n.min(field)), 0);
+}
+
+/// Appends one directory entry whose `count` values lie at byte `offset`.
+fn push_offset_entry(b: &mut Vec<u8>, big: bool, tag: u16, typ: u16, count: u64, offset: u64) {
+    b.extend_from_slice(&tag.to_le_bytes());
+    b.extend_from_slice(&typ.to_le_bytes());
+    if big {
+        b.extend_from_slice(&count.to_le_bytes());
+        b.extend_from_slice(&offset.to_le_bytes());
+    } else {
+        b.extend_from_slice(&(count as u32).to_le_bytes());
+        b.extend_from_slice(&(offset as u32).to_le_bytes());
+    }
 }
 
 /// Writes a single-page float32 TIFF of `width`×`height` px (a camera map).
