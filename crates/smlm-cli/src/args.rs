@@ -282,9 +282,10 @@ pub struct SplitCalArgs {
     /// Camera directory (camera.toml and maps) the beads were taken with.
     #[arg(long)]
     pub camera: PathBuf,
-    /// Pixel size in the sample (nm).
+    /// Pixel size in the sample (nm); default: the bead movie's metadata
+    /// (OME-XML, Micro-Manager, ImageJ) or record (.yaml).
     #[arg(long, value_name = "NM")]
-    pub pixel_size: f64,
+    pub pixel_size: Option<f64>,
     /// The registration file to write (smlm-split TOML).
     #[arg(long)]
     pub out: PathBuf,
@@ -308,9 +309,10 @@ pub struct PsfCalArgs {
     /// Distance between the stack's planes (nm).
     #[arg(long, value_name = "NM")]
     pub z_step: f64,
-    /// Pixel size in the sample (nm).
+    /// Pixel size in the sample (nm); default: the stack's metadata
+    /// (OME-XML, Micro-Manager, ImageJ) or record (.yaml).
     #[arg(long, value_name = "NM")]
-    pub pixel_size: f64,
+    pub pixel_size: Option<f64>,
     /// Camera directory (camera.toml and maps) the stack was taken with.
     #[arg(long)]
     pub camera: PathBuf,
@@ -410,8 +412,11 @@ pub struct LocalizeArgs {
     /// Camera directory (camera.toml and maps).
     #[arg(long)]
     pub camera: PathBuf,
-    /// Pixel size in the sample (nm); default: the `Pixelsize` of the
-    /// movie's record (MOVIE.yaml, as `smlm simulate` and Picasso write it).
+    /// Pixel size in the sample (nm); default: the movie's metadata
+    /// (OME-XML PhysicalSizeX, Micro-Manager PixelSizeUm, an ImageJ header
+    /// with unit=micron), else the `Pixelsize` of its record (MOVIE.yaml, as
+    /// `smlm simulate` and Picasso write it). Given and different from the
+    /// metadata by > 1 %: used, with a warning.
     #[arg(long, value_name = "NM")]
     pub pixel_size: Option<f64>,
     /// Output table: .csv (ThunderSTORM columns first) or .hdf5/.h5 (Picasso's
@@ -420,7 +425,8 @@ pub struct LocalizeArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Sensor position of the movie's top-left pixel, column,row (needed when
-    /// the movie is smaller than the camera maps).
+    /// the movie is smaller than the camera maps); default: the camera ROI of
+    /// the movie's Micro-Manager metadata, else 0,0.
     #[arg(long, value_name = "X,Y", value_parser = parse_origin)]
     pub roi_origin: Option<(usize, usize)>,
     /// A 3-D PSF calibration (smlm-psf TOML, from `calibrate psf`): fits

@@ -184,8 +184,9 @@ fn calibrate_flat(a: FlatArgs) -> Result<()> {
 
 fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
     use smlm_pipeline::psf_calibrate::{calibrate_beads, summary_of_rejections, BeadCalibConfig};
-    if !(a.pixel_size.is_finite() && a.pixel_size > 0.0) {
-        bail!("--pixel-size must be a positive number of nm, got {}", a.pixel_size);
+    let pixel_size = movie_pixel_size(a.pixel_size, &a.beads, "stack")?.0;
+    if !(pixel_size.is_finite() && pixel_size > 0.0) {
+        bail!("--pixel-size must be a positive number of nm, got {pixel_size}");
     }
     if a.out.extension().is_none_or(|e| e != "toml") {
         bail!("--out {} must name a .toml file (the smlm-psf format)", a.out.display());
@@ -197,7 +198,14 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
     let saturation_default = tiff.sample_max_adu();
     let mut src = tiff;
     let (w, h) = (src.width(), src.height());
-    let (_, roi) = camera_region(&a.camera, (w, h), a.roi_origin, false, saturation_default, "stack")?;
+    let (_, roi, _) = camera_region(
+        &a.camera,
+        (w, h),
+        (a.roi_origin, file_origin(&a.beads)),
+        false,
+        saturation_default,
+        "stack",
+    )?;
     create_parent(&a.out)?;
     let cfg = BeadCalibConfig {
         z_step_nm: a.z_step,
@@ -207,7 +215,7 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         z_smooth_nm: a.z_smooth,
     };
     let pb = bar(src.len(), "planes");
-    let cal = calibrate_beads(&mut src, &roi, a.pixel_size, &cfg, |what, i, n| {
+    let cal = calibrate_beads(&mut src, &roi, pixel_size, &cfg, |what, i, n| {
         if pb.length() != Some(n as u64) {
             pb.set_length(n as u64);
             pb.set_message(what.to_string());
@@ -227,7 +235,7 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
     let used = cal.used();
     let psf = PsfFile {
         model: a.default_model.file_name().into(),
-        pixel_size_nm: a.pixel_size,
+        pixel_size_nm: pixel_size,
         z_range_nm: [cal.astig.z_range_nm.0, cal.astig.z_range_nm.1],
         astigmatic: Some(Astigmatic {
             x: axis(cal.astig.x),
@@ -257,7 +265,7 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         )),
     };
     smlm_io::write_psf(&a.out, &psf)?;
-    let plots = smlm_validate::psf_plots::write(&a.out, &cal, a.pixel_size)?;
+    let plots = smlm_validate::psf_plots::write(&a.out, &cal, pixel_size)?;
     let (z0, z1) = cal.astig.z_range_nm;
     outln!(
         "beads: {} found, {used} used ({})",
@@ -386,24 +394,75 @@ fn create_parent(out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The pixel size (nm): --pixel-size, else the movie record's `Pixelsize`.
-fn pixel_size(a: &LocalizeArgs) -> Result<(f64, &'static str)> {
-    if let Some(p) = a.pixel_size {
-        return Ok((p, "--pixel-size"));
-    }
-    let rec = smlm_io::record::sidecar_path(&a.movie);
-    if rec.exists() {
-        if let Some(p) = smlm_io::record::read_pixel_size(&rec)? {
-            return Ok((p, "the movie's record"));
+/// The pixel size (nm) of localize's movie and where it came from.
+fn pixel_size(a: &LocalizeArgs) -> Result<(f64, String)> {
+    movie_pixel_size(a.pixel_size, &a.movie, "movie")
+}
+
+/// The pixel size (nm) of a movie or stack and where it came from:
+/// --pixel-size, else the file's own metadata (OME-XML, Micro-Manager,
+/// an ImageJ header with a length unit), else its record (MOVIE.yaml, as
+/// `smlm simulate` and Picasso write it). A --pixel-size that disagrees
+/// with the metadata by more than 1 % is used, with a warning.
+fn movie_pixel_size(given: Option<f64>, movie: &Path, what: &str) -> Result<(f64, String)> {
+    let meta = match smlm_io::read_metadata(movie) {
+        Ok(m) => m,
+        // The file's own error is the one to report when nothing else gives the size.
+        Err(e) if given.is_none() => return Err(e.into()),
+        Err(_) => smlm_io::MovieMetadata::default(),
+    };
+    let from_meta = meta.pixel_size_nm.map(|p| {
+        (
+            p,
+            format!("the {what}'s {}", meta.pixel_size_from.unwrap_or("metadata")),
+        )
+    });
+    if let Some((p, from)) = &from_meta {
+        if let Some(py) = meta.pixel_size_y_nm.filter(|py| (py - p).abs() > 0.01 * p) {
+            eprintln!(
+                "warning: {from} gives {p:.2} × {py:.2} nm pixels; smlm assumes square pixels and uses {}",
+                given.map_or(format!("{p:.2} nm"), |g| format!("--pixel-size {g} nm"))
+            );
         }
     }
+    match (given, from_meta) {
+        (Some(g), Some((p, from))) => {
+            if (g - p).abs() > 0.01 * p {
+                eprintln!(
+                    "warning: --pixel-size {g} nm differs from the {p:.2} nm of {from} (in {}) by {:.1} %: using --pixel-size",
+                    movie.display(),
+                    100.0 * (g - p).abs() / p
+                );
+            }
+            return Ok((g, "--pixel-size".into()));
+        }
+        (Some(g), None) => return Ok((g, "--pixel-size".into())),
+        (None, Some(found)) => return Ok(found),
+        (None, None) => {}
+    }
+    let rec = smlm_io::record::sidecar_path(movie);
     if rec.exists() {
-        bail!("--pixel-size (nm) is required: {} has no Pixelsize", rec.display())
+        if let Some(p) = smlm_io::record::read_pixel_size(&rec)? {
+            return Ok((p, format!("the {what}'s record")));
+        }
+        bail!(
+            "--pixel-size (nm) is required: {} has no pixel size in its metadata (OME-XML, Micro-Manager, ImageJ) and {} has no Pixelsize",
+            movie.display(),
+            rec.display()
+        )
     }
     bail!(
-        "--pixel-size (nm) is required: there is no {} (the movie's record) to take it from",
+        "--pixel-size (nm) is required: {} has no pixel size in its metadata (OME-XML, Micro-Manager, ImageJ) and there is no {} (the {what}'s record) to take it from",
+        movie.display(),
         rec.display()
     )
+}
+
+/// The camera ROI origin a movie's metadata give, if any (errors reading
+/// them are reported when the movie is opened).
+fn file_origin(movie: &Path) -> Option<((usize, usize), &'static str)> {
+    let m = smlm_io::read_metadata(movie).ok()?;
+    Some((m.roi_origin_px?, m.roi_origin_from.unwrap_or("metadata")))
 }
 
 /// One channel / slice of an ImageJ hyperstack, or the movie as it is.
@@ -480,31 +539,58 @@ fn check_offset_level(src: &mut dyn FrameSource, roi: &smlm_core::CameraRoi, mov
     Ok(())
 }
 
+/// Where the movie's top-left pixel lies on the sensor (column, row; px)
+/// and where that came from.
+#[derive(Debug, Clone)]
+pub(crate) struct Origin {
+    pub px: (usize, usize),
+    pub from: String,
+}
+
 /// The camera maps for a movie (or stack) of `w`×`h` px at `origin` on the
-/// sensor (required when the movie is smaller than the maps), as medians
-/// with `uncorrected`, with the saturation level of camera.toml or else the
-/// sample type's maximum.
+/// sensor (required when the movie is smaller than the maps; else the
+/// file's metadata's ROI origin `file`, if any), as medians with
+/// `uncorrected`, with the saturation level of camera.toml or else the
+/// sample type's maximum. A metadata origin is only used where it is
+/// needed: maps of the movie's own size were taken on the same ROI.
 fn camera_region(
     camera: &Path,
     (w, h): (usize, usize),
-    origin: Option<(usize, usize)>,
+    (origin, file): (Option<(usize, usize)>, Option<((usize, usize), &'static str)>),
     uncorrected: bool,
     saturation_default: Option<f32>,
     what: &str,
-) -> Result<(Camera, smlm_core::CameraRoi)> {
+) -> Result<(Camera, smlm_core::CameraRoi, Origin)> {
     let toml = smlm_io::read_camera_toml(camera)?;
     let mut cam = smlm_io::load_camera(camera, Some((w, h)))?;
     note_unusable(&cam);
-    let (x0, y0) = match origin {
-        Some(o) => o,
-        None if !cam.uniform && w <= cam.width && h <= cam.height && (cam.width, cam.height) != (w, h) => bail!(
+    let larger = !cam.uniform && w <= cam.width && h <= cam.height && (cam.width, cam.height) != (w, h);
+    if let (Some(o), Some((fo, from))) = (origin, file) {
+        if o != fo {
+            eprintln!(
+                "warning: --roi-origin {},{} differs from the {what}'s {from} ({},{}): using --roi-origin",
+                o.0, o.1, fo.0, fo.1
+            );
+        }
+    }
+    let chosen = match (origin, file) {
+        (Some(o), _) => Some(Origin {
+            px: o,
+            from: "--roi-origin".into(),
+        }),
+        (None, Some((fo, from))) if larger => Some(Origin {
+            px: fo,
+            from: format!("the {what}'s {from}"),
+        }),
+        (None, _) if larger => bail!(
             "the {what} is {w}×{h} px but the camera maps are {}×{} px: give the {what}'s top-left pixel on the sensor with --roi-origin X,Y (column,row)",
             cam.width,
             cam.height
         ),
-        None => (0, 0),
+        (None, _) => None,
     };
-    if origin.is_some() {
+    let (x0, y0) = chosen.as_ref().map_or((0, 0), |o| o.px);
+    if chosen.is_some() {
         cam = smlm_io::load_camera(camera, Some((x0 + w, y0 + h)))?;
     }
     if uncorrected {
@@ -516,7 +602,11 @@ fn camera_region(
         .map(|s| s as f32)
         .or(saturation_default)
         .unwrap_or(f32::INFINITY);
-    Ok((cam, roi))
+    let origin = chosen.unwrap_or(Origin {
+        px: (0, 0),
+        from: "default".into(),
+    });
+    Ok((cam, roi, origin))
 }
 
 fn localize(a: LocalizeArgs) -> Result<()> {
@@ -573,15 +663,25 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     let tiff = open_movie(&a.movie)?;
     let saturation_default = tiff.sample_max_adu();
     let is_float = tiff.is_float();
+    let m = tiff.metadata();
+    let (c, z) = (m.size_c.unwrap_or(1), m.size_z.unwrap_or(1));
+    if tiff.hyperstack().is_none() && c * z > 1 {
+        eprintln!(
+            "warning: the OME-XML of {} announces {c} channels × {z} planes ({}): smlm reads its {} pages as frames in file order; save one channel and plane on its own first",
+            a.movie.display(),
+            m.dimension_order.as_deref().unwrap_or("order not given"),
+            tiff.len()
+        );
+    }
     let mut src = select_pages(tiff, &a)?;
     let (w, h, n) = (src.width(), src.height(), src.len());
     if n == 0 {
         bail!("{} has no frames in the chosen channel/slice", a.movie.display());
     }
-    let (cam, roi) = camera_region(
+    let (cam, roi, origin) = camera_region(
         &a.camera,
         (w, h),
-        a.roi_origin,
+        (a.roi_origin, file_origin(&a.movie)),
         a.uncorrected,
         saturation_default,
         "movie",
@@ -621,7 +721,15 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         "sCMOS maps"
     };
     let record_path = smlm_io::record::sidecar_path(&a.out);
-    let record = run_record(&a, &cfg, pixel_size_from, (mode, cam.unusable_px), &roi, (w, h, n), &s)?;
+    let record = run_record(
+        &a,
+        &cfg,
+        (&pixel_size_from, &origin),
+        (mode, cam.unusable_px),
+        &roi,
+        (w, h, n),
+        &s,
+    )?;
     record.write(&record_path)?;
     let dropped = s.localizations - s.converged;
     eprintln!(
@@ -668,7 +776,7 @@ fn note_unusable(cam: &Camera) {
 fn run_record(
     a: &LocalizeArgs,
     cfg: &LocalizeConfig,
-    pixel_size_from: &str,
+    (pixel_size_from, origin): (&str, &Origin),
     (mode, unusable_px): (&str, usize),
     roi: &smlm_core::CameraRoi,
     (w, h, n): (usize, usize, usize),
@@ -689,7 +797,7 @@ fn run_record(
         .iter()
         .map(|st| (st.name().to_string(), Value::Int(s.count(*st) as u64)))
         .collect();
-    let (x0, y0) = a.roi_origin.unwrap_or((0, 0));
+    let (x0, y0) = origin.px;
     let mut r = smlm_io::Record::new();
     r.set("smlm", env!("CARGO_PKG_VERSION"))
         .set("command", command_line())
@@ -700,6 +808,7 @@ fn run_record(
         .set("correction", mode)
         .set("unusable_map_px", unusable_px)
         .set("roi_origin_px", format!("{x0},{y0}"))
+        .set("roi_origin_from", origin.from.as_str())
         .set("Pixelsize", cfg.pixel_size_nm)
         .set("pixel_size_from", pixel_size_from)
         .set("Width", w)

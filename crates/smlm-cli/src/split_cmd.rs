@@ -1,7 +1,10 @@
 //! The split-view (ratiometric multi-colour) subcommands: `calibrate split`,
 //! `localize --split`, `simulate --split`.
 
-use super::{bar, camera_region, check_output, command_line, create_parent, open_movie, pixel_size};
+use super::{
+    bar, camera_region, check_output, command_line, create_parent, file_origin, movie_pixel_size, open_movie,
+    pixel_size,
+};
 use crate::args::*;
 use anyhow::{bail, Context, Result};
 use smlm_core::{Affine, FrameSource, SplitLayout};
@@ -20,8 +23,16 @@ fn split_camera(
     layout: SplitLayout,
 ) -> Result<(SplitCamera, &'static str)> {
     let (w, h) = (src.width(), src.height());
-    let (cam, roi) = camera_region(camera, (w, h), origin, uncorrected, src.sample_max_adu(), "movie")?;
-    let sc = SplitCamera::new(&cam, origin.unwrap_or((0, 0)), layout, (w, h), roi.saturation_adu)?;
+    let file = file_origin(src.path());
+    let (cam, roi, origin) = camera_region(
+        camera,
+        (w, h),
+        (origin, file),
+        uncorrected,
+        src.sample_max_adu(),
+        "movie",
+    )?;
+    let sc = SplitCamera::new(&cam, origin.px, layout, (w, h), roi.saturation_adu)?;
     let mode = if uncorrected {
         "uncorrected"
     } else if cam.uniform {
@@ -33,8 +44,9 @@ fn split_camera(
 }
 
 pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
-    if !(a.pixel_size.is_finite() && a.pixel_size > 0.0) {
-        bail!("--pixel-size must be a positive number of nm, got {}", a.pixel_size);
+    let pixel_size = movie_pixel_size(a.pixel_size, &a.beads, "bead movie")?.0;
+    if !(pixel_size.is_finite() && pixel_size > 0.0) {
+        bail!("--pixel-size must be a positive number of nm, got {pixel_size}");
     }
     if !(a.psf_fwhm.is_finite() && a.psf_fwhm > 0.0) {
         bail!("--psf-fwhm must be a positive number of nm, got {}", a.psf_fwhm);
@@ -51,9 +63,9 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     let (sc, mode) = split_camera(&a.camera, &src, a.roi_origin, false, layout)?;
     let sigma_nm = a.psf_fwhm / 2.354_820_045;
     let cfg = SplitConfig {
-        pixel_size_nm: a.pixel_size,
+        pixel_size_nm: pixel_size,
         psf_sigma_nm: sigma_nm,
-        roi_half_size: LocalizeConfig::auto_roi_half_size(sigma_nm / a.pixel_size),
+        roi_half_size: LocalizeConfig::auto_roi_half_size(sigma_nm / pixel_size),
         threshold_snr: a.threshold,
         min_distance_px: 3,
         estimator: EstimatorKind::Wls,
@@ -67,7 +79,7 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     let file = SplitFile {
         layout,
         frame_px: (src.width(), src.height()),
-        pixel_size_nm: a.pixel_size,
+        pixel_size_nm: pixel_size,
         to_ch1: reg.to_ch1,
         residual_rms_nm: reg.residual_rms_nm,
         pairs: reg.pairs,
@@ -104,7 +116,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         bail!("--split reads the movie as it is; --channel/--slice are not supported with it");
     }
     check_output(&a.out, &a.movie, &a.camera)?;
-    let (pixel_size_nm, _) = pixel_size(&a)?;
+    let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
     let reg = smlm_io::read_split(reg_path)?;
     let layout = split.layout();
     if reg.layout != layout {
@@ -185,6 +197,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         .set("registration", reg_path.display().to_string())
         .set("split", layout.name())
         .set("Pixelsize", pixel_size_nm)
+        .set("pixel_size_from", pixel_size_from.as_str())
         .set("mode", mode)
         .set("estimator", cfg.estimator.name())
         .set("threads", cfg.threads)

@@ -1,0 +1,275 @@
+//! The movie's own metadata in `smlm localize`: the pixel size of an
+//! OME-TIFF and the camera ROI origin of a Micro-Manager file replace
+//! --pixel-size and --roi-origin, give the same table as the options, and
+//! are recorded as the source in the run record.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn smlm(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_smlm"))
+        .args(args)
+        .env("RUST_BACKTRACE", "1")
+        .output()
+        .expect("run smlm")
+}
+
+/// Runs smlm, asserts success, returns stderr.
+fn ok(args: &[&str]) -> String {
+    let o = smlm(args);
+    assert!(
+        o.status.success(),
+        "smlm {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Asserts a clean failure: non-zero exit, exactly one stderr line `error: …`.
+fn fails(args: &[&str], expect: &str) {
+    let o = smlm(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "smlm {args:?} should fail");
+    assert_eq!(err.lines().count(), 1, "not one line: {err}");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(err.contains(expect), "expected '{expect}' in: {err}");
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+/// Copies the region `x0, y0, w, h` of every frame of `movie` into a new
+/// TIFF with the given page-0 ASCII tags (no record beside it).
+fn rewrite(movie: &Path, out: &Path, (x0, y0, w, h): (usize, usize, usize, usize), tags: &[(u16, String)]) {
+    use smlm_core::FrameSource;
+    let mut src = smlm_io::TiffSource::open(movie).unwrap();
+    let sw = src.width();
+    let mut wr = smlm_io::StackWriter::create(out, w, h, src.len()).unwrap();
+    for (t, text) in tags {
+        wr.set_ascii_tag(*t, text).unwrap();
+    }
+    let mut f = vec![0f32; sw * src.height()];
+    for k in 0..src.len() {
+        src.read(k, &mut f).unwrap();
+        let crop: Vec<u16> = (0..h)
+            .flat_map(|r| (0..w).map(move |c| (r, c)))
+            .map(|(r, c)| f[(y0 + r) * sw + x0 + c] as u16)
+            .collect();
+        wr.push_u16(&crop).unwrap();
+    }
+    wr.finish().unwrap();
+}
+
+fn ome_xml(w: usize, h: usize, n: usize, size_attrs: &str) -> String {
+    format!(
+        r#"<?xml version="1.0" encoding="UTF-8"?><OME xmlns="http://www.openmicroscopy.org/Schemas/OME/2016-06"><Image ID="Image:0"><Pixels ID="Pixels:0" DimensionOrder="XYCZT" Type="uint16" SizeX="{w}" SizeY="{h}" SizeC="1" SizeZ="1" SizeT="{n}" {size_attrs}><Channel ID="Channel:0:0"/><TiffData IFD="0" PlaneCount="{n}"/></Pixels></Image></OME>"#
+    )
+}
+
+fn simulate(dir: &Path, size: &str) {
+    ok(&[
+        "simulate",
+        "--out",
+        p(dir),
+        "--size",
+        size,
+        "--frames",
+        "12",
+        "--photons",
+        "3000",
+        "--background",
+        "10",
+        "--seed",
+        "21",
+    ]);
+}
+
+#[test]
+fn an_ome_tiff_needs_no_pixel_size() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, "48x40");
+    let (movie, cam) = (sim.join("movie.tif"), sim.join("camera"));
+    let reference = t.path().join("ref.csv");
+    ok(&[
+        "localize",
+        p(&movie),
+        "--camera",
+        p(&cam),
+        "--pixel-size",
+        "70",
+        "--out",
+        p(&reference),
+    ]);
+    let n = smlm_io::read_locs_csv(&reference).unwrap().len();
+    assert!(n > 10, "{n} localizations");
+
+    // The same frames as an OME-TIFF in µm and in nm: the same table.
+    for (name, attrs) in [
+        ("um.ome.tif", r#"PhysicalSizeX="0.07" PhysicalSizeY="0.07""#),
+        (
+            "nm.ome.tif",
+            r#"PhysicalSizeX="70" PhysicalSizeXUnit="nm" PhysicalSizeY="70" PhysicalSizeYUnit="nm""#,
+        ),
+    ] {
+        let ome = t.path().join(name);
+        rewrite(&movie, &ome, (0, 0, 48, 40), &[(270, ome_xml(48, 40, 12, attrs))]);
+        let out = t.path().join(format!("{name}.csv"));
+        let said = ok(&["localize", p(&ome), "--camera", p(&cam), "--out", p(&out)]);
+        assert!(!said.contains("warning"), "{said}");
+        assert_eq!(
+            std::fs::read_to_string(&out).unwrap(),
+            std::fs::read_to_string(&reference).unwrap(),
+            "{name}: not the table of --pixel-size 70"
+        );
+        let rec = std::fs::read_to_string(smlm_io::record::sidecar_path(&out)).unwrap();
+        assert!(
+            rec.contains("Pixelsize: 70.0") && rec.contains("pixel_size_from: \"the movie's OME-XML\""),
+            "{rec}"
+        );
+    }
+
+    // Both given and > 1 % apart: one warning, the user's value wins.
+    let ome = t.path().join("um.ome.tif");
+    let out = t.path().join("user.csv");
+    let said = ok(&[
+        "localize",
+        p(&ome),
+        "--camera",
+        p(&cam),
+        "--pixel-size",
+        "75",
+        "--out",
+        p(&out),
+    ]);
+    let warnings: Vec<&str> = said.lines().filter(|l| l.starts_with("warning:")).collect();
+    assert_eq!(warnings.len(), 1, "{said}");
+    assert!(
+        warnings[0].contains("--pixel-size 75") && warnings[0].contains("70.00 nm"),
+        "{said}"
+    );
+    let rec = std::fs::read_to_string(t.path().join("user.yaml")).unwrap();
+    assert!(
+        rec.contains("Pixelsize: 75.0") && rec.contains("pixel_size_from: \"--pixel-size\""),
+        "{rec}"
+    );
+    // Within 1 %: no warning.
+    let said = ok(&[
+        "localize",
+        p(&ome),
+        "--camera",
+        p(&cam),
+        "--pixel-size",
+        "70.3",
+        "--out",
+        p(&out),
+    ]);
+    assert!(!said.contains("warning"), "{said}");
+
+    // Neither metadata nor a record nor --pixel-size: one line saying so;
+    // broken OME-XML counts as no metadata.
+    let bare = t.path().join("bare.tif");
+    rewrite(
+        &movie,
+        &bare,
+        (0, 0, 48, 40),
+        &[(270, "<OME><Pixels PhysicalSizeX=\"0.0".into())],
+    );
+    fails(
+        &[
+            "localize",
+            p(&bare),
+            "--camera",
+            p(&cam),
+            "--out",
+            p(&t.path().join("bare-locs.csv")),
+        ],
+        "--pixel-size",
+    );
+    assert!(!t.path().join("bare-locs.csv").exists());
+    ok(&[
+        "localize",
+        p(&bare),
+        "--camera",
+        p(&cam),
+        "--pixel-size",
+        "70",
+        "--out",
+        p(&t.path().join("bare-locs.csv")),
+    ]);
+}
+
+#[test]
+fn a_micromanager_roi_gives_the_roi_origin() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(&sim, "48x40");
+    let (movie, cam) = (sim.join("movie.tif"), sim.join("camera"));
+    // A 32×28 ROI at column 8, row 4 of the 48×40 sensor the maps cover.
+    let roi = t.path().join("roi.ome.tif");
+    let json = r#"{"Camera":"HamamatsuHam_DCAM","ROI":"8-4-32-28","PixelSizeUm":0.07,"Exposure-ms":10}"#;
+    rewrite(
+        &movie,
+        &roi,
+        (8, 4, 32, 28),
+        &[
+            (270, ome_xml(32, 28, 12, r#"PhysicalSizeX="0.07""#)),
+            (51123, json.into()),
+        ],
+    );
+    let reference = t.path().join("ref.csv");
+    ok(&[
+        "localize",
+        p(&roi),
+        "--camera",
+        p(&cam),
+        "--pixel-size",
+        "70",
+        "--roi-origin",
+        "8,4",
+        "--out",
+        p(&reference),
+    ]);
+    let out = t.path().join("meta.csv");
+    let said = ok(&["localize", p(&roi), "--camera", p(&cam), "--out", p(&out)]);
+    assert!(!said.contains("warning"), "{said}");
+    assert_eq!(
+        std::fs::read_to_string(&out).unwrap(),
+        std::fs::read_to_string(&reference).unwrap()
+    );
+    let rec = std::fs::read_to_string(t.path().join("meta.yaml")).unwrap();
+    assert!(
+        rec.contains("roi_origin_px: \"8,4\"")
+            && rec.contains("roi_origin_from: \"the movie's Micro-Manager metadata\""),
+        "{rec}"
+    );
+    // A different --roi-origin wins, with a warning.
+    let said = ok(&[
+        "localize",
+        p(&roi),
+        "--camera",
+        p(&cam),
+        "--roi-origin",
+        "0,0",
+        "--out",
+        p(&out),
+    ]);
+    assert!(said.contains("warning: --roi-origin 0,0 differs"), "{said}");
+    // Without the metadata the same crop needs --roi-origin.
+    let bare = t.path().join("bare.tif");
+    rewrite(&movie, &bare, (8, 4, 32, 28), &[]);
+    fails(
+        &[
+            "localize",
+            p(&bare),
+            "--camera",
+            p(&cam),
+            "--pixel-size",
+            "70",
+            "--out",
+            p(&t.path().join("bare-locs.csv")),
+        ],
+        "--roi-origin",
+    );
+}
