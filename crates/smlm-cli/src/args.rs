@@ -108,6 +108,30 @@ pub struct DriftArgs {
     /// The largest drift between two segments searched for (nm).
     #[arg(long, value_name = "NM", default_value_t = 1000.0)]
     pub max_drift: f64,
+    /// Drift from fiducial beads instead of RCC: localizations linked frame
+    /// to frame that are present in at least --min-presence of the frames;
+    /// their list goes beside --out as <stem>.fiducials.csv.
+    #[arg(long, conflicts_with_all = ["segments", "bin", "max_drift"])]
+    pub fiducials: bool,
+    /// Fraction of the frames a fiducial must be localized in (0–1).
+    #[arg(long, value_name = "FRACTION", default_value_t = 0.8, requires = "fiducials")]
+    pub min_presence: f64,
+    /// Largest step (nm) from a fiducial's position to its next
+    /// localization; default 4× the median uncertainty, within 20–200 nm.
+    #[arg(long, value_name = "NM", requires = "fiducials")]
+    pub link_radius: Option<f64>,
+    /// Smoothing window (frames): each frame's drift is a local linear fit
+    /// to the fiducials in the FRAMES frames around it (precision about
+    /// σ/√(fiducials · FRAMES)).
+    #[arg(long, value_name = "FRAMES", default_value_t = 100, requires = "fiducials")]
+    pub smooth: usize,
+    /// Frames a fiducial may be missing before its track ends.
+    #[arg(long, value_name = "FRAMES", default_value_t = 20, requires = "fiducials")]
+    pub max_gap: usize,
+    /// Leave the fiducials' own localizations out of the corrected table
+    /// (by default they are kept, as Picasso and ThunderSTORM keep them).
+    #[arg(long, requires = "fiducials")]
+    pub remove_fiducials: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,

@@ -1113,39 +1113,120 @@ fn drift(a: DriftArgs) -> Result<()> {
     let input = read_input_table(&a.locs, &a.out)?;
     let locs = &input.locs;
     let t0 = std::time::Instant::now();
-    let d = estimate(
-        locs,
-        &DriftSpec {
-            segments: a.segments,
-            bin_nm: a.bin,
-            max_drift_nm: a.max_drift,
-            threads: threads(a.threads)?,
-        },
-    )?;
+    let stem = a.out.with_extension("");
+    let beside = |ext: &str| std::path::PathBuf::from(format!("{}.{ext}", stem.display()));
+    let (d, fid) = if a.fiducials {
+        use smlm_post::fiducial::{estimate_fiducials, FiducialSpec};
+        let r = estimate_fiducials(
+            locs,
+            &FiducialSpec {
+                min_presence: a.min_presence,
+                link_radius_nm: a.link_radius,
+                smooth_frames: a.smooth,
+                max_gap: a.max_gap,
+            },
+        )?;
+        (r.drift.clone(), Some(r))
+    } else {
+        let d = estimate(
+            locs,
+            &DriftSpec {
+                segments: a.segments,
+                bin_nm: a.bin,
+                max_drift_nm: a.max_drift,
+                threads: threads(a.threads)?,
+            },
+        )?;
+        (d, None)
+    };
     let secs = t0.elapsed().as_secs_f64();
     create_parent(&a.out)?;
-    let fixed = d.apply(locs);
+    let mut fixed = d.apply(locs);
+    if let (Some(r), true) = (&fid, a.remove_fiducials) {
+        let mut drop = vec![false; fixed.len()];
+        for &i in &r.fiducial_rows {
+            drop[i] = true;
+        }
+        let mut k = 0;
+        fixed.retain(|_| {
+            k += 1;
+            !drop[k - 1]
+        });
+    }
     let meta = output_meta(&a.out, &a.locs, &input, a.pixel_size, &fixed)?;
     smlm_io::write_table(&a.out, &fixed, meta)?;
-    let stem = a.out.with_extension("");
-    let (csv, png) = (
-        std::path::PathBuf::from(format!("{}.drift.csv", stem.display())),
-        std::path::PathBuf::from(format!("{}.drift.png", stem.display())),
-    );
+    let (csv, png) = (beside("drift.csv"), beside("drift.png"));
     write_trace(&csv, &png, &d)?;
     let (mut mx, mut my) = (0.0f64, 0.0f64);
     for &(dx, dy) in &d.per_frame {
         (mx, my) = (mx.max(dx.abs()), my.max(dy.abs()));
     }
-    outln!(
-        "drift over {} frames: up to {mx:.1} nm in x, {my:.1} nm in y; {} segments, {} of {} pairs used, residual {:.2} nm rms; {secs:.2} s",
-        d.per_frame.len(),
-        d.segments.len(),
-        d.pairs_used,
-        d.pairs,
-        d.residual_rms_nm
-    );
+    match &fid {
+        None => outln!(
+            "drift over {} frames: up to {mx:.1} nm in x, {my:.1} nm in y; {} segments, {} of {} pairs used, residual {:.2} nm rms; {secs:.2} s",
+            d.per_frame.len(),
+            d.segments.len(),
+            d.pairs_used,
+            d.pairs,
+            d.residual_rms_nm
+        ),
+        Some(r) => {
+            let list = beside("fiducials.csv");
+            write_fiducials(&list, r)?;
+            outln!(
+                "drift over {} frames from {} of {} fiducials (link radius {:.0} nm, {}-frame window): up to {mx:.1} nm in x, {my:.1} nm in y; their scatter about it {:.2} nm rms; {secs:.2} s",
+                d.per_frame.len(),
+                d.pairs_used,
+                d.pairs,
+                r.link_radius_nm,
+                a.smooth,
+                d.residual_rms_nm
+            );
+            for (k, f) in r.fiducials.iter().enumerate() {
+                outln!(
+                    "  fiducial {} at ({:.0}, {:.0}) nm: in {:.1} % of the frames, precision {:.2} nm, departs from the median fiducial by {:.2} nm rms{}",
+                    k + 1,
+                    f.x_nm,
+                    f.y_nm,
+                    100.0 * f.presence,
+                    f.precision_nm,
+                    f.departure_nm,
+                    if f.used { "" } else { ": rejected" }
+                );
+            }
+            if a.remove_fiducials {
+                outln!("left out the {} localizations of the used fiducials", r.fiducial_rows.len());
+            }
+            outln!("wrote {}", list.display());
+        }
+    }
     outln!("wrote {}, {} and {}", a.out.display(), csv.display(), png.display());
+    Ok(())
+}
+
+/// The fiducials of a drift estimate as CSV: id, mean x, y (nm), frames,
+/// presence, precision (nm), departure from the median fiducial (nm), used.
+fn write_fiducials(path: &Path, r: &smlm_post::fiducial::FiducialDrift) -> Result<()> {
+    use std::io::Write;
+    let mut text = String::from(
+        "\"id\",\"x [nm]\",\"y [nm]\",\"frames\",\"presence\",\"precision [nm]\",\"departure [nm]\",\"used\"\n",
+    );
+    for (k, f) in r.fiducials.iter().enumerate() {
+        text += &format!(
+            "{},{:.2},{:.2},{},{:.4},{:.3},{:.3},{}\n",
+            k + 1,
+            f.x_nm,
+            f.y_nm,
+            f.frames,
+            f.presence,
+            f.precision_nm,
+            f.departure_nm,
+            u8::from(f.used)
+        );
+    }
+    let mut out = smlm_io::AtomicFile::create(path)?;
+    out.writer().write_all(text.as_bytes()).map_err(|e| out.write_err(e))?;
+    out.commit()?;
     Ok(())
 }
 

@@ -273,3 +273,148 @@ fn a_micromanager_roi_gives_the_roi_origin() {
         "--roi-origin",
     );
 }
+
+/// A seeded uniform / normal generator for the drift table.
+struct Xorshift(u64);
+
+impl Xorshift {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        (-2.0 * self.uniform().max(1e-300).ln()).sqrt() * (std::f64::consts::TAU * self.uniform()).cos()
+    }
+}
+
+/// `smlm drift --fiducials`: 3 beads (4 nm precision, in 90 % of the
+/// frames) among 150 blinking sites, under a drift of 300 nm in x and
+/// −200 nm in y over 3000 frames.
+#[test]
+fn drift_from_fiducials() {
+    use smlm_core::LocSink;
+    let t = tempfile::tempdir().unwrap();
+    let mut r = Xorshift(17);
+    let frames = 3000;
+    let drift = |f: usize| {
+        (
+            300.0 * f as f64 / frames as f64,
+            -200.0 * (f as f64 / frames as f64).powi(2),
+        )
+    };
+    let sites: Vec<(f64, f64)> = (0..150).map(|_| (6000.0 * r.uniform(), 6000.0 * r.uniform())).collect();
+    let beads = [(1000.0, 1200.0), (4000.0, 800.0), (2500.0, 5000.0)];
+    let path = t.path().join("drifting.csv");
+    let mut w = smlm_io::CsvLocWriter::create(&path).unwrap();
+    let mut n_beads = 0;
+    let loc = |r: &mut Xorshift, x: f64, y: f64, s: f64, f: usize| smlm_core::Localization {
+        frame: f,
+        x_nm: x + s * r.normal(),
+        y_nm: y + s * r.normal(),
+        unc_x_nm: s,
+        unc_y_nm: s,
+        ..Default::default()
+    };
+    for f in 0..frames {
+        let (dx, dy) = drift(f);
+        for &(x, y) in &beads {
+            if r.uniform() < 0.9 {
+                w.push(&loc(&mut r, x + dx, y + dy, 4.0, f)).unwrap();
+                n_beads += 1;
+            }
+        }
+        for &(x, y) in &sites {
+            if r.uniform() < 0.03 {
+                w.push(&loc(&mut r, x + dx, y + dy, 10.0, f)).unwrap();
+            }
+        }
+    }
+    w.finish().unwrap();
+    let before = smlm_io::read_locs_csv(&path).unwrap();
+    let out = t.path().join("fixed.csv");
+    let o = smlm(&["drift", p(&path), "--out", p(&out), "--fiducials", "--smooth", "50"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(said.contains("from 3 of 3 fiducials"), "{said}");
+    // The trace: frame, dx, dy (nm), zero at frame 1; σ/√(n·W) = 4/√(3·0.9·50) = 0.34 nm.
+    let trace = std::fs::read_to_string(t.path().join("fixed.drift.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = trace
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), frames);
+    let mut worst = 0.0f64;
+    for row in &rows {
+        let (ex, ey) = drift(row[0] as usize - 1);
+        worst = worst.max((row[1] - ex).abs()).max((row[2] - ey).abs());
+    }
+    assert!(worst < 3.0, "worst drift error {worst:.2} nm");
+    assert!(std::fs::metadata(t.path().join("fixed.drift.png")).unwrap().len() > 1000);
+    let list = std::fs::read_to_string(t.path().join("fixed.fiducials.csv")).unwrap();
+    assert_eq!(list.lines().count(), 4, "{list}");
+    assert!(list.lines().skip(1).all(|l| l.ends_with(",1")), "{list}");
+    // Kept by default (the bead's late frames back at its first position,
+    // to the zero point's error), corrected like every other row; left out on request.
+    let fixed = smlm_io::read_locs_csv(&out).unwrap();
+    assert_eq!(fixed.len(), before.len());
+    let near = |ls: &[smlm_core::Localization], f0: usize| {
+        let v: Vec<f64> = ls
+            .iter()
+            .filter(|l| {
+                l.frame >= f0 && l.unc_x_nm < 5.0 && (l.x_nm - 1000.0).abs() < 400.0 && (l.y_nm - 1200.0).abs() < 400.0
+            })
+            .map(|l| l.x_nm)
+            .collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    assert!((near(&fixed, 2500) - 1000.0).abs() < 2.0, "{}", near(&fixed, 2500));
+    let slim = t.path().join("slim.csv");
+    ok(&[
+        "drift",
+        p(&path),
+        "--out",
+        p(&slim),
+        "--fiducials",
+        "--remove-fiducials",
+    ]);
+    let slim = smlm_io::read_locs_csv(&slim).unwrap();
+    assert!(
+        before.len() - slim.len() > n_beads * 99 / 100,
+        "{} of {n_beads}",
+        before.len() - slim.len()
+    );
+    assert!(before.len() - slim.len() <= n_beads + 10);
+
+    // Clear one-line errors.
+    fails(
+        &[
+            "drift",
+            p(&path),
+            "--out",
+            p(&out),
+            "--fiducials",
+            "--min-presence",
+            "1.01",
+        ],
+        "--min-presence",
+    );
+    fails(
+        &["drift", p(&path), "--out", p(&out), "--fiducials", "--segments", "5"],
+        "--segments",
+    );
+    fails(&["drift", p(&path), "--out", p(&out), "--smooth", "5"], "--fiducials");
+    let sparse = t.path().join("sparse.csv");
+    let mut w = smlm_io::CsvLocWriter::create(&sparse).unwrap();
+    for l in before.iter().filter(|l| l.unc_x_nm > 5.0) {
+        w.push(l).unwrap();
+    }
+    w.finish().unwrap();
+    fails(
+        &["drift", p(&sparse), "--out", p(&t.path().join("s.csv")), "--fiducials"],
+        "no fiducial found",
+    );
+    assert!(!t.path().join("s.csv").exists());
+}

@@ -50,13 +50,17 @@ pub struct Drift {
     pub first_frame: usize,
     /// (dx, dy) (nm) of every frame from `first_frame` on.
     pub per_frame: Vec<(f64, f64)>,
-    /// Each segment's centre frame and drift (nm).
+    /// Each segment's centre frame and drift (nm); for fiducials, the raw
+    /// combined drift averaged over blocks of frames (the trace's points).
     pub segments: Vec<(f64, f64, f64)>,
     /// RMS of the pair shifts about the solution (nm), and the pairs used
-    /// of all.
+    /// of all; for fiducials, their scatter about the drift (nm) and the
+    /// fiducials used of those found.
     pub residual_rms_nm: f64,
     pub pairs_used: usize,
     pub pairs: usize,
+    /// How it was estimated, for the trace's title ("RCC, 10 segments, …").
+    pub method: String,
 }
 
 impl Drift {
@@ -241,6 +245,7 @@ pub fn estimate(locs: &[Localization], spec: &DriftSpec) -> Result<Drift, PostEr
         residual_rms_nm: rms,
         pairs_used: used.iter().filter(|&&u| u).count(),
         pairs: total,
+        method: format!("RCC, {n} segments, pair residual {rms:.1} nm rms"),
     })
 }
 
@@ -372,11 +377,7 @@ pub fn write_trace(csv: &std::path::Path, png: &std::path::Path, d: &Drift) -> R
             .collect()
     };
     let plot = LinePlot {
-        title: format!(
-            "Drift (RCC, {} segments, pair residual {:.1} nm rms)",
-            d.segments.len(),
-            d.residual_rms_nm
-        ),
+        title: format!("Drift ({})", d.method),
         x_label: "frame".into(),
         y_label: "drift (nm)".into(),
         series: vec![

@@ -10,8 +10,11 @@
 //!   and a scale bar.
 //! - [`filter`]: a small expression language over a table's columns.
 //! - [`merge`]: events over consecutive frames linked and merged.
+//! - [`drift`]: drift by redundant cross-correlation, or from fiducial
+//!   beads ([`fiducial`]).
 
 pub mod drift;
+pub mod fiducial;
 pub mod filter;
 mod fourier;
 pub mod frc;
