@@ -458,9 +458,12 @@ fn movie_pixel_size(given: Option<f64>, movie: &Path, what: &str) -> Result<(f64
     )
 }
 
+/// A ROI origin (column, row; px) from a file's metadata, and which metadata.
+type FileOrigin = ((usize, usize), &'static str);
+
 /// The camera ROI origin a movie's metadata give, if any (errors reading
 /// them are reported when the movie is opened).
-fn file_origin(movie: &Path) -> Option<((usize, usize), &'static str)> {
+fn file_origin(movie: &Path) -> Option<FileOrigin> {
     let m = smlm_io::read_metadata(movie).ok()?;
     Some((m.roi_origin_px?, m.roi_origin_from.unwrap_or("metadata")))
 }
@@ -556,7 +559,7 @@ pub(crate) struct Origin {
 fn camera_region(
     camera: &Path,
     (w, h): (usize, usize),
-    (origin, file): (Option<(usize, usize)>, Option<((usize, usize), &'static str)>),
+    (origin, file): (Option<(usize, usize)>, Option<FileOrigin>),
     uncorrected: bool,
     saturation_default: Option<f32>,
     what: &str,
