@@ -210,6 +210,8 @@ pub fn localize(
         return localize_split_via_cli(py, a, &cam, path);
     }
     let m = Movie::from_py(movie, Some(&a))?;
+    // A TIFF's metadata may give the camera ROI's origin, as for the CLI.
+    let file_origin = path.as_deref().and_then(smlm_cli::cmd::file_origin);
     let edge = if _edge_sigma_free {
         Some(None)
     } else {
@@ -225,11 +227,11 @@ pub fn localize(
     let run = m.run(py, &mut |src, sat, _float| {
         let (w, h, n) = (src.width(), src.height(), src.len());
         prog.total = n;
-        let (_, roi) = smlm_cli::cmd::camera_roi(
+        let (_, roi, _) = smlm_cli::cmd::camera_roi(
             cam.cam.clone(),
-            cam.meta.saturation,
+            &cam.meta,
             (w, h),
-            a.roi_origin,
+            (a.roi_origin, file_origin.clone()),
             a.uncorrected,
             sat,
             "movie",
@@ -380,11 +382,11 @@ pub fn _edge_sigma(
             src.read(j, &mut f).map_err(|e| e.to_string())?;
             frames.push((i, f));
         }
-        let (_, roi) = smlm_cli::cmd::camera_roi(
+        let (_, roi, _) = smlm_cli::cmd::camera_roi(
             cam.cam.clone(),
-            cam.meta.saturation,
+            &cam.meta,
             (w, h),
-            a.roi_origin,
+            (a.roi_origin, None),
             a.uncorrected,
             sat,
             "movie",

@@ -184,8 +184,9 @@ fn calibrate_flat(a: FlatArgs) -> Result<()> {
 
 fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
     use smlm_pipeline::psf_calibrate::{calibrate_beads, summary_of_rejections, BeadCalibConfig};
-    if !(a.pixel_size.is_finite() && a.pixel_size > 0.0) {
-        bail!("--pixel-size must be a positive number of nm, got {}", a.pixel_size);
+    let pixel_size = movie_pixel_size(a.pixel_size, &a.beads, "stack")?.0;
+    if !(pixel_size.is_finite() && pixel_size > 0.0) {
+        bail!("--pixel-size must be a positive number of nm, got {pixel_size}");
     }
     if a.out.extension().is_none_or(|e| e != "toml") {
         bail!("--out {} must name a .toml file (the smlm-psf format)", a.out.display());
@@ -197,7 +198,14 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
     let saturation_default = tiff.sample_max_adu();
     let mut src = tiff;
     let (w, h) = (src.width(), src.height());
-    let (_, roi) = camera_region(&a.camera, (w, h), a.roi_origin, false, saturation_default, "stack")?;
+    let (_, roi, _) = camera_region(
+        &a.camera,
+        (w, h),
+        (a.roi_origin, file_origin(&a.beads)),
+        false,
+        saturation_default,
+        "stack",
+    )?;
     create_parent(&a.out)?;
     let cfg = BeadCalibConfig {
         z_step_nm: a.z_step,
@@ -207,7 +215,7 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         z_smooth_nm: a.z_smooth,
     };
     let pb = bar(src.len(), "planes");
-    let cal = calibrate_beads(&mut src, &roi, a.pixel_size, &cfg, |what, i, n| {
+    let cal = calibrate_beads(&mut src, &roi, pixel_size, &cfg, |what, i, n| {
         if pb.length() != Some(n as u64) {
             pb.set_length(n as u64);
             pb.set_message(what.to_string());
@@ -227,7 +235,7 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
     let used = cal.used();
     let psf = PsfFile {
         model: a.default_model.file_name().into(),
-        pixel_size_nm: a.pixel_size,
+        pixel_size_nm: pixel_size,
         z_range_nm: [cal.astig.z_range_nm.0, cal.astig.z_range_nm.1],
         astigmatic: Some(Astigmatic {
             x: axis(cal.astig.x),
@@ -257,7 +265,7 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         )),
     };
     smlm_io::write_psf(&a.out, &psf)?;
-    let plots = smlm_validate::psf_plots::write(&a.out, &cal, a.pixel_size)?;
+    let plots = smlm_validate::psf_plots::write(&a.out, &cal, pixel_size)?;
     let (z0, z1) = cal.astig.z_range_nm;
     outln!(
         "beads: {} found, {used} used ({})",
@@ -386,24 +394,78 @@ fn create_parent(out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The pixel size (nm): --pixel-size, else the movie record's `Pixelsize`.
-pub fn pixel_size(a: &LocalizeArgs) -> Result<(f64, &'static str)> {
-    if let Some(p) = a.pixel_size {
-        return Ok((p, "--pixel-size"));
-    }
-    let rec = smlm_io::record::sidecar_path(&a.movie);
-    if rec.exists() {
-        if let Some(p) = smlm_io::record::read_pixel_size(&rec)? {
-            return Ok((p, "the movie's record"));
+/// The pixel size (nm) of localize's movie and where it came from.
+pub fn pixel_size(a: &LocalizeArgs) -> Result<(f64, String)> {
+    movie_pixel_size(a.pixel_size, &a.movie, "movie")
+}
+
+/// The pixel size (nm) of a movie or stack and where it came from:
+/// --pixel-size, else the file's own metadata (OME-XML, Micro-Manager,
+/// an ImageJ header with a length unit), else its record (MOVIE.yaml, as
+/// `smlm simulate` and Picasso write it). A --pixel-size that disagrees
+/// with the metadata by more than 1 % is used, with a warning.
+fn movie_pixel_size(given: Option<f64>, movie: &Path, what: &str) -> Result<(f64, String)> {
+    let meta = match smlm_io::read_metadata(movie) {
+        Ok(m) => m,
+        // The file's own error is the one to report when nothing else gives the size.
+        Err(e) if given.is_none() => return Err(e.into()),
+        Err(_) => smlm_io::MovieMetadata::default(),
+    };
+    let from_meta = meta.pixel_size_nm.map(|p| {
+        (
+            p,
+            format!("the {what}'s {}", meta.pixel_size_from.unwrap_or("metadata")),
+        )
+    });
+    if let Some((p, from)) = &from_meta {
+        if let Some(py) = meta.pixel_size_y_nm.filter(|py| (py - p).abs() > 0.01 * p) {
+            eprintln!(
+                "warning: {from} gives {p:.2} × {py:.2} nm pixels; smlm assumes square pixels and uses {}",
+                given.map_or(format!("{p:.2} nm"), |g| format!("--pixel-size {g} nm"))
+            );
         }
     }
+    match (given, from_meta) {
+        (Some(g), Some((p, from))) => {
+            if (g - p).abs() > 0.01 * p {
+                eprintln!(
+                    "warning: --pixel-size {g} nm differs from the {p:.2} nm of {from} (in {}) by {:.1} %: using --pixel-size",
+                    movie.display(),
+                    100.0 * (g - p).abs() / p
+                );
+            }
+            return Ok((g, "--pixel-size".into()));
+        }
+        (Some(g), None) => return Ok((g, "--pixel-size".into())),
+        (None, Some(found)) => return Ok(found),
+        (None, None) => {}
+    }
+    let rec = smlm_io::record::sidecar_path(movie);
     if rec.exists() {
-        bail!("--pixel-size (nm) is required: {} has no Pixelsize", rec.display())
+        if let Some(p) = smlm_io::record::read_pixel_size(&rec)? {
+            return Ok((p, format!("the {what}'s record")));
+        }
+        bail!(
+            "--pixel-size (nm) is required: {} has no pixel size in its metadata (OME-XML, Micro-Manager, ImageJ) and {} has no Pixelsize",
+            movie.display(),
+            rec.display()
+        )
     }
     bail!(
-        "--pixel-size (nm) is required: there is no {} (the movie's record) to take it from",
+        "--pixel-size (nm) is required: {} has no pixel size in its metadata (OME-XML, Micro-Manager, ImageJ) and there is no {} (the {what}'s record) to take it from",
+        movie.display(),
         rec.display()
     )
+}
+
+/// A ROI origin (column, row; px) from a file's metadata, and which metadata.
+pub type FileOrigin = ((usize, usize), &'static str);
+
+/// The camera ROI origin a movie's metadata give, if any (errors reading
+/// them are reported when the movie is opened).
+pub fn file_origin(movie: &Path) -> Option<FileOrigin> {
+    let m = smlm_io::read_metadata(movie).ok()?;
+    Some((m.roi_origin_px?, m.roi_origin_from.unwrap_or("metadata")))
 }
 
 /// One channel / slice of an ImageJ hyperstack, or the movie as it is.
@@ -480,63 +542,93 @@ fn check_offset_level(src: &mut dyn FrameSource, roi: &smlm_core::CameraRoi, mov
     Ok(())
 }
 
+/// Where the movie's top-left pixel lies on the sensor (column, row; px)
+/// and where that came from.
+#[derive(Debug, Clone)]
+pub struct Origin {
+    pub px: (usize, usize),
+    pub from: String,
+}
+
 /// The camera maps for a movie (or stack) of `w`×`h` px at `origin` on the
-/// sensor (required when the movie is smaller than the maps), as medians
-/// with `uncorrected`, with the saturation level of camera.toml or else the
-/// sample type's maximum.
+/// sensor (required when the movie is smaller than the maps; else the
+/// file's metadata's ROI origin `file`, if any), as medians with
+/// `uncorrected`, with the saturation level of camera.toml or else the
+/// sample type's maximum. A metadata origin is only used where it is
+/// needed: maps of the movie's own size were taken on the same ROI.
 fn camera_region(
     camera: &Path,
     (w, h): (usize, usize),
-    origin: Option<(usize, usize)>,
+    origins: (Option<(usize, usize)>, Option<FileOrigin>),
     uncorrected: bool,
     saturation_default: Option<f32>,
     what: &str,
-) -> Result<(Camera, smlm_core::CameraRoi)> {
+) -> Result<(Camera, smlm_core::CameraRoi, Origin)> {
     let toml = smlm_io::read_camera_toml(camera)?;
-    // (A uniform camera is as large as the region it must cover.)
-    let sensor = origin.map_or((w, h), |(x0, y0)| (x0 + w, y0 + h));
-    let cam = smlm_io::load_camera(camera, Some(sensor))?;
+    let cam = smlm_io::load_camera(camera, Some((w, h)))?;
     note_unusable(&cam);
-    camera_roi(
-        cam,
-        toml.saturation,
-        (w, h),
-        origin,
-        uncorrected,
-        saturation_default,
-        what,
-    )
+    camera_roi(cam, &toml, (w, h), origins, uncorrected, saturation_default, what)
 }
 
-/// [`camera_region`] for a camera already loaded (`saturation_adu`: its
-/// camera.toml's level).
+/// [`camera_region`] for a camera already loaded with its camera.toml
+/// (the Python package's `smlm.Camera`). A uniform camera whose
+/// camera.toml gives no sensor size grows to cover the region.
 pub fn camera_roi(
     mut cam: Camera,
-    saturation_adu: Option<f64>,
+    toml: &CameraToml,
     (w, h): (usize, usize),
-    origin: Option<(usize, usize)>,
+    (origin, file): (Option<(usize, usize)>, Option<FileOrigin>),
     uncorrected: bool,
     saturation_default: Option<f32>,
     what: &str,
-) -> Result<(Camera, smlm_core::CameraRoi)> {
-    let (x0, y0) = match origin {
-        Some(o) => o,
-        None if !cam.uniform && w <= cam.width && h <= cam.height && (cam.width, cam.height) != (w, h) => bail!(
+) -> Result<(Camera, smlm_core::CameraRoi, Origin)> {
+    let larger = !cam.uniform && w <= cam.width && h <= cam.height && (cam.width, cam.height) != (w, h);
+    if let (Some(o), Some((fo, from))) = (origin, &file) {
+        if o != *fo {
+            eprintln!(
+                "warning: --roi-origin {},{} differs from the {what}'s {from} ({},{}): using --roi-origin",
+                o.0, o.1, fo.0, fo.1
+            );
+        }
+    }
+    let chosen = match (origin, file) {
+        (Some(o), _) => Some(Origin {
+            px: o,
+            from: "--roi-origin".into(),
+        }),
+        (None, Some((fo, from))) if larger => Some(Origin {
+            px: fo,
+            from: format!("the {what}'s {from}"),
+        }),
+        (None, _) if larger => bail!(
             "the {what} is {w}×{h} px but the camera maps are {}×{} px: give the {what}'s top-left pixel on the sensor with --roi-origin X,Y (column,row)",
             cam.width,
             cam.height
         ),
-        None => (0, 0),
+        (None, _) => None,
     };
+    let (x0, y0) = chosen.as_ref().map_or((0, 0), |o| o.px);
+    let (sw, sh) = (x0 + w, y0 + h);
+    let sized = toml.width.is_some() && toml.height.is_some();
+    if cam.uniform && !sized && (cam.width, cam.height) != (sw, sh) {
+        let rn = cam.variance_e2.first().map_or(0.0, |v| v.max(0.0).sqrt());
+        let o = cam.offset_adu.first().copied().unwrap_or(0.0);
+        cam = Camera::uniform(sw, sh, cam.gain_e_per_adu, o, rn)?;
+    }
     if uncorrected {
         cam = cam.medians();
     }
     let mut roi = cam.for_roi(x0, y0, w, h)?;
-    roi.saturation_adu = saturation_adu
+    roi.saturation_adu = toml
+        .saturation
         .map(|s| s as f32)
         .or(saturation_default)
         .unwrap_or(f32::INFINITY);
-    Ok((cam, roi))
+    let origin = chosen.unwrap_or(Origin {
+        px: (0, 0),
+        from: "default".into(),
+    });
+    Ok((cam, roi, origin))
 }
 
 /// The pipeline's settings from `smlm localize`'s options at a pixel size
@@ -600,15 +692,25 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     let tiff = open_movie(&a.movie)?;
     let saturation_default = tiff.sample_max_adu();
     let is_float = tiff.is_float();
+    let m = tiff.metadata();
+    let (c, z) = (m.size_c.unwrap_or(1), m.size_z.unwrap_or(1));
+    if tiff.hyperstack().is_none() && c * z > 1 {
+        eprintln!(
+            "warning: the OME-XML of {} announces {c} channels × {z} planes ({}): smlm reads its {} pages as frames in file order; save one channel and plane on its own first",
+            a.movie.display(),
+            m.dimension_order.as_deref().unwrap_or("order not given"),
+            tiff.len()
+        );
+    }
     let mut src = select_pages(tiff, &a)?;
     let (w, h, n) = (src.width(), src.height(), src.len());
     if n == 0 {
         bail!("{} has no frames in the chosen channel/slice", a.movie.display());
     }
-    let (cam, roi) = camera_region(
+    let (cam, roi, origin) = camera_region(
         &a.camera,
         (w, h),
-        a.roi_origin,
+        (a.roi_origin, file_origin(&a.movie)),
         a.uncorrected,
         saturation_default,
         "movie",
@@ -648,7 +750,15 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         "sCMOS maps"
     };
     let record_path = smlm_io::record::sidecar_path(&a.out);
-    let record = run_record(&a, &cfg, pixel_size_from, (mode, cam.unusable_px), &roi, (w, h, n), &s)?;
+    let record = run_record(
+        &a,
+        &cfg,
+        (&pixel_size_from, &origin),
+        (mode, cam.unusable_px),
+        &roi,
+        (w, h, n),
+        &s,
+    )?;
     record.write(&record_path)?;
     let dropped = s.localizations - s.converged;
     eprintln!(
@@ -695,7 +805,7 @@ fn note_unusable(cam: &Camera) {
 fn run_record(
     a: &LocalizeArgs,
     cfg: &LocalizeConfig,
-    pixel_size_from: &str,
+    (pixel_size_from, origin): (&str, &Origin),
     (mode, unusable_px): (&str, usize),
     roi: &smlm_core::CameraRoi,
     (w, h, n): (usize, usize, usize),
@@ -716,7 +826,7 @@ fn run_record(
         .iter()
         .map(|st| (st.name().to_string(), Value::Int(s.count(*st) as u64)))
         .collect();
-    let (x0, y0) = a.roi_origin.unwrap_or((0, 0));
+    let (x0, y0) = origin.px;
     let mut r = smlm_io::Record::new();
     r.set("smlm", env!("CARGO_PKG_VERSION"))
         .set("command", command_line())
@@ -727,6 +837,7 @@ fn run_record(
         .set("correction", mode)
         .set("unusable_map_px", unusable_px)
         .set("roi_origin_px", format!("{x0},{y0}"))
+        .set("roi_origin_from", origin.from.as_str())
         .set("Pixelsize", cfg.pixel_size_nm)
         .set("pixel_size_from", pixel_size_from)
         .set("Width", w)
@@ -1031,39 +1142,120 @@ fn drift(a: DriftArgs) -> Result<()> {
     let input = read_input_table(&a.locs, &a.out)?;
     let locs = &input.locs;
     let t0 = std::time::Instant::now();
-    let d = estimate(
-        locs,
-        &DriftSpec {
-            segments: a.segments,
-            bin_nm: a.bin,
-            max_drift_nm: a.max_drift,
-            threads: threads(a.threads)?,
-        },
-    )?;
+    let stem = a.out.with_extension("");
+    let beside = |ext: &str| std::path::PathBuf::from(format!("{}.{ext}", stem.display()));
+    let (d, fid) = if a.fiducials {
+        use smlm_post::fiducial::{estimate_fiducials, FiducialSpec};
+        let r = estimate_fiducials(
+            locs,
+            &FiducialSpec {
+                min_presence: a.min_presence,
+                link_radius_nm: a.link_radius,
+                smooth_frames: a.smooth,
+                max_gap: a.max_gap,
+            },
+        )?;
+        (r.drift.clone(), Some(r))
+    } else {
+        let d = estimate(
+            locs,
+            &DriftSpec {
+                segments: a.segments,
+                bin_nm: a.bin,
+                max_drift_nm: a.max_drift,
+                threads: threads(a.threads)?,
+            },
+        )?;
+        (d, None)
+    };
     let secs = t0.elapsed().as_secs_f64();
     create_parent(&a.out)?;
-    let fixed = d.apply(locs);
+    let mut fixed = d.apply(locs);
+    if let (Some(r), true) = (&fid, a.remove_fiducials) {
+        let mut drop = vec![false; fixed.len()];
+        for &i in &r.fiducial_rows {
+            drop[i] = true;
+        }
+        let mut k = 0;
+        fixed.retain(|_| {
+            k += 1;
+            !drop[k - 1]
+        });
+    }
     let meta = output_meta(&a.out, &a.locs, &input, a.pixel_size, &fixed)?;
     smlm_io::write_table(&a.out, &fixed, meta)?;
-    let stem = a.out.with_extension("");
-    let (csv, png) = (
-        std::path::PathBuf::from(format!("{}.drift.csv", stem.display())),
-        std::path::PathBuf::from(format!("{}.drift.png", stem.display())),
-    );
+    let (csv, png) = (beside("drift.csv"), beside("drift.png"));
     write_trace(&csv, &png, &d)?;
     let (mut mx, mut my) = (0.0f64, 0.0f64);
     for &(dx, dy) in &d.per_frame {
         (mx, my) = (mx.max(dx.abs()), my.max(dy.abs()));
     }
-    outln!(
-        "drift over {} frames: up to {mx:.1} nm in x, {my:.1} nm in y; {} segments, {} of {} pairs used, residual {:.2} nm rms; {secs:.2} s",
-        d.per_frame.len(),
-        d.segments.len(),
-        d.pairs_used,
-        d.pairs,
-        d.residual_rms_nm
-    );
+    match &fid {
+        None => outln!(
+            "drift over {} frames: up to {mx:.1} nm in x, {my:.1} nm in y; {} segments, {} of {} pairs used, residual {:.2} nm rms; {secs:.2} s",
+            d.per_frame.len(),
+            d.segments.len(),
+            d.pairs_used,
+            d.pairs,
+            d.residual_rms_nm
+        ),
+        Some(r) => {
+            let list = beside("fiducials.csv");
+            write_fiducials(&list, r)?;
+            outln!(
+                "drift over {} frames from {} of {} fiducials (link radius {:.0} nm, {}-frame window): up to {mx:.1} nm in x, {my:.1} nm in y; their scatter about it {:.2} nm rms; {secs:.2} s",
+                d.per_frame.len(),
+                d.pairs_used,
+                d.pairs,
+                r.link_radius_nm,
+                a.smooth,
+                d.residual_rms_nm
+            );
+            for (k, f) in r.fiducials.iter().enumerate() {
+                outln!(
+                    "  fiducial {} at ({:.0}, {:.0}) nm: in {:.1} % of the frames, precision {:.2} nm, departs from the median fiducial by {:.2} nm rms{}",
+                    k + 1,
+                    f.x_nm,
+                    f.y_nm,
+                    100.0 * f.presence,
+                    f.precision_nm,
+                    f.departure_nm,
+                    if f.used { "" } else { ": rejected" }
+                );
+            }
+            if a.remove_fiducials {
+                outln!("left out the {} localizations of the used fiducials", r.fiducial_rows.len());
+            }
+            outln!("wrote {}", list.display());
+        }
+    }
     outln!("wrote {}, {} and {}", a.out.display(), csv.display(), png.display());
+    Ok(())
+}
+
+/// The fiducials of a drift estimate as CSV: id, mean x, y (nm), frames,
+/// presence, precision (nm), departure from the median fiducial (nm), used.
+fn write_fiducials(path: &Path, r: &smlm_post::fiducial::FiducialDrift) -> Result<()> {
+    use std::io::Write;
+    let mut text = String::from(
+        "\"id\",\"x [nm]\",\"y [nm]\",\"frames\",\"presence\",\"precision [nm]\",\"departure [nm]\",\"used\"\n",
+    );
+    for (k, f) in r.fiducials.iter().enumerate() {
+        text += &format!(
+            "{},{:.2},{:.2},{},{:.4},{:.3},{:.3},{}\n",
+            k + 1,
+            f.x_nm,
+            f.y_nm,
+            f.frames,
+            f.presence,
+            f.precision_nm,
+            f.departure_nm,
+            u8::from(f.used)
+        );
+    }
+    let mut out = smlm_io::AtomicFile::create(path)?;
+    out.writer().write_all(text.as_bytes()).map_err(|e| out.write_err(e))?;
+    out.commit()?;
     Ok(())
 }
 
