@@ -1,7 +1,7 @@
 """Localization of a Dask array chunk by chunk, on any Dask scheduler.
 
-    import dask.array as da, smlm, smlm.dask
-    movie = da.from_zarr(tifffile.imread("movie.ome.tif", aszarr=True))
+    import smlm, smlm.dask
+    movie = smlm.dask.imread("movie.ome.tif", chunk_frames=500)   # or any dask.array
     df = smlm.dask.localize(movie, smlm.Camera.load("camera"), pixel_size=100)
     df = df.compute()                  # or keep it lazy
 
@@ -20,7 +20,38 @@ import numpy as np
 from . import _smlm
 from ._errors import SmlmValueError
 
-__all__ = ["localize"]
+__all__ = ["localize", "imread"]
+
+
+def _read_frames(path, start, stop, dtype):
+    return np.asarray(_smlm.read_movie(path, start, stop), dtype=dtype)
+
+
+def imread(path, chunk_frames=500):
+    """A TIFF movie (or BigTIFF, OME-TIFF, ImageJ stack) as a lazy
+    ``dask.array`` of ``chunk_frames`` frames per chunk, each read where it
+    is computed: the path travels to the workers (which must see the file,
+    e.g. on a shared file system), not the pixels. uint16 movies stay
+    uint16, others become float32 (ADU).
+
+    (tifffile's ``imread(…, aszarr=True)`` store holds a lock and cannot be
+    sent to ``dask.distributed`` worker processes.)
+    """
+    import dask
+    import dask.array as da
+
+    path = str(path)
+    n, h, w, dtype = _smlm._movie_info(path)
+    if not chunk_frames >= 1:
+        raise SmlmValueError(f"chunk_frames must be at least 1, got {chunk_frames}")
+    read = dask.delayed(_read_frames, pure=True)
+    parts = [
+        da.from_delayed(read(path, i, min(i + chunk_frames, n), dtype), shape=(min(i + chunk_frames, n) - i, h, w), dtype=dtype)
+        for i in range(0, n, chunk_frames)
+    ]
+    if not parts:
+        raise SmlmValueError(f"{path} has no frames")
+    return da.concatenate(parts, axis=0)
 
 
 def _chunk_table(block, camera, pixel_size, offset, edge, options):

@@ -68,7 +68,25 @@ fn parse(argv: Vec<String>, what: &str) -> PyResult<Command> {
     full.extend(argv);
     Cli::try_parse_from_args(full)
         .map(|c| c.cmd)
-        .map_err(|e| value(format!("{what}: {}", smlm_cli::args::clap_message(&e))))
+        .map_err(|e| value(format!("{what}: {}", pythonic(&smlm_cli::args::clap_message(&e)))))
+}
+
+/// A clap message in Python's terms: `'--roi-origin <X,Y>'` becomes
+/// `'roi_origin'`, and clap's command-line tips are left out.
+fn pythonic(msg: &str) -> String {
+    let msg = msg.split(" tip: ").next().unwrap_or(msg);
+    let mut out = String::new();
+    let mut rest = msg;
+    while let Some(i) = rest.find("'--") {
+        out.push_str(&rest[..i + 1]);
+        let after = &rest[i + 3..];
+        let end = after.find('\'').unwrap_or(after.len());
+        let name = after[..end].split([' ', '=']).next().unwrap_or("");
+        out.push_str(&name.replace('-', "_"));
+        rest = &after[end..];
+    }
+    out.push_str(rest);
+    out
 }
 
 trait TryParse {
@@ -226,6 +244,9 @@ pub fn localize(
     let mut locs: Vec<Localization> = Vec::new();
     let run = m.run(py, &mut |src, sat, _float| {
         let (w, h, n) = (src.width(), src.height(), src.len());
+        if n == 0 {
+            return Err("the movie has no frames".into());
+        }
         prog.total = n;
         let (_, roi, _) = smlm_cli::cmd::camera_roi(
             cam.cam.clone(),
@@ -483,10 +504,17 @@ pub fn crlb<'py>(
     Ok(d)
 }
 
-/// A TIFF movie's frames as a numpy array (frames × rows × columns):
-/// uint16 for a uint16 movie, else float32 (ADU).
+/// A TIFF movie's frames `start..stop` (0-based; default all) as a numpy
+/// array (frames × rows × columns): uint16 for a uint16 movie, else
+/// float32 (ADU).
 #[pyfunction]
-pub fn read_movie<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {
+#[pyo3(signature = (path, start=0, stop=None))]
+pub fn read_movie<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    start: usize,
+    stop: Option<usize>,
+) -> PyResult<Bound<'py, PyAny>> {
     if !Path::new(&path).exists() {
         return Err(crate::errors::raise(
             crate::errors::Kind::NotFound,
@@ -494,11 +522,19 @@ pub fn read_movie<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, Py
         ));
     }
     let mut src = smlm_io::TiffSource::open(&path).map_err(from_err)?;
-    let (w, h, n) = (src.width(), src.height(), src.len());
+    let (w, h, len) = (src.width(), src.height(), src.len());
+    let stop = stop.unwrap_or(len);
+    if start > stop || stop > len {
+        return Err(value(format!(
+            "frames {start}..{stop} of {}: it has {len} frames",
+            path.display()
+        )));
+    }
+    let n = stop - start;
     let u16s = py.detach(|| -> Result<Option<Vec<u16>>, FrameError> {
         let mut v = vec![0u16; w * h * n];
         for i in 0..n {
-            if !src.read_u16(i, &mut v[i * w * h..(i + 1) * w * h])? {
+            if !src.read_u16(start + i, &mut v[i * w * h..(i + 1) * w * h])? {
                 return Ok(None);
             }
         }
@@ -513,7 +549,7 @@ pub fn read_movie<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, Py
     let v = py.detach(|| -> Result<Vec<f32>, FrameError> {
         let mut v = vec![0f32; w * h * n];
         for i in 0..n {
-            src.read(i, &mut v[i * w * h..(i + 1) * w * h])?;
+            src.read(start + i, &mut v[i * w * h..(i + 1) * w * h])?;
         }
         Ok(v)
     });
@@ -521,4 +557,17 @@ pub fn read_movie<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, Py
         .map_err(|e| bad(e.to_string()))?;
     let a: Bound<'py, PyArray3<f32>> = a.into_pyarray(py);
     Ok(a.into_any())
+}
+
+/// A TIFF movie's frames, rows, columns and the numpy dtype `read_movie`
+/// gives ("uint16" or "float32").
+#[pyfunction]
+pub fn _movie_info(path: PathBuf) -> PyResult<(usize, usize, usize, &'static str)> {
+    let src = smlm_io::TiffSource::open(&path).map_err(from_err)?;
+    let dtype = if src.sample_max_adu() == Some(u16::MAX as f32) && !src.is_float() {
+        "uint16"
+    } else {
+        "float32"
+    };
+    Ok((src.len(), src.height(), src.width(), dtype))
 }
