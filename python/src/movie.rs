@@ -10,6 +10,10 @@ use smlm_core::{FrameSource, MemorySource};
 use crate::errors::{from_anyhow, value};
 use crate::source::{gather_frames, type_name, with_array};
 
+/// A run over a movie's frames: `f(source, saturation level its samples
+/// imply (ADU), whether they are floats)`.
+pub type RunFn<'a, R> = dyn FnMut(&mut dyn FrameSource, Option<f32>, bool) -> Result<R, String> + Send + 'a;
+
 /// What a movie argument was.
 pub enum Movie {
     /// A numpy array, read in place while the run holds it.
@@ -63,11 +67,7 @@ impl Movie {
 
     /// Runs `f` on the movie's frames with the GIL released: `f(source,
     /// saturation level its samples imply (ADU), whether they are floats)`.
-    pub fn run<R: Send>(
-        self,
-        py: Python<'_>,
-        f: &mut (dyn FnMut(&mut dyn FrameSource, Option<f32>, bool) -> Result<R, String> + Send),
-    ) -> PyResult<R> {
+    pub fn run<R: Send>(self, py: Python<'_>, f: &mut RunFn<'_, R>) -> PyResult<R> {
         match self {
             Movie::Array(obj) => {
                 let obj = obj.bind(py);

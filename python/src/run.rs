@@ -252,7 +252,7 @@ pub fn localize(
             cam.cam.clone(),
             &cam.meta,
             (w, h),
-            (a.roi_origin, file_origin.clone()),
+            (a.roi_origin, file_origin),
             a.uncorrected,
             sat,
             "movie",

@@ -181,13 +181,13 @@ impl<T: Sample> FrameSource for ArraySource<T> {
     }
 }
 
+/// What [`with_array`] calls: `f(source, saturation level (ADU), floats?)`.
+pub type ArrayFn<'a, R> = dyn FnMut(&mut dyn FrameSource, Option<f32>, bool) -> PyResult<R> + 'a;
+
 /// Calls `f` with a source over `arr` (any supported dtype, 2-D: one
 /// frame, or 3-D) and the saturation level its dtype implies. The array
 /// stays borrowed until `f` returns.
-pub fn with_array<R>(
-    arr: &Bound<'_, PyAny>,
-    f: &mut dyn FnMut(&mut dyn FrameSource, Option<f32>, bool) -> PyResult<R>,
-) -> PyResult<Option<R>> {
+pub fn with_array<R>(arr: &Bound<'_, PyAny>, f: &mut ArrayFn<'_, R>) -> PyResult<Option<R>> {
     macro_rules! try_type {
         ($t:ty) => {
             if let Ok(a) = arr.cast::<PyArray3<$t>>() {
