@@ -55,6 +55,21 @@ pub enum RenderMethodArg {
     Histogram,
     /// Each localization a Gaussian of its own uncertainty (or --sigma).
     Gaussian,
+    /// Jittered triangulation (Baddeley et al. 2010): the mean over --jitter
+    /// copies, each localization moved by its uncertainty (or --sigma), of
+    /// a Delaunay-triangle density; sharp where localizations are dense.
+    Triangulation,
+}
+
+/// What a PNG's colours say.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum ColourByArg {
+    /// z if the table has z values (a 3-D fit), else density.
+    Auto,
+    /// Density (inferno).
+    Density,
+    /// Hue from each pixel's mean z, brightness from density, a colour bar.
+    Z,
 }
 
 #[derive(Debug, Args)]
@@ -72,9 +87,24 @@ pub struct RenderArgs {
     pub pixel_size: f64,
     #[arg(long, value_enum, default_value_t = RenderMethodArg::Gaussian)]
     pub method: RenderMethodArg,
-    /// σ (nm) of every localization's Gaussian instead of its uncertainty.
+    /// σ (nm) of every localization's Gaussian (or triangulation jitter)
+    /// instead of its uncertainty.
     #[arg(long, value_name = "NM")]
     pub sigma: Option<f64>,
+    /// Triangulation: how many jittered copies are averaged (1–1000).
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    pub jitter: usize,
+    /// Triangulation: seed of the jitter (the same seed, the same image).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// PNG colours: by density, by z (needs a table with z), or auto (z
+    /// when the table has z). A TIFF is always density.
+    #[arg(long, alias = "color-by", value_enum, default_value_t = ColourByArg::Auto)]
+    pub colour_by: ColourByArg,
+    /// z (nm) at the ends of the z colour bar, Z0:Z1; default the 1st and
+    /// 99th percentiles of the z inside the image.
+    #[arg(long, value_name = "Z0:Z1", value_parser = parse_range, allow_hyphen_values = true)]
+    pub z_range: Option<(f64, f64)>,
     /// Only this region, X0,Y0,X1,Y1 (nm); default: the table's extent.
     #[arg(long, value_name = "X0,Y0,X1,Y1", value_parser = parse_region, allow_hyphen_values = true)]
     pub region: Option<[f64; 4]>,

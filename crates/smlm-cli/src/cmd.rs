@@ -891,7 +891,8 @@ fn write_bead_stack(a: &SimulateArgs, sensor: &smlm_sim::SimCamera) -> Result<us
 }
 
 fn render(a: RenderArgs) -> Result<()> {
-    use smlm_post::render::{render, write_png, write_tiff, Contrast, Method, RenderSpec};
+    use smlm_post::render::colour::{has_z, write_png_z, z_range};
+    use smlm_post::render::{render, render_z, write_png, write_tiff, Contrast, Method, RenderSpec};
     let ext = a.out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     let png = match ext.as_deref() {
         Some("png") => true,
@@ -899,6 +900,20 @@ fn render(a: RenderArgs) -> Result<()> {
         _ => bail!("--out {} must end in .tif, .tiff or .png", a.out.display()),
     };
     let locs = smlm_io::read_table(&a.locs)?;
+    let by_z = png
+        && match a.colour_by {
+            ColourByArg::Density => false,
+            ColourByArg::Auto => has_z(&locs),
+            ColourByArg::Z => {
+                if !has_z(&locs) {
+                    bail!(
+                        "--colour-by z: {} has no z values (a 2-D table); use --colour-by density",
+                        a.locs.display()
+                    );
+                }
+                true
+            }
+        };
     create_parent(&a.out)?;
     let t0 = std::time::Instant::now();
     let spec = RenderSpec {
@@ -907,31 +922,54 @@ fn render(a: RenderArgs) -> Result<()> {
         method: match a.method {
             RenderMethodArg::Histogram => Method::Histogram,
             RenderMethodArg::Gaussian => Method::Gaussian { sigma_nm: a.sigma },
+            RenderMethodArg::Triangulation => Method::Triangulation {
+                sigma_nm: a.sigma,
+                copies: a.jitter,
+                seed: a.seed,
+            },
         },
         threads: threads(a.threads)?,
     };
-    let img = render(&locs, &spec)?;
+    let (img, z_mean) = if by_z {
+        let (img, z) = render_z(&locs, &spec)?;
+        (img, Some(z))
+    } else {
+        (render(&locs, &spec)?, None)
+    };
     let secs = t0.elapsed().as_secs_f64();
     let inside: f64 = img.data.iter().map(|&v| v as f64).sum();
-    let bar = if png {
-        let c = Contrast {
-            low_percentile: a.contrast.0,
-            high_percentile: a.contrast.1,
-        };
-        Some(write_png(&a.out, &img, &c)?)
-    } else {
-        write_tiff(&a.out, &img)?;
-        None
+    let c = Contrast {
+        low_percentile: a.contrast.0,
+        high_percentile: a.contrast.1,
+    };
+    let extra = match (png, &z_mean) {
+        (true, Some(z)) => {
+            let range = match a.z_range {
+                Some(r) => r,
+                None => z_range(&locs, &img).context(
+                    "--colour-by z: no localization with a z value inside the image; use --colour-by density",
+                )?,
+            };
+            let pic = write_png_z(&a.out, &img, z, &c, range)?;
+            format!(
+                " (scale bar {} nm; colour by z from {:.0} to {:.0} nm)",
+                pic.scale_bar_nm, range.0, range.1
+            )
+        }
+        (true, None) => format!(" (scale bar {} nm)", write_png(&a.out, &img, &c)?),
+        (false, _) => {
+            write_tiff(&a.out, &img)?;
+            String::new()
+        }
     };
     outln!(
-        "rendered {} localizations ({:.0} inside the image) as {}×{} px of {} nm in {secs:.2} s; wrote {}{}",
+        "rendered {} localizations ({:.0} inside the image) as {}×{} px of {} nm in {secs:.2} s; wrote {}{extra}",
         locs.len(),
         inside,
         img.width,
         img.height,
         img.pixel_nm,
         a.out.display(),
-        bar.map_or(String::new(), |b| format!(" (scale bar {b} nm)"))
     );
     Ok(())
 }

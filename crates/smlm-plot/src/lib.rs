@@ -41,11 +41,13 @@ use std::path::{Path, PathBuf};
 mod canvas;
 mod color;
 mod heatmap;
+mod label;
 mod line;
 mod text;
 mod ticks;
 
 pub use color::PALETTE;
+pub use label::{draw_text, text_width, TextAlign};
 
 /// How a series is drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -7,9 +7,19 @@
 //!   blur says how well each point is known (Baddeley et al., Microsc.
 //!   Microanal. 2010). Separable: ≤ 2·(6σ/pixel + 4) erf per localization.
 //!
-//! Both sum to the number of localizations inside the region (the Gaussian
+//! - **Triangulation**: jittered triangulation ([`triangulate`]): the mean
+//!   over jittered copies of the table of a Delaunay-triangle density, sharp
+//!   where localizations are dense and smooth where they are sparse.
+//!
+//! All sum to the number of localizations inside the region (the Gaussian
 //! less what falls past its edge), and run on several threads, each over
-//! its share of the table into an image of its own, added at the end.
+//! its share of the table (or of the triangulation's copies) into an image
+//! of its own, added at the end. [`render_z`] also gives each pixel's mean
+//! z, which [`colour`] turns into a z-coloured PNG with a colour bar.
+
+pub mod colour;
+mod delaunay;
+pub mod triangulate;
 
 use std::path::Path;
 
@@ -25,7 +35,18 @@ pub enum Method {
     Gaussian {
         sigma_nm: Option<f64>,
     },
+    /// Jittered triangulation: `copies` (1–1000) copies, each localization
+    /// moved by a Gaussian of σ (nm; fixed, or None: its own uncertainty),
+    /// jittered reproducibly from `seed`.
+    Triangulation {
+        sigma_nm: Option<f64>,
+        copies: usize,
+        seed: u64,
+    },
 }
+
+/// The most copies a triangulation averages.
+pub const MAX_COPIES: usize = 1000;
 
 /// What to render.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,8 +77,67 @@ pub struct Image {
 /// uncertainty is unknown (NaN) — each as a fraction of the pixel size.
 const MIN_SIGMA_PX: f64 = 0.1;
 
+/// A localization's blur (px): σ (nm) if given, else the mean of its
+/// uncertainties in x and y; at least [`MIN_SIGMA_PX`], which is also the
+/// blur of a localization whose uncertainty is unknown.
+fn sigma_px(l: &Localization, sigma_nm: Option<f64>, p: f64) -> f64 {
+    let s_nm = sigma_nm.unwrap_or_else(|| l.uncertainty_nm());
+    if s_nm.is_finite() { s_nm / p } else { MIN_SIGMA_PX }.max(MIN_SIGMA_PX)
+}
+
+/// What the threads draw into: localizations per pixel (`d`) and, for a
+/// z image, the weight of the localizations with a finite z (`zw`) and
+/// their weighted z sum (`zs`, nm); both empty otherwise.
+struct Channels {
+    d: Vec<f32>,
+    zw: Vec<f32>,
+    zs: Vec<f32>,
+}
+
+impl Channels {
+    fn new(n: usize, with_z: bool) -> Self {
+        let z = if with_z { n } else { 0 };
+        Channels {
+            d: vec![0.0; n],
+            zw: vec![0.0; z],
+            zs: vec![0.0; z],
+        }
+    }
+
+    /// The pixelwise sum of the threads' images.
+    fn sum(parts: Vec<Channels>, n: usize, with_z: bool) -> Self {
+        let mut out = Channels::new(n, with_z);
+        for part in parts {
+            for (o, p) in [(&mut out.d, part.d), (&mut out.zw, part.zw), (&mut out.zs, part.zs)] {
+                for (d, v) in o.iter_mut().zip(p) {
+                    *d += v;
+                }
+            }
+        }
+        out
+    }
+}
+
 /// Renders `locs` (finite positions only; NaN rows are skipped).
 pub fn render(locs: &[Localization], spec: &RenderSpec) -> Result<Image, PostError> {
+    render_impl(locs, spec, false).map(|(img, _)| img)
+}
+
+/// Renders `locs` as [`render`] does, and the mean z (nm) of each pixel's
+/// localizations, weighted as they are drawn (NaN where none has a finite
+/// z): the colour of a z-coloured picture.
+pub fn render_z(locs: &[Localization], spec: &RenderSpec) -> Result<(Image, Vec<f32>), PostError> {
+    let (img, ch) = render_impl(locs, spec, true)?;
+    let z = ch
+        .zw
+        .iter()
+        .zip(&ch.zs)
+        .map(|(&w, &s)| if w > 0.0 { s / w } else { f32::NAN })
+        .collect();
+    Ok((img, z))
+}
+
+fn render_impl(locs: &[Localization], spec: &RenderSpec, with_z: bool) -> Result<(Image, Channels), PostError> {
     let bad = |m: String| Err(PostError::Invalid(m));
     if !(spec.pixel_nm.is_finite() && spec.pixel_nm > 0.0) {
         return bad(format!(
@@ -65,9 +145,14 @@ pub fn render(locs: &[Localization], spec: &RenderSpec) -> Result<Image, PostErr
             spec.pixel_nm
         ));
     }
-    if let Method::Gaussian { sigma_nm: Some(s) } = spec.method {
+    if let Method::Gaussian { sigma_nm: Some(s) } | Method::Triangulation { sigma_nm: Some(s), .. } = spec.method {
         if !(s.is_finite() && s > 0.0) {
             return bad(format!("--sigma must be a positive number of nm, got {s}"));
+        }
+    }
+    if let Method::Triangulation { copies, .. } = spec.method {
+        if !(1..=MAX_COPIES).contains(&copies) {
+            return bad(format!("--jitter must be 1 to {MAX_COPIES} copies, got {copies}"));
         }
     }
     let mut finite: Vec<&Localization> = locs
@@ -131,8 +216,6 @@ pub fn render(locs: &[Localization], spec: &RenderSpec) -> Result<Image, PostErr
         keyed.sort_unstable_by_key(|p| p.0);
         finite = keyed.into_iter().map(|p| p.1).collect();
     }
-    let threads = spec.threads.clamp(1, 64).min(finite.len().max(1));
-    let chunk = finite.len().div_ceil(threads).max(1);
     let geom = Geom {
         x0,
         y0,
@@ -140,29 +223,48 @@ pub fn render(locs: &[Localization], spec: &RenderSpec) -> Result<Image, PostErr
         w,
         h,
     };
-    let parts: Vec<Vec<f32>> = std::thread::scope(|s| {
-        let handles: Vec<_> = finite
-            .chunks(chunk)
-            .map(|part| s.spawn(move || draw(part, &geom, spec.method)))
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("a render thread panicked"))
-            .collect()
-    });
-    let mut data = vec![0.0f32; w * h];
-    for part in parts {
-        for (d, v) in data.iter_mut().zip(part) {
-            *d += v;
-        }
-    }
-    Ok(Image {
+    let ch = if let Method::Triangulation { sigma_nm, copies, seed } = spec.method {
+        triangulate::draw(
+            &finite,
+            &geom,
+            sigma_nm,
+            copies,
+            seed,
+            spec.threads.clamp(1, 64),
+            with_z,
+        )
+    } else {
+        let threads = spec.threads.clamp(1, 64).min(finite.len().max(1));
+        let chunk = finite.len().div_ceil(threads).max(1);
+        let parts: Vec<Channels> = std::thread::scope(|s| {
+            let handles: Vec<_> = finite
+                .chunks(chunk)
+                .map(|part| {
+                    s.spawn(move || {
+                        if with_z {
+                            draw::<true>(part, &geom, spec.method)
+                        } else {
+                            draw::<false>(part, &geom, spec.method)
+                        }
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("a render thread panicked"))
+                .collect()
+        });
+        Channels::sum(parts, w * h, with_z)
+    };
+    let Channels { d, zw, zs } = ch;
+    let img = Image {
         width: w,
         height: h,
         pixel_nm: spec.pixel_nm,
         origin_nm: (x0, y0),
-        data,
-    })
+        data: d,
+    };
+    Ok((img, Channels { d: Vec::new(), zw, zs }))
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -174,40 +276,49 @@ struct Geom {
     h: usize,
 }
 
-/// One thread's share into an image of its own.
-fn draw(locs: &[&Localization], g: &Geom, method: Method) -> Vec<f32> {
-    let mut img = vec![0.0f32; g.w * g.h];
+/// One thread's share into an image of its own (and, if `Z`, its z
+/// channels). Triangulation is drawn by [`triangulate`].
+fn draw<const Z: bool>(locs: &[&Localization], g: &Geom, method: Method) -> Channels {
+    let mut ch = Channels::new(g.w * g.h, Z);
     let (mut wx, mut wy) = (Vec::new(), Vec::new());
     for l in locs {
         let (u, v) = ((l.x_nm - g.x0) / g.p, (l.y_nm - g.y0) / g.p);
+        let z = l.z_nm as f32;
+        let has_z = Z && z.is_finite();
         match method {
             Method::Histogram => {
                 if u >= 0.0 && v >= 0.0 && (u as usize) < g.w && (v as usize) < g.h {
-                    img[v as usize * g.w + u as usize] += 1.0;
+                    let i = v as usize * g.w + u as usize;
+                    ch.d[i] += 1.0;
+                    if has_z {
+                        ch.zw[i] += 1.0;
+                        ch.zs[i] += z;
+                    }
                 }
             }
             Method::Gaussian { sigma_nm } => {
-                let s_nm = sigma_nm.unwrap_or_else(|| {
-                    let s = 0.5 * (l.unc_x_nm + l.unc_y_nm);
-                    if s.is_finite() && s > 0.0 {
-                        s
-                    } else {
-                        l.uncertainty_nm()
-                    }
-                });
-                let s = if s_nm.is_finite() { s_nm / g.p } else { MIN_SIGMA_PX }.max(MIN_SIGMA_PX);
+                let s = sigma_px(l, sigma_nm, g.p);
                 let (cx0, nx) = weights(u, s, g.w, &mut wx);
                 let (cy0, ny) = weights(v, s, g.h, &mut wy);
                 for (j, &ay) in wy[..ny].iter().enumerate() {
-                    let row = &mut img[(cy0 + j) * g.w + cx0..(cy0 + j) * g.w + cx0 + nx];
+                    let at = (cy0 + j) * g.w + cx0;
+                    let row = &mut ch.d[at..at + nx];
                     for (o, &ax) in row.iter_mut().zip(&wx[..nx]) {
                         *o += (ax * ay) as f32;
                     }
+                    if has_z {
+                        for (k, &ax) in wx[..nx].iter().enumerate() {
+                            let a = (ax * ay) as f32;
+                            ch.zw[at + k] += a;
+                            ch.zs[at + k] += a * z;
+                        }
+                    }
                 }
             }
+            Method::Triangulation { .. } => unreachable!("drawn by triangulate::draw"),
         }
     }
-    img
+    ch
 }
 
 /// erf(u) to ~10⁻⁷ (smlm-fit's erfc with its fast exp): plenty for a picture.
@@ -294,6 +405,19 @@ pub fn scale_bar_nm(width_nm: f64) -> f64 {
 /// The image as RGB bytes: inferno between the contrast's percentiles, and
 /// a white scale bar (returned, nm) in the bottom-right corner.
 pub fn to_rgb(img: &Image, contrast: &Contrast) -> Result<(Vec<u8>, f64), PostError> {
+    let (lo, hi) = levels(img, contrast)?;
+    let mut rgb = Vec::with_capacity(img.data.len() * 3);
+    for &v in &img.data {
+        rgb.extend(inferno((v as f64 - lo) / (hi - lo)));
+    }
+    let bar_nm = draw_scale_bar(&mut rgb, img);
+    Ok((rgb, bar_nm))
+}
+
+/// The values (localizations per pixel) at the ends of the colour map: the
+/// contrast's percentiles of the non-empty pixels (0 for a low percentile
+/// of 0).
+fn levels(img: &Image, contrast: &Contrast) -> Result<(f64, f64), PostError> {
     let (lo_p, hi_p) = (contrast.low_percentile, contrast.high_percentile);
     if !(0.0..=100.0).contains(&lo_p) || !(0.0..=100.0).contains(&hi_p) || lo_p >= hi_p {
         return Err(PostError::Invalid(format!(
@@ -301,7 +425,7 @@ pub fn to_rgb(img: &Image, contrast: &Contrast) -> Result<(Vec<u8>, f64), PostEr
         )));
     }
     let mut lit: Vec<f32> = img.data.iter().copied().filter(|&v| v > 0.0).collect();
-    let (lo, hi) = if lit.is_empty() {
+    Ok(if lit.is_empty() {
         (0.0, 1.0)
     } else {
         let at = |p: f64, v: &mut Vec<f32>| -> f64 {
@@ -311,12 +435,13 @@ pub fn to_rgb(img: &Image, contrast: &Contrast) -> Result<(Vec<u8>, f64), PostEr
         let lo = if lo_p <= 0.0 { 0.0 } else { at(lo_p, &mut lit) };
         let hi = at(hi_p, &mut lit).max(lo + 1e-12);
         (lo, hi)
-    };
-    let mut rgb = Vec::with_capacity(img.data.len() * 3);
-    for &v in &img.data {
-        rgb.extend(inferno((v as f64 - lo) / (hi - lo)));
-    }
-    // The bar: a fifth of the width, 1/60 of the height thick, 1/30 from the corner.
+    })
+}
+
+/// Draws the white scale bar into the image's RGB bytes (rows of
+/// `img.width` pixels): a fifth of the width rounded to 1, 2 or 5 × 10ᵏ nm
+/// (returned), 1/60 of the height thick, 1/30 from the bottom-right corner.
+fn draw_scale_bar(rgb: &mut [u8], img: &Image) -> f64 {
     let bar_nm = scale_bar_nm(img.width as f64 * img.pixel_nm);
     let len = (bar_nm / img.pixel_nm).round() as usize;
     let (thick, pad) = ((img.height / 60).max(1), (img.width.min(img.height) / 30).max(1));
@@ -327,20 +452,26 @@ pub fn to_rgb(img: &Image, contrast: &Contrast) -> Result<(Vec<u8>, f64), PostEr
             }
         }
     }
-    Ok((rgb, bar_nm))
+    bar_nm
 }
 
 /// Writes the image as an 8-bit RGB PNG (atomically); returns the scale
 /// bar's length (nm).
 pub fn write_png(path: &Path, img: &Image, contrast: &Contrast) -> Result<f64, PostError> {
     let (rgb, bar) = to_rgb(img, contrast)?;
+    write_rgb_png(path, &rgb, img.width, img.height, img.pixel_nm)?;
+    Ok(bar)
+}
+
+/// Writes RGB bytes as an 8-bit PNG with its pixel size (nm) as pixels per
+/// metre, so viewers know the scale; atomically.
+fn write_rgb_png(path: &Path, rgb: &[u8], width: usize, height: usize, pixel_nm: f64) -> Result<(), PostError> {
     let mut f = smlm_io::AtomicFile::create(path)?;
     {
-        let mut enc = png::Encoder::new(f.writer(), img.width as u32, img.height as u32);
+        let mut enc = png::Encoder::new(f.writer(), width as u32, height as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        // Pixels per metre, so viewers know the scale.
-        let ppm = (1e9 / img.pixel_nm).round().min(u32::MAX as f64) as u32;
+        let ppm = (1e9 / pixel_nm).round().min(u32::MAX as f64) as u32;
         enc.set_pixel_dims(Some(png::PixelDimensions {
             xppu: ppm,
             yppu: ppm,
@@ -348,18 +479,54 @@ pub fn write_png(path: &Path, img: &Image, contrast: &Contrast) -> Result<f64, P
         }));
         let io = |e: png::EncodingError| PostError::Invalid(format!("cannot write {}: {e}", path.display()));
         let mut w = enc.write_header().map_err(io)?;
-        w.write_image_data(&rgb).map_err(io)?;
+        w.write_image_data(rgb).map_err(io)?;
         w.finish().map_err(io)?;
     }
     f.commit()?;
-    Ok(bar)
+    Ok(())
 }
 
-/// Writes the image as a float32 TIFF (localizations per pixel) with its
-/// pixel size for ImageJ/Fiji (unit nm in the description, resolution in
-/// pixels per nm), atomically.
+/// Reads an 8-bit RGB PNG (as [`write_png`] and
+/// [`colour::write_png_z`] write them) back: width, height (px), RGB bytes.
+pub fn read_png_rgb(path: &Path) -> Result<(usize, usize, Vec<u8>), PostError> {
+    let bad = |e: String| PostError::Invalid(format!("cannot read {}: {e}", path.display()));
+    let f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+    let mut r = png::Decoder::new(std::io::BufReader::new(f))
+        .read_info()
+        .map_err(|e| bad(e.to_string()))?;
+    let mut buf = vec![0; r.output_buffer_size().ok_or_else(|| bad("too large".into()))?];
+    let info = r.next_frame(&mut buf).map_err(|e| bad(e.to_string()))?;
+    if info.color_type != png::ColorType::Rgb || info.bit_depth != png::BitDepth::Eight {
+        return Err(bad(format!(
+            "not 8-bit RGB but {:?} {:?}",
+            info.color_type, info.bit_depth
+        )));
+    }
+    buf.truncate(info.buffer_size());
+    Ok((info.width as usize, info.height as usize, buf))
+}
+
+/// The TIFF resolution (pixels per centimetre, the TIFF unit most readers
+/// know) of `pixel_nm`, as the largest-denominator rational that fits.
+fn pixels_per_cm(pixel_nm: f64) -> tiff::encoder::Rational {
+    let r = 1e7 / pixel_nm;
+    let mut d = 1_000_000u32;
+    while d > 1 && r * d as f64 > u32::MAX as f64 {
+        d /= 10;
+    }
+    tiff::encoder::Rational {
+        n: (r * d as f64).round().clamp(1.0, u32::MAX as f64) as u32,
+        d,
+    }
+}
+
+/// Writes the image as a float32 TIFF (localizations per pixel), atomically,
+/// with its pixel size: X/YResolution in pixels per centimetre
+/// (ResolutionUnit 3), which GIMP, tifffile and Bio-Formats read, and an
+/// ImageJ description with `unit=um`, which makes ImageJ/Fiji convert
+/// those centimetres to µm (ImageJ only does so for "um").
 pub fn write_tiff(path: &Path, img: &Image) -> Result<(), PostError> {
-    use tiff::encoder::{colortype, Rational, TiffEncoder};
+    use tiff::encoder::{colortype, TiffEncoder};
     use tiff::tags::{ResolutionUnit, Tag};
     let mut f = smlm_io::AtomicFile::create(path)?;
     let fail = |e: tiff::TiffError| PostError::Invalid(format!("cannot write {}: {e}", path.display()));
@@ -368,19 +535,14 @@ pub fn write_tiff(path: &Path, img: &Image) -> Result<(), PostError> {
         let mut im = enc
             .new_image::<colortype::Gray32Float>(img.width as u32, img.height as u32)
             .map_err(fail)?;
-        // ImageJ: "unit=nm" and X/YResolution = pixels per unit.
         let desc = format!(
-            "ImageJ=1.54f\nunit=nm\nsmlm render: pixel {} nm, origin {:.3},{:.3} nm\n",
+            "ImageJ=1.54f\nunit=um\nsmlm render: pixel {} nm, origin {:.3},{:.3} nm\n",
             img.pixel_nm, img.origin_nm.0, img.origin_nm.1
         );
         im.encoder()
             .write_tag(Tag::ImageDescription, desc.as_str())
             .map_err(fail)?;
-        let res = Rational {
-            n: 1_000_000,
-            d: (img.pixel_nm * 1e6).round().clamp(1.0, u32::MAX as f64) as u32,
-        };
-        im.resolution(ResolutionUnit::None, res);
+        im.resolution(ResolutionUnit::Centimeter, pixels_per_cm(img.pixel_nm));
         im.write_data(&img.data).map_err(fail)?;
     }
     f.commit()?;
