@@ -196,6 +196,20 @@ fn few_collinear_or_repeated_points_still_count() {
 }
 
 #[test]
+fn a_huge_jitter_is_quick_and_loses_what_falls_outside() {
+    // σ = 100 µm on a 1 µm image: the points land up to ~0.5 mm away and
+    // their triangles are walked only near the image.
+    let mut r = Xs(2);
+    let locs: Vec<Localization> = (0..3000).map(|_| at(1000.0 * r.u(), 800.0 * r.u(), 5.0)).collect();
+    let t = std::time::Instant::now();
+    let img = render(&locs, &spec(tri(Some(1e5), 4, 1), 2)).unwrap();
+    assert!(t.elapsed().as_secs_f64() < 20.0, "{:?}", t.elapsed());
+    // The image holds about its share of a 2-D Gaussian of σ 100 µm.
+    let s = sum(&img);
+    assert!(s > 0.0 && s < 3.0, "{s}");
+}
+
+#[test]
 fn bad_triangulation_requests_are_one_line_errors() {
     let one = [at(10.0, 10.0, 5.0)];
     for (m, want) in [

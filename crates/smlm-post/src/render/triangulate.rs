@@ -178,6 +178,34 @@ fn one_copy(base: &[[f64; 2]], sig: &[f64], z: &[f32], g: &Geom, seed: u64, acc:
     }
 }
 
+/// Rows beyond the image walked exactly (see [`raster`]).
+const FAR: i64 = 64;
+
+/// The area (px²) of the part of triangle `t` with y < `yc`
+/// (Sutherland–Hodgman clipping, then the shoelace formula).
+fn area_below(t: [[f64; 2]; 3], yc: f64) -> f64 {
+    let mut poly = [[0.0; 2]; 4];
+    let mut n = 0;
+    for i in 0..3 {
+        let (a, b) = (t[i], t[(i + 1) % 3]);
+        if a[1] < yc {
+            poly[n] = a;
+            n += 1;
+        }
+        if (a[1] < yc) != (b[1] < yc) && yc.is_finite() {
+            let f = (yc - a[1]) / (b[1] - a[1]);
+            poly[n] = [a[0] + f * (b[0] - a[0]), yc];
+            n += 1;
+        }
+    }
+    let mut s = 0.0;
+    for i in 0..n {
+        let (p, q) = (poly[i], poly[(i + 1) % n]);
+        s += p[0] * q[1] - q[0] * p[1];
+    }
+    0.5 * s.abs()
+}
+
 /// Triangles sorted by tile at a time.
 const CHUNK: usize = 1 << 16;
 
@@ -195,9 +223,16 @@ fn ceil(x: f64) -> i64 {
 /// w × h image (row stride `stride`) whose centre lies in the triangle `t`
 /// (pixel coordinates; spans half-open, so that a centre on a shared edge
 /// goes to one triangle), or `add(i, 1)` for the pixel of its centroid if
-/// it covers no centre. Pixels outside the image count but are not drawn.
+/// it covers no centre. Pixels outside the image count but are not drawn
+/// (those more than [`FAR`] rows beyond it by the triangle's area there).
 #[inline]
 fn raster(t: [[f64; 2]; 3], w: i64, h: i64, stride: usize, mut add: impl FnMut(usize, f32)) {
+    // Entirely beside the image: nothing to draw (its weight falls outside).
+    let (xmin, xmax) = (t[0][0].min(t[1][0]).min(t[2][0]), t[0][0].max(t[1][0]).max(t[2][0]));
+    let (ymin, ymax) = (t[0][1].min(t[1][1]).min(t[2][1]), t[0][1].max(t[1][1]).max(t[2][1]));
+    if xmax < 0.0 || ymax < 0.0 || xmin > w as f64 || ymin > h as f64 {
+        return;
+    }
     let mut t = t;
     t.sort_unstable_by(|a, b| a[1].total_cmp(&b[1]));
     let [p0, p1, p2] = t;
@@ -217,30 +252,90 @@ fn raster(t: [[f64; 2]; 3], w: i64, h: i64, stride: usize, mut add: impl FnMut(u
         let (lo, hi) = if a < b { (a, b) } else { (b, a) };
         (ceil(lo - 0.5), ceil(hi - 0.5))
     };
+    // Rows more than FAR beyond the image are not walked: their centres are
+    // counted as the triangle's area there (px²), so that a huge triangle
+    // (a large --sigma) costs only its rows near the image.
+    let (ra, rb) = (r0.max(-FAR), r2.min(h + FAR));
     // The spans of up to 32 rows are kept from counting to drawing.
     let mut kept = [(0i64, 0i64); 32];
-    let keep = r2 - r0 <= kept.len() as i64;
+    let keep = rb - ra <= kept.len() as i64;
     let mut count = 0i64;
-    for r in r0..r2 {
+    for r in ra..rb {
         let sp = span(r);
         if keep {
-            kept[(r - r0) as usize] = sp;
+            kept[(r - ra) as usize] = sp;
         }
         count += (sp.1 - sp.0).max(0);
     }
-    if count == 0 {
+    let mut far = 0.0;
+    if r0 < ra {
+        far += area_below(t, ra as f64);
+    }
+    if rb < r2 {
+        far += area_below(t, f64::INFINITY) - area_below(t, rb as f64);
+    }
+    let count = count as f64 + far.max(0.0);
+    if count == 0.0 {
         let (u, v) = ((p0[0] + p1[0] + p2[0]) / 3.0, (p0[1] + p1[1] + p2[1]) / 3.0);
         if u >= 0.0 && v >= 0.0 && (u as i64) < w && (v as i64) < h {
             add(v as usize * stride + u as usize, 1.0);
         }
         return;
     }
-    let k = 1.0 / count as f32;
+    let k = (1.0 / count) as f32;
     for r in r0.max(0)..r2.min(h) {
-        let (c0, c1) = if keep { kept[(r - r0) as usize] } else { span(r) };
+        let (c0, c1) = if keep { kept[(r - ra) as usize] } else { span(r) };
         let row = r as usize * stride;
         for c in c0.max(0)..c1.min(w) {
             add(row + c as usize, k);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What `raster` gives the pixels of a w × h image.
+    fn drawn(t: [[f64; 2]; 3], w: usize, h: usize) -> Vec<f32> {
+        let mut img = vec![0.0f32; w * h];
+        raster(t, w as i64, h as i64, w, |i, k| img[i] += k);
+        img
+    }
+
+    #[test]
+    fn a_triangle_spreads_its_weight_over_the_centres_it_covers() {
+        // Inside the image: all of it, on the centres inside.
+        let img = drawn([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]], 12, 12);
+        let s: f64 = img.iter().map(|&v| v as f64).sum();
+        assert!((s - 1.0).abs() < 1e-6);
+        let lit = img.iter().filter(|&&v| v > 0.0).count();
+        // Centres (c + ½, r + ½) with c + r + 1 < 10 (those on the long edge
+        // belong to the triangle beyond it): 1 + 2 + … + 9.
+        assert_eq!(lit, 45);
+        // Smaller than a pixel, between centres: its centroid's pixel.
+        let img = drawn([[3.1, 3.1], [3.3, 3.1], [3.1, 3.4]], 8, 8);
+        assert_eq!(img[3 * 8 + 3], 1.0);
+        // Partly outside (x < 0): 150 of its 200 px² are inside.
+        let img = drawn([[-10.0, 0.0], [10.0, 0.0], [10.0, 20.0]], 10, 20);
+        let s: f64 = img.iter().map(|&v| v as f64).sum();
+        assert!((s - 0.75).abs() < 0.03, "{s}");
+        // Far beyond the image (rows counted by area): its share inside.
+        let big = [[-5000.0, -3000.0], [5000.0, -3000.0], [0.0, 7000.0]];
+        let img = drawn(big, 40, 30);
+        let s: f64 = img.iter().map(|&v| v as f64).sum();
+        assert!((s / (1200.0 / 5e7) - 1.0).abs() < 0.01, "{s}");
+        assert!(drawn([[100.0, 0.0], [110.0, 0.0], [100.0, 5.0]], 10, 10)
+            .iter()
+            .all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn clipped_areas() {
+        let t = [[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]];
+        assert_eq!(area_below(t, f64::INFINITY), 8.0);
+        assert_eq!(area_below(t, 2.0), 6.0);
+        assert_eq!(area_below(t, -1.0), 0.0);
+        assert_eq!(area_below(t, 9.0), 8.0);
     }
 }
