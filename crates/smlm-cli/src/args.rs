@@ -79,7 +79,8 @@ pub struct RenderArgs {
     /// or Picasso HDF5 .hdf5/.h5 with its .yaml).
     pub locs: PathBuf,
     /// Image to write: .tif/.tiff (float32, localizations per pixel, with
-    /// its pixel size) or .png (a colour map, contrast and a scale bar).
+    /// its pixel size) or .png (a colour map, contrast and a scale bar; a
+    /// table with z: coloured by z with a colour bar, see --colour-by).
     #[arg(long)]
     pub out: PathBuf,
     /// Pixel size of the image (nm).

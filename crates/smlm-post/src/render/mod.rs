@@ -6,7 +6,6 @@
 //!   `uncertainty_x/_y`, or a fixed σ), normalized to 1 — a picture whose
 //!   blur says how well each point is known (Baddeley et al., Microsc.
 //!   Microanal. 2010). Separable: ≤ 2·(6σ/pixel + 4) erf per localization.
-//!
 //! - **Triangulation**: jittered triangulation ([`triangulate`]): the mean
 //!   over jittered copies of the table of a Delaunay-triangle density, sharp
 //!   where localizations are dense and smooth where they are sparse.
