@@ -115,7 +115,10 @@ fn ticks(z0: f64, z1: f64, max_n: usize) -> Vec<f64> {
             let step = m * e;
             let (a, b) = ((z0 / step - 1e-9).ceil() as i64, (z1 / step + 1e-9).floor() as i64);
             if b - a < max_n as i64 {
-                return (a..=b).map(|k| k as f64 * step).collect();
+                return (a..=b)
+                    .map(|k| k as f64 * step)
+                    .filter(|&t| t >= z0 - 1e-9 * step && t <= z1 + 1e-9 * step)
+                    .collect();
             }
         }
         e *= 10.0;
@@ -188,10 +191,11 @@ pub fn to_rgb_z(img: &Image, z_mean: &[f32], contrast: &Contrast, z_range: (f64,
     };
     let widest = |labels: &[String]| labels.iter().map(|l| smlm_plot::text_width(l, s)).fold(0.0, f64::max);
     let (_, l0) = fit(2);
-    let (bx0, bx1) = (
-        (0.8 * s + smlm_plot::text_width(name, s) + 0.6 * s).round() as usize,
-        width - (0.5 * s + (0.5 * widest(&l0)).max(s)).round() as usize,
-    );
+    // (Labels so long that no bar would be left, say of a --z-range of
+    // 10³⁰⁰ nm, get the middle half of the width and overlap the edges.)
+    let bx0 = ((0.8 * s + smlm_plot::text_width(name, s) + 0.6 * s).round() as usize).min(width / 4);
+    let right = (0.5 * s + (0.5 * widest(&l0)).max(s)).round() as usize;
+    let bx1 = width.saturating_sub(right).max(bx0 + width / 2);
     let (by0, by1) = (
         img.height + (0.5 * s).round() as usize,
         img.height + (1.3 * s).round() as usize,
@@ -218,9 +222,9 @@ pub fn to_rgb_z(img: &Image, z_mean: &[f32], contrast: &Contrast, z_range: (f64,
     };
     for (&z, l) in tk.iter().zip(&labels) {
         let x = bx0 as f64 + (z - z0) / (z1 - z0) * (bx1 - bx0) as f64;
-        let xs = (x - 0.5 * thick as f64).round().max(0.0) as usize;
+        let xs = ((x - 0.5 * thick as f64).round().max(0.0) as usize).min(width - 1);
         for y in by1..by1 + (0.3 * s).round() as usize {
-            for c in xs..(xs + thick).min(width) {
+            for c in xs..xs.saturating_add(thick).min(width) {
                 rgb[(y * width + c) * 3..][..3].copy_from_slice(&[255; 3]);
             }
         }
@@ -265,6 +269,32 @@ mod tests {
         assert_eq!(label(-200.0, 200.0), "\u{2212}200");
         assert_eq!(label(-0.0, 0.2), "0.0");
         assert_eq!(label(0.4, 0.2), "0.4");
+    }
+
+    #[test]
+    fn extreme_z_ranges_still_draw() {
+        let img = Image {
+            width: 30,
+            height: 20,
+            pixel_nm: 10.0,
+            origin_nm: (0.0, 0.0),
+            data: vec![1.0; 600],
+        };
+        let z = vec![0.0f32; 600];
+        for r in [
+            (-1e300, 1e300),
+            (1e300, 1e300 * (1.0 + 1e-15)),
+            (0.0, 1e-300),
+            (-1e-3, 1e-3),
+        ] {
+            let pic = to_rgb_z(&img, &z, &Contrast::default(), r).unwrap();
+            assert!(pic.bar[1] > pic.bar[0] && pic.bar[1] <= pic.width, "{r:?}");
+            assert!(
+                pic.ticks_nm.iter().all(|&t| t >= r.0 && t <= r.1),
+                "{r:?}: {:?}",
+                pic.ticks_nm
+            );
+        }
     }
 
     #[test]
