@@ -139,6 +139,30 @@ pub struct DriftArgs {
     /// The largest drift between two segments searched for (nm).
     #[arg(long, value_name = "NM", default_value_t = 1000.0)]
     pub max_drift: f64,
+    /// Drift from fiducial beads instead of RCC: localizations linked frame
+    /// to frame that are present in at least --min-presence of the frames;
+    /// their list goes beside --out as <stem>.fiducials.csv.
+    #[arg(long, conflicts_with_all = ["segments", "bin", "max_drift"])]
+    pub fiducials: bool,
+    /// Fraction of the frames a fiducial must be localized in (0–1).
+    #[arg(long, value_name = "FRACTION", default_value_t = 0.8, requires = "fiducials")]
+    pub min_presence: f64,
+    /// Largest step (nm) from a fiducial's position to its next
+    /// localization; default 4× the median uncertainty, within 20–200 nm.
+    #[arg(long, value_name = "NM", requires = "fiducials")]
+    pub link_radius: Option<f64>,
+    /// Smoothing window (frames): each frame's drift is a local linear fit
+    /// to the fiducials in the FRAMES frames around it (precision about
+    /// σ/√(fiducials · FRAMES)).
+    #[arg(long, value_name = "FRAMES", default_value_t = 100, requires = "fiducials")]
+    pub smooth: usize,
+    /// Frames a fiducial may be missing before its track ends.
+    #[arg(long, value_name = "FRAMES", default_value_t = 20, requires = "fiducials")]
+    pub max_gap: usize,
+    /// Leave the fiducials' own localizations out of the corrected table
+    /// (by default they are kept, as Picasso and ThunderSTORM keep them).
+    #[arg(long, requires = "fiducials")]
+    pub remove_fiducials: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -313,9 +337,10 @@ pub struct SplitCalArgs {
     /// Camera directory (camera.toml and maps) the beads were taken with.
     #[arg(long)]
     pub camera: PathBuf,
-    /// Pixel size in the sample (nm).
+    /// Pixel size in the sample (nm); default: the bead movie's metadata
+    /// (OME-XML, Micro-Manager, ImageJ) or record (.yaml).
     #[arg(long, value_name = "NM")]
-    pub pixel_size: f64,
+    pub pixel_size: Option<f64>,
     /// The registration file to write (smlm-split TOML).
     #[arg(long)]
     pub out: PathBuf,
@@ -339,9 +364,10 @@ pub struct PsfCalArgs {
     /// Distance between the stack's planes (nm).
     #[arg(long, value_name = "NM")]
     pub z_step: f64,
-    /// Pixel size in the sample (nm).
+    /// Pixel size in the sample (nm); default: the stack's metadata
+    /// (OME-XML, Micro-Manager, ImageJ) or record (.yaml).
     #[arg(long, value_name = "NM")]
-    pub pixel_size: f64,
+    pub pixel_size: Option<f64>,
     /// Camera directory (camera.toml and maps) the stack was taken with.
     #[arg(long)]
     pub camera: PathBuf,
@@ -441,8 +467,11 @@ pub struct LocalizeArgs {
     /// Camera directory (camera.toml and maps).
     #[arg(long)]
     pub camera: PathBuf,
-    /// Pixel size in the sample (nm); default: the `Pixelsize` of the
-    /// movie's record (MOVIE.yaml, as `smlm simulate` and Picasso write it).
+    /// Pixel size in the sample (nm); default: the movie's metadata
+    /// (OME-XML PhysicalSizeX, Micro-Manager PixelSizeUm, an ImageJ header
+    /// with unit=micron), else the `Pixelsize` of its record (MOVIE.yaml, as
+    /// `smlm simulate` and Picasso write it). Given and different from the
+    /// metadata by > 1 %: used, with a warning.
     #[arg(long, value_name = "NM")]
     pub pixel_size: Option<f64>,
     /// Output table: .csv (ThunderSTORM columns first) or .hdf5/.h5 (Picasso's
@@ -451,7 +480,8 @@ pub struct LocalizeArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Sensor position of the movie's top-left pixel, column,row (needed when
-    /// the movie is smaller than the camera maps).
+    /// the movie is smaller than the camera maps); default: the camera ROI of
+    /// the movie's Micro-Manager metadata, else 0,0.
     #[arg(long, value_name = "X,Y", value_parser = parse_origin)]
     pub roi_origin: Option<(usize, usize)>,
     /// A 3-D PSF calibration (smlm-psf TOML, from `calibrate psf`): fits
@@ -859,18 +889,23 @@ pub fn parse() -> Result<Cli, ExitCode> {
                     })
                 }
                 _ => {
-                    let text = e.render().to_string();
-                    let msg: Vec<&str> = text
-                        .lines()
-                        .map(str::trim)
-                        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information"))
-                        .collect();
-                    let msg = msg.join(" ");
-                    let msg = msg.strip_prefix("error: ").unwrap_or(&msg);
-                    eprintln!("error: {msg} (see '{} --help')", command_path());
+                    eprintln!("error: {} (see '{} --help')", clap_message(&e), command_path());
                     Err(ExitCode::from(2))
                 }
             }
         }
     }
+}
+
+/// A clap error as one line, without its usage and help lines or the
+/// leading `error: `.
+pub fn clap_message(e: &clap::Error) -> String {
+    let text = e.render().to_string();
+    let msg: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .collect();
+    let msg = msg.join(" ");
+    msg.strip_prefix("error: ").unwrap_or(&msg).to_string()
 }
