@@ -44,7 +44,7 @@ def main():
     binary = os.environ.get("SMLM_BIN", str(REPO / "target" / "release" / "smlm"))
     d = Path(a.dir or tempfile.mkdtemp(prefix="smlm-pybench-"))
     if not (d / "movie.tif").exists():
-        smlm.simulate(d, frames=a.frames, size=f"{a.size}x{a.size}", spacing=12, photons="500:5000", seed=5)
+        smlm.simulate(d, frames=a.frames, size=f"{a.size}x{a.size}", spacing=64, photons="500:5000", seed=5)
     cam = smlm.Camera.load(d / "camera")
     movie = smlm.read_movie(d / "movie.tif")
     print(f"movie: {movie.shape[0]} frames of {movie.shape[2]}×{movie.shape[1]} px ({movie.nbytes / 1e6:.0f} MB, uint16)")
