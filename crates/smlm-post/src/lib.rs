@@ -4,10 +4,11 @@
 //! reads localization tables (the `smlm-io` types), never movies.
 //!
 //! - [`render`]: a super-resolution image of a table — histogram (2-D
-//!   binning) or Gaussian (each localization a pixel-integrated Gaussian of
-//!   its own uncertainty, or of a fixed σ) — as a float32 TIFF with its
-//!   pixel size, or a PNG with a perceptual colour map, percentile contrast
-//!   and a scale bar.
+//!   binning), Gaussian (each localization a pixel-integrated Gaussian of
+//!   its own uncertainty, or of a fixed σ) or jittered triangulation
+//!   (Delaunay density averaged over jittered copies) — as a float32 TIFF
+//!   with its pixel size, or a PNG with a perceptual colour map (3-D tables
+//!   coloured by z, with a colour bar), percentile contrast and a scale bar.
 //! - [`filter`]: a small expression language over a table's columns.
 //! - [`merge`]: events over consecutive frames linked and merged.
 //! - [`drift`]: drift by redundant cross-correlation, or from fiducial
