@@ -565,6 +565,32 @@ pub struct LocalizeArgs {
     /// deviance) by at least this much (default: the χ²(3 dof) 99.9 % quantile).
     #[arg(long, value_name = "CHI2", default_value_t = smlm_pipeline::multi::CHI2_3DOF_999, requires = "multi_emitter")]
     pub emitter_threshold: f64,
+    /// Continue an interrupted run: its partial table (OUT.partial.csv, or
+    /// OUT.partial.rows for other formats) and OUT.partial.toml say which
+    /// frames are complete; the run goes on from the next one, with the
+    /// options checked against the partial run's, and gives the table an
+    /// uninterrupted run gives. Without a partial run: starts from frame 1.
+    #[arg(long, conflicts_with = "split")]
+    pub resume: bool,
+    /// Localize a movie the camera is still writing (frames appended to a
+    /// TIFF or BigTIFF, as Micro-Manager writes them): frames are localized
+    /// as they come in and rows reach OUT.partial.csv per block of frames
+    /// (readable while it grows); ends when the writer closes the file
+    /// (Micro-Manager's and smlm's writers) or after --idle seconds without
+    /// a new frame. Edge fits take σ from the first 64 frames (or
+    /// --edge-sigma): see docs/robustness.md for what equals a run on the
+    /// finished file.
+    #[arg(long, conflicts_with = "split")]
+    pub follow: bool,
+    /// With --follow: the movie is complete once no frame has come in for
+    /// this many seconds.
+    #[arg(long, value_name = "SECONDS", default_value_t = 10.0, requires = "follow")]
+    pub idle: f64,
+    /// σ (px) of the PSF for fits of spots cut by the frame edge, instead of
+    /// measuring it on 64 frames spread over the movie (e.g. the
+    /// edge_sigma_px of another run's record, to repeat it exactly).
+    #[arg(long, value_name = "PX", conflicts_with = "split")]
+    pub edge_sigma: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]

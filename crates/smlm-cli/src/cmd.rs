@@ -25,6 +25,8 @@ macro_rules! outln {
     }};
 }
 
+#[path = "partial_run.rs"]
+mod partial_run;
 #[path = "split_cmd.rs"]
 mod split_cmd;
 
@@ -683,13 +685,42 @@ pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeC
 }
 
 fn localize(a: LocalizeArgs) -> Result<()> {
+    use partial_run::{Checkpointer, Live};
+    use smlm_io::{Checkpoint, PartialPaths, PartialTable};
     if a.split.is_some() {
         return split_cmd::localize_split(a);
     }
     check_output(&a.out, &a.movie, &a.camera)?;
+    if let Some(s) = a.edge_sigma {
+        if !(s > 0.0 && s <= 12.0) {
+            bail!("--edge-sigma must be a PSF σ of more than 0 and at most 12 px, got {s}");
+        }
+    }
+    if a.follow && !(a.idle > 0.0 && a.idle.is_finite()) {
+        bail!("--idle must be a positive number of seconds, got {}", a.idle);
+    }
+    let paths = PartialPaths::of(&a.out);
+    if let (Some(p), false) = (PartialPaths::existing(&a.out), a.resume) {
+        bail!(
+            "{} is left from an interrupted run of --out {}: continue it with --resume (and the same options), or delete {} and {} to start again",
+            p.display(),
+            a.out.display(),
+            paths.table.display(),
+            paths.sidecar.display()
+        );
+    }
+    // A live movie may not exist yet: wait for its first frame.
+    let live_tiff = if a.follow {
+        Some(partial_run::open_growing(&a.movie, a.idle)?)
+    } else {
+        None
+    };
     let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
     let cfg = localize_config(&a, pixel_size_nm)?;
-    let tiff = open_movie(&a.movie)?;
+    let tiff = match live_tiff {
+        Some(t) => t,
+        None => open_movie(&a.movie)?,
+    };
     let saturation_default = tiff.sample_max_adu();
     let is_float = tiff.is_float();
     let m = tiff.metadata();
@@ -702,7 +733,17 @@ fn localize(a: LocalizeArgs) -> Result<()> {
             tiff.len()
         );
     }
-    let mut src = select_pages(tiff, &a)?;
+    let (mut src, live) = if a.follow {
+        if tiff.hyperstack().is_some() || a.channel.is_some() || a.slice.is_some() {
+            bail!("--follow reads a movie of one channel and slice (no --channel/--slice, not an ImageJ hyperstack)");
+        }
+        let Some(view) = tiff.fork() else {
+            bail!("cannot open {} again to read it", a.movie.display());
+        };
+        (view, Some(tiff))
+    } else {
+        (select_pages(tiff, &a)?, None)
+    };
     let (w, h, n) = (src.width(), src.height(), src.len());
     if n == 0 {
         bail!("{} has no frames in the chosen channel/slice", a.movie.display());
@@ -725,23 +766,142 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         group_size: cfg.multi.is_some(),
         merged: false,
     };
-    // An HDF5 table's run record (written last) is also its Picasso metadata.
+    // The output's format can be written (e.g. Parquet needs the feature):
+    // found out now, not after the run.
+    drop(TableWriter::create(
+        &a.out,
+        cols,
+        Some(PicassoMeta {
+            width_px: w as u64,
+            height_px: h as u64,
+            frames: n as u64,
+            pixel_size_nm,
+        }),
+    )?);
+    let identity = partial_run::identity(&a, &cfg, &roi, origin.px, &partial_run::frame_hash(&mut *src, 0)?)?;
+    // The partial run to go on with, checked against this one.
+    let resumed = match (a.resume, paths.sidecar.exists()) {
+        (true, true) => {
+            let c = Checkpoint::read(&paths.sidecar)?;
+            if let Some((what, was, now)) = c.differs(&identity) {
+                bail!(
+                    "--resume: {what} is {was} in the partial run of {} but {now} now: give the same options, or delete {} and {} to start again",
+                    a.out.display(),
+                    paths.table.display(),
+                    paths.sidecar.display()
+                );
+            }
+            if !a.follow && c.frames_done as usize > n {
+                bail!(
+                    "--resume: the partial run of {} has {} frames complete but {} has {n}: not the same movie",
+                    a.out.display(),
+                    c.frames_done,
+                    a.movie.display()
+                );
+            }
+            Some(c)
+        }
+        (true, false) => {
+            eprintln!(
+                "note: --resume: no checkpoint of a partial run of {} ({} is missing): starting from frame 1",
+                a.out.display(),
+                paths.sidecar.display()
+            );
+            None
+        }
+        (false, _) => None,
+    };
+    let before = match &resumed {
+        Some(c) => partial_run::summary_of(c, &paths.sidecar)?,
+        None => smlm_pipeline::Summary::default(),
+    };
+    // Edge fits need the PSF's width: from the partial run, --edge-sigma,
+    // or measured on 64 frames spread over the movie (live: its first 64).
+    let edge_applies = cfg.background == smlm_pipeline::BackgroundMode::Constant && cfg.psf3d.is_none();
+    let edge: Option<Option<f64>> = match (&resumed, a.edge_sigma) {
+        (Some(c), _) => Some(c.edge_sigma_px()),
+        (None, _) if !edge_applies => Some(None),
+        (None, Some(s)) => Some(Some(s)),
+        (None, None) if a.follow => None,
+        (None, None) => Some(smlm_pipeline::edge_sigma_px(&mut src, &roi, &cfg)?),
+    };
+    let mut sink = match &resumed {
+        Some(c) => PartialTable::resume(&a.out, cols, c)?,
+        None => PartialTable::create(&a.out, cols)?,
+    };
+    let mut ck = Checkpointer::new(paths.sidecar.clone(), identity, edge.flatten(), before);
+    if edge.is_some() {
+        ck.save(&mut sink, &before)?;
+    }
+    if let Some(c) = &resumed {
+        eprintln!(
+            "resuming {} at frame {} ({} rows kept)",
+            a.out.display(),
+            c.frames_done + 1,
+            c.rows
+        );
+    }
+    let pb = bar(n, "frames");
+    let t0 = std::time::Instant::now();
+    let show = |f: usize, total: usize, l: usize| {
+        pb.set_length(total as u64);
+        pb.set_position(f as u64);
+        if f % 16 == 0 {
+            let secs = pb.elapsed().as_secs_f64().max(1e-9);
+            pb.set_message(format!(
+                "· {l} localizations · {:.0} frames/s",
+                (f - before.frames) as f64 / secs
+            ));
+        }
+    };
+    let run = match live {
+        Some(tiff) => {
+            let l = Live {
+                tiff,
+                roi: &roi,
+                cfg: &cfg,
+                edge,
+                edge_applies,
+                idle_s: a.idle,
+            };
+            partial_run::follow(l, before, &mut sink, &mut ck, show)
+        }
+        None => {
+            let span = smlm_pipeline::Span {
+                before,
+                end: n,
+                edge_sigma: edge,
+            };
+            smlm_pipeline::localize_span(
+                &mut src,
+                &roi,
+                &cfg,
+                span,
+                &mut sink,
+                |f, l| show(f, n, l),
+                |k, s| ck.on_frame(k, s),
+            )
+            .map(|s| (s, n, 0.0))
+            .map_err(anyhow::Error::from)
+        }
+    };
+    pb.finish_and_clear();
+    let (mut s, n, lag_s) = match run {
+        Ok(r) => r,
+        Err(e) => return Err(partial_run::stopped(e, &mut ck, &mut sink, &a.out)),
+    };
+    s.seconds = t0.elapsed().as_secs_f64();
+    s.edge_sigma_px = ck.edge;
+    // The final table from the partial one, then the checkpoint goes.
     let meta = PicassoMeta {
         width_px: w as u64,
         height_px: h as u64,
         frames: n as u64,
         pixel_size_nm,
     };
-    let mut sink = TableWriter::create(&a.out, cols, Some(meta))?;
-    let pb = bar(n, "frames");
-    let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut sink, |f, l| {
-        pb.set_position(f as u64);
-        if f % 16 == 0 {
-            let secs = pb.elapsed().as_secs_f64().max(1e-9);
-            pb.set_message(format!("· {l} localizations · {:.0} frames/s", f as f64 / secs));
-        }
-    })?;
-    pb.finish_and_clear();
+    sink.complete(&a.out, Some(meta))?;
+    std::fs::remove_file(&paths.sidecar)
+        .with_context(|| format!("cannot remove {}", paths.sidecar.display()))?;
     let mode = if a.uncorrected {
         "uncorrected"
     } else if cam.uniform {
@@ -750,7 +910,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         "sCMOS maps"
     };
     let record_path = smlm_io::record::sidecar_path(&a.out);
-    let record = run_record(
+    let mut record = run_record(
         &a,
         &cfg,
         (&pixel_size_from, &origin),
@@ -759,10 +919,17 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         (w, h, n),
         &s,
     )?;
+    if let Some(c) = &resumed {
+        record.set("resumed_at_frame", c.frames_done + 1);
+    }
+    if a.follow {
+        record.set("followed_s_after_last_frame", lag_s);
+    }
     record.write(&record_path)?;
     let dropped = s.localizations - s.converged;
+    let done_here = s.frames - before.frames;
     eprintln!(
-        "localized {} candidates in {} frames ({mode}, {}, {} background, {} threads): wrote {} fits{}{}; {:.1} s, {:.0} frames/s, {:.0} loc/s; wrote {} and {}",
+        "localized {} candidates in {} frames ({mode}, {}, {} background, {} threads): wrote {} fits{}{}; {:.1} s, {:.0} frames/s, {:.0} loc/s{}; wrote {} and {}",
         s.localizations,
         s.frames,
         cfg.estimator.name(),
@@ -779,8 +946,13 @@ fn localize(a: LocalizeArgs) -> Result<()> {
             (_, true) => format!(", {dropped} of them flagged ({})", s.dropped_by_reason()),
         },
         s.seconds,
-        s.frames as f64 / s.seconds.max(1e-9),
-        s.localizations as f64 / s.seconds.max(1e-9),
+        done_here as f64 / s.seconds.max(1e-9),
+        (s.localizations - before.localizations) as f64 / s.seconds.max(1e-9),
+        match (&resumed, a.follow) {
+            (Some(c), _) => format!(" (resumed at frame {})", c.frames_done + 1),
+            (None, true) => format!(" (live: ended {lag_s:.2} s after the last frame came in)"),
+            (None, false) => String::new(),
+        },
         a.out.display(),
         record_path.display()
     );

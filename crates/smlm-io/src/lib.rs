@@ -17,6 +17,7 @@ pub mod camera_dir;
 pub mod columns;
 mod error;
 pub mod ome;
+pub mod partial;
 #[cfg(feature = "parquet")]
 pub mod parquet_table;
 pub mod picasso_hdf5;
@@ -33,6 +34,7 @@ pub use atomic::AtomicFile;
 pub use camera_dir::{load_camera, read_camera_toml, write_camera, write_camera_toml, CameraToml};
 pub use error::IoError;
 pub use ome::MovieMetadata;
+pub use partial::{Checkpoint, PartialPaths, PartialTable};
 #[cfg(feature = "parquet")]
 pub use parquet_table::{read_parquet_table, ParquetLocWriter};
 pub use picasso_hdf5::{

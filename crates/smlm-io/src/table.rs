@@ -214,11 +214,33 @@ impl CsvLocWriter {
         }
         let b = &mut self.line;
         b.clear();
-        put_uint(b, self.rows + 1);
+        put_loc_row(b, self.rows + 1, loc, self.three_d, self.group_size, merged);
+        if let Some(out) = self.out.as_mut() {
+            if let Err(e) = out.write_all(&self.line) {
+                return Err(out.write_err(e));
+            }
+        }
+        self.rows += 1;
+        Ok(())
+    }
+}
+
+/// Appends one row of a localization table (`id` 1-based, the columns of
+/// [`LOC_HEADER`] or [`LOC_HEADER_3D`], then `group_size` and the merged
+/// columns where asked), with its newline.
+pub(crate) fn put_loc_row(
+    b: &mut Vec<u8>,
+    id: u64,
+    loc: &Localization,
+    three_d: bool,
+    group_size: bool,
+    merged: Option<(u32, usize)>,
+) {
+        put_uint(b, id);
         b.push(b',');
         put_uint(b, loc.frame as u64 + 1);
         // 3-D tables add z after y and its errors after the lateral ones.
-        let z = self.three_d;
+        let z = three_d;
         for (v, d, on) in [
             (loc.x_nm, NM_DECIMALS, true),
             (loc.y_nm, NM_DECIMALS, true),
@@ -251,7 +273,7 @@ impl CsvLocWriter {
         put_uint(b, u64::from(loc.status.code()));
         b.push(b',');
         put_uint(b, u64::from(loc.saturated_px));
-        if self.group_size {
+        if group_size {
             b.push(b',');
             put_uint(b, u64::from(loc.group_size));
         }
@@ -264,14 +286,6 @@ impl CsvLocWriter {
             put_uint(b, last as u64 + 1);
         }
         b.push(b'\n');
-        if let Some(out) = self.out.as_mut() {
-            if let Err(e) = out.write_all(&self.line) {
-                return Err(out.write_err(e));
-            }
-        }
-        self.rows += 1;
-        Ok(())
-    }
 }
 
 /// Writes a ground-truth table (frames 1-based), atomically.

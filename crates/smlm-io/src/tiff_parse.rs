@@ -174,6 +174,10 @@ pub(crate) struct Walker<'a> {
     pub order: Order,
     pub big: bool,
     next: u64,
+    /// Where the offset in `next` was read: the header's first-IFD field,
+    /// or the next-IFD field of the last directory read (a growing file
+    /// has it rewritten by its writer).
+    pub next_field_at: u64,
     seen: HashSet<u64>,
     index: usize,
     scratch: Vec<u8>,
@@ -220,10 +224,52 @@ impl<'a> Walker<'a> {
             order,
             big,
             next: first,
+            next_field_at: if big { 8 } else { 4 },
             seen: HashSet::new(),
             index: 0,
             scratch: Vec::new(),
         })
+    }
+
+    /// A walk of a file that grew to `len` bytes, going on from the offset
+    /// field at `next_field_at` (read again: its writer may have changed
+    /// it) as directory `index`.
+    pub(crate) fn resume(
+        bytes: Bytes<'a>,
+        len: u64,
+        (order, big): (Order, bool),
+        next_field_at: u64,
+        index: usize,
+    ) -> PResult<Walker<'a>> {
+        let n = if big { 8 } else { 4 };
+        if next_field_at + n > len {
+            return Err(ParseError::Truncated(format!(
+                "the file has {len} bytes, less than it had"
+            )));
+        }
+        let mut b = [0u8; 8];
+        bytes.read_at(next_field_at, b.get_mut(..n as usize).unwrap_or_default())?;
+        let next = if big {
+            order.u64(b)
+        } else {
+            u64::from(order.u32([b[0], b[1], b[2], b[3]]))
+        };
+        Ok(Walker {
+            bytes,
+            len,
+            order,
+            big,
+            next,
+            next_field_at,
+            seen: HashSet::new(),
+            index,
+            scratch: Vec::new(),
+        })
+    }
+
+    /// The offset of the next directory (0: the chain ends here).
+    pub(crate) fn next_offset(&self) -> u64 {
+        self.next
     }
 
     /// The next IFD of the chain (and its byte offset), or `None` at the end.
@@ -288,6 +334,7 @@ impl<'a> Walker<'a> {
             ifd.entries.push(Entry { tag, typ, count, field });
         }
         let tail_at = body - next_len as usize;
+        self.next_field_at = at + count_len + tail_at as u64;
         self.next = if self.big {
             order.u64(arr(&self.scratch, tail_at))
         } else {

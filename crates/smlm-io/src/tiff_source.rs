@@ -64,7 +64,7 @@ impl Sample {
 }
 
 /// Where the pixels of one page are.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 enum PageData {
     /// Uncompressed, one run of `width·height·bytes` bytes from this offset.
     Contiguous(u64),
@@ -74,7 +74,7 @@ enum PageData {
     Coded { compression: u16 },
 }
 
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 struct Page {
     /// Index of the page's IFD in the file's chain (thumbnails are skipped).
     ifd: usize,
@@ -113,6 +113,35 @@ pub struct TiffSource {
     pages: std::sync::Arc<[Page]>,
     raw: Option<Raw>,
     coded: Option<Coded>,
+    /// A file still being written ([`TiffSource::open_growing`]): where its
+    /// directory walk stopped.
+    growing: Option<Growing>,
+}
+
+/// Where the walk of a growing file stopped, to go on from there.
+#[derive(Debug, Clone, Copy)]
+struct Growing {
+    /// The offset field (the header's or the last directory's) that leads on.
+    next_field_at: u64,
+    /// Chain index of the next directory, and the offset of the last one
+    /// (an appending writer puts each after the one before).
+    index: usize,
+    last_ifd_at: u64,
+    /// A directory's next offset has pointed past the end of the file (its
+    /// writer links the next directory before writing it, as Micro-Manager
+    /// and smlm do, and zeroes the last link when it closes the file).
+    linked_ahead: bool,
+    /// That writer closed the file: the last link was zeroed.
+    closed: bool,
+}
+
+/// What a growing file holds now ([`TiffSource::grow`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Growth {
+    /// Complete frames (their directory and pixels are in the file).
+    pub frames: usize,
+    /// Its writer has closed it (see [`TiffSource::grow`]).
+    pub closed: bool,
 }
 
 impl std::fmt::Debug for TiffSource {
@@ -253,6 +282,65 @@ impl TiffSource {
 
     /// `what` names the file in open errors ("movie", "map").
     pub(crate) fn open_as(path: &Path, what: &'static str, mmap: bool) -> Result<TiffSource, IoError> {
+        Self::open_with(path, what, mmap, false)
+    }
+
+    /// Opens a movie that its writer is still appending frames to (read
+    /// without a memory map): the pages complete so far are its frames; a
+    /// directory or pixels beyond the end of the file are not there yet,
+    /// and [`grow`](Self::grow) looks again. Compressed pages are not read
+    /// this way. Fails as [`open_buffered`](Self::open_buffered) does while
+    /// the file has no complete page.
+    pub fn open_growing(path: &Path) -> Result<TiffSource, IoError> {
+        Self::open_with(path, "movie", false, true)
+    }
+
+    /// Looks for frames appended since the last look (a source from
+    /// [`open_growing`](Self::open_growing); others are complete): new
+    /// complete pages become frames. `closed` is true once the writer has
+    /// closed the file, which is known for writers that link each
+    /// directory to the next before writing it and zero the last link at
+    /// the end (Micro-Manager's, smlm's); for others it stays false.
+    pub fn grow(&mut self) -> Result<Growth, IoError> {
+        let Some(mut g) = self.growing else {
+            return Ok(Growth {
+                frames: self.pages.len(),
+                closed: true,
+            });
+        };
+        let p = || self.path.clone();
+        let Some(Raw::File { file, .. }) = &self.raw else {
+            return Ok(Growth {
+                frames: self.pages.len(),
+                closed: g.closed,
+            });
+        };
+        let len = file.metadata().map_err(|err| IoError::Read { path: p(), err })?.len();
+        let conv = |e: ParseError| parse_err(&self.path, e);
+        let mut walker = match Walker::resume(Bytes::File(file), len, (self.order, self.big), g.next_field_at, g.index) {
+            Ok(w) => w,
+            Err(ParseError::Truncated(detail)) => return Err(IoError::Truncated { path: p(), detail }),
+            Err(e) => return Err(conv(e)),
+        };
+        let format = Format {
+            width: self.width as u64,
+            height: self.height as u64,
+            sample: self.sample,
+        };
+        let mut s = Scratch::default();
+        let mut new = Vec::new();
+        walk_growing(&mut walker, &mut s, &mut g, self.pages.len(), len, format, &mut new).map_err(conv)?;
+        if !new.is_empty() {
+            self.pages = self.pages.iter().cloned().chain(new).collect();
+        }
+        self.growing = Some(g);
+        Ok(Growth {
+            frames: self.pages.len(),
+            closed: g.closed,
+        })
+    }
+
+    fn open_with(path: &Path, what: &'static str, mmap: bool, growing: bool) -> Result<TiffSource, IoError> {
         let p = || path.to_path_buf();
         let file = File::open(path).map_err(|err| IoError::Open { what, path: p(), err })?;
         let meta = file.metadata().map_err(|err| IoError::Read { path: p(), err })?;
@@ -272,18 +360,7 @@ impl TiffSource {
         // mapped: touching each IFD through the map would fault in (and keep
         // resident) the pages around every IFD of a long movie.
         let bytes = Bytes::File(&file);
-        let conv = |e: ParseError| match e {
-            ParseError::NotTiff => IoError::NotTiff { path: p() },
-            ParseError::Truncated(detail) => IoError::Truncated { path: p(), detail },
-            ParseError::Corrupt(detail) => IoError::Corrupt { path: p(), detail },
-            ParseError::Unsupported(detail) => IoError::Unsupported { path: p(), detail },
-            ParseError::TooLarge { width, height } => IoError::TooLarge {
-                path: p(),
-                width,
-                height,
-            },
-            ParseError::Io(err) => IoError::Read { path: p(), err },
-        };
+        let conv = |e: ParseError| parse_err(path, e);
         let mut walker = Walker::new(bytes, len).map_err(conv)?;
         let (order, big) = (walker.order, walker.big);
 
@@ -294,7 +371,41 @@ impl TiffSource {
         let mut metadata = MovieMetadata::default();
         let mut ifd_index = 0usize;
         let mut ifd0_at = 0u64;
-        while let Some(at) = walker.next_ifd(&mut s.ifd).map_err(conv)? {
+        let mut grow_state = None;
+        if growing {
+            // Page 0 must be complete; the pages after it are taken as far
+            // as the file holds them.
+            let Some(at) = walker.next_ifd(&mut s.ifd).map_err(conv)? else {
+                return Err(IoError::NoPages { path: p() });
+            };
+            (description, metadata) = page0_metadata(&mut walker, &s.ifd);
+            let Some((f, data)) = parse_page(&mut walker, &mut s, 0, len).map_err(conv)? else {
+                return Err(IoError::NoPages { path: p() });
+            };
+            pages.push(Page { ifd: 0, data });
+            format = Some(f);
+            let mut g = Growing {
+                next_field_at: walker.next_field_at,
+                index: 1,
+                last_ifd_at: at,
+                linked_ahead: false,
+                closed: false,
+            };
+            walk_growing(&mut walker, &mut s, &mut g, 1, len, f, &mut pages).map_err(conv)?;
+            if pages.iter().any(|pg| matches!(pg.data, PageData::Coded { .. })) {
+                return Err(IoError::Unsupported {
+                    path: p(),
+                    detail: "its pages are compressed or tiled: a movie still being written is read only with uncompressed strips".into(),
+                });
+            }
+            grow_state = Some(g);
+        }
+        while let Some(at) = (!growing)
+            .then(|| walker.next_ifd(&mut s.ifd))
+            .transpose()
+            .map_err(conv)?
+            .flatten()
+        {
             let this = ifd_index;
             ifd_index += 1;
             if this == 0 {
@@ -332,7 +443,7 @@ impl TiffSource {
                 data: PageData::Contiguous(first),
                 ..
             }),
-        ) = (ifd_index, pages.first())
+        ) = (ifd_index, pages.first().filter(|_| !growing))
         {
             let first = *first;
             if let Some(n) = imagej_images(&description).filter(|&n| n > 1) {
@@ -391,6 +502,7 @@ impl TiffSource {
             pages: pages.into(),
             raw,
             coded,
+            growing: grow_state,
         })
     }
 
@@ -627,6 +739,8 @@ impl FrameSource for TiffSource {
             pages: self.pages.clone(),
             raw,
             coded,
+            // A fork reads the pages of now; the source itself grows.
+            growing: None,
         }))
     }
     fn width(&self) -> usize {
@@ -1051,6 +1165,83 @@ fn parse_page(
         },
     };
     Ok(Some((format, data)))
+}
+
+/// A walk's error as an [`IoError`] naming the file.
+fn parse_err(path: &Path, e: ParseError) -> IoError {
+    let p = || path.to_path_buf();
+    match e {
+        ParseError::NotTiff => IoError::NotTiff { path: p() },
+        ParseError::Truncated(detail) => IoError::Truncated { path: p(), detail },
+        ParseError::Corrupt(detail) => IoError::Corrupt { path: p(), detail },
+        ParseError::Unsupported(detail) => IoError::Unsupported { path: p(), detail },
+        ParseError::TooLarge { width, height } => IoError::TooLarge {
+            path: p(),
+            width,
+            height,
+        },
+        ParseError::Io(err) => IoError::Read { path: p(), err },
+    }
+}
+
+/// Walks on through the directories of a growing file of `len` bytes,
+/// appending its complete pages (`have` before them) to `pages`; stops,
+/// with `g` where the next look begins, at the first directory or pixels
+/// not all in the file yet, or at the end of the chain (`g.closed` if the
+/// writer linked ahead before).
+fn walk_growing(
+    w: &mut Walker<'_>,
+    s: &mut Scratch,
+    g: &mut Growing,
+    have: usize,
+    len: u64,
+    format: Format,
+    pages: &mut Vec<Page>,
+) -> Result<(), ParseError> {
+    let first = pages.len();
+    loop {
+        let next = w.next_offset();
+        if next == 0 {
+            g.closed = g.linked_ahead;
+            return Ok(());
+        }
+        if next <= g.last_ifd_at {
+            return Err(ParseError::Corrupt(format!(
+                "directory {} at byte {next} lies before the one before it (byte {}): not a file being appended to",
+                g.index, g.last_ifd_at
+            )));
+        }
+        if next >= len {
+            g.linked_ahead = true;
+            return Ok(());
+        }
+        let at = match w.next_ifd(&mut s.ifd) {
+            Ok(Some(at)) => at,
+            Ok(None) => return Ok(()),
+            Err(ParseError::Truncated(_)) => return Ok(()),
+            Err(e) => return Err(e),
+        };
+        let k = have + pages.len() - first;
+        match parse_page(w, s, k, len) {
+            Ok(Some((f, data))) => {
+                if f != format {
+                    return Err(ParseError::Corrupt(format!(
+                        "page {k} is {} but page 0 is {}",
+                        format_name(f.width, f.height, f.sample),
+                        format_name(format.width, format.height, format.sample)
+                    )));
+                }
+                pages.push(Page { ifd: g.index, data });
+            }
+            Ok(None) => {} // a thumbnail
+            // Its pixels (or a tag's values) are not all written yet.
+            Err(ParseError::Truncated(_)) => return Ok(()),
+            Err(e) => return Err(e),
+        }
+        g.index += 1;
+        g.last_ifd_at = at;
+        g.next_field_at = w.next_field_at;
+    }
 }
 
 fn truncated(page: usize, end: u64, len: u64) -> ParseError {

@@ -1480,7 +1480,54 @@ pub fn localize_with_edge_sigma<S, K>(
     cfg: &LocalizeConfig,
     edge_sigma: Option<Option<f64>>,
     sink: &mut K,
+    progress: impl FnMut(usize, usize),
+) -> Result<Summary, PipelineError>
+where
+    S: FrameSource,
+    K: LocSink,
+    K::Error: std::fmt::Display,
+{
+    let span = Span {
+        end: source.len(),
+        edge_sigma,
+        ..Span::default()
+    };
+    localize_span(source, cam, cfg, span, sink, progress, |_, _| Ok(()))
+}
+
+/// Which frames a run localizes, and what an earlier part of it did: a
+/// resumed run starts at `before.frames`, a live one (a movie still being
+/// written) localizes the frames in so far, piece by piece.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Span {
+    /// The run so far (its counts carry on; `frames` is where this part
+    /// starts). Default: nothing done, start at frame 0.
+    pub before: Summary,
+    /// One past the last frame to localize (≤ the source's length; with a
+    /// temporal background, frames up to `end + half_window` must be in the
+    /// source, or `end` must be its length, for the window to be the
+    /// finished movie's).
+    pub end: usize,
+    /// σ (px) for edge fits, as in [`localize_with_edge_sigma`] (None: measured here).
+    pub edge_sigma: Option<Option<f64>>,
+}
+
+/// Localizes frames `span.before.frames..span.end` of `source` (rows carry
+/// the source's own frame numbers) into `sink`, in frame order;
+/// `after_frame(sink, summary)` is called after each frame's rows are in
+/// the sink with the run's counts so far (a resumable run checkpoints
+/// there; its error stops the run). The result is the whole run's
+/// summary (`before`'s counts plus this part's). Every frame's table is
+/// the one a run over the whole source gives: fits do not depend on which
+/// worker, block or part a frame falls in.
+pub fn localize_span<S, K>(
+    source: &mut S,
+    cam: &CameraRoi,
+    cfg: &LocalizeConfig,
+    span: Span,
+    sink: &mut K,
     mut progress: impl FnMut(usize, usize),
+    mut after_frame: impl FnMut(&mut K, &Summary) -> Result<(), String>,
 ) -> Result<Summary, PipelineError>
 where
     S: FrameSource,
@@ -1489,6 +1536,14 @@ where
 {
     cfg.validate()?;
     let (w, h, n) = (source.width(), source.height(), source.len());
+    let (start, end) = (span.before.frames, span.end);
+    if start > end || end > n {
+        return Err(PipelineError::Config(format!(
+            "frames {}..{end} asked of a movie of {n} frames (internal error)",
+            start + 1
+        )));
+    }
+    let edge_sigma = span.edge_sigma;
     if cam.width != w || cam.height != h {
         return Err(PipelineError::Config(format!(
             "camera region is {}×{} px but the movie is {w}×{h} px",
@@ -1538,12 +1593,16 @@ where
     let mut forks: Vec<Option<Box<dyn FrameSource>>> = (1..workers).map(|_| source.fork()).collect();
     forks.push(None); // the last worker reads the source itself
     let shared = std::sync::Mutex::new(source);
-    let next_frame = std::sync::atomic::AtomicUsize::new(0);
+    let next_frame = std::sync::atomic::AtomicUsize::new(start);
     let temporal_half = match cfg.background {
         BackgroundMode::Temporal { half_window } => Some(half_window),
         _ => None,
     };
-    let mut summary = Summary::default();
+    let mut summary = Summary {
+        seconds: 0.0,
+        stages: StageTimes::default(),
+        ..span.before
+    };
     let mut first_error: Option<PipelineError> = None;
     std::thread::scope(|scope| {
         let mut handles = Vec::new();
@@ -1573,9 +1632,9 @@ where
                     i += 1;
                     if i >= block_end {
                         i = next_frame.fetch_add(block, std::sync::atomic::Ordering::Relaxed);
-                        block_end = (i + block).min(n);
+                        block_end = (i + block).min(end);
                     }
-                    if i >= n {
+                    if i >= end {
                         break;
                     }
                     let t = std::time::Instant::now();
@@ -1600,7 +1659,7 @@ where
                         Ok(v) => v,
                         Err((k, e)) => {
                             // The others stop too.
-                            next_frame.store(n, std::sync::atomic::Ordering::Relaxed);
+                            next_frame.store(end, std::sync::atomic::Ordering::Relaxed);
                             failure = Some(PipelineError::Frame { index: k, err: e });
                             break;
                         }
@@ -1641,7 +1700,7 @@ where
         drop(res_tx);
         // Ordered writer on this thread.
         let mut pending: BTreeMap<usize, Vec<Localization>> = BTreeMap::new();
-        let mut next = 0usize;
+        let mut next = start;
         for (i, locs) in res_rx.iter().flatten() {
             pending.insert(i, locs);
             while let Some(locs) = pending.remove(&next) {
@@ -1663,6 +1722,12 @@ where
                 summary.localizations += locs.len();
                 summary.stages.write += tw.elapsed().as_secs_f64();
                 next += 1;
+                summary.frames = next;
+                if first_error.is_none() {
+                    if let Err(e) = after_frame(sink, &summary) {
+                        first_error = Some(PipelineError::Sink(e));
+                    }
+                }
                 progress(next, summary.localizations);
             }
             if first_error.is_some() {
@@ -1690,9 +1755,9 @@ where
     if let Some(e) = first_error {
         return Err(e);
     }
-    if summary.frames != n {
+    if summary.frames != end {
         return Err(PipelineError::Config(format!(
-            "only {} of {n} frames were localized (internal error); the output is incomplete",
+            "only {} of {end} frames were localized (internal error); the output is incomplete",
             summary.frames
         )));
     }
