@@ -923,7 +923,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         record.set("resumed_at_frame", c.frames_done + 1);
     }
     if a.follow {
-        record.set("followed_s_after_last_frame", lag_s);
+        record.set("live_end_s_after_last_frame_seen", lag_s);
     }
     record.write(&record_path)?;
     let dropped = s.localizations - s.converged;

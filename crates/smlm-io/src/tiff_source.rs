@@ -127,11 +127,17 @@ struct Growing {
     /// (an appending writer puts each after the one before).
     index: usize,
     last_ifd_at: u64,
-    /// A directory's next offset has pointed past the end of the file (its
-    /// writer links the next directory before writing it, as Micro-Manager
-    /// and smlm do, and zeroes the last link when it closes the file).
-    linked_ahead: bool,
-    /// That writer closed the file: the last link was zeroed.
+    /// A look ended at a link to a directory not (all) written yet: the
+    /// writer links each directory to the next before writing it, as
+    /// Micro-Manager and smlm do, and zeroes the last link when it closes
+    /// the file.
+    ahead_seen: bool,
+    /// The last look ended at a zero link, and a zero link was later
+    /// linked on (libtiff's way: the chain ends at the newest directory
+    /// while the file grows, so a zero link does not mark the end).
+    zero_seen: bool,
+    zero_then_grew: bool,
+    /// A writer that links ahead has zeroed the last link: it closed the file.
     closed: bool,
 }
 
@@ -300,7 +306,9 @@ impl TiffSource {
     /// complete pages become frames. `closed` is true once the writer has
     /// closed the file, which is known for writers that link each
     /// directory to the next before writing it and zero the last link at
-    /// the end (Micro-Manager's, smlm's); for others it stays false.
+    /// the end (Micro-Manager's, smlm's), once a look has found such a link;
+    /// for others (libtiff's), and for a file complete when opened, it
+    /// stays false.
     pub fn grow(&mut self) -> Result<Growth, IoError> {
         let Some(mut g) = self.growing else {
             return Ok(Growth {
@@ -388,7 +396,9 @@ impl TiffSource {
                 next_field_at: walker.next_field_at,
                 index: 1,
                 last_ifd_at: at,
-                linked_ahead: false,
+                ahead_seen: false,
+                zero_seen: false,
+                zero_then_grew: false,
                 closed: false,
             };
             walk_growing(&mut walker, &mut s, &mut g, 1, len, f, &mut pages).map_err(conv)?;
@@ -1188,7 +1198,7 @@ fn parse_err(path: &Path, e: ParseError) -> IoError {
 /// appending its complete pages (`have` before them) to `pages`; stops,
 /// with `g` where the next look begins, at the first directory or pixels
 /// not all in the file yet, or at the end of the chain (`g.closed` if the
-/// writer linked ahead before).
+/// writer is one that links ahead: see [`Growing`]).
 fn walk_growing(
     w: &mut Walker<'_>,
     s: &mut Scratch,
@@ -1202,8 +1212,12 @@ fn walk_growing(
     loop {
         let next = w.next_offset();
         if next == 0 {
-            g.closed = g.linked_ahead;
+            g.zero_seen = true;
+            g.closed |= g.ahead_seen && !g.zero_then_grew;
             return Ok(());
+        }
+        if std::mem::take(&mut g.zero_seen) {
+            g.zero_then_grew = true;
         }
         if next <= g.last_ifd_at {
             return Err(ParseError::Corrupt(format!(
@@ -1212,13 +1226,16 @@ fn walk_growing(
             )));
         }
         if next >= len {
-            g.linked_ahead = true;
+            g.ahead_seen = true;
             return Ok(());
         }
         let at = match w.next_ifd(&mut s.ifd) {
             Ok(Some(at)) => at,
             Ok(None) => return Ok(()),
-            Err(ParseError::Truncated(_)) => return Ok(()),
+            Err(ParseError::Truncated(_)) => {
+                g.ahead_seen = true;
+                return Ok(());
+            }
             Err(e) => return Err(e),
         };
         let k = have + pages.len() - first;
@@ -1235,7 +1252,10 @@ fn walk_growing(
             }
             Ok(None) => {} // a thumbnail
             // Its pixels (or a tag's values) are not all written yet.
-            Err(ParseError::Truncated(_)) => return Ok(()),
+            Err(ParseError::Truncated(_)) => {
+                g.ahead_seen = true;
+                return Ok(());
+            }
             Err(e) => return Err(e),
         }
         g.index += 1;
