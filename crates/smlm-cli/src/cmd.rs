@@ -900,8 +900,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         pixel_size_nm,
     };
     sink.complete(&a.out, Some(meta))?;
-    std::fs::remove_file(&paths.sidecar)
-        .with_context(|| format!("cannot remove {}", paths.sidecar.display()))?;
+    std::fs::remove_file(&paths.sidecar).with_context(|| format!("cannot remove {}", paths.sidecar.display()))?;
     let mode = if a.uncorrected {
         "uncorrected"
     } else if cam.uniform {

@@ -252,10 +252,7 @@ impl FrameSource for Prefix {
     }
     fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
         if index >= self.len() {
-            return Err(FrameError::OutOfRange {
-                index,
-                len: self.len(),
-            });
+            return Err(FrameError::OutOfRange { index, len: self.len() });
         }
         self.inner.read(index, out)
     }

@@ -62,7 +62,16 @@ fn simulate(dir: &Path, size: &str, frames: usize, seed: u64, spacing_px: u32) {
 
 /// `localize MOVIE --camera CAM --pixel-size 70 --out OUT` and `extra`.
 fn args<'a>(movie: &'a Path, cam: &'a Path, out: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
-    let mut v = vec!["localize", p(movie), "--camera", p(cam), "--pixel-size", "70", "--out", p(out)];
+    let mut v = vec![
+        "localize",
+        p(movie),
+        "--camera",
+        p(cam),
+        "--pixel-size",
+        "70",
+        "--out",
+        p(out),
+    ];
     v.extend_from_slice(extra);
     v
 }
@@ -125,7 +134,12 @@ fn runs_killed_or_stopped_at_several_points_resume_to_the_uninterrupted_table() 
     // the kill lands mid-run); the resumed runs may use other threads.
     for (i, blocks) in [1u64, 4, 9].into_iter().enumerate() {
         let out = t.path().join(format!("k{i}.csv"));
-        let o = stop_after(&args(&movie, &cam, &out, &["--threads", "1"]), &out, blocks * 256, libc::SIGKILL);
+        let o = stop_after(
+            &args(&movie, &cam, &out, &["--threads", "1"]),
+            &out,
+            blocks * 256,
+            libc::SIGKILL,
+        );
         assert!(!o.status.success());
         assert!(out.with_extension("partial.csv").exists() && !out.exists());
         // Without --resume a partial run is not overwritten.
@@ -153,12 +167,21 @@ fn runs_killed_or_stopped_at_several_points_resume_to_the_uninterrupted_table() 
     );
     assert!(!o.status.success());
     ok(&args(&movie, &cam, &out, &["--resume"]));
-    assert_eq!(std::fs::read(&out).unwrap(), expect, "interrupted, resumed, killed, resumed");
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        expect,
+        "interrupted, resumed, killed, resumed"
+    );
     // An HDF5 table too (its partial rows are binary, converted at the end).
     let h5 = t.path().join("whole.hdf5");
     ok(&args(&movie, &cam, &h5, &[]));
     let out = t.path().join("k.hdf5");
-    stop_after(&args(&movie, &cam, &out, &["--threads", "1"]), &out, 1024, libc::SIGKILL);
+    stop_after(
+        &args(&movie, &cam, &out, &["--threads", "1"]),
+        &out,
+        1024,
+        libc::SIGKILL,
+    );
     assert!(out.with_extension("partial.rows").exists());
     ok(&args(&movie, &cam, &out, &["--resume"]));
     assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&h5).unwrap());
@@ -173,9 +196,18 @@ fn resume_refuses_other_options_and_another_movie() {
     let (movie, cam) = (a.join("movie.tif"), a.join("camera"));
     let out = t.path().join("o.csv");
     stop_after(&args(&movie, &cam, &out, &["--threads", "1"]), &out, 256, libc::SIGKILL);
-    fails(&args(&movie, &cam, &out, &["--resume", "--threshold", "6"]), "--threshold");
-    fails(&args(&movie, &cam, &out, &["--resume", "--estimator", "wls"]), "--estimator");
-    fails(&args(&movie, &cam, &out, &["--resume", "--edge-sigma", "1.4"]), "--edge-sigma");
+    fails(
+        &args(&movie, &cam, &out, &["--resume", "--threshold", "6"]),
+        "--threshold",
+    );
+    fails(
+        &args(&movie, &cam, &out, &["--resume", "--estimator", "wls"]),
+        "--estimator",
+    );
+    fails(
+        &args(&movie, &cam, &out, &["--resume", "--edge-sigma", "1.4"]),
+        "--edge-sigma",
+    );
     fails(&args(&b.join("movie.tif"), &cam, &out, &["--resume"]), "movie");
     // Refusals leave the partial run as it was: it still resumes.
     ok(&args(&movie, &cam, &out, &["--resume", "--threads", "2"]));

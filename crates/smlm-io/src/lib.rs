@@ -17,9 +17,9 @@ pub mod camera_dir;
 pub mod columns;
 mod error;
 pub mod ome;
-pub mod partial;
 #[cfg(feature = "parquet")]
 pub mod parquet_table;
+pub mod partial;
 pub mod picasso_hdf5;
 pub mod psf_file;
 pub mod record;
@@ -34,9 +34,9 @@ pub use atomic::AtomicFile;
 pub use camera_dir::{load_camera, read_camera_toml, write_camera, write_camera_toml, CameraToml};
 pub use error::IoError;
 pub use ome::MovieMetadata;
-pub use partial::{Checkpoint, PartialPaths, PartialTable};
 #[cfg(feature = "parquet")]
 pub use parquet_table::{read_parquet_table, ParquetLocWriter};
+pub use partial::{Checkpoint, PartialPaths, PartialTable};
 pub use picasso_hdf5::{
     read_picasso_hdf5, read_sidecar, write_picasso_hdf5, write_picasso_hdf5_merged, PicassoHdf5Writer, PicassoMeta,
 };

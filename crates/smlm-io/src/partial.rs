@@ -313,7 +313,9 @@ impl PartialTable {
     /// sidecar first, so that a kill in between leaves no stale checkpoint.
     pub fn complete(mut self, out: &Path, meta: Option<PicassoMeta>) -> Result<(), IoError> {
         self.flush()?;
-        let PartialTable { path, file, kind, cols, .. } = self;
+        let PartialTable {
+            path, file, kind, cols, ..
+        } = self;
         drop(file);
         match kind {
             Kind::Csv => std::fs::rename(&path, out).map_err(|err| IoError::Write {
@@ -361,7 +363,14 @@ impl LocSink for PartialTable {
     fn push(&mut self, loc: &Localization) -> Result<(), IoError> {
         let before = self.buf.len();
         match self.kind {
-            Kind::Csv => put_loc_row(&mut self.buf, self.rows + 1, loc, self.cols.three_d, self.cols.group_size, None),
+            Kind::Csv => put_loc_row(
+                &mut self.buf,
+                self.rows + 1,
+                loc,
+                self.cols.three_d,
+                self.cols.group_size,
+                None,
+            ),
             Kind::Rows => encode_row(&mut self.buf, loc),
         }
         self.bytes += (self.buf.len() - before) as u64;
@@ -401,12 +410,7 @@ fn encode_row(b: &mut Vec<u8>, l: &Localization) {
         b.extend_from_slice(&v.to_le_bytes());
     }
     b.extend_from_slice(&(l.dof as u64).to_le_bytes());
-    for v in [
-        l.iterations,
-        u32::from(l.status.code()),
-        l.saturated_px,
-        l.group_size,
-    ] {
+    for v in [l.iterations, u32::from(l.status.code()), l.saturated_px, l.group_size] {
         b.extend_from_slice(&v.to_le_bytes());
     }
 }

@@ -236,56 +236,56 @@ pub(crate) fn put_loc_row(
     group_size: bool,
     merged: Option<(u32, usize)>,
 ) {
-        put_uint(b, id);
+    put_uint(b, id);
+    b.push(b',');
+    put_uint(b, loc.frame as u64 + 1);
+    // 3-D tables add z after y and its errors after the lateral ones.
+    let z = three_d;
+    for (v, d, on) in [
+        (loc.x_nm, NM_DECIMALS, true),
+        (loc.y_nm, NM_DECIMALS, true),
+        (loc.z_nm, NM_DECIMALS, z),
+        (loc.sigma_nm, NM_DECIMALS, true),
+        (loc.photons, NM_DECIMALS, true),
+        (loc.background, NM_DECIMALS, true),
+        (loc.bkgstd, NM_DECIMALS, true),
+        (loc.uncertainty_nm(), NM_DECIMALS, true),
+        (loc.unc_x_nm, NM_DECIMALS, true),
+        (loc.unc_y_nm, NM_DECIMALS, true),
+        (loc.unc_z_nm, NM_DECIMALS, z),
+        (loc.crlb_x_nm, NM_DECIMALS, true),
+        (loc.crlb_y_nm, NM_DECIMALS, true),
+        (loc.crlb_z_nm, NM_DECIMALS, z),
+        (loc.unc_photons, NM_DECIMALS, true),
+        (loc.snr, STAT_DECIMALS, true),
+        (loc.chi2, STAT_DECIMALS, true),
+    ] {
+        if on {
+            b.push(b',');
+            put_fixed(b, v, d);
+        }
+    }
+    b.push(b',');
+    put_uint(b, loc.dof as u64);
+    b.push(b',');
+    put_uint(b, u64::from(loc.iterations));
+    b.push(b',');
+    put_uint(b, u64::from(loc.status.code()));
+    b.push(b',');
+    put_uint(b, u64::from(loc.saturated_px));
+    if group_size {
+        b.push(b',');
+        put_uint(b, u64::from(loc.group_size));
+    }
+    if let Some((n, last)) = merged {
+        b.push(b',');
+        put_uint(b, u64::from(n));
         b.push(b',');
         put_uint(b, loc.frame as u64 + 1);
-        // 3-D tables add z after y and its errors after the lateral ones.
-        let z = three_d;
-        for (v, d, on) in [
-            (loc.x_nm, NM_DECIMALS, true),
-            (loc.y_nm, NM_DECIMALS, true),
-            (loc.z_nm, NM_DECIMALS, z),
-            (loc.sigma_nm, NM_DECIMALS, true),
-            (loc.photons, NM_DECIMALS, true),
-            (loc.background, NM_DECIMALS, true),
-            (loc.bkgstd, NM_DECIMALS, true),
-            (loc.uncertainty_nm(), NM_DECIMALS, true),
-            (loc.unc_x_nm, NM_DECIMALS, true),
-            (loc.unc_y_nm, NM_DECIMALS, true),
-            (loc.unc_z_nm, NM_DECIMALS, z),
-            (loc.crlb_x_nm, NM_DECIMALS, true),
-            (loc.crlb_y_nm, NM_DECIMALS, true),
-            (loc.crlb_z_nm, NM_DECIMALS, z),
-            (loc.unc_photons, NM_DECIMALS, true),
-            (loc.snr, STAT_DECIMALS, true),
-            (loc.chi2, STAT_DECIMALS, true),
-        ] {
-            if on {
-                b.push(b',');
-                put_fixed(b, v, d);
-            }
-        }
         b.push(b',');
-        put_uint(b, loc.dof as u64);
-        b.push(b',');
-        put_uint(b, u64::from(loc.iterations));
-        b.push(b',');
-        put_uint(b, u64::from(loc.status.code()));
-        b.push(b',');
-        put_uint(b, u64::from(loc.saturated_px));
-        if group_size {
-            b.push(b',');
-            put_uint(b, u64::from(loc.group_size));
-        }
-        if let Some((n, last)) = merged {
-            b.push(b',');
-            put_uint(b, u64::from(n));
-            b.push(b',');
-            put_uint(b, loc.frame as u64 + 1);
-            b.push(b',');
-            put_uint(b, last as u64 + 1);
-        }
-        b.push(b'\n');
+        put_uint(b, last as u64 + 1);
+    }
+    b.push(b'\n');
 }
 
 /// Writes a ground-truth table (frames 1-based), atomically.

@@ -325,7 +325,8 @@ impl TiffSource {
         };
         let len = file.metadata().map_err(|err| IoError::Read { path: p(), err })?.len();
         let conv = |e: ParseError| parse_err(&self.path, e);
-        let mut walker = match Walker::resume(Bytes::File(file), len, (self.order, self.big), g.next_field_at, g.index) {
+        let mut walker = match Walker::resume(Bytes::File(file), len, (self.order, self.big), g.next_field_at, g.index)
+        {
             Ok(w) => w,
             Err(ParseError::Truncated(detail)) => return Err(IoError::Truncated { path: p(), detail }),
             Err(e) => return Err(conv(e)),

@@ -11,9 +11,7 @@ use smlm_io::{StackWriter, TiffSource};
 fn stack(path: &std::path::Path, n: usize) -> Vec<Vec<u16>> {
     let mut w = StackWriter::create(path, 16, 8, n).unwrap();
     w.set_description("a live acquisition").unwrap();
-    let frames: Vec<Vec<u16>> = (0..n)
-        .map(|k| (0..128).map(|i| (7 * k + i) as u16).collect())
-        .collect();
+    let frames: Vec<Vec<u16>> = (0..n).map(|k| (0..128).map(|i| (7 * k + i) as u16).collect()).collect();
     for f in &frames {
         w.push_u16(f).unwrap();
     }
@@ -73,5 +71,11 @@ fn a_growing_file_shows_its_complete_pages_and_then_the_rest() {
     // A complete file opened this way has all its frames, but whether its
     // writer is done cannot be told from the file alone (--follow waits --idle).
     let mut g = TiffSource::open_growing(&full).unwrap();
-    assert_eq!(g.grow().unwrap(), smlm_io::tiff_source::Growth { frames: 6, closed: false });
+    assert_eq!(
+        g.grow().unwrap(),
+        smlm_io::tiff_source::Growth {
+            frames: 6,
+            closed: false
+        }
+    );
 }
