@@ -846,7 +846,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     let show = |f: usize, total: usize, l: usize| {
         pb.set_length(total as u64);
         pb.set_position(f as u64);
-        if f % 16 == 0 {
+        if f.is_multiple_of(16) {
             let secs = pb.elapsed().as_secs_f64().max(1e-9);
             pb.set_message(format!(
                 "· {l} localizations · {:.0} frames/s",

@@ -25,21 +25,13 @@ fn a_growing_file_shows_its_complete_pages_and_then_the_rest() {
     let full = t.path().join("full.tif");
     let frames = stack(&full, 6);
     let bytes = std::fs::read(&full).unwrap();
-    // Where each page ends (its directory, tags and pixels all written):
-    // directories are 8 + 12·e + 4 bytes, page 0's with its description.
-    let mut ends = Vec::new();
-    let mut s = TiffSource::open(&full).unwrap();
     let mut buf = vec![0u16; 128];
-    for k in 0..6 {
-        assert!(s.read_u16(k, &mut buf).unwrap());
-        assert_eq!(buf, frames[k]);
-    }
-    let page = bytes.len() / 6; // about one page
-    for cut in (1..6).map(|k| k * page - 100).chain((1..6).map(|k| k * page + 3)) {
-        ends.push(cut);
-    }
+    // Cuts through directories and pixels of every page (one page is about
+    // a sixth of the file).
+    let page = bytes.len() / 6;
+    let cuts = (1..6).map(|k| k * page - 100).chain((1..6).map(|k| k * page + 3));
     let live = t.path().join("live.tif");
-    for &cut in &ends {
+    for cut in cuts {
         std::fs::write(&live, &bytes[..cut]).unwrap();
         let mut g = match TiffSource::open_growing(&live) {
             Ok(g) => g,
@@ -50,7 +42,7 @@ fn a_growing_file_shows_its_complete_pages_and_then_the_rest() {
             }
         };
         let n0 = g.len();
-        assert!(n0 >= 1 && n0 < 6, "cut {cut}: {n0} frames");
+        assert!((1..6).contains(&n0), "cut {cut}: {n0} frames");
         for (k, f) in frames.iter().enumerate().take(n0) {
             assert!(g.read_u16(k, &mut buf).unwrap());
             assert_eq!(&buf, f, "cut {cut}, frame {k}");
