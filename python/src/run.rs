@@ -153,6 +153,11 @@ fn setup(
     let Command::Localize(a) = parse(argv, "localize")? else {
         return Err(value("internal: not a localize command"));
     };
+    if a.resume || a.follow {
+        return Err(value(
+            "resume= and follow= are options of the smlm command, which writes its table to a file; smlm.localize returns the table in memory",
+        ));
+    }
     let ps = match (a.pixel_size, &path) {
         (Some(p), _) => p,
         (None, Some(_)) => smlm_cli::cmd::pixel_size(&a).map_err(from_anyhow)?.0,
@@ -233,7 +238,7 @@ pub fn localize(
     let edge = if _edge_sigma_free {
         Some(None)
     } else {
-        _edge_sigma.map(Some)
+        a.edge_sigma.or(_edge_sigma).map(Some)
     };
     let mut prog = Progress {
         cb: progress,

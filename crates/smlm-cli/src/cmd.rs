@@ -636,6 +636,11 @@ pub fn camera_roi(
 /// The pipeline's settings from `smlm localize`'s options at a pixel size
 /// (nm), checked (the Python package builds its runs with this too).
 pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeConfig> {
+    if let Some(s) = a.edge_sigma {
+        if !(s > 0.0 && s <= 12.0) {
+            bail!("--edge-sigma must be a PSF σ of more than 0 and at most 12 px, got {s}");
+        }
+    }
     // A 3-D calibration gives the PSF's width: detection and start at the
     // middle of its range, ROIs for its widest spot (and, for a spline,
     // within its extent: beyond, it is 0).
@@ -691,11 +696,6 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         return split_cmd::localize_split(a);
     }
     check_output(&a.out, &a.movie, &a.camera)?;
-    if let Some(s) = a.edge_sigma {
-        if !(s > 0.0 && s <= 12.0) {
-            bail!("--edge-sigma must be a PSF σ of more than 0 and at most 12 px, got {s}");
-        }
-    }
     if a.follow && !(a.idle > 0.0 && a.idle.is_finite()) {
         bail!("--idle must be a positive number of seconds, got {}", a.idle);
     }

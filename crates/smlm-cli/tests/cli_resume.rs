@@ -209,6 +209,16 @@ fn resume_refuses_other_options_and_another_movie() {
         "--edge-sigma",
     );
     fails(&args(&b.join("movie.tif"), &cam, &out, &["--resume"]), "movie");
+    fails(
+        &args(&movie, &cam, &t.path().join("e.csv"), &["--edge-sigma", "0"]),
+        "--edge-sigma",
+    );
+    // A live movie that never appears: a clean error after --idle.
+    let never = t.path().join("never.tif");
+    fails(
+        &args(&never, &cam, &t.path().join("n.csv"), &["--follow", "--idle", "0.2"]),
+        "never.tif",
+    );
     // Refusals leave the partial run as it was: it still resumes.
     ok(&args(&movie, &cam, &out, &["--resume", "--threads", "2"]));
     let whole = t.path().join("whole.csv");
