@@ -42,10 +42,13 @@ fn p(path: &Path) -> &str {
 }
 
 fn simulate(dir: &Path, size: &str, frames: usize, seed: u64, spacing_px: u32) {
+    simulate_with(dir, size, frames, seed, &["--spacing", &spacing_px.to_string()]);
+}
+
+fn simulate_with(dir: &Path, size: &str, frames: usize, seed: u64, extra: &[&str]) {
     let frames = frames.to_string();
-    let spacing = spacing_px.to_string();
     let seed = seed.to_string();
-    ok(&[
+    let mut a = vec![
         "simulate",
         "--out",
         p(dir),
@@ -55,9 +58,9 @@ fn simulate(dir: &Path, size: &str, frames: usize, seed: u64, spacing_px: u32) {
         &frames,
         "--seed",
         &seed,
-        "--spacing",
-        &spacing,
-    ]);
+    ];
+    a.extend_from_slice(extra);
+    ok(&a);
 }
 
 /// `localize MOVIE --camera CAM --pixel-size 70 --out OUT` and `extra`.
@@ -172,6 +175,29 @@ fn runs_killed_or_stopped_at_several_points_resume_to_the_uninterrupted_table() 
         expect,
         "interrupted, resumed, killed, resumed"
     );
+    // A temporal background: the resumed run fills its window from the
+    // frames before the one it starts at (a SIGINT stops at any frame, not
+    // at a block of 256).
+    let rnd = t.path().join("rnd");
+    simulate_with(&rnd, "64x64", 3000, 4, &["--layout", "random"]);
+    let (rmovie, rcam) = (rnd.join("movie.tif"), rnd.join("camera"));
+    let tb = ["--background", "temporal:5"];
+    let whole_t = t.path().join("whole-t.csv");
+    ok(&args(&rmovie, &rcam, &whole_t, &tb));
+    let out = t.path().join("t.csv");
+    let o = stop_after(
+        &args(&rmovie, &rcam, &out, &["--background", "temporal:5", "--threads", "1"]),
+        &out,
+        700,
+        libc::SIGINT,
+    );
+    assert_eq!(o.status.code(), Some(130));
+    let mut resume = tb.to_vec();
+    resume.push("--resume");
+    ok(&args(&rmovie, &rcam, &out, &resume));
+    let expect_t = std::fs::read(&whole_t).unwrap();
+    assert!(expect_t.len() > 100_000, "the temporal run finds emitters");
+    assert_eq!(std::fs::read(&out).unwrap(), expect_t, "temporal background");
     // An HDF5 table too (its partial rows are binary, converted at the end).
     let h5 = t.path().join("whole.hdf5");
     ok(&args(&movie, &cam, &h5, &[]));
@@ -352,7 +378,15 @@ fn record_value(rec: &Path, key: &str) -> String {
 /// Follows a movie written at `fps` while it runs; returns the seconds from
 /// the last frame written to the end of the run, after checking the table
 /// against a run on the finished file with the same edge σ.
-fn follow_case(t: &Path, sim: &Path, name: &str, fps: f64, big: bool, link: Link, extra: &[&str]) -> f64 {
+fn follow_case(
+    t: &Path,
+    sim: &Path,
+    name: &str,
+    (fps, frames): (f64, usize),
+    big: bool,
+    link: Link,
+    extra: &[&str],
+) -> f64 {
     let (movie, cam) = (sim.join("movie.tif"), sim.join("camera"));
     let live: PathBuf = t.join(format!("{name}.tif"));
     let out = t.join(format!("{name}-live.csv"));
@@ -366,11 +400,16 @@ fn follow_case(t: &Path, sim: &Path, name: &str, fps: f64, big: bool, link: Link
     assert!(o.status.success(), "{err}");
     // The run on the finished file, with the σ the live run measured on its
     // first 64 frames, gives the same table.
+    // (No σ where edge fits keep σ free, as with a temporal background.)
     let sigma = record_value(&out.with_extension("yaml"), "edge_sigma_px");
     let done = t.join(format!("{name}-finished.csv"));
-    ok(&args(&live, &cam, &done, &["--edge-sigma", &sigma]));
+    let mut again: Vec<&str> = extra.iter().copied().filter(|&x| x != "--idle" && x != "1").collect();
+    if sigma != ".nan" {
+        again.extend(["--edge-sigma", &sigma]);
+    }
+    ok(&args(&live, &cam, &done, &again));
     assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&done).unwrap(), "{name}");
-    assert_eq!(record_value(&out.with_extension("yaml"), "Frames"), "400");
+    assert_eq!(record_value(&out.with_extension("yaml"), "Frames"), frames.to_string());
     println!("{name}: --follow ended {lag:.2} s after the last frame was written ({err})");
     lag
 }
@@ -382,7 +421,28 @@ fn follow_localizes_a_movie_while_it_is_written() {
     // 512² px at 200 frames/s for 2 s, ~90 emitters per frame.
     simulate(&sim, "512x512", 400, 5, 48);
     // A writer that marks the end (Micro-Manager's way): no idle wait.
-    follow_case(t.path(), &sim, "ahead", 200.0, false, Link::Ahead, &[]);
+    follow_case(t.path(), &sim, "ahead", (200.0, 400), false, Link::Ahead, &[]);
     // One that does not, in BigTIFF: the run ends after --idle 1.
-    follow_case(t.path(), &sim, "idle", 200.0, true, Link::OnWrite, &["--idle", "1"]);
+    follow_case(
+        t.path(),
+        &sim,
+        "idle",
+        (200.0, 400),
+        true,
+        Link::OnWrite,
+        &["--idle", "1"],
+    );
+    // A temporal background: each frame waits for the 5 after it, the last
+    // ones for the end of the movie.
+    let rnd = t.path().join("rnd");
+    simulate_with(&rnd, "64x64", 600, 3, &["--layout", "random"]);
+    follow_case(
+        t.path(),
+        &rnd,
+        "temporal",
+        (1000.0, 600),
+        false,
+        Link::Ahead,
+        &["--background", "temporal:5"],
+    );
 }
