@@ -44,10 +44,22 @@ pub(super) fn identity(
     .collect();
     let opt = |v: Option<String>| v.unwrap_or_else(|| "(default)".into());
     let mut v = vec![
-        ("the movie".to_string(), a.movie.display().to_string()),
+        (
+            "the movie".to_string(),
+            std::fs::canonicalize(&a.movie)
+                .unwrap_or_else(|_| a.movie.clone())
+                .display()
+                .to_string(),
+        ),
         ("the movie's first frame".into(), first_frame.to_string()),
         ("the camera maps".into(), hash_files(&cam_files)?),
-        ("--camera".into(), a.camera.display().to_string()),
+        (
+            "--camera".into(),
+            std::fs::canonicalize(&a.camera)
+                .unwrap_or_else(|_| a.camera.clone())
+                .display()
+                .to_string(),
+        ),
         ("--uncorrected".into(), a.uncorrected.to_string()),
         ("--roi-origin".into(), format!("{},{}", origin.0, origin.1)),
         ("--pixel-size".into(), format!("{:?}", cfg.pixel_size_nm)),
