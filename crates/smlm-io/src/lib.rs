@@ -19,6 +19,7 @@ mod error;
 pub mod ome;
 #[cfg(feature = "parquet")]
 pub mod parquet_table;
+pub mod partial;
 pub mod picasso_hdf5;
 pub mod psf_file;
 pub mod record;
@@ -35,6 +36,7 @@ pub use error::IoError;
 pub use ome::MovieMetadata;
 #[cfg(feature = "parquet")]
 pub use parquet_table::{read_parquet_table, ParquetLocWriter};
+pub use partial::{Checkpoint, PartialPaths, PartialTable};
 pub use picasso_hdf5::{
     read_picasso_hdf5, read_sidecar, write_picasso_hdf5, write_picasso_hdf5_merged, PicassoHdf5Writer, PicassoMeta,
 };
