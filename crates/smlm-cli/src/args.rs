@@ -234,7 +234,11 @@ pub struct FilterArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct BenchArgs {
+    /// `bench soak`: a long run instead of the timed movie.
+    #[command(subcommand)]
+    pub command: Option<BenchCommand>,
     /// Working directory for the movie, maps, truth and results (kept).
     #[arg(long, default_value = "bench/data/bench")]
     pub dir: PathBuf,
@@ -255,6 +259,37 @@ pub struct BenchArgs {
     /// (0.5 and 2 emitters/µm², random positions).
     #[arg(long)]
     pub multi_emitter: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Soak: localize a long simulated movie (rendered as it is read, no
+    /// file) end to end, sampling resident memory and throughput over time
+    /// (DIR/soak.csv, DIR/soak.png).
+    Soak(SoakArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct SoakArgs {
+    #[arg(long, default_value_t = 100_000)]
+    pub frames: usize,
+    /// Frame side (px): frames are SIZE×SIZE.
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Emitters per frame (default 30 per 256×256 px).
+    #[arg(long)]
+    pub density: Option<f64>,
+    /// Directory for the table (locs.csv), its camera maps, soak.csv and soak.png.
+    #[arg(long, default_value = "bench/data/soak")]
+    pub out: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Sample memory and throughput every N frames (default: a hundredth of the run).
+    #[arg(long, value_name = "N")]
+    pub every: Option<usize>,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Args)]

@@ -27,6 +27,8 @@ macro_rules! outln {
 
 #[path = "split_cmd.rs"]
 mod split_cmd;
+#[path = "soak_cmd.rs"]
+mod soak_cmd;
 
 pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
@@ -707,6 +709,9 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     if n == 0 {
         bail!("{} has no frames in the chosen channel/slice", a.movie.display());
     }
+    // The maps are read once, here: the record names the maps the run used
+    // (their hash as read), even if the files are replaced during the run.
+    let maps_hash = camera_maps_hash(&a.camera)?;
     let (cam, roi, origin) = camera_region(
         &a.camera,
         (w, h),
@@ -715,6 +720,12 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         saturation_default,
         "movie",
     )?;
+    if camera_maps_hash(&a.camera)? != maps_hash {
+        bail!(
+            "the camera maps in {} changed while they were read; run again once they are complete",
+            a.camera.display()
+        );
+    }
     if is_float {
         check_offset_level(&mut *src, &roi, &a.movie)?;
     }
@@ -754,7 +765,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         &a,
         &cfg,
         (&pixel_size_from, &origin),
-        (mode, cam.unusable_px),
+        (mode, cam.unusable_px, &maps_hash),
         &roi,
         (w, h, n),
         &s,
@@ -801,18 +812,9 @@ fn note_unusable(cam: &Camera) {
     }
 }
 
-/// The run record of a localization (`<table stem>.yaml`).
-fn run_record(
-    a: &LocalizeArgs,
-    cfg: &LocalizeConfig,
-    (pixel_size_from, origin): (&str, &Origin),
-    (mode, unusable_px): (&str, usize),
-    roi: &smlm_core::CameraRoi,
-    (w, h, n): (usize, usize, usize),
-    s: &smlm_pipeline::Summary,
-) -> Result<smlm_io::Record> {
-    use smlm_io::record::{hash_files, Value};
-    let cam_files: Vec<_> = [
+/// A hash of the camera directory's files (camera.toml and the maps).
+fn camera_maps_hash(camera: &Path) -> Result<String> {
+    let files: Vec<_> = [
         "camera.toml",
         "offset.tif",
         "variance.tif",
@@ -820,8 +822,23 @@ fn run_record(
         "blemish.tif",
     ]
     .iter()
-    .map(|f| a.camera.join(f))
+    .map(|f| camera.join(f))
     .collect();
+    Ok(smlm_io::record::hash_files(&files)?)
+}
+
+/// The run record of a localization (`<table stem>.yaml`); `maps_hash`:
+/// [`camera_maps_hash`] when the maps were read.
+fn run_record(
+    a: &LocalizeArgs,
+    cfg: &LocalizeConfig,
+    (pixel_size_from, origin): (&str, &Origin),
+    (mode, unusable_px, maps_hash): (&str, usize, &str),
+    roi: &smlm_core::CameraRoi,
+    (w, h, n): (usize, usize, usize),
+    s: &smlm_pipeline::Summary,
+) -> Result<smlm_io::Record> {
+    use smlm_io::record::{hash_files, Value};
     let by_status = smlm_core::LocStatus::ALL
         .iter()
         .map(|st| (st.name().to_string(), Value::Int(s.count(*st) as u64)))
@@ -833,7 +850,7 @@ fn run_record(
         .set("movie", a.movie.display().to_string())
         .set("table", a.out.display().to_string())
         .set("camera", a.camera.display().to_string())
-        .set("camera_maps_hash", hash_files(&cam_files)?)
+        .set("camera_maps_hash", maps_hash)
         .set("correction", mode)
         .set("unusable_map_px", unusable_px)
         .set("roi_origin_px", format!("{x0},{y0}"))
@@ -1955,6 +1972,9 @@ fn advise(a: AdviseArgs) -> Result<()> {
 }
 
 fn bench(a: BenchArgs) -> Result<()> {
+    if let Some(BenchCommand::Soak(s)) = a.command {
+        return soak_cmd::soak(s);
+    }
     if a.frames == 0 || !(a.density > 0.0) {
         bail!("--frames and --density must be positive");
     }

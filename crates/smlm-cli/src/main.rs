@@ -77,6 +77,7 @@ fn main() -> ExitCode {
             one_line(&msg)
         );
     }));
+    install_fault_handlers();
     let cli = match args::parse() {
         Ok(c) => c,
         Err(code) => return code,
@@ -122,3 +123,30 @@ fn install_stop_handler() {
 
 #[cfg(not(unix))]
 fn install_stop_handler() {}
+
+/// A file-size limit (`ulimit -f`, RLIMIT_FSIZE) makes a write fail with
+/// EFBIG instead of killing the process with SIGXFSZ, so that the output
+/// error is one line and the temporary file is removed. A movie truncated
+/// under its memory map while a frame is being read (the race that the
+/// reader's per-frame length check leaves, see smlm-io `check_covered`)
+/// raises SIGBUS: one `error:` line instead of a crash.
+#[cfg(unix)]
+fn install_fault_handlers() {
+    extern "C" fn on_sigbus(_: libc::c_int) {
+        const MSG: &[u8] = b"error: an input file was truncated while it was being read (SIGBUS on its memory map): the run stopped; its output was not written (a temporary .NAME.tmp-* file may remain beside it)\n";
+        // SAFETY: write and _exit are async-signal-safe.
+        unsafe {
+            libc::write(2, MSG.as_ptr().cast(), MSG.len());
+            libc::_exit(1);
+        }
+    }
+    let handler = on_sigbus as extern "C" fn(libc::c_int) as libc::sighandler_t;
+    // SAFETY: ignoring a signal, and a handler that only writes and exits.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+        libc::signal(libc::SIGBUS, handler);
+    }
+}
+
+#[cfg(not(unix))]
+fn install_fault_handlers() {}

@@ -83,8 +83,40 @@ struct Page {
 
 /// Positioned reads or a memory map, for uncompressed pages.
 enum Raw {
-    Mapped(std::sync::Arc<Mmap>),
+    Mapped(std::sync::Arc<Mapping>),
     File { file: File, buf: Vec<u8> },
+}
+
+/// A memory map and the file it maps: the file is asked its length before
+/// each frame is read from the map (see [`check_covered`]).
+struct Mapping {
+    map: Mmap,
+    file: File,
+}
+
+impl std::ops::Deref for Mapping {
+    type Target = Mmap;
+    fn deref(&self) -> &Mmap {
+        &self.map
+    }
+}
+
+/// Whether the mapped file still holds bytes up to `end`. A file truncated
+/// under its map raises SIGBUS (a crash, not an error) when a page past its
+/// new end is touched, so every frame read from the map first asks the file
+/// its length (one fstat per frame) and a frame past the end is an error.
+/// The residual race: a truncation after this check, while the frame's
+/// bytes are still being read (the frame's correction, ~1 ms), still
+/// faults; the `smlm` binary turns that SIGBUS into one `error:` line.
+fn check_covered(m: &Mapping, end: u64) -> std::io::Result<()> {
+    let len = m.file.metadata()?.len();
+    if len < end {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::UnexpectedEof,
+            format!("the file shrank to {len} bytes during the run (truncated?), but this frame needs bytes up to {end}"),
+        ));
+    }
+    Ok(())
 }
 
 /// The `tiff` decoder, for compressed pages, and its reused byte buffer.
@@ -374,7 +406,7 @@ impl TiffSource {
             None
         } else {
             match map {
-                Some(m) => Some(Raw::Mapped(std::sync::Arc::new(m))),
+                Some(map) => Some(Raw::Mapped(std::sync::Arc::new(Mapping { map, file }))),
                 None => Some(Raw::File { file, buf: Vec::new() }),
             }
         };
@@ -506,6 +538,12 @@ impl TiffSource {
         let (sample, order) = (self.sample, self.order);
         match (&page.data, &mut self.raw, &mut self.coded) {
             (PageData::Contiguous(off), Some(raw), _) => {
+                if let Raw::Mapped(m) = raw {
+                    check_covered(m, off.saturating_add(frame_bytes as u64)).map_err(|err| IoError::Read {
+                        path: self.path.clone(),
+                        err,
+                    })?;
+                }
                 let src = raw_bytes(raw, *off, frame_bytes).map_err(|e| IoError::Read {
                     path: self.path.clone(),
                     err: e,
@@ -526,6 +564,19 @@ impl TiffSource {
             ) => {
                 let strip = (*rows_per_strip as usize).max(1) * self.width;
                 let total = out.count();
+                if let Raw::Mapped(m) = raw {
+                    let end = offsets
+                        .iter()
+                        .enumerate()
+                        .take_while(|(k, _)| k * strip < total)
+                        .map(|(k, &off)| off.saturating_add(((strip.min(total - k * strip)) * sample.bytes()) as u64))
+                        .max()
+                        .unwrap_or(0);
+                    check_covered(m, end).map_err(|err| IoError::Read {
+                        path: self.path.clone(),
+                        err,
+                    })?;
+                }
                 for (k, &off) in offsets.iter().enumerate() {
                     let at = k * strip;
                     if at >= total {
@@ -668,6 +719,9 @@ impl FrameSource for TiffSource {
                 index + 1
             )));
         };
+        if let Err(e) = check_covered(m, (start + len) as u64) {
+            return Err(FrameError::Read(format!("cannot read {}: {e}", self.path.display())));
+        }
         // u16s must be aligned (an even offset in the page-aligned map).
         if !(m.as_ptr() as usize + start).is_multiple_of(2) {
             return Ok(None);
@@ -694,7 +748,7 @@ impl FrameSource for TiffSource {
 
 /// A uint16 frame lent from the memory map; its pages are released on drop.
 struct MappedFrame {
-    map: std::sync::Arc<Mmap>,
+    map: std::sync::Arc<Mapping>,
     start: usize,
     len: usize,
 }

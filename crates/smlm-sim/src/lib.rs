@@ -15,7 +15,8 @@
 //! Gaussian nor a spline; with it, simulated bead z-stacks for PSF
 //! calibration ([`BeadStack`]). Structures: DNA-PAINT movies of fixed
 //! binding sites with binding kinetics and stage drift ([`PaintMovie`],
-//! e.g. [`nanorulers`]).
+//! e.g. [`nanorulers`]). A scene as a movie that is rendered as it is read
+//! ([`SimSource`]: any length, no file).
 
 // Index loops mirror the maths; `!(a > b)` comparisons deliberately catch NaN.
 #![allow(
@@ -30,6 +31,7 @@ pub mod paint;
 pub mod pupil;
 pub mod scalar;
 pub mod scene;
+pub mod source;
 pub mod split;
 
 pub use beads::{BeadStack, BeadStackSpec, BeadTruth};
@@ -38,6 +40,7 @@ pub use paint::{nanorulers, OnEvent, PaintMovie, PaintSpec, Ruler, RulerSpec};
 pub use pupil::{PupilPsf, PupilSpec};
 pub use scalar::ScalarPsf;
 pub use scene::{BadPixel, Layout, Psf, Scene, SceneSpec};
+pub use source::SimSource;
 pub use split::{SplitScene, SplitSpec, SplitTruth};
 
 use rand::SeedableRng;
