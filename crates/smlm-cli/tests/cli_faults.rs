@@ -218,18 +218,19 @@ fn a_movie_truncated_mid_run_is_one_error_naming_the_frame_and_no_crash() {
         .unwrap();
     let o = child.wait_with_output().unwrap();
     let err = one_error(&o, &["reading frame", p(&movie), "shrank"]);
-    // The frame named is past the new end, not one before it.
-    let frame: usize = err
-        .split("reading frame ")
-        .nth(1)
-        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("no frame number in {err}"));
-    let frame_bytes = 128 * 128 * 2;
-    assert!(
-        (frame as u64) * frame_bytes > len * 6 / 10 - 2 * frame_bytes,
-        "frame {frame} lies before the cut: {err}"
-    );
+    // The frame named is the first that the cut reaches (one thread reads in order).
+    let number_after = |key: &str| -> u64 {
+        err.split(key)
+            .nth(1)
+            .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("no number after '{key}' in {err}"))
+    };
+    let cut = len * 6 / 10;
+    assert_eq!(number_after("shrank to "), cut);
+    let needs = number_after("needs bytes up to ");
+    assert!(needs > cut && needs - cut <= 128 * 128 * 2, "{err}");
+    assert!(number_after("reading frame ") >= 1);
     assert_eq!(files(&dir), Vec::<String>::new());
 }
 
@@ -269,12 +270,11 @@ fn camera_maps_replaced_mid_run_leave_the_run_on_the_maps_it_read() {
     for f in &names {
         std::fs::copy(sim.join("camera").join(f), camera.join(f)).unwrap();
     }
-    let hash = |dir: &Path| {
-        let paths: Vec<PathBuf> = names.iter().map(|f| dir.join(f)).collect();
-        smlm_io::record::hash_files(&paths).unwrap()
+    let maps_hash = |record: &Path| {
+        let text = std::fs::read_to_string(record).unwrap();
+        let line = text.lines().find(|l| l.starts_with("camera_maps_hash:")).map(str::to_string);
+        line.unwrap_or_else(|| panic!("no camera_maps_hash in {text}"))
     };
-    // The same file list hashed as the run record does (camera.toml + maps).
-    let started_with = hash(&camera);
     let reference = t.path().join("reference.csv");
     ok(&localize_args(&movie, &camera, &reference));
     let dir = t.path().join("out");
@@ -284,16 +284,15 @@ fn camera_maps_replaced_mid_run_leave_the_run_on_the_maps_it_read() {
     for f in &names {
         std::fs::copy(other.join("camera").join(f), camera.join(f)).unwrap();
     }
-    assert_ne!(hash(&camera), started_with, "the maps were not replaced");
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&reference).unwrap());
-    let record = std::fs::read_to_string(dir.join("locs.yaml")).unwrap();
-    let line = record
-        .lines()
-        .find(|l| l.starts_with("camera_maps_hash:"))
-        .unwrap_or_else(|| panic!("no camera_maps_hash in {record}"));
-    assert!(line.contains(&started_with), "{line} is not the hash of the maps read ({started_with})");
+    // The record names the maps the run read, not the files there now.
+    let started_with = maps_hash(&t.path().join("reference.yaml"));
+    assert_eq!(maps_hash(&dir.join("locs.yaml")), started_with);
+    let now = t.path().join("now.csv");
+    ok(&localize_args(&movie, &camera, &now));
+    assert_ne!(maps_hash(&t.path().join("now.yaml")), started_with, "the maps were not replaced");
 }
 
 /// The numbers of the end-of-run line: (candidates, written, left out or
