@@ -25,10 +25,10 @@ macro_rules! outln {
     }};
 }
 
-#[path = "split_cmd.rs"]
-mod split_cmd;
 #[path = "soak_cmd.rs"]
 mod soak_cmd;
+#[path = "split_cmd.rs"]
+mod split_cmd;
 
 pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {

@@ -227,7 +227,11 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
         let (lo, hi) = ratios
             .iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| (a.min(r), b.max(r)));
-        let rss_flat = (pct(max_rss).abs() <= 10.0) && samples.iter().filter(|s| s.frame >= reference.frame).all(|s| pct(s.rss_mb).abs() <= 10.0);
+        let rss_flat = (pct(max_rss).abs() <= 10.0)
+            && samples
+                .iter()
+                .filter(|s| s.frame >= reference.frame)
+                .all(|s| pct(s.rss_mb).abs() <= 10.0);
         outln!(
             "RSS within 10 % of frame {}'s over the rest of the run: {}; throughput ratios {lo:.3}..{hi:.3}, within 10 %: {}",
             reference.frame,
@@ -256,7 +260,13 @@ fn write_samples(path: &Path, samples: &[Sample]) -> Result<()> {
 
 /// RSS and throughput against frame, each relative to its value over the
 /// first block, with the ±10 % band.
-fn plot(path: &Path, samples: &[Sample], blocks: &[(usize, usize, f64, f64)], rss_ref: f64, block: usize) -> Result<()> {
+fn plot(
+    path: &Path,
+    samples: &[Sample],
+    blocks: &[(usize, usize, f64, f64)],
+    rss_ref: f64,
+    block: usize,
+) -> Result<()> {
     let first = blocks[0].2;
     let rss: Vec<(f64, f64)> = samples
         .iter()
@@ -278,10 +288,7 @@ fn plot(path: &Path, samples: &[Sample], blocks: &[(usize, usize, f64, f64)], rs
             (s.frame as f64, rate / first)
         })
         .collect();
-    let per_block: Vec<(f64, f64)> = blocks
-        .iter()
-        .map(|b| (0.5 * (b.0 + b.1) as f64, b.2 / first))
-        .collect();
+    let per_block: Vec<(f64, f64)> = blocks.iter().map(|b| (0.5 * (b.0 + b.1) as f64, b.2 / first)).collect();
     let end = samples.last().map_or(1.0, |s| s.frame as f64);
     let band = |y: f64| vec![(block as f64, y), (end, y)];
     let plot = LinePlot {

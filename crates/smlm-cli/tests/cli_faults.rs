@@ -38,7 +38,10 @@ fn one_error(o: &Output, expect: &[&str]) -> String {
     assert!(err.starts_with("error: "), "{err}");
     assert!(!err.contains("panicked") && !err.contains("backtrace"), "{err}");
     for e in expect {
-        assert!(err.to_lowercase().contains(&e.to_lowercase()), "expected '{e}' in: {err}");
+        assert!(
+            err.to_lowercase().contains(&e.to_lowercase()),
+            "expected '{e}' in: {err}"
+        );
     }
     err
 }
@@ -66,13 +69,31 @@ fn slow_movie(dir: &Path, seed: &str) {
     simulate(
         dir,
         &[
-            "--size", "128x128", "--frames", "1200", "--layout", "random", "--density", "30", "--seed", seed,
+            "--size",
+            "128x128",
+            "--frames",
+            "1200",
+            "--layout",
+            "random",
+            "--density",
+            "30",
+            "--seed",
+            seed,
         ],
     );
 }
 
 fn localize_args<'a>(movie: &'a Path, camera: &'a Path, out: &'a Path) -> Vec<&'a str> {
-    vec!["localize", p(movie), "--camera", p(camera), "--out", p(out), "--threads", "1"]
+    vec![
+        "localize",
+        p(movie),
+        "--camera",
+        p(camera),
+        "--out",
+        p(out),
+        "--threads",
+        "1",
+    ]
 }
 
 /// Starts `smlm localize` and returns once it has written table rows (its
@@ -150,7 +171,16 @@ fn a_full_disk_is_one_error_naming_the_table_and_leaves_no_file() {
     let sim = t.path().join("sim");
     simulate(
         &sim,
-        &["--size", "64x64", "--frames", "200", "--layout", "random", "--density", "10"],
+        &[
+            "--size",
+            "64x64",
+            "--frames",
+            "200",
+            "--layout",
+            "random",
+            "--density",
+            "10",
+        ],
     );
     let (movie, camera) = (sim.join("movie.tif"), sim.join("camera"));
     // A file-size limit: the table (~400 kB) outgrows 64 kB.
@@ -272,7 +302,10 @@ fn camera_maps_replaced_mid_run_leave_the_run_on_the_maps_it_read() {
     }
     let maps_hash = |record: &Path| {
         let text = std::fs::read_to_string(record).unwrap();
-        let line = text.lines().find(|l| l.starts_with("camera_maps_hash:")).map(str::to_string);
+        let line = text
+            .lines()
+            .find(|l| l.starts_with("camera_maps_hash:"))
+            .map(str::to_string);
         line.unwrap_or_else(|| panic!("no camera_maps_hash in {text}"))
     };
     let reference = t.path().join("reference.csv");
@@ -292,7 +325,11 @@ fn camera_maps_replaced_mid_run_leave_the_run_on_the_maps_it_read() {
     assert_eq!(maps_hash(&dir.join("locs.yaml")), started_with);
     let now = t.path().join("now.csv");
     ok(&localize_args(&movie, &camera, &now));
-    assert_ne!(maps_hash(&t.path().join("now.yaml")), started_with, "the maps were not replaced");
+    assert_ne!(
+        maps_hash(&t.path().join("now.yaml")),
+        started_with,
+        "the maps were not replaced"
+    );
 }
 
 /// The numbers of the end-of-run line: (candidates, written, left out or
@@ -303,7 +340,12 @@ fn summary(stderr: &str) -> (usize, usize, usize, Vec<(String, usize)>) {
         .find(|l| l.starts_with("localized "))
         .unwrap_or_else(|| panic!("no summary in {stderr}"));
     let num = |after: &str| -> usize {
-        line.split(after).nth(1).and_then(|s| s.split_whitespace().next()).unwrap().parse().unwrap()
+        line.split(after)
+            .nth(1)
+            .and_then(|s| s.split_whitespace().next())
+            .unwrap()
+            .parse()
+            .unwrap()
     };
     let (cands, written) = (num("localized "), num("wrote "));
     let (dropped, reasons) = match line.split_once(", left out ").or_else(|| line.split_once(" fits, ")) {
@@ -332,8 +374,20 @@ fn every_fit_is_written_or_counted_by_reason() {
     simulate(
         &sim,
         &[
-            "--size", "64x64", "--frames", "40", "--spacing", "6", "--margin", "1", "--photons", "100:5000",
-            "--bad-pixel-read-noise", "0", "--seed", "8",
+            "--size",
+            "64x64",
+            "--frames",
+            "40",
+            "--spacing",
+            "6",
+            "--margin",
+            "1",
+            "--photons",
+            "100:5000",
+            "--bad-pixel-read-noise",
+            "0",
+            "--seed",
+            "8",
         ],
     );
     let (movie, camera) = (sim.join("movie.tif"), sim.join("camera"));

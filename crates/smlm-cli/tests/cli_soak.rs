@@ -8,7 +8,17 @@ fn a_short_soak_writes_its_samples_and_plot() {
     let t = tempfile::tempdir().unwrap();
     let dir = t.path().join("soak");
     let o = Command::new(env!("CARGO_BIN_EXE_smlm"))
-        .args(["bench", "soak", "--frames", "2000", "--size", "64", "--threads", "2", "--out"])
+        .args([
+            "bench",
+            "soak",
+            "--frames",
+            "2000",
+            "--size",
+            "64",
+            "--threads",
+            "2",
+            "--out",
+        ])
         .arg(&dir)
         .env("RUST_BACKTRACE", "1")
         .output()

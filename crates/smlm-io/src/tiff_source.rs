@@ -113,7 +113,9 @@ fn check_covered(m: &Mapping, end: u64) -> std::io::Result<()> {
     if len < end {
         return Err(std::io::Error::new(
             std::io::ErrorKind::UnexpectedEof,
-            format!("the file shrank to {len} bytes during the run (truncated?), but this frame needs bytes up to {end}"),
+            format!(
+                "the file shrank to {len} bytes during the run (truncated?), but this frame needs bytes up to {end}"
+            ),
         ));
     }
     Ok(())
