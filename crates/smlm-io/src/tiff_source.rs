@@ -173,8 +173,11 @@ fn limits() -> Limits {
 /// mapped (another process could change the bytes under a `&[u8]`, and a
 /// truncation raises SIGBUS on access). Like ripgrep, we accept this for
 /// files opened for reading: we never write through the map, every slice
-/// is bounds-checked against the map's length, and the bytes are only
-/// ever copied out as plain integers (any bit pattern is valid). Use
+/// is bounds-checked against the map's length, the file's length is
+/// checked before each frame is read from the map ([`check_covered`]: a
+/// truncation is an error, not SIGBUS, but for a narrow race), and the
+/// bytes are only ever copied out as plain integers (any bit pattern is
+/// valid). Use
 /// [`TiffSource::open_buffered`] for files that may change while open.
 #[allow(unsafe_code)]
 fn map_file(file: &File) -> std::io::Result<Mmap> {
