@@ -21,11 +21,26 @@ struct Sample {
     seconds: f64,
     /// Resident memory of the process (MB).
     rss_mb: f64,
+    /// CPU time of the process, user + system, all threads (s): frames per
+    /// CPU second do not depend on how busy the machine's other work keeps
+    /// the cores.
+    cpu_s: f64,
     /// Frames and candidates per second since the previous sample.
     frames_per_s: f64,
     locs_per_s: f64,
     /// Candidates fitted so far.
     localizations: usize,
+}
+
+/// CPU time of this process, user + system (s).
+fn cpu_s() -> f64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
+        return f64::NAN;
+    }
+    let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
+    t(u.ru_utime) + t(u.ru_stime)
 }
 
 /// Resident memory of this process (MB), VmRSS of /proc/self/status.
@@ -111,6 +126,7 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
         frame: 0,
         seconds: 0.0,
         rss_mb: rss_mb(),
+        cpu_s: cpu_s(),
         frames_per_s: f64::NAN,
         locs_per_s: f64::NAN,
         localizations: 0,
@@ -127,6 +143,7 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
             frame: f,
             seconds: t,
             rss_mb: rss_mb(),
+            cpu_s: cpu_s(),
             frames_per_s: (f - last.frame) as f64 / dt,
             locs_per_s: (l - last.localizations) as f64 / dt,
             localizations: l,
@@ -167,7 +184,8 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
         .map(|s| s.rss_mb)
         .fold(f64::NAN, f64::max);
     // Throughput of each block from the samples at its ends.
-    let mut blocks: Vec<(usize, usize, f64, f64)> = Vec::new();
+    // (first frame, last frame, frames/s, loc/s, frames per CPU second)
+    let mut blocks: Vec<(usize, usize, f64, f64, f64)> = Vec::new();
     let mut start = samples[0];
     while start.frame < last.frame {
         let end = at(start.frame + block).unwrap_or(last);
@@ -177,11 +195,14 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
             end.frame,
             (end.frame - start.frame) as f64 / dt,
             (end.localizations - start.localizations) as f64 / dt,
+            (end.frame - start.frame) as f64 / (end.cpu_s - start.cpu_s).max(1e-9),
         ));
         start = end;
     }
     let (first_fps, first_lps) = (blocks[0].2, blocks[0].3);
     let ratios: Vec<f64> = blocks[1..].iter().map(|b| b.2 / first_fps).collect();
+    let first_cpu = blocks[0].4;
+    let cpu_ratios: Vec<f64> = blocks[1..].iter().map(|b| b.4 / first_cpu).collect();
     let png = a.out.join("soak.png");
     plot(&png, &samples, &blocks, reference.rss_mb, block)?;
 
@@ -223,20 +244,29 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
         blocks[0].1,
         ratios.iter().map(|r| format!("{r:.3}")).collect::<Vec<_>>().join(" ")
     );
+    outln!(
+        "CPU cost: frames 0..{}: {first_cpu:.1} frames per CPU second; each later block / the first: {} (wall-clock rates follow the machine's other load, CPU seconds much less)",
+        blocks[0].1,
+        cpu_ratios.iter().map(|r| format!("{r:.3}")).collect::<Vec<_>>().join(" ")
+    );
+    let range = |r: &[f64]| {
+        r.iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| (a.min(r), b.max(r)))
+    };
     if !ratios.is_empty() {
-        let (lo, hi) = ratios
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| (a.min(r), b.max(r)));
+        let (lo, hi) = range(&ratios);
+        let (clo, chi) = range(&cpu_ratios);
         let rss_flat = (pct(max_rss).abs() <= 10.0)
             && samples
                 .iter()
                 .filter(|s| s.frame >= reference.frame)
                 .all(|s| pct(s.rss_mb).abs() <= 10.0);
         outln!(
-            "RSS within 10 % of frame {}'s over the rest of the run: {}; throughput ratios {lo:.3}..{hi:.3}, within 10 %: {}",
+            "RSS within 10 % of frame {}'s over the rest of the run: {}; throughput ratios {lo:.3}..{hi:.3}, within 10 %: {}; per CPU second {clo:.3}..{chi:.3}, within 10 %: {}",
             reference.frame,
             if rss_flat { "yes" } else { "no" },
-            if lo >= 0.9 && hi <= 1.1 { "yes" } else { "no" }
+            if lo >= 0.9 && hi <= 1.1 { "yes" } else { "no" },
+            if clo >= 0.9 && chi <= 1.1 { "yes" } else { "no" }
         );
     }
     outln!("wrote {}, {} and {}", csv.display(), png.display(), table.display());
@@ -246,11 +276,11 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
 /// The samples as CSV (one row per sample), written atomically.
 fn write_samples(path: &Path, samples: &[Sample]) -> Result<()> {
     let mut f = AtomicFile::create(path)?;
-    let mut body = String::from("frame,seconds,rss_mb,frames_per_s,locs_per_s,localizations\n");
+    let mut body = String::from("frame,seconds,cpu_s,rss_mb,frames_per_s,locs_per_s,localizations\n");
     for s in samples {
         body.push_str(&format!(
-            "{},{:.3},{:.2},{:.1},{:.1},{}\n",
-            s.frame, s.seconds, s.rss_mb, s.frames_per_s, s.locs_per_s, s.localizations
+            "{},{:.3},{:.3},{:.2},{:.1},{:.1},{}\n",
+            s.frame, s.seconds, s.cpu_s, s.rss_mb, s.frames_per_s, s.locs_per_s, s.localizations
         ));
     }
     f.write_all(body.as_bytes()).map_err(|e| f.write_err(e))?;
@@ -263,7 +293,7 @@ fn write_samples(path: &Path, samples: &[Sample]) -> Result<()> {
 fn plot(
     path: &Path,
     samples: &[Sample],
-    blocks: &[(usize, usize, f64, f64)],
+    blocks: &[(usize, usize, f64, f64, f64)],
     rss_ref: f64,
     block: usize,
 ) -> Result<()> {
@@ -289,6 +319,10 @@ fn plot(
         })
         .collect();
     let per_block: Vec<(f64, f64)> = blocks.iter().map(|b| (0.5 * (b.0 + b.1) as f64, b.2 / first)).collect();
+    let per_cpu: Vec<(f64, f64)> = blocks
+        .iter()
+        .map(|b| (0.5 * (b.0 + b.1) as f64, b.4 / blocks[0].4))
+        .collect();
     let end = samples.last().map_or(1.0, |s| s.frame as f64);
     let band = |y: f64| vec![(block as f64, y), (end, y)];
     let plot = LinePlot {
@@ -299,6 +333,7 @@ fn plot(
             Series::new("RSS", rss, Style::Line).with_color(0),
             Series::new("frames/s over the preceding block", fps, Style::Line).with_color(1),
             Series::new("frames/s per block", per_block, Style::Points).with_color(2),
+            Series::new("frames per CPU second per block", per_cpu, Style::LinePoints).with_color(4),
             Series::new("±10 %", band(1.1), Style::Dashed).with_color(3),
             Series::new("", band(0.9), Style::Dashed).with_color(3),
         ],
