@@ -5,12 +5,15 @@
 
 use crate::args::SoakArgs;
 use anyhow::{bail, Context, Result};
+use smlm_core::{FrameError, FrameSource};
 use smlm_io::{AtomicFile, CameraToml, CsvLocWriter};
 use smlm_pipeline::LocalizeConfig;
 use smlm_plot::{LinePlot, Series, Style};
 use smlm_sim::{CameraSpec, Layout, Psf, Scene, SceneSpec, SimCamera, SimSource};
 use std::io::Write;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// One sample of the run, taken when `frame` frames were written.
@@ -25,6 +28,9 @@ struct Sample {
     /// CPU second do not depend on how busy the machine's other work keeps
     /// the cores.
     cpu_s: f64,
+    /// Of that, the CPU time spent rendering the frames (s): the rest is
+    /// the localization's.
+    render_cpu_s: f64,
     /// Frames and candidates per second since the previous sample.
     frames_per_s: f64,
     locs_per_s: f64,
@@ -41,6 +47,57 @@ fn cpu_s() -> f64 {
     }
     let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
     t(u.ru_utime) + t(u.ru_stime)
+}
+
+/// CPU time of the calling thread (s).
+fn thread_cpu_s() -> f64 {
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime only writes the struct it is given.
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } != 0 {
+        return f64::NAN;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// A source that adds the CPU time its reads take (all forks together, ns)
+/// to a shared counter: the rendering's share of the run's CPU time.
+struct Timed {
+    inner: Box<dyn FrameSource>,
+    ns: Arc<AtomicU64>,
+}
+
+impl Timed {
+    fn time<T>(&mut self, f: impl FnOnce(&mut dyn FrameSource) -> T) -> T {
+        let t = thread_cpu_s();
+        let r = f(&mut *self.inner);
+        let ns = ((thread_cpu_s() - t) * 1e9).max(0.0) as u64;
+        self.ns.fetch_add(ns, Ordering::Relaxed);
+        r
+    }
+}
+
+impl FrameSource for Timed {
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+    fn width(&self) -> usize {
+        self.inner.width()
+    }
+    fn height(&self) -> usize {
+        self.inner.height()
+    }
+    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
+        self.time(|s| s.read(index, out))
+    }
+    fn read_u16(&mut self, index: usize, out: &mut [u16]) -> Result<bool, FrameError> {
+        self.time(|s| s.read_u16(index, out))
+    }
+    fn fork(&self) -> Option<Box<dyn FrameSource>> {
+        Some(Box::new(Timed {
+            inner: self.inner.fork()?,
+            ns: self.ns.clone(),
+        }))
+    }
 }
 
 /// Resident memory of this process (MB), VmRSS of /proc/self/status.
@@ -117,7 +174,12 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
     let cam = smlm_io::load_camera(&camera_dir, Some((n, n)))?;
     let mut roi = cam.for_roi(0, 0, n, n)?;
     roi.saturation_adu = u16::MAX as f32;
-    let mut src = SimSource::new(scene, sensor);
+    let render_ns = Arc::new(AtomicU64::new(0));
+    let mut src = Timed {
+        inner: Box::new(SimSource::new(scene, sensor)),
+        ns: render_ns.clone(),
+    };
+    let render_s = || render_ns.load(Ordering::Relaxed) as f64 * 1e-9;
     let table = a.out.join("locs.csv");
     let mut sink = CsvLocWriter::create(&table)?;
 
@@ -127,6 +189,7 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
         seconds: 0.0,
         rss_mb: rss_mb(),
         cpu_s: cpu_s(),
+        render_cpu_s: 0.0,
         frames_per_s: f64::NAN,
         locs_per_s: f64::NAN,
         localizations: 0,
@@ -144,6 +207,7 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
             seconds: t,
             rss_mb: rss_mb(),
             cpu_s: cpu_s(),
+            render_cpu_s: render_s(),
             frames_per_s: (f - last.frame) as f64 / dt,
             locs_per_s: (l - last.localizations) as f64 / dt,
             localizations: l,
@@ -184,8 +248,9 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
         .map(|s| s.rss_mb)
         .fold(f64::NAN, f64::max);
     // Throughput of each block from the samples at its ends.
-    // (first frame, last frame, frames/s, loc/s, frames per CPU second)
-    let mut blocks: Vec<(usize, usize, f64, f64, f64)> = Vec::new();
+    // (first frame, last frame, frames/s, loc/s, frames per CPU second,
+    // frames per CPU second of localization: rendering left out)
+    let mut blocks: Vec<(usize, usize, f64, f64, f64, f64)> = Vec::new();
     let mut start = samples[0];
     while start.frame < last.frame {
         let end = at(start.frame + block).unwrap_or(last);
@@ -196,6 +261,8 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
             (end.frame - start.frame) as f64 / dt,
             (end.localizations - start.localizations) as f64 / dt,
             (end.frame - start.frame) as f64 / (end.cpu_s - start.cpu_s).max(1e-9),
+            (end.frame - start.frame) as f64
+                / ((end.cpu_s - end.render_cpu_s) - (start.cpu_s - start.render_cpu_s)).max(1e-9),
         ));
         start = end;
     }
@@ -203,6 +270,8 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
     let ratios: Vec<f64> = blocks[1..].iter().map(|b| b.2 / first_fps).collect();
     let first_cpu = blocks[0].4;
     let cpu_ratios: Vec<f64> = blocks[1..].iter().map(|b| b.4 / first_cpu).collect();
+    let first_loc = blocks[0].5;
+    let loc_ratios: Vec<f64> = blocks[1..].iter().map(|b| b.5 / first_loc).collect();
     let png = a.out.join("soak.png");
     plot(&png, &samples, &blocks, reference.rss_mb, block)?;
 
@@ -249,6 +318,12 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
         blocks[0].1,
         cpu_ratios.iter().map(|r| format!("{r:.3}")).collect::<Vec<_>>().join(" ")
     );
+    outln!(
+        "localization alone (rendering's CPU time, {:.0} % of the run's, left out): frames 0..{}: {first_loc:.1} frames per CPU second; each later block / the first: {}",
+        100.0 * last.render_cpu_s / last.cpu_s.max(1e-9),
+        blocks[0].1,
+        loc_ratios.iter().map(|r| format!("{r:.3}")).collect::<Vec<_>>().join(" ")
+    );
     let range = |r: &[f64]| {
         r.iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| (a.min(r), b.max(r)))
@@ -256,17 +331,19 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
     if !ratios.is_empty() {
         let (lo, hi) = range(&ratios);
         let (clo, chi) = range(&cpu_ratios);
+        let (llo, lhi) = range(&loc_ratios);
         let rss_flat = (pct(max_rss).abs() <= 10.0)
             && samples
                 .iter()
                 .filter(|s| s.frame >= reference.frame)
                 .all(|s| pct(s.rss_mb).abs() <= 10.0);
         outln!(
-            "RSS within 10 % of frame {}'s over the rest of the run: {}; throughput ratios {lo:.3}..{hi:.3}, within 10 %: {}; per CPU second {clo:.3}..{chi:.3}, within 10 %: {}",
+            "RSS within 10 % of frame {}'s over the rest of the run: {}; throughput ratios {lo:.3}..{hi:.3}, within 10 %: {}; per CPU second {clo:.3}..{chi:.3}, within 10 %: {}; localization alone {llo:.3}..{lhi:.3}, within 10 %: {}",
             reference.frame,
             if rss_flat { "yes" } else { "no" },
             if lo >= 0.9 && hi <= 1.1 { "yes" } else { "no" },
-            if clo >= 0.9 && chi <= 1.1 { "yes" } else { "no" }
+            if clo >= 0.9 && chi <= 1.1 { "yes" } else { "no" },
+            if llo >= 0.9 && lhi <= 1.1 { "yes" } else { "no" }
         );
     }
     outln!("wrote {}, {} and {}", csv.display(), png.display(), table.display());
@@ -276,11 +353,11 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
 /// The samples as CSV (one row per sample), written atomically.
 fn write_samples(path: &Path, samples: &[Sample]) -> Result<()> {
     let mut f = AtomicFile::create(path)?;
-    let mut body = String::from("frame,seconds,cpu_s,rss_mb,frames_per_s,locs_per_s,localizations\n");
+    let mut body = String::from("frame,seconds,cpu_s,render_cpu_s,rss_mb,frames_per_s,locs_per_s,localizations\n");
     for s in samples {
         body.push_str(&format!(
-            "{},{:.3},{:.3},{:.2},{:.1},{:.1},{}\n",
-            s.frame, s.seconds, s.cpu_s, s.rss_mb, s.frames_per_s, s.locs_per_s, s.localizations
+            "{},{:.3},{:.3},{:.3},{:.2},{:.1},{:.1},{}\n",
+            s.frame, s.seconds, s.cpu_s, s.render_cpu_s, s.rss_mb, s.frames_per_s, s.locs_per_s, s.localizations
         ));
     }
     f.write_all(body.as_bytes()).map_err(|e| f.write_err(e))?;
@@ -293,7 +370,7 @@ fn write_samples(path: &Path, samples: &[Sample]) -> Result<()> {
 fn plot(
     path: &Path,
     samples: &[Sample],
-    blocks: &[(usize, usize, f64, f64, f64)],
+    blocks: &[(usize, usize, f64, f64, f64, f64)],
     rss_ref: f64,
     block: usize,
 ) -> Result<()> {
@@ -323,6 +400,10 @@ fn plot(
         .iter()
         .map(|b| (0.5 * (b.0 + b.1) as f64, b.4 / blocks[0].4))
         .collect();
+    let per_loc: Vec<(f64, f64)> = blocks
+        .iter()
+        .map(|b| (0.5 * (b.0 + b.1) as f64, b.5 / blocks[0].5))
+        .collect();
     let end = samples.last().map_or(1.0, |s| s.frame as f64);
     let band = |y: f64| vec![(block as f64, y), (end, y)];
     let plot = LinePlot {
@@ -334,6 +415,7 @@ fn plot(
             Series::new("frames/s over the preceding block", fps, Style::Line).with_color(1),
             Series::new("frames/s per block", per_block, Style::Points).with_color(2),
             Series::new("frames per CPU second per block", per_cpu, Style::LinePoints).with_color(4),
+            Series::new("… of localization (rendering left out)", per_loc, Style::LinePoints).with_color(5),
             Series::new("±10 %", band(1.1), Style::Dashed).with_color(3),
             Series::new("", band(0.9), Style::Dashed).with_color(3),
         ],

@@ -25,14 +25,21 @@ fn a_short_soak_writes_its_samples_and_plot() {
         .unwrap();
     let text = String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{text}");
-    for want in ["RSS:", "throughput:", "CPU cost:", "soak.csv", "soak.png"] {
+    for want in [
+        "RSS:",
+        "throughput:",
+        "CPU cost:",
+        "localization alone",
+        "soak.csv",
+        "soak.png",
+    ] {
         assert!(text.contains(want), "no '{want}' in: {text}");
     }
     let csv = std::fs::read_to_string(dir.join("soak.csv")).unwrap();
     let mut lines = csv.lines();
     assert_eq!(
         lines.next(),
-        Some("frame,seconds,cpu_s,rss_mb,frames_per_s,locs_per_s,localizations")
+        Some("frame,seconds,cpu_s,render_cpu_s,rss_mb,frames_per_s,locs_per_s,localizations")
     );
     let rows: Vec<Vec<f64>> = lines
         .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
@@ -40,18 +47,19 @@ fn a_short_soak_writes_its_samples_and_plot() {
     // Frame 0 and every 20th frame (a hundredth of the run) to 2000.
     assert_eq!(rows.len(), 101);
     for (i, r) in rows.iter().enumerate() {
-        assert_eq!(r.len(), 7);
+        assert_eq!(r.len(), 8);
+        assert!(r[3] <= r[2], "rendering's CPU time within the run's: {r:?}");
         assert_eq!(r[0], (20 * i) as f64);
-        assert!(r[3] > 0.0, "RSS {r:?}");
+        assert!(r[4] > 0.0, "RSS {r:?}");
     }
     assert!(rows
         .windows(2)
-        .all(|w| w[1][1] >= w[0][1] && w[1][2] >= w[0][2] && w[1][6] >= w[0][6]));
-    assert!(rows[1..].iter().all(|r| r[4] > 0.0));
+        .all(|w| w[1][1] >= w[0][1] && w[1][2] >= w[0][2] && w[1][3] >= w[0][3] && w[1][7] >= w[0][7]));
+    assert!(rows[1..].iter().all(|r| r[5] > 0.0 && r[3] > 0.0));
     // The table is a real file with the rows counted.
     let table = smlm_io::read_locs_csv(&dir.join("locs.csv")).unwrap();
     assert!(!table.is_empty());
-    assert!(table.len() as f64 <= rows[100][6]);
+    assert!(table.len() as f64 <= rows[100][7]);
     // A PNG: signature, IHDR of 1000×600 px, IEND last.
     let png = std::fs::read(dir.join("soak.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
