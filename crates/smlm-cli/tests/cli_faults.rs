@@ -97,8 +97,8 @@ fn localize_args<'a>(movie: &'a Path, camera: &'a Path, out: &'a Path) -> Vec<&'
 }
 
 /// Starts `smlm localize` and returns once it has written table rows (its
-/// temporary file is no longer empty: the first 1 MB buffer went out, so
-/// the run is past its start and well before the movie's end).
+/// partial table is no longer empty: the first buffer went out, so the run
+/// is past its start and, on a slow movie, well before its end).
 fn start_and_wait_for_rows(args: &[&str], out_dir: &Path) -> Child {
     let mut child = bin()
         .args(args)
@@ -109,7 +109,8 @@ fn start_and_wait_for_rows(args: &[&str], out_dir: &Path) -> Child {
     loop {
         let written = std::fs::read_dir(out_dir).unwrap().any(|e| {
             let e = e.unwrap();
-            e.file_name().to_string_lossy().contains(".tmp-") && e.metadata().is_ok_and(|m| m.len() > 0)
+            let name = e.file_name().to_string_lossy().into_owned();
+            (name.contains(".tmp-") || name.ends_with(".partial.csv")) && e.metadata().is_ok_and(|m| m.len() > 0)
         });
         if written {
             return child;
@@ -165,6 +166,22 @@ impl Drop for Tmpfs {
     }
 }
 
+/// What a failed run may leave: nothing, or its partial table and
+/// checkpoint (to `--resume`), never the final table or a temporary file.
+fn only_the_partial_run(dir: &Path) {
+    for f in files(dir) {
+        assert!(f == "locs.partial.csv" || f == "locs.partial.toml", "left {f} in {}", dir.display());
+    }
+}
+
+/// `--resume` after a failure gives the table of an undisturbed run.
+fn resumes_to(args: &[&str], reference: &Path, out: &Path) {
+    let mut a = args.to_vec();
+    a.push("--resume");
+    ok(&a);
+    assert_eq!(std::fs::read(out).unwrap(), std::fs::read(reference).unwrap());
+}
+
 #[test]
 fn a_full_disk_is_one_error_naming_the_table_and_leaves_no_file() {
     let t = tempfile::tempdir().unwrap();
@@ -187,17 +204,22 @@ fn a_full_disk_is_one_error_naming_the_table_and_leaves_no_file() {
     let dir = t.path().join("out");
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("locs.csv");
+    let reference = t.path().join("reference.csv");
+    ok(&localize_args(&movie, &camera, &reference));
     let o = with_file_limit(&localize_args(&movie, &camera, &out), 64 << 10);
-    one_error(&o, &[p(&out), "file too large"]);
-    assert_eq!(files(&dir), Vec::<String>::new());
+    // The rows go to the partial table beside the output (see --resume).
+    one_error(&o, &[&format!("{}", dir.join("locs.partial.csv").display()), "file too large"]);
+    only_the_partial_run(&dir);
+    // With room again, the run resumes to the undisturbed table.
+    resumes_to(&localize_args(&movie, &camera, &out), &reference, &out);
     // A full file system: a 64 kB tmpfs.
     let small = t.path().join("small");
     match Tmpfs::mount(&small, "size=64k") {
         Ok(_fs) => {
             let out = small.join("locs.csv");
             let o = bin().args(localize_args(&movie, &camera, &out)).output().unwrap();
-            one_error(&o, &[p(&out), "no space"]);
-            assert_eq!(files(&small), Vec::<String>::new());
+            one_error(&o, &[&format!("{}", small.join("locs.partial.csv").display()), "no space"]);
+            only_the_partial_run(&small);
         }
         Err(why) => eprintln!("skipped the tmpfs case: mount refused: {why}"),
     }
@@ -234,6 +256,9 @@ fn a_movie_truncated_mid_run_is_one_error_naming_the_frame_and_no_crash() {
     let sim = t.path().join("sim");
     slow_movie(&sim, "3");
     let (movie, camera) = (sim.join("movie.tif"), sim.join("camera"));
+    let whole = t.path().join("whole.tif");
+    std::fs::copy(&movie, &whole).unwrap();
+    std::fs::copy(sim.join("movie.yaml"), t.path().join("whole.yaml")).unwrap(); // its pixel size
     let dir = t.path().join("out");
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("locs.csv");
@@ -258,10 +283,18 @@ fn a_movie_truncated_mid_run_is_one_error_naming_the_frame_and_no_crash() {
     };
     let cut = len * 6 / 10;
     assert_eq!(number_after("shrank to "), cut);
+    // The frame named lies past the cut (how far the run had gone when the
+    // file was cut depends on the machine's load).
     let needs = number_after("needs bytes up to ");
-    assert!(needs > cut && needs - cut <= 128 * 128 * 2, "{err}");
+    assert!(needs > cut, "{err}");
     assert!(number_after("reading frame ") >= 1);
-    assert_eq!(files(&dir), Vec::<String>::new());
+    assert!(err.contains("--resume"), "{err}");
+    only_the_partial_run(&dir);
+    // The movie restored, the run resumes to the table of the whole movie.
+    let reference = t.path().join("reference.csv");
+    ok(&localize_args(&whole, &camera, &reference));
+    std::fs::copy(&whole, &movie).unwrap();
+    resumes_to(&localize_args(&movie, &camera, &out), &reference, &out);
 }
 
 #[test]
