@@ -16,6 +16,8 @@ pub mod atomic;
 pub mod camera_dir;
 pub mod columns;
 mod error;
+#[doc(hidden)]
+pub mod fuzz;
 pub mod ome;
 #[cfg(feature = "parquet")]
 pub mod parquet_table;

@@ -21,6 +21,12 @@ use crate::IoError;
 /// Largest frame accepted (px).
 pub const MAX_FRAME_PIXELS: u64 = 1 << 28;
 
+/// The most bytes a compressed, tiled or predicted frame may decode to per
+/// byte of its chunks: deflate expands at most ~1032×, TIFF's LZW ~1400×,
+/// PackBits 64×. A frame announcing more cannot be honest and is refused
+/// before its buffer is allocated.
+pub const MAX_CODED_EXPANSION: u64 = 4096;
+
 /// Reading limit for page 0's ImageDescription (an ImageJ header, or
 /// OME-XML, which for long multi-dimensional series runs to megabytes) and
 /// its Micro-Manager JSON (tag 51123): bytes beyond this are not read, and
@@ -1006,6 +1012,14 @@ fn parse_page(
             if end > len {
                 return Err(truncated(page, end, len));
             }
+        }
+        // A lying size must not make us allocate: the frame's bytes have to
+        // come from the file (chunks may overlap, so at most all of it).
+        let stored = s.counts.iter().fold(0u64, |a, &c| a.saturating_add(c)).min(len);
+        if frame_bytes > stored.saturating_mul(MAX_CODED_EXPANSION) {
+            return Err(ParseError::Corrupt(format!(
+                "page {page} is {width}×{height} px ({frame_bytes} bytes) but its compressed data are {stored} bytes, more than {MAX_CODED_EXPANSION}× smaller"
+            )));
         }
         return Ok(Some((format, PageData::Coded { compression })));
     }
