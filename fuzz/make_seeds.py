@@ -109,6 +109,7 @@ def build(pages, big=False, bo="<", first_ifd=None, next_override=None):
     else:
         out += struct.pack(bo + "HI", 42, 0)
     ifd_ptr_at = 8 if big else 4
+    ifds = []
     for k, pg in enumerate(pages):
         offs, cnts = [], []
         # "reverse": strips stored backwards, listed in row order (not back to back)
@@ -151,6 +152,7 @@ def build(pages, big=False, bo="<", first_ifd=None, next_override=None):
         if len(out) % 2:
             out.append(0)
         here = len(out)
+        ifds.append(here)
         struct.pack_into(bo + ("Q" if big else "I"), out, ifd_ptr_at, here if first_ifd is None or k else first_ifd)
         if big:
             out += struct.pack(bo + "Q", len(entries))
@@ -164,6 +166,8 @@ def build(pages, big=False, bo="<", first_ifd=None, next_override=None):
                 out += struct.pack(bo + "HHI", tag, typ, count) + field
             ifd_ptr_at = len(out)
             out += struct.pack(bo + "I", 0)
+    if next_override == "loop":
+        next_override = ifds[0]
     if next_override is not None:
         struct.pack_into(bo + ("Q" if big else "I"), out, ifd_ptr_at, next_override)
     return bytes(out)
@@ -234,7 +238,7 @@ def tiffs():
     s["big_deflate_f32"] = build([page(6, 4, "f32", big=True, compression=8)], big=True)
     s["tiled_u16"] = build([page(20, 18, "u16", tile=(16, 16), seed=i) for i in range(2)])
     s["tiled_deflate_u16"] = build([page(20, 18, "u16", tile=(16, 16), compression=8)])
-    s["big_tiled_lzw_u8"] = build([page(17, 17, "u8", tile=(16, 16), compression=5)], big=True)
+    s["big_tiled_packbits_u8"] = build([page(17, 17, "u8", tile=(16, 16), compression=32773)], big=True)
     mixed = [page(5, 3, "u16"), page(5, 3, "u16", compression=8, seed=1)]
     s["mixed_raw_deflate"] = build(mixed)
     s["mixed_sizes"] = build([page(5, 3, "u16"), page(4, 3, "u16")])
@@ -263,7 +267,7 @@ def tiffs():
     s["truncated_header"] = good[:6]
     s["truncated_big"] = s["big_le_u16"][:40]
     s["ifd_past_end"] = build([page(5, 3, "u16")], next_override=1 << 30)
-    s["ifd_loop"] = build([page(5, 3, "u16")], next_override=8)
+    s["ifd_loop"] = build([page(5, 3, "u16"), page(5, 3, "u16", seed=1)], next_override="loop")
     s["first_ifd_past_end"] = build([page(5, 3, "u16")], first_ifd=100000)
     lying = page(5, 3, "u16")
     lying["tags"][279] = (LONG, [2])
