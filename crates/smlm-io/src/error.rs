@@ -78,6 +78,9 @@ pub enum IoError {
     /// A Parquet table that cannot be read (corrupt, truncated, bad columns).
     #[error("{} is not a readable Parquet table: {detail}", .path.display())]
     Parquet { path: PathBuf, detail: String },
+    /// A Picasso HDF5 table that cannot be read (corrupt, truncated, bad columns).
+    #[error("{} is not a readable Picasso HDF5 table: {detail}", .path.display())]
+    Hdf5 { path: PathBuf, detail: String },
     /// A `.parquet` path in a build without the `parquet` feature.
     #[error("{}: this build has no Parquet support; rebuild with `cargo build --release --features parquet`", .path.display())]
     NoParquet { path: PathBuf },
@@ -107,6 +110,7 @@ impl IoError {
             | IoError::Config { path, .. }
             | IoError::CameraDir { path, .. }
             | IoError::Camera { path, .. }
+            | IoError::Hdf5 { path, .. }
             | IoError::Parquet { path, .. }
             | IoError::NoParquet { path }
             | IoError::Csv { path, .. } => path,

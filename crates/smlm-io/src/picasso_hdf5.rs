@@ -388,7 +388,7 @@ impl Field {
 /// dataset Picasso 0.11 embeds. `frame`, `x` and `y` are required, and a
 /// `Pixelsize`; absent columns read as in [`crate::read_locs_csv`].
 pub fn read_picasso_hdf5(path: &Path) -> Result<(Vec<Localization>, PicassoMeta), IoError> {
-    let corrupt = |detail: String| IoError::Corrupt {
+    let corrupt = |detail: String| IoError::Hdf5 {
         path: path.to_path_buf(),
         detail,
     };
