@@ -177,7 +177,11 @@ pub fn camera(data: &[u8]) -> Result<(), String> {
             return Ok(());
         }
         let cam = crate::load_camera(&dir, Some((8, 8))).map_err(one_line)?;
-        assert_eq!(cam.offset_adu.len(), cam.width * cam.height, "a camera of the wrong size");
+        assert_eq!(
+            cam.offset_adu.len(),
+            cam.width * cam.height,
+            "a camera of the wrong size"
+        );
         Ok(())
     })();
     let _ = fs::remove_dir_all(&dir);
@@ -239,11 +243,16 @@ pub fn psf_file(data: &[u8]) -> Result<(), String> {
 
 /// A split-view registration file (`smlm-split` TOML).
 pub fn split_file(data: &[u8]) -> Result<(), String> {
-    with_file("split.toml", data, |path| crate::read_split(path).map(|_| ()).map_err(one_line))?
+    with_file("split.toml", data, |path| {
+        crate::read_split(path).map(|_| ()).map_err(one_line)
+    })?
 }
 
+/// An entry function: one input in, Ok or a one-line error out.
+pub type Entry = fn(&[u8]) -> Result<(), String>;
+
 /// The entry function of each fuzz target, by the target's name.
-pub fn target(name: &str) -> Option<fn(&[u8]) -> Result<(), String>> {
+pub fn target(name: &str) -> Option<Entry> {
     Some(match name {
         "tiff" => tiff,
         "ome" => ome,

@@ -15,7 +15,12 @@ fn fuzz_dir() -> PathBuf {
 /// The files of `dir` in name order (none if it does not exist).
 fn files(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = fs::read_dir(dir)
-        .map(|rd| rd.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.is_file()).collect())
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| p.is_file())
+                .collect()
+        })
         .unwrap_or_default();
     v.sort();
     v
@@ -51,7 +56,10 @@ fn replay(target: &str) -> (usize, usize) {
 fn check(target: &str) {
     let (n, ok) = replay(target);
     assert!(ok > 0, "{target}: none of the {n} corpus files was read without error");
-    assert!(ok < n || n == 1, "{target}: all {n} corpus files read without error (no broken inputs)");
+    assert!(
+        ok < n || n == 1,
+        "{target}: all {n} corpus files read without error (no broken inputs)"
+    );
 }
 
 #[test]
