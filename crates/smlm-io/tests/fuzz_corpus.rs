@@ -109,3 +109,20 @@ fn split_file_corpus() {
 fn unknown_target_is_none() {
     assert!(smlm_io::fuzz::target("no-such-target").is_none());
 }
+
+/// A seed whose deflate page announces a 16384×16384 px frame from 39
+/// bytes is refused at open (`MAX_CODED_EXPANSION`), before any buffer.
+#[test]
+fn a_compressed_frame_cannot_announce_more_than_its_bytes_can_hold() {
+    let data = fs::read(fuzz_dir().join("corpus/tiff/seed_deflate_lying_size")).expect("seed");
+    let e = smlm_io::fuzz::tiff(&data).expect_err("a lying frame size was accepted");
+    assert!(e.contains("4096×"), "{e}");
+}
+
+/// A truncated HDF5 table is reported as an HDF5 table, not as a TIFF.
+#[test]
+fn a_broken_hdf5_table_is_named_as_such() {
+    let data = fs::read(fuzz_dir().join("corpus/table_hdf5/project_truncated")).expect("seed");
+    let e = smlm_io::fuzz::table_hdf5(&data).expect_err("a truncated table was read");
+    assert!(e.contains("Picasso HDF5 table") && !e.contains("TIFF"), "{e}");
+}
