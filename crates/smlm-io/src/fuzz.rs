@@ -5,8 +5,8 @@
 //! Each function takes one input, opens it with the crate's own reader and
 //! reads all of it (every frame, every row). The readers take paths (the
 //! TIFF source memory-maps its file), so the bytes are written to a scratch
-//! file first: in `$TMPDIR/smlm-fuzz-<pid>/`, one per thread, removed after
-//! the call. An `Err` is a correct answer to a bad file; a panic, an
+//! file first: in `$TMPDIR/smlm-fuzz-<pid>/<thread>/`, removed after the
+//! call ([`cleanup`] removes the directories). An `Err` is a correct answer to a bad file; a panic, an
 //! unbounded allocation or an error message of more than one line is a bug.
 
 use std::fs;
@@ -48,6 +48,17 @@ fn scratch_dir() -> Result<PathBuf, String> {
         .join(thread);
     fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     Ok(dir)
+}
+
+/// Removes this thread's scratch directory, and the process's once it is
+/// empty (another thread may still be using its own): call when done.
+pub fn cleanup() {
+    if let Ok(dir) = scratch_dir() {
+        let _ = fs::remove_dir_all(&dir);
+        if let Some(parent) = dir.parent() {
+            let _ = fs::remove_dir(parent);
+        }
+    }
 }
 
 /// Writes `data` to `path` (replacing it).

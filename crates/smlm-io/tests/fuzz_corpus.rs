@@ -48,6 +48,7 @@ fn replay(target: &str) -> (usize, usize) {
             Err(_) => panic!("fuzz target {target} panicked on {}", p.display()),
         }
     }
+    smlm_io::fuzz::cleanup();
     (corpus.len() + regressions.len(), ok)
 }
 
@@ -116,6 +117,7 @@ fn unknown_target_is_none() {
 fn a_compressed_frame_cannot_announce_more_than_its_bytes_can_hold() {
     let data = fs::read(fuzz_dir().join("corpus/tiff/seed_deflate_lying_size")).expect("seed");
     let e = smlm_io::fuzz::tiff(&data).expect_err("a lying frame size was accepted");
+    smlm_io::fuzz::cleanup();
     assert!(e.contains("4096×"), "{e}");
 }
 
@@ -124,5 +126,6 @@ fn a_compressed_frame_cannot_announce_more_than_its_bytes_can_hold() {
 fn a_broken_hdf5_table_is_named_as_such() {
     let data = fs::read(fuzz_dir().join("corpus/table_hdf5/project_truncated")).expect("seed");
     let e = smlm_io::fuzz::table_hdf5(&data).expect_err("a truncated table was read");
+    smlm_io::fuzz::cleanup();
     assert!(e.contains("Picasso HDF5 table") && !e.contains("TIFF"), "{e}");
 }
