@@ -170,7 +170,11 @@ impl Drop for Tmpfs {
 /// checkpoint (to `--resume`), never the final table or a temporary file.
 fn only_the_partial_run(dir: &Path) {
     for f in files(dir) {
-        assert!(f == "locs.partial.csv" || f == "locs.partial.toml", "left {f} in {}", dir.display());
+        assert!(
+            f == "locs.partial.csv" || f == "locs.partial.toml",
+            "left {f} in {}",
+            dir.display()
+        );
     }
 }
 
@@ -208,7 +212,10 @@ fn a_full_disk_is_one_error_naming_the_table_and_leaves_no_file() {
     ok(&localize_args(&movie, &camera, &reference));
     let o = with_file_limit(&localize_args(&movie, &camera, &out), 64 << 10);
     // The rows go to the partial table beside the output (see --resume).
-    one_error(&o, &[&format!("{}", dir.join("locs.partial.csv").display()), "file too large"]);
+    one_error(
+        &o,
+        &[&format!("{}", dir.join("locs.partial.csv").display()), "file too large"],
+    );
     only_the_partial_run(&dir);
     // With room again, the run resumes to the undisturbed table.
     resumes_to(&localize_args(&movie, &camera, &out), &reference, &out);
@@ -218,7 +225,10 @@ fn a_full_disk_is_one_error_naming_the_table_and_leaves_no_file() {
         Ok(_fs) => {
             let out = small.join("locs.csv");
             let o = bin().args(localize_args(&movie, &camera, &out)).output().unwrap();
-            one_error(&o, &[&format!("{}", small.join("locs.partial.csv").display()), "no space"]);
+            one_error(
+                &o,
+                &[&format!("{}", small.join("locs.partial.csv").display()), "no space"],
+            );
             only_the_partial_run(&small);
         }
         Err(why) => eprintln!("skipped the tmpfs case: mount refused: {why}"),
