@@ -1,43 +1,10 @@
 //! Tests that drive the real `smlm` binary, as a user would.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn smlm(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_smlm"))
-        .args(args)
-        .env("RUST_BACKTRACE", "1")
-        .output()
-        .expect("run smlm")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = smlm(args);
-    assert!(
-        o.status.success(),
-        "smlm {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr)
-}
-
-/// Asserts a clean failure: non-zero exit, exactly one stderr line `error: …`.
-fn fails(args: &[&str], expect: &str) {
-    let o = smlm(args);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success(), "smlm {args:?} should fail");
-    assert_eq!(err.lines().count(), 1, "not one line: {err}");
-    assert!(err.starts_with("error: "), "{err}");
-    assert!(!err.contains("panicked") && !err.contains("backtrace"), "{err}");
-    assert!(
-        err.to_lowercase().contains(&expect.to_lowercase()),
-        "expected '{expect}' in: {err}"
-    );
-}
-
-fn p(path: &Path) -> &str {
-    path.to_str().unwrap()
-}
+mod common;
+use common::{fails, ok, p, smlm};
 
 /// A seeded uniform generator for the tables the tests make.
 struct Xorshift(u64);

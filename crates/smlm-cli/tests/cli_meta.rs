@@ -4,40 +4,9 @@
 //! are recorded as the source in the run record.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn smlm(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_smlm"))
-        .args(args)
-        .env("RUST_BACKTRACE", "1")
-        .output()
-        .expect("run smlm")
-}
-
-/// Runs smlm, asserts success, returns stderr.
-fn ok(args: &[&str]) -> String {
-    let o = smlm(args);
-    assert!(
-        o.status.success(),
-        "smlm {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// Asserts a clean failure: non-zero exit, exactly one stderr line `error: …`.
-fn fails(args: &[&str], expect: &str) {
-    let o = smlm(args);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success(), "smlm {args:?} should fail");
-    assert_eq!(err.lines().count(), 1, "not one line: {err}");
-    assert!(err.starts_with("error: "), "{err}");
-    assert!(err.contains(expect), "expected '{expect}' in: {err}");
-}
-
-fn p(path: &Path) -> &str {
-    path.to_str().unwrap()
-}
+mod common;
+use common::{fails, ok, p, smlm};
 
 /// Copies the region `x0, y0, w, h` of every frame of `movie` into a new
 /// TIFF with the given page-0 ASCII tags (no record beside it).

@@ -8,38 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-fn smlm(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_smlm"))
-        .args(args)
-        .env("RUST_BACKTRACE", "1")
-        .output()
-        .expect("run smlm")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = smlm(args);
-    assert!(
-        o.status.success(),
-        "smlm {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// A clean failure: non-zero exit, one stderr line `error: …` containing `expect`.
-fn fails(args: &[&str], expect: &str) -> String {
-    let o = smlm(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(!o.status.success(), "smlm {args:?} should fail");
-    assert_eq!(err.lines().count(), 1, "not one line: {err}");
-    assert!(err.starts_with("error: ") && !err.contains("panicked"), "{err}");
-    assert!(err.contains(expect), "expected '{expect}' in: {err}");
-    err
-}
-
-fn p(path: &Path) -> &str {
-    path.to_str().unwrap()
-}
+mod common;
+use common::{fails, ok, p};
 
 fn simulate(dir: &Path, size: &str, frames: usize, seed: u64, spacing_px: u32) {
     simulate_with(dir, size, frames, seed, &["--spacing", &spacing_px.to_string()]);
