@@ -639,8 +639,8 @@ pub fn camera_roi(
 /// (nm), checked (the Python package builds its runs with this too).
 pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeConfig> {
     if let Some(s) = a.edge_sigma {
-        if !(s > 0.0 && s <= 12.0) {
-            bail!("--edge-sigma must be a PSF σ of more than 0 and at most 12 px, got {s}");
+        if !(0.3..=12.0).contains(&s) {
+            bail!("--edge-sigma must be a PSF σ of 0.3 to 12 px, got {s}");
         }
     }
     // A 3-D calibration gives the PSF's width: detection and start at the

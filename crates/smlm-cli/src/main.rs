@@ -133,7 +133,7 @@ fn install_stop_handler() {}
 #[cfg(unix)]
 fn install_fault_handlers() {
     extern "C" fn on_sigbus(_: libc::c_int) {
-        const MSG: &[u8] = b"error: an input file was truncated while it was being read (SIGBUS on its memory map): the run stopped; its output was not written (a temporary .NAME.tmp-* file may remain beside it)\n";
+        const MSG: &[u8] = b"error: an input file was truncated while it was being read (SIGBUS on its memory map): the run stopped; no final output was written (a temporary .NAME.tmp-* file may remain beside it; localize keeps its partial table for --resume)\n";
         // SAFETY: write and _exit are async-signal-safe.
         unsafe {
             libc::write(2, MSG.as_ptr().cast(), MSG.len());

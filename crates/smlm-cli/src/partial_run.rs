@@ -44,6 +44,8 @@ pub(super) fn identity(
     .collect();
     let opt = |v: Option<String>| v.unwrap_or_else(|| "(default)".into());
     let mut v = vec![
+        // Another release may fit differently: its rows are not mixed in.
+        ("smlm's version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
         (
             "the movie".to_string(),
             std::fs::canonicalize(&a.movie)
@@ -336,8 +338,12 @@ pub(super) fn follow(
         }
         // With a temporal background a frame waits for the frames after it
         // in its window (the last ones: for the end of the movie).
+        // A window needs 2F + 1 frames in the movie: until then, wait (a
+        // piece over fewer would be refused as too short a movie).
         let end = if finished {
             known
+        } else if temporal_half > 0 && known < 2 * temporal_half + 1 {
+            s.frames
         } else {
             known.saturating_sub(temporal_half)
         };

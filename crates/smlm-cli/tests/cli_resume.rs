@@ -415,4 +415,15 @@ fn follow_localizes_a_movie_while_it_is_written() {
         Link::Ahead,
         &["--background", "temporal:5"],
     );
+    // A wide window at a slower rate: pieces wait until the movie holds a
+    // whole window (2·25 + 1 frames), not start on too short a movie.
+    follow_case(
+        t.path(),
+        &rnd,
+        "temporal-wide",
+        (200.0, 600),
+        false,
+        Link::Ahead,
+        &["--background", "temporal:25"],
+    );
 }

@@ -174,6 +174,10 @@ pub struct PartialTable {
     /// Rows pushed, and bytes in the file plus the buffer.
     rows: u64,
     bytes: u64,
+    /// A write failed: the file may hold part of the buffer, and the
+    /// buffer part of a frame, so nothing after the last checkpoint can be
+    /// vouched for; every later flush fails (the checkpoint stays).
+    failed: bool,
 }
 
 impl PartialTable {
@@ -197,6 +201,7 @@ impl PartialTable {
             buf: Vec::with_capacity(FLUSH_BYTES + 4096),
             rows: 0,
             bytes: 0,
+            failed: false,
         };
         match kind {
             Kind::Csv => {
@@ -253,7 +258,11 @@ impl PartialTable {
         } else {
             Kind::Rows
         };
-        if kind == Kind::Rows && c.table_bytes != ROWS_MAGIC.len() as u64 + c.rows * ROW_BYTES as u64 {
+        let rows_bytes = c
+            .rows
+            .checked_mul(ROW_BYTES as u64)
+            .and_then(|b| b.checked_add(ROWS_MAGIC.len() as u64));
+        if kind == Kind::Rows && rows_bytes != Some(c.table_bytes) {
             return Err(bad(format!(
                 "its sidecar's {} bytes do not hold {} rows",
                 c.table_bytes, c.rows
@@ -273,16 +282,12 @@ impl PartialTable {
             buf: Vec::with_capacity(FLUSH_BYTES + 4096),
             rows: c.rows,
             bytes: c.table_bytes,
+            failed: false,
         })
     }
 
     pub fn path(&self) -> &Path {
         &self.path
-    }
-
-    /// Rows so far.
-    pub fn rows(&self) -> u64 {
-        self.rows
     }
 
     /// Writes the buffered rows and syncs the file; returns (bytes, rows)
@@ -297,11 +302,20 @@ impl PartialTable {
     }
 
     fn write_buf(&mut self) -> Result<(), IoError> {
-        if !self.buf.is_empty() {
-            self.file.write_all(&self.buf).map_err(|err| IoError::Write {
+        if self.failed {
+            return Err(IoError::Write {
                 path: self.path.clone(),
-                err,
-            })?;
+                err: std::io::Error::other("an earlier write to it failed"),
+            });
+        }
+        if !self.buf.is_empty() {
+            if let Err(err) = self.file.write_all(&self.buf) {
+                self.failed = true;
+                return Err(IoError::Write {
+                    path: self.path.clone(),
+                    err,
+                });
+            }
             self.buf.clear();
         }
         Ok(())
@@ -309,8 +323,9 @@ impl PartialTable {
 
     /// Makes the final table `out` from the partial one (a CSV partial is
     /// renamed onto it; binary rows are written out in `out`'s format,
-    /// atomically) and removes the partial table. The caller removes the
-    /// sidecar first, so that a kill in between leaves no stale checkpoint.
+    /// atomically) and removes the partial table; the caller then removes the
+    /// sidecar (a kill in between leaves a sidecar without its table, which
+    /// a later run reports).
     pub fn complete(mut self, out: &Path, meta: Option<PicassoMeta>) -> Result<(), IoError> {
         self.flush()?;
         let PartialTable {

@@ -167,11 +167,14 @@ struct Growing {
     /// (an appending writer puts each after the one before).
     index: usize,
     last_ifd_at: u64,
-    /// A look ended at a link to a directory not (all) written yet: the
-    /// writer links each directory to the next before writing it, as
-    /// Micro-Manager and smlm do, and zeroes the last link when it closes
-    /// the file.
-    ahead_seen: bool,
+    /// Looks that ended at a link to a directory not (all) written yet, at
+    /// distinct links (the last one's field offset beside): a writer that
+    /// links each directory to the next before writing it, as
+    /// Micro-Manager and smlm do, zeroes the last link when it closes the
+    /// file. One such look could be a writer caught between two writes, so
+    /// a zero link ends the file only after two.
+    ahead_links: u32,
+    ahead_field: u64,
     /// The last look ended at a zero link, and a zero link was later
     /// linked on (libtiff's way: the chain ends at the newest directory
     /// while the file grows, so a zero link does not mark the end).
@@ -440,7 +443,8 @@ impl TiffSource {
                 next_field_at: walker.next_field_at,
                 index: 1,
                 last_ifd_at: at,
-                ahead_seen: false,
+                ahead_links: 0,
+                ahead_field: 0,
                 zero_seen: false,
                 zero_then_grew: false,
                 closed: false,
@@ -1284,10 +1288,17 @@ fn walk_growing(
 ) -> Result<(), ParseError> {
     let first = pages.len();
     loop {
+        let field = w.next_field_at;
+        let ahead = |g: &mut Growing| {
+            if g.ahead_links == 0 || g.ahead_field != field {
+                g.ahead_links += 1;
+                g.ahead_field = field;
+            }
+        };
         let next = w.next_offset();
         if next == 0 {
             g.zero_seen = true;
-            g.closed |= g.ahead_seen && !g.zero_then_grew;
+            g.closed |= g.ahead_links >= 2 && !g.zero_then_grew;
             return Ok(());
         }
         if std::mem::take(&mut g.zero_seen) {
@@ -1300,14 +1311,14 @@ fn walk_growing(
             )));
         }
         if next >= len {
-            g.ahead_seen = true;
+            ahead(g);
             return Ok(());
         }
         let at = match w.next_ifd(&mut s.ifd) {
             Ok(Some(at)) => at,
             Ok(None) => return Ok(()),
             Err(ParseError::Truncated(_)) => {
-                g.ahead_seen = true;
+                ahead(g);
                 return Ok(());
             }
             Err(e) => return Err(e),
@@ -1327,7 +1338,7 @@ fn walk_growing(
             Ok(None) => {} // a thumbnail
             // Its pixels (or a tag's values) are not all written yet.
             Err(ParseError::Truncated(_)) => {
-                g.ahead_seen = true;
+                ahead(g);
                 return Ok(());
             }
             Err(e) => return Err(e),

@@ -50,10 +50,21 @@ fn a_growing_file_shows_its_complete_pages_and_then_the_rest() {
         // Nothing new yet: the same frames, not closed.
         let same = g.grow().unwrap();
         assert_eq!((same.frames, same.closed), (n0, false), "cut {cut}");
-        // The rest is written (and the last link zeroed): every frame, closed.
+        // A page later (where the file has one): more frames, still open.
+        let mid = cut + page;
+        let two_looks = mid + 100 < bytes.len();
+        if two_looks {
+            std::fs::write(&live, &bytes[..mid]).unwrap();
+            let m = g.grow().unwrap();
+            assert!(m.frames > n0 && !m.closed, "cut {cut}: {m:?}");
+        }
+        // The rest is written (and the last link zeroed): every frame, and
+        // closed once two looks ended at links ahead of the file (one could
+        // be a writer caught between linking and writing a page: --follow
+        // then ends by --idle instead of ending early).
         std::fs::write(&live, &bytes).unwrap();
         let all = g.grow().unwrap();
-        assert_eq!((all.frames, all.closed), (6, true), "cut {cut}");
+        assert_eq!((all.frames, all.closed), (6, two_looks), "cut {cut}");
         // A fork made now reads the new frames too.
         let mut f = g.fork().unwrap();
         assert_eq!(f.len(), 6);
