@@ -358,13 +358,7 @@ fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
             record.display()
         );
     }
-    for name in [
-        "camera.toml",
-        "offset.tif",
-        "variance.tif",
-        "flatfield.tif",
-        "blemish.tif",
-    ] {
+    for name in smlm_io::camera_dir::FILES {
         if same_file(out, &camera.join(name)) {
             bail!(
                 "--out {} would replace the camera's {name}; choose another file",
@@ -789,7 +783,14 @@ fn localize(a: LocalizeArgs) -> Result<()> {
             pixel_size_nm,
         }),
     )?);
-    let identity = partial_run::identity(&a, &cfg, &roi, origin.px, &partial_run::frame_hash(&mut *src, 0)?)?;
+    let identity = partial_run::identity(
+        &a,
+        &cfg,
+        &roi,
+        origin.px,
+        &maps_hash,
+        &partial_run::frame_hash(&mut *src, 0)?,
+    )?;
     // The partial run to go on with, checked against this one.
     let resumed = match (a.resume, paths.sidecar.exists()) {
         (true, true) => {
@@ -985,16 +986,7 @@ fn note_unusable(cam: &Camera) {
 
 /// A hash of the camera directory's files (camera.toml and the maps).
 fn camera_maps_hash(camera: &Path) -> Result<String> {
-    let files: Vec<_> = [
-        "camera.toml",
-        "offset.tif",
-        "variance.tif",
-        "flatfield.tif",
-        "blemish.tif",
-    ]
-    .iter()
-    .map(|f| camera.join(f))
-    .collect();
+    let files: Vec<_> = smlm_io::camera_dir::FILES.iter().map(|f| camera.join(f)).collect();
     Ok(smlm_io::record::hash_files(&files)?)
 }
 

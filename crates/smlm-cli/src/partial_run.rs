@@ -29,19 +29,9 @@ pub(super) fn identity(
     cfg: &LocalizeConfig,
     roi: &CameraRoi,
     origin: (usize, usize),
+    maps_hash: &str,
     first_frame: &str,
 ) -> Result<Vec<(String, String)>> {
-    use smlm_io::record::hash_files;
-    let cam_files: Vec<_> = [
-        "camera.toml",
-        "offset.tif",
-        "variance.tif",
-        "flatfield.tif",
-        "blemish.tif",
-    ]
-    .iter()
-    .map(|f| a.camera.join(f))
-    .collect();
     let opt = |v: Option<String>| v.unwrap_or_else(|| "(default)".into());
     let mut v = vec![
         // Another release may fit differently: its rows are not mixed in.
@@ -54,7 +44,7 @@ pub(super) fn identity(
                 .to_string(),
         ),
         ("the movie's first frame".into(), first_frame.to_string()),
-        ("the camera maps".into(), hash_files(&cam_files)?),
+        ("the camera maps".into(), maps_hash.to_string()),
         (
             "--camera".into(),
             std::fs::canonicalize(&a.camera)
@@ -70,7 +60,7 @@ pub(super) fn identity(
         (
             "the --psf file".into(),
             match &a.psf {
-                Some(f) => hash_files(std::slice::from_ref(f))?,
+                Some(f) => smlm_io::record::hash_files(std::slice::from_ref(f))?,
                 None => "(none)".into(),
             },
         ),
@@ -104,14 +94,11 @@ pub(super) fn identity(
 pub(super) fn frame_hash(src: &mut dyn FrameSource, i: usize) -> Result<String> {
     let mut f = vec![0.0f32; src.width() * src.height()];
     src.read(i, &mut f)?;
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut h = smlm_io::record::Fnv1a::new();
     for v in &f {
-        for b in v.to_bits().to_le_bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
+        h.eat(&v.to_bits().to_le_bytes());
     }
-    Ok(format!("fnv1a64:{h:016x}"))
+    Ok(h.finish())
 }
 
 /// The run so far, as its checkpoint says.

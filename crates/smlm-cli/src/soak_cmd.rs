@@ -102,11 +102,7 @@ impl FrameSource for Timed {
 
 /// Resident memory of this process (MB), VmRSS of /proc/self/status.
 fn rss_mb() -> f64 {
-    let kb = std::fs::read_to_string("/proc/self/status").ok().and_then(|s| {
-        let line = s.lines().find(|l| l.starts_with("VmRSS:"))?.to_owned();
-        line.split_whitespace().nth(1)?.parse::<f64>().ok()
-    });
-    kb.map_or(f64::NAN, |kb| kb / 1024.0)
+    smlm_validate::bench::rss_mb().unwrap_or(f64::NAN)
 }
 
 pub(super) fn soak(a: SoakArgs) -> Result<()> {

@@ -28,6 +28,8 @@ pub const OFFSET_TIF: &str = "offset.tif";
 pub const VARIANCE_TIF: &str = "variance.tif";
 pub const FLATFIELD_TIF: &str = "flatfield.tif";
 pub const BLEMISH_TIF: &str = "blemish.tif";
+/// Every file a camera directory may hold (what its hash covers and an output must not replace).
+pub const FILES: [&str; 5] = [CAMERA_TOML, OFFSET_TIF, VARIANCE_TIF, FLATFIELD_TIF, BLEMISH_TIF];
 
 /// The contents of `camera.toml`.
 #[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]

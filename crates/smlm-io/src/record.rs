@@ -183,22 +183,43 @@ pub fn read_pixel_size(path: &Path) -> Result<Option<f64>, IoError> {
 /// A 64-bit FNV-1a hash (hex) of the files that exist among `paths`, in
 /// order, each with its name: it changes when any map changes.
 pub fn hash_files(paths: &[PathBuf]) -> Result<String, IoError> {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    };
+    let mut h = Fnv1a::new();
     for p in paths {
         if !p.exists() {
             continue;
         }
         let bytes = std::fs::read(p).map_err(|err| IoError::Read { path: p.clone(), err })?;
-        eat(p.file_name().map(|n| n.as_encoded_bytes()).unwrap_or_default());
-        eat(&bytes);
+        h.eat(p.file_name().map(|n| n.as_encoded_bytes()).unwrap_or_default());
+        h.eat(&bytes);
     }
-    Ok(format!("fnv1a64:{h:016x}"))
+    Ok(h.finish())
+}
+
+/// The 64-bit FNV-1a hash of the run records (an identity check, not
+/// cryptography), written `fnv1a64:` and 16 hex digits.
+pub struct Fnv1a(u64);
+
+impl Fnv1a {
+    pub fn new() -> Fnv1a {
+        Fnv1a(0xcbf2_9ce4_8422_2325)
+    }
+
+    pub fn eat(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 ^= b as u64;
+            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+
+    pub fn finish(&self) -> String {
+        format!("fnv1a64:{:016x}", self.0)
+    }
+}
+
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Fnv1a::new()
+    }
 }
 
 #[cfg(test)]
