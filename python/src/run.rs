@@ -376,8 +376,7 @@ impl FrameSource for Sampled {
 /// movie of `n` frames.
 #[pyfunction]
 pub fn _edge_sigma_frames(n: usize) -> Vec<usize> {
-    let k = smlm_pipeline::EDGE_SIGMA_FRAMES.min(n);
-    (0..k).map(|j| j * n / k).collect()
+    smlm_pipeline::edge_sigma_frames(n).collect()
 }
 
 /// The PSF width (px) for edge fits of a movie of `n_frames` frames, from

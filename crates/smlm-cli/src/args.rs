@@ -612,9 +612,9 @@ pub struct LocalizeArgs {
     /// as they come in and rows reach OUT.partial.csv per block of frames
     /// (readable while it grows); ends when the writer closes the file
     /// (Micro-Manager's and smlm's writers) or after --idle seconds without
-    /// a new frame. Edge fits take σ from the first 64 frames (or
-    /// --edge-sigma): see docs/robustness.md for what equals a run on the
-    /// finished file.
+    /// a new frame. The table equals a run's on the finished file (edge
+    /// fits take σ from every 4th of the first 256 frames, as any run does):
+    /// see docs/robustness.md.
     #[arg(long, conflicts_with = "split")]
     pub follow: bool,
     /// With --follow: the movie is complete once no frame has come in for
@@ -622,7 +622,7 @@ pub struct LocalizeArgs {
     #[arg(long, value_name = "SECONDS", default_value_t = 10.0, requires = "follow")]
     pub idle: f64,
     /// σ (px) of the PSF for fits of spots cut by the frame edge, instead of
-    /// measuring it on 64 frames spread over the movie (e.g. the
+    /// measuring it on every 4th of the first 256 frames (e.g. the
     /// edge_sigma_px of another run's record, to repeat it exactly).
     #[arg(long, value_name = "PX", conflicts_with = "split")]
     pub edge_sigma: Option<f64>,

@@ -828,7 +828,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         None => smlm_pipeline::Summary::default(),
     };
     // Edge fits need the PSF's width: from the partial run, --edge-sigma,
-    // or measured on 64 frames spread over the movie (live: its first 64).
+    // or measured on every 4th of the first 256 frames (live: once they are in).
     let edge_applies = cfg.background == smlm_pipeline::BackgroundMode::Constant && cfg.psf3d.is_none();
     let edge: Option<Option<f64>> = match (&resumed, a.edge_sigma) {
         (Some(c), _) => Some(c.edge_sigma_px()),

@@ -235,7 +235,7 @@ pub(super) fn open_growing(path: &Path, idle_s: f64) -> Result<TiffSource> {
 }
 
 /// The first `n` frames of a source (a live run measures the edge fits' σ
-/// on the first frames in).
+/// on the first frames in, the frames a run on the finished file reads).
 struct Prefix {
     inner: Box<dyn FrameSource>,
     n: usize,
@@ -309,11 +309,11 @@ pub(super) fn follow(
             last_new = Instant::now();
         }
         let finished = g.closed || last_new.elapsed().as_secs_f64() >= live.idle_s;
-        if live.edge.is_none() && (known >= smlm_pipeline::localize::EDGE_SIGMA_FRAMES || finished) {
+        if live.edge.is_none() && (known >= smlm_pipeline::EDGE_SIGMA_SPAN || finished) {
             let sigma = if live.edge_applies {
                 let mut first = Prefix {
                     inner: snapshot(&live.tiff)?,
-                    n: smlm_pipeline::localize::EDGE_SIGMA_FRAMES,
+                    n: smlm_pipeline::EDGE_SIGMA_SPAN,
                 };
                 smlm_pipeline::edge_sigma_px(&mut first, live.roi, live.cfg)?
             } else {

@@ -368,15 +368,10 @@ fn follow_case(
     let lag = last.elapsed().as_secs_f64();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
-    // The run on the finished file, with the σ the live run measured on its
-    // first 64 frames, gives the same table.
-    // (No σ where edge fits keep σ free, as with a temporal background.)
-    let sigma = record_value(&out.with_extension("yaml"), "edge_sigma_px");
+    // A plain run on the finished file gives the same table (edge fits
+    // take σ from the same frames).
     let done = t.join(format!("{name}-finished.csv"));
-    let mut again: Vec<&str> = extra.iter().copied().filter(|&x| x != "--idle" && x != "1").collect();
-    if sigma != ".nan" {
-        again.extend(["--edge-sigma", &sigma]);
-    }
+    let again: Vec<&str> = extra.iter().copied().filter(|&x| x != "--idle" && x != "1").collect();
     ok(&args(&live, &cam, &done, &again));
     assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&done).unwrap(), "{name}");
     assert_eq!(record_value(&out.with_extension("yaml"), "Frames"), frames.to_string());

@@ -22,7 +22,7 @@ pub mod psf_calibrate;
 pub mod split;
 
 pub use localize::{
-    edge_sigma_px, localize, localize_span, localize_with_edge_sigma, BackgroundMode, FrameWorker, LocalizeConfig,
-    PipelineError, Span, StageTimes, Summary, EDGE_SIGMA_FRAMES,
+    edge_sigma_frames, edge_sigma_px, localize, localize_span, localize_with_edge_sigma, BackgroundMode, FrameWorker,
+    LocalizeConfig, PipelineError, Span, StageTimes, Summary, EDGE_SIGMA_FRAMES, EDGE_SIGMA_SPAN,
 };
 pub use multi::MultiEmitter;

@@ -1063,17 +1063,34 @@ fn with_z(o: &FitOutput<5>, sigma_px: f64) -> FitOutput<5> {
     r
 }
 
-/// At most this many frames are read to measure the PSF's width ([`edge_sigma_px`]),
+/// At most this many frames are read to measure the PSF's width ([`edge_sigma_px`]):
+/// [`edge_sigma_frames`] says which,
 pub const EDGE_SIGMA_FRAMES: usize = 64;
+/// every this many frames from the start of the movie, so that the frames
+/// read are among the first [`EDGE_SIGMA_SPAN`] of any movie that long: a run
+/// on a growing file ([`EDGE_SIGMA_SPAN`] frames in) reads the same frames,
+/// and so measures the same σ, as a run on the finished file,
+pub const EDGE_SIGMA_STRIDE: usize = 4;
+/// (that many frames; a shorter movie has its frames spread over it).
+pub const EDGE_SIGMA_SPAN: usize = EDGE_SIGMA_FRAMES * EDGE_SIGMA_STRIDE;
 /// until this many full-ROI fits are in: their median σ then scatters by
 /// ~0.2 % (a σ 1 % off biases a fit 0.6 px from a corner by ~1 nm);
 const EDGE_SIGMA_ENOUGH: usize = 200;
 /// fewer than this many, and edge fits keep σ free.
 const EDGE_SIGMA_FITS: usize = 20;
 
+/// The frames, in the order read, that the PSF's width for edge fits is
+/// measured on in a movie of `n` frames: every [`EDGE_SIGMA_STRIDE`]th of
+/// the first [`EDGE_SIGMA_SPAN`], or spread over a shorter movie.
+pub fn edge_sigma_frames(n: usize) -> impl Iterator<Item = usize> {
+    let m = n.min(EDGE_SIGMA_SPAN);
+    let k = EDGE_SIGMA_FRAMES.min(m);
+    (0..k).map(move |j| j * m / k)
+}
+
 /// The PSF's width (px) as the median σ of trusted fits of full ROIs in
-/// frames spread over the movie (see the constants above); None if there
-/// are too few. Deterministic: every worker then fits the edges alike.
+/// the frames of [`edge_sigma_frames`] (see the constants above); None if
+/// there are too few. Deterministic: every worker then fits the edges alike.
 pub fn edge_sigma_px<S: FrameSource + ?Sized>(
     source: &mut S,
     cam: &CameraRoi,
@@ -1093,12 +1110,10 @@ pub fn edge_sigma_px<S: FrameSource + ?Sized>(
     let (p, half) = (cfg.pixel_size_nm, cfg.roi_half_size as f64);
     let inside = |v: f64, size: usize| v >= half + 1.0 && v <= size as f64 - half - 1.0;
     let mut s: Vec<f64> = Vec::new();
-    let k = EDGE_SIGMA_FRAMES.min(n);
-    for j in 0..k {
+    for i in edge_sigma_frames(n) {
         if s.len() >= EDGE_SIGMA_ENOUGH {
             break;
         }
-        let i = j * n / k;
         source
             .read(i, &mut buf)
             .map_err(|err| PipelineError::Frame { index: i, err })?;
@@ -1770,6 +1785,26 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn edge_sigma_frames_are_the_same_for_a_movie_and_its_longer_self() {
+        // A run on a growing file, EDGE_SIGMA_SPAN frames in, reads the
+        // frames a run on the finished file reads, however long it becomes.
+        let first: Vec<usize> = edge_sigma_frames(EDGE_SIGMA_SPAN).collect();
+        assert_eq!(first.len(), EDGE_SIGMA_FRAMES);
+        assert!(first.windows(2).all(|w| w[1] - w[0] == EDGE_SIGMA_STRIDE));
+        for n in [EDGE_SIGMA_SPAN + 1, 1000, 100_000] {
+            assert_eq!(edge_sigma_frames(n).collect::<Vec<_>>(), first);
+        }
+        // A shorter movie: distinct frames spread over all of it.
+        for n in [1, 7, 64, 65, 200, EDGE_SIGMA_SPAN - 1] {
+            let f: Vec<usize> = edge_sigma_frames(n).collect();
+            assert_eq!(f.len(), EDGE_SIGMA_FRAMES.min(n));
+            assert!(f.windows(2).all(|w| w[1] > w[0]) && *f.last().unwrap() < n);
+            assert!(*f.last().unwrap() >= n - n.div_ceil(EDGE_SIGMA_FRAMES));
+        }
+        assert_eq!(edge_sigma_frames(0).count(), 0);
+    }
 
     #[test]
     fn a_spot_fitted_twice_is_marked_once() {
