@@ -3,7 +3,8 @@
 //! true emitters.
 
 use smlm_core::{CameraRoi, Localization, TruthRow};
-use smlm_fit::{crlb, Gauss2d, Roi};
+use smlm_fit::multi::MAX_EMITTERS;
+use smlm_fit::{crlb, Gauss2d, MultiGauss2d, Roi};
 use std::collections::HashMap;
 
 /// Detection counts.
@@ -190,6 +191,98 @@ pub fn truth_crlb(
         .collect()
 }
 
+/// CRLB variances (nm²) of x and y for each true emitter given the true
+/// emitters around it: the joint Fisher information of it and of the true
+/// emitters of its frame whose light reaches its fit ROI (centres within
+/// the ROI's half size + 3σ; the [`MAX_EMITTERS`] nearest, itself
+/// included), k integrated Gaussians of width `psf_sigma_px` on its true
+/// background, over the ROI the localizer would use, with the sensor's
+/// true read noise. This is the bound for any unbiased estimate of its
+/// position from those pixels: for an isolated emitter the one-emitter
+/// model's (σ known), and larger the closer its neighbours, as the
+/// information about which photon came from which emitter falls.
+pub fn scene_crlb(
+    truth: &[TruthRow],
+    cam: &CameraRoi,
+    pixel_size_nm: f64,
+    psf_sigma_px: f64,
+    roi_half: usize,
+) -> Vec<(f64, f64)> {
+    let (w, h) = (cam.width, cam.height);
+    let mut by_frame: HashMap<usize, Vec<usize>> = HashMap::new();
+    for (i, t) in truth.iter().enumerate() {
+        by_frame.entry(t.frame).or_default().push(i);
+    }
+    let (mut rn, mut zero) = (Vec::new(), Vec::new());
+    let reach = roi_half as f64 + 3.0 * psf_sigma_px;
+    truth
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let (x, y) = (t.x_nm / pixel_size_nm, t.y_nm / pixel_size_nm);
+            let (c, r) = (
+                (x.floor().max(0.0) as usize).min(w - 1),
+                (y.floor().max(0.0) as usize).min(h - 1),
+            );
+            let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, w, h);
+            rn.clear();
+            for rr in r0..r1 {
+                rn.extend_from_slice(&cam.var_e2[rr * w + c0..rr * w + c1]);
+            }
+            zero.resize(rn.len(), 0.0);
+            let roi = Roi {
+                width: c1 - c0,
+                height: r1 - r0,
+                data: &zero,
+                weight: &zero,
+                rn_var_e2: &rn,
+            };
+            // Itself first, then its neighbours, nearest first.
+            let mut near: Vec<(f64, usize)> = by_frame[&t.frame]
+                .iter()
+                .filter_map(|&j| {
+                    let u = &truth[j];
+                    let (dx, dy) = (u.x_nm / pixel_size_nm - x, u.y_nm / pixel_size_nm - y);
+                    (dx.abs() <= reach && dy.abs() <= reach).then_some((if j == i { -1.0 } else { dx.hypot(dy) }, j))
+                })
+                .collect();
+            near.sort_by(|a, b| a.0.total_cmp(&b.0));
+            near.truncate(MAX_EMITTERS);
+            let mut th = [0.0; 3 * MAX_EMITTERS + 1];
+            for (k, &(_, j)) in near.iter().enumerate() {
+                let u = &truth[j];
+                th[3 * k] = u.x_nm / pixel_size_nm - c0 as f64;
+                th[3 * k + 1] = u.y_nm / pixel_size_nm - r0 as f64;
+                th[3 * k + 2] = u.photons;
+            }
+            th[3 * near.len()] = t.background;
+            let v = joint_crlb_xy(near.len(), psf_sigma_px, &roi, &th);
+            (v.0 * pixel_size_nm * pixel_size_nm, v.1 * pixel_size_nm * pixel_size_nm)
+        })
+        .collect()
+}
+
+/// The CRLB variances (px²) of the first emitter's x and y in a joint
+/// model of `k` emitters (θ as [`MultiGauss2d`] orders it, in `th`).
+fn joint_crlb_xy(k: usize, sigma_px: f64, roi: &Roi, th: &[f64]) -> (f64, f64) {
+    fn of<const P: usize>(sigma_px: f64, roi: &Roi, th: &[f64]) -> (f64, f64) {
+        let mut m = MultiGauss2d::<P>::new(sigma_px);
+        let t: [f64; P] = std::array::from_fn(|i| th[i]);
+        let v = crlb(&mut m, roi, &t);
+        (v[0], v[1])
+    }
+    match k {
+        1 => of::<4>(sigma_px, roi, th),
+        2 => of::<7>(sigma_px, roi, th),
+        3 => of::<10>(sigma_px, roi, th),
+        4 => of::<13>(sigma_px, roi, th),
+        5 => of::<16>(sigma_px, roi, th),
+        6 => of::<19>(sigma_px, roi, th),
+        7 => of::<22>(sigma_px, roi, th),
+        _ => of::<25>(sigma_px, roi, th),
+    }
+}
+
 /// Detection and accuracy at high density, as the SMLM challenge scores
 /// them (Sage et al., Nat. Methods 2019).
 #[derive(Debug, Clone, Copy, Default)]
@@ -227,5 +320,57 @@ pub fn density_score(truth: &[TruthRow], locs: &[Localization], radius_nm: f64) 
         efficiency: 100.0 - ((100.0 - jaccard_pct).powi(2) + rmse_nm.powi(2)).sqrt(),
         recall: det.recall(),
         precision: det.precision(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use smlm_core::Camera;
+    use smlm_fit::Gauss2dFixedSigma;
+
+    fn at(frame: usize, x_nm: f64, y_nm: f64) -> TruthRow {
+        TruthRow {
+            frame,
+            x_nm,
+            y_nm,
+            photons: 2000.0,
+            background: 10.0,
+            z_nm: None,
+        }
+    }
+
+    #[test]
+    fn scene_crlb_is_the_one_emitter_bound_alone_and_grows_with_a_close_neighbour() {
+        let cam = Camera::uniform(32, 32, 1.0, 100.0, 1.5).unwrap();
+        let roi = cam.for_roi(0, 0, 32, 32).unwrap();
+        let (p, s, half) = (100.0, 1.0, 3usize);
+        // Alone: the known-σ one-emitter bound on the same ROI.
+        let alone = scene_crlb(&[at(0, 1550.0, 1620.0)], &roi, p, s, half)[0];
+        let (c0, r0) = (15 - half, 16 - half);
+        let (rn, zero) = (vec![2.25f32; 49], vec![0.0f32; 49]);
+        let r = Roi {
+            width: 7,
+            height: 7,
+            data: &zero,
+            weight: &zero,
+            rn_var_e2: &rn,
+        };
+        let th = [15.5 - c0 as f64, 16.2 - r0 as f64, 2000.0, 10.0];
+        let v = crlb(&mut Gauss2dFixedSigma::new(s), &r, &th);
+        assert!((alone.0 / (v[0] * p * p) - 1.0).abs() < 1e-9, "{alone:?} {v:?}");
+        assert!((alone.1 / (v[1] * p * p) - 1.0).abs() < 1e-9);
+        // A neighbour 60 nm away along x: x is far less certain; one in
+        // another frame, or beyond the ROI's reach, changes nothing.
+        let pair = scene_crlb(&[at(0, 1550.0, 1620.0), at(0, 1610.0, 1620.0)], &roi, p, s, half)[0];
+        assert!(pair.0 > 4.0 * alone.0 && pair.1 > alone.1, "{pair:?} {alone:?}");
+        let apart = scene_crlb(
+            &[at(0, 1550.0, 1620.0), at(1, 1610.0, 1620.0), at(0, 2500.0, 1620.0)],
+            &roi,
+            p,
+            s,
+            half,
+        );
+        assert_eq!(apart[0], alone);
     }
 }

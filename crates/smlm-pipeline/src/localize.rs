@@ -498,6 +498,7 @@ impl<'a> FrameWorker<'a> {
             frame,
             locs: vec![Localization::default(); n],
             left: n,
+            deduplicated: false,
         });
         let p = self.cfg.pixel_size_nm;
         // Multi-emitter: groups of overlapping candidates fitted jointly
@@ -659,6 +660,9 @@ impl<'a> FrameWorker<'a> {
         for pass in 0..crate::multi::REFIT_PASSES {
             let mut now = vec![false; joint.len()];
             for gi in 0..joint.len() {
+                if joint[gi].0.is_empty() {
+                    continue;
+                }
                 let due = pass == 0 || (0..joint.len()).any(|gj| gj != gi && (changed[gj] || now[gj]) && near(gi, gj));
                 if !due {
                     continue;
@@ -716,16 +720,50 @@ impl<'a> FrameWorker<'a> {
                     }
                 }
             }
+            // Two fits of one emitter (candidates closer than the detector
+            // could tell apart, in different units) each hold the other's
+            // light fixed and share it: the weaker goes now (as at the end
+            // of the frame, `mark_duplicates`), not as a neighbour any more,
+            // and the units of both are fitted again.
+            if pass + 1 < crate::multi::REFIT_PASSES {
+                let one_fit = |i: usize, j: usize| member[i] == member[j] && member[i] != usize::MAX;
+                for (loser, winner) in mark_duplicates(&mut f.locs[..n], p, one_fit) {
+                    let (u, uw) = (member[loser], member[winner]);
+                    if u != usize::MAX {
+                        if joint[u].0.len() == 1 && !joint[u].1.is_empty() {
+                            // Its unit's added emitters go with the winner.
+                            if uw == usize::MAX {
+                                f.locs[loser].status = LocStatus::Ok;
+                                continue;
+                            }
+                            let e = std::mem::take(&mut joint[u].1);
+                            joint[uw].1.extend(e);
+                        }
+                        joint[u].0.retain(|&c| c != loser);
+                        member[loser] = usize::MAX;
+                        now[u] = true;
+                    }
+                    if uw != usize::MAX {
+                        now[uw] = true;
+                    }
+                }
+            }
             changed = now;
         }
         for (gi, l) in kept {
-            if joint[gi].1.is_empty() {
+            if joint[gi].1.is_empty() && !joint[gi].0.is_empty() {
                 f.locs[joint[gi].0[0]] = l;
             }
         }
-        for (_, extra) in joint {
+        // The rows' units (the emitters of one joint fit are not each
+        // other's duplicates: the likelihood-ratio test kept both).
+        let mut unit = member;
+        for (gi, (_, extra)) in joint.into_iter().enumerate() {
+            unit.extend(std::iter::repeat_n(gi, extra.len()));
             f.locs.extend(extra);
         }
+        mark_duplicates(&mut f.locs, p, |i, j| unit[i] == unit[j] && unit[i] != usize::MAX);
+        f.deduplicated = true;
     }
 
     /// Steps the batch until no frame but `keep` (None: no frame) has fits
@@ -750,7 +788,9 @@ impl<'a> FrameWorker<'a> {
     fn emit(&mut self, done: &mut impl FnMut(usize, Vec<Localization>)) {
         while self.pending.front().is_some_and(|f| f.left == 0) {
             if let Some(mut f) = self.pending.pop_front() {
-                mark_duplicates(&mut f.locs, self.cfg.pixel_size_nm);
+                if !f.deduplicated {
+                    mark_duplicates(&mut f.locs, self.cfg.pixel_size_nm, |_, _| false);
+                }
                 done(f.frame, f.locs);
             }
         }
@@ -761,11 +801,18 @@ impl<'a> FrameWorker<'a> {
 /// within 1 px of a trusted fit with a higher detection SNR: two candidates
 /// whose fits converged to one emitter (one-emitter fits cannot resolve
 /// two emitters that close anyway). A sweep over the fits sorted by x.
-fn mark_duplicates(locs: &mut [Localization], pixel_size_nm: f64) {
+/// Pairs for which `one_fit` holds (emitters of one joint fit) are not
+/// duplicates. Returns the pairs (marked, the fit it lost to).
+fn mark_duplicates(
+    locs: &mut [Localization],
+    pixel_size_nm: f64,
+    one_fit: impl Fn(usize, usize) -> bool,
+) -> Vec<(usize, usize)> {
     let r = pixel_size_nm;
+    let mut marked = Vec::new();
     let mut idx: Vec<usize> = (0..locs.len()).filter(|&i| locs[i].status.trusted()).collect();
     if idx.len() < 2 {
-        return;
+        return marked;
     }
     idx.sort_by(|&a, &b| locs[a].x_nm.total_cmp(&locs[b].x_nm));
     for (k, &i) in idx.iter().enumerate() {
@@ -774,16 +821,18 @@ fn mark_duplicates(locs: &mut [Localization], pixel_size_nm: f64) {
                 break;
             }
             let (a, b) = (&locs[i], &locs[j]);
-            if !(a.status.trusted() && b.status.trusted()) {
+            if !(a.status.trusted() && b.status.trusted()) || one_fit(i, j) {
                 continue;
             }
             if (a.x_nm - b.x_nm).hypot(a.y_nm - b.y_nm) < r {
                 // The weaker detection (ties: the later candidate) goes.
-                let loser = if (b.snr, j) > (a.snr, i) { i } else { j };
+                let (loser, winner) = if (b.snr, j) > (a.snr, i) { (i, j) } else { (j, i) };
                 locs[loser].status = LocStatus::Duplicate;
+                marked.push((loser, winner));
             }
         }
     }
+    marked
 }
 
 /// A frame whose table waits for fits still in the batch.
@@ -793,6 +842,9 @@ struct Pending {
     locs: Vec<Localization>,
     /// Fits not finished yet.
     left: usize,
+    /// Its duplicates are marked (multi-emitter: by `refit_jointly`, which
+    /// knows which fits are one joint fit's).
+    deduplicated: bool,
 }
 
 /// A 5-parameter PSF model the localizer fits, θ = [x (px), y (px), N (e⁻),
@@ -1825,7 +1877,7 @@ mod tests {
         let mut far = at(5010.0, 0.0, 6.0);
         far.status = LocStatus::Ok;
         locs.push(far);
-        mark_duplicates(&mut locs, 100.0);
+        mark_duplicates(&mut locs, 100.0, |_, _| false);
         let st: Vec<LocStatus> = locs.iter().map(|l| l.status).collect();
         assert_eq!(
             st,
