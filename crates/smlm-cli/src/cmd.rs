@@ -803,7 +803,9 @@ fn localize(a: LocalizeArgs) -> Result<()> {
                     paths.sidecar.display()
                 );
             }
-            if !a.follow && c.frames_done as usize > n {
+            // (A growing file only gains frames: one with fewer than were
+            // localized, live or not, was cut or replaced.)
+            if c.frames_done as usize > n {
                 bail!(
                     "--resume: the partial run of {} has {} frames complete but {} has {n}: not the same movie",
                     a.out.display(),

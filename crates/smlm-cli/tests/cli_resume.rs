@@ -205,6 +205,12 @@ fn resume_refuses_other_options_and_another_movie() {
         "--edge-sigma",
     );
     fails(&args(&b.join("movie.tif"), &cam, &out, &["--resume"]), "movie");
+    // The same movie cut short (its first frames the same), live or not.
+    let short = t.path().join("short");
+    simulate(&short, "64x64", 100, 1, 12);
+    for live in [&["--resume"][..], &["--resume", "--follow", "--idle", "0.2"]] {
+        fails(&args(&short.join("movie.tif"), &cam, &out, live), "movie");
+    }
     fails(
         &args(&movie, &cam, &t.path().join("e.csv"), &["--edge-sigma", "0"]),
         "--edge-sigma",

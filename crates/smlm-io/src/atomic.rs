@@ -112,7 +112,21 @@ impl AtomicFile {
         drop(file);
         fs::rename(&guard.tmp, &dest).map_err(werr)?;
         guard.armed = false;
+        sync_dir_of(&dest);
         Ok(())
+    }
+}
+
+/// Syncs the directory holding `path`, so that a rename onto it survives a
+/// crash of the machine, not only of the process. Best effort: some file
+/// systems cannot sync a directory, and the file itself is already synced.
+pub fn sync_dir_of(path: &Path) {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if let Ok(d) = fs::File::open(dir) {
+        let _ = d.sync_all();
     }
 }
 

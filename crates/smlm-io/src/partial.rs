@@ -333,10 +333,14 @@ impl PartialTable {
         } = self;
         drop(file);
         match kind {
-            Kind::Csv => std::fs::rename(&path, out).map_err(|err| IoError::Write {
-                path: out.to_path_buf(),
-                err,
-            }),
+            Kind::Csv => {
+                std::fs::rename(&path, out).map_err(|err| IoError::Write {
+                    path: out.to_path_buf(),
+                    err,
+                })?;
+                crate::atomic::sync_dir_of(out);
+                Ok(())
+            }
             Kind::Rows => {
                 let mut w = TableWriter::create(out, cols, meta)?;
                 let f = File::open(&path).map_err(|err| IoError::Read {

@@ -150,7 +150,7 @@ pub struct TiffSource {
     /// Acquisition metadata of page 0 (OME-XML, Micro-Manager, ImageJ).
     metadata: std::sync::Arc<MovieMetadata>,
     /// Shared with this source's forks.
-    pages: std::sync::Arc<[Page]>,
+    pages: std::sync::Arc<Vec<Page>>,
     raw: Option<Raw>,
     coded: Option<Coded>,
     /// A file still being written ([`TiffSource::open_growing`]): where its
@@ -386,7 +386,8 @@ impl TiffSource {
         let mut new = Vec::new();
         walk_growing(&mut walker, &mut s, &mut g, self.pages.len(), len, format, &mut new).map_err(conv)?;
         if !new.is_empty() {
-            self.pages = self.pages.iter().cloned().chain(new).collect();
+            // (Copied only while a snapshot still holds the old table.)
+            std::sync::Arc::make_mut(&mut self.pages).extend(new);
         }
         self.growing = Some(g);
         Ok(Growth {
