@@ -498,7 +498,6 @@ impl<'a> FrameWorker<'a> {
             frame,
             locs: vec![Localization::default(); n],
             left: n,
-            deduplicated: false,
         });
         let p = self.cfg.pixel_size_nm;
         // Multi-emitter: groups of overlapping candidates fitted jointly
@@ -726,8 +725,7 @@ impl<'a> FrameWorker<'a> {
             // of the frame, `mark_duplicates`), not as a neighbour any more,
             // and the units of both are fitted again.
             if pass + 1 < crate::multi::REFIT_PASSES {
-                let one_fit = |i: usize, j: usize| member[i] == member[j] && member[i] != usize::MAX;
-                for (loser, winner) in mark_duplicates(&mut f.locs[..n], p, one_fit) {
+                for (loser, winner) in mark_duplicates(&mut f.locs[..n], p) {
                     let (u, uw) = (member[loser], member[winner]);
                     if u != usize::MAX {
                         if joint[u].0.len() == 1 && !joint[u].1.is_empty() {
@@ -755,15 +753,9 @@ impl<'a> FrameWorker<'a> {
                 f.locs[joint[gi].0[0]] = l;
             }
         }
-        // The rows' units (the emitters of one joint fit are not each
-        // other's duplicates: the likelihood-ratio test kept both).
-        let mut unit = member;
-        for (gi, (_, extra)) in joint.into_iter().enumerate() {
-            unit.extend(std::iter::repeat_n(gi, extra.len()));
+        for (_, extra) in joint {
             f.locs.extend(extra);
         }
-        mark_duplicates(&mut f.locs, p, |i, j| unit[i] == unit[j] && unit[i] != usize::MAX);
-        f.deduplicated = true;
     }
 
     /// Steps the batch until no frame but `keep` (None: no frame) has fits
@@ -788,9 +780,7 @@ impl<'a> FrameWorker<'a> {
     fn emit(&mut self, done: &mut impl FnMut(usize, Vec<Localization>)) {
         while self.pending.front().is_some_and(|f| f.left == 0) {
             if let Some(mut f) = self.pending.pop_front() {
-                if !f.deduplicated {
-                    mark_duplicates(&mut f.locs, self.cfg.pixel_size_nm, |_, _| false);
-                }
+                mark_duplicates(&mut f.locs, self.cfg.pixel_size_nm);
                 done(f.frame, f.locs);
             }
         }
@@ -801,13 +791,8 @@ impl<'a> FrameWorker<'a> {
 /// within 1 px of a trusted fit with a higher detection SNR: two candidates
 /// whose fits converged to one emitter (one-emitter fits cannot resolve
 /// two emitters that close anyway). A sweep over the fits sorted by x.
-/// Pairs for which `one_fit` holds (emitters of one joint fit) are not
-/// duplicates. Returns the pairs (marked, the fit it lost to).
-fn mark_duplicates(
-    locs: &mut [Localization],
-    pixel_size_nm: f64,
-    one_fit: impl Fn(usize, usize) -> bool,
-) -> Vec<(usize, usize)> {
+/// Returns the pairs (marked, the fit it lost to).
+fn mark_duplicates(locs: &mut [Localization], pixel_size_nm: f64) -> Vec<(usize, usize)> {
     let r = pixel_size_nm;
     let mut marked = Vec::new();
     let mut idx: Vec<usize> = (0..locs.len()).filter(|&i| locs[i].status.trusted()).collect();
@@ -821,7 +806,7 @@ fn mark_duplicates(
                 break;
             }
             let (a, b) = (&locs[i], &locs[j]);
-            if !(a.status.trusted() && b.status.trusted()) || one_fit(i, j) {
+            if !(a.status.trusted() && b.status.trusted()) {
                 continue;
             }
             if (a.x_nm - b.x_nm).hypot(a.y_nm - b.y_nm) < r {
@@ -842,9 +827,6 @@ struct Pending {
     locs: Vec<Localization>,
     /// Fits not finished yet.
     left: usize,
-    /// Its duplicates are marked (multi-emitter: by `refit_jointly`, which
-    /// knows which fits are one joint fit's).
-    deduplicated: bool,
 }
 
 /// A 5-parameter PSF model the localizer fits, θ = [x (px), y (px), N (e⁻),
@@ -1877,7 +1859,7 @@ mod tests {
         let mut far = at(5010.0, 0.0, 6.0);
         far.status = LocStatus::Ok;
         locs.push(far);
-        mark_duplicates(&mut locs, 100.0, |_, _| false);
+        mark_duplicates(&mut locs, 100.0);
         let st: Vec<LocStatus> = locs.iter().map(|l| l.status).collect();
         assert_eq!(
             st,
