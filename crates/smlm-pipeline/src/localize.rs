@@ -601,7 +601,7 @@ impl<'a> FrameWorker<'a> {
         let p = self.cfg.pixel_size_nm;
         let n = f.locs.len();
         // The single fits refitted, and the rows of the poor ones, kept unless
-        // their refit adds an emitter.
+        // their refit adds an emitter or their neighbours' light matters.
         let mut kept: Vec<(usize, Localization)> = Vec::new();
         // Groups and poor single fits are always refitted; good crowded single
         // fits only where their neighbours' light matters.
@@ -655,6 +655,8 @@ impl<'a> FrameWorker<'a> {
         };
         // Whether a unit's emitters changed in the last pass (the first fits: all new).
         let mut changed = vec![true; joint.len()];
+        // Whether its last fit had neighbours' light that matters in its box.
+        let mut lit = vec![false; joint.len()];
         let mut nb = Vec::new();
         for pass in 0..crate::multi::REFIT_PASSES {
             let mut now = vec![false; joint.len()];
@@ -687,6 +689,7 @@ impl<'a> FrameWorker<'a> {
                 ) else {
                     continue;
                 };
+                lit[gi] = mf.neighbour_chi2() >= crate::multi::NEIGHBOUR_MIN_CHI2;
                 let before = emitters_of(&f.locs, &joint[gi]);
                 for (k, l) in rows {
                     f.locs[k] = l;
@@ -749,7 +752,9 @@ impl<'a> FrameWorker<'a> {
             changed = now;
         }
         for (gi, l) in kept {
-            if joint[gi].1.is_empty() && !joint[gi].0.is_empty() {
+            // (Refitted with its neighbours' light held fixed, a poor fit
+            // whose box holds some is better than the fit that ignored it.)
+            if joint[gi].1.is_empty() && !joint[gi].0.is_empty() && !lit[gi] {
                 f.locs[joint[gi].0[0]] = l;
             }
         }

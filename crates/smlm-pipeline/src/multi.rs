@@ -258,6 +258,8 @@ pub(crate) struct MultiFitter {
     one: Vec<f64>,
     /// The current box.
     bx: Bounds,
+    /// What the neighbours' light added to the last box's cost (Σ o²/ε²).
+    neighbour_chi2: f64,
 }
 
 /// The box of a group: origin and size (px, frame coordinates).
@@ -421,7 +423,14 @@ impl MultiFitter {
             others: Vec::new(),
             one: Vec::new(),
             bx: Bounds::default(),
+            neighbour_chi2: 0.0,
         }
+    }
+
+    /// What the neighbours' light added to the cost of the last group
+    /// fitted (Σ o²/ε² over its box).
+    pub(crate) fn neighbour_chi2(&self) -> f64 {
+        self.neighbour_chi2
     }
 
     /// The PSF width (px) the joint model fixes.
@@ -744,7 +753,8 @@ impl MultiFitter {
             rn_w += a;
         }
         meta.rn_mean = if rn_w > 0.0 { rn_sum / rn_w } else { 0.0 };
-        if self.subtract(neighbours) < min_neighbour_chi2 {
+        self.neighbour_chi2 = self.subtract(neighbours);
+        if self.neighbour_chi2 < min_neighbour_chi2 {
             return None;
         }
         // Emitters may sit up to OUTSIDE_BOX_PX beyond the box's inner
