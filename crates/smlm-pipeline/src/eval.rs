@@ -262,6 +262,50 @@ pub fn scene_crlb(
         .collect()
 }
 
+/// Errors of matched fits in units of each emitter's own bound: the pull
+/// z² = (dx²/CRLBₓ + dy²/CRLB_y)/2 of every pair whose z² is defined (a
+/// singular Fisher matrix gives a NaN bound: that pair is left out)
+/// (an efficient unbiased fit has E z² = 1, whatever its photons and
+/// neighbours, which a ratio of summed errors to summed bounds is not: a
+/// few emitters with large bounds or large errors move that).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Pulls {
+    /// Pairs with a finite bound.
+    pub n: usize,
+    /// √(mean z²): 1 at the bound.
+    pub rms: f64,
+    /// √(mean z²) without the 1 % largest z².
+    pub rms_trimmed_1pct: f64,
+    /// Share of pairs with z² > 16 (errors over 4 × their bound).
+    pub gross_share: f64,
+}
+
+/// [`Pulls`] of the matched `pairs` (truth, loc) against the bound
+/// variances `var_nm2` (x, y) of each true emitter (e.g. [`scene_crlb`]).
+pub fn pulls(truth: &[TruthRow], locs: &[Localization], pairs: &[(usize, usize)], var_nm2: &[(f64, f64)]) -> Pulls {
+    let mut z: Vec<f64> = pairs
+        .iter()
+        .map(|&(i, j)| {
+            let (t, l, v) = (&truth[i], &locs[j], var_nm2[i]);
+            ((l.x_nm - t.x_nm).powi(2) / v.0 + (l.y_nm - t.y_nm).powi(2) / v.1) / 2.0
+        })
+        .filter(|z| z.is_finite())
+        .collect();
+    let n = z.len();
+    if n == 0 {
+        return Pulls::default();
+    }
+    z.sort_by(|a, b| a.total_cmp(b));
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let keep = n - n / 100;
+    Pulls {
+        n,
+        rms: mean(&z).sqrt(),
+        rms_trimmed_1pct: mean(&z[..keep]).sqrt(),
+        gross_share: z.iter().filter(|&&v| v > 16.0).count() as f64 / n as f64,
+    }
+}
+
 /// The CRLB variances (px²) of the first emitter's x and y in a joint
 /// model of `k` emitters (θ as [`MultiGauss2d`] orders it, in `th`).
 fn joint_crlb_xy(k: usize, sigma_px: f64, roi: &Roi, th: &[f64]) -> (f64, f64) {
@@ -372,5 +416,34 @@ mod tests {
             half,
         );
         assert_eq!(apart[0], alone);
+    }
+    #[test]
+    fn pulls_weigh_each_error_by_its_own_bound() {
+        // Errors of 1, 2 and 3 nm against bounds of 1, 2 and 3 nm: all at
+        // the bound (z² = 1); then one gross error among 100 pairs.
+        let truth: Vec<TruthRow> = (0..100).map(|k| at(k, 0.0, 0.0)).collect();
+        let loc = |frame: usize, d: f64| Localization {
+            frame,
+            x_nm: d,
+            y_nm: d,
+            ..Localization::default()
+        };
+        let e = |k: usize| 1.0 + (k % 3) as f64;
+        let locs: Vec<Localization> = (0..100).map(|k| loc(k, e(k))).collect();
+        let var: Vec<(f64, f64)> = (0..100).map(|k| (e(k).powi(2), e(k).powi(2))).collect();
+        let pairs: Vec<(usize, usize)> = (0..100).map(|k| (k, k)).collect();
+        let p = pulls(&truth, &locs, &pairs, &var);
+        assert_eq!(p.n, 100);
+        assert!((p.rms - 1.0).abs() < 1e-12 && (p.rms_trimmed_1pct - 1.0).abs() < 1e-12);
+        assert_eq!(p.gross_share, 0.0);
+        let mut bad = locs.clone();
+        bad[0] = loc(0, 10.0); // z² = 100 at a bound of 1 nm
+        let p = pulls(&truth, &bad, &pairs, &var);
+        assert!((p.rms - 1.99f64.sqrt()).abs() < 1e-12, "{p:?}");
+        assert!((p.rms_trimmed_1pct - 1.0).abs() < 1e-12 && (p.gross_share - 0.01).abs() < 1e-12);
+        // A NaN bound (a singular Fisher matrix) leaves its pair out.
+        let mut nan = var;
+        nan[2] = (f64::NAN, 1.0);
+        assert_eq!(pulls(&truth, &locs, &pairs, &nan).n, 99);
     }
 }

@@ -8,7 +8,7 @@
 
 use crate::figures::{Check, Figure, Plot, Scale, Table};
 use smlm_core::{Localization, MemorySource};
-use smlm_pipeline::eval::{density_score, DensityScore};
+use smlm_pipeline::eval::{density_score, match_locs, pulls, scene_crlb, DensityScore, Pulls};
 use smlm_pipeline::{LocalizeConfig, MultiEmitter};
 use smlm_plot::{LinePlot, Series, Style};
 use smlm_sim::{CameraSpec, Layout, Psf, Scene, SceneSpec, SimCamera};
@@ -28,6 +28,10 @@ pub struct DensityRow {
     pub emitters: usize,
     pub single: DensityScore,
     pub multi: DensityScore,
+    /// The errors in units of each true emitter's CRLB given its true
+    /// neighbours ([`scene_crlb`]).
+    pub single_pulls: Pulls,
+    pub multi_pulls: Pulls,
     /// Each run's localizer summary (candidates, rows written, seconds).
     pub single_run: smlm_pipeline::Summary,
     pub multi_run: smlm_pipeline::Summary,
@@ -76,10 +80,13 @@ pub fn run_density(density_um2: f64, frames: usize, seed: u64, threads: usize) -
         .for_roi(0, 0, SIDE_PX, SIDE_PX)
         .map_err(|e| e.to_string())?;
     let sigma_px = 230.0 / 2.354_820_045 / PIXEL_NM;
-    let mut run = |multi: Option<MultiEmitter>| -> Result<(DensityScore, smlm_pipeline::Summary), String> {
+    let half = LocalizeConfig::auto_roi_half_size(sigma_px);
+    let bound = scene_crlb(&truth, &roi, PIXEL_NM, sigma_px, half);
+    type Scored = (DensityScore, Pulls, smlm_pipeline::Summary);
+    let mut run = |multi: Option<MultiEmitter>| -> Result<Scored, String> {
         let cfg = LocalizeConfig {
             pixel_size_nm: PIXEL_NM,
-            roi_half_size: LocalizeConfig::auto_roi_half_size(sigma_px),
+            roi_half_size: half,
             threads,
             // As `smlm localize --multi-emitter`: 1 px, else 3.
             min_distance_px: if multi.is_some() { 1 } else { 3 },
@@ -88,15 +95,22 @@ pub fn run_density(density_um2: f64, frames: usize, seed: u64, threads: usize) -
         };
         let mut locs: Vec<Localization> = Vec::new();
         let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut locs, |_, _| {}).map_err(|e| e.to_string())?;
-        Ok((density_score(&truth, &locs, TOLERANCE_NM), s))
+        let (pairs, _) = match_locs(&truth, &locs, TOLERANCE_NM);
+        Ok((
+            density_score(&truth, &locs, TOLERANCE_NM),
+            pulls(&truth, &locs, &pairs, &bound),
+            s,
+        ))
     };
-    let (single, single_run) = run(None)?;
-    let (multi, multi_run) = run(Some(MultiEmitter::default()))?;
+    let (single, single_pulls, single_run) = run(None)?;
+    let (multi, multi_pulls, multi_run) = run(Some(MultiEmitter::default()))?;
     Ok(DensityRow {
         density_um2,
         emitters: truth.len(),
         single,
         multi,
+        single_pulls,
+        multi_pulls,
         single_run,
         multi_run,
     })
@@ -135,6 +149,9 @@ pub fn fig_multi(scale: Scale, threads: usize) -> Figure {
             "multi rmse [nm]",
             "multi rmse/crlb",
             "multi efficiency",
+            "multi pull rms",
+            "multi pull rms 1% trimmed",
+            "multi gross [%]",
         ]
         .iter()
         .map(|s| s.to_string())
@@ -154,6 +171,9 @@ pub fn fig_multi(scale: Scale, threads: usize) -> Figure {
             b.rmse_nm,
             b.rmse_over_crlb,
             b.efficiency,
+            r.multi_pulls.rms,
+            r.multi_pulls.rms_trimmed_1pct,
+            100.0 * r.multi_pulls.gross_share,
         ]);
         if r.density_um2 == 2.0 {
             checks.push(Check {
@@ -166,8 +186,12 @@ pub fn fig_multi(scale: Scale, threads: usize) -> Figure {
                 name: "lateral RMSE ≤ 1.2 × the fits' CRLB at 2 emitters/µm²".into(),
                 passed: b.rmse_over_crlb <= 1.2,
                 detail: format!(
-                    "RMSE/CRLB = {:.2} ({:.1} nm): a few close pairs fitted as one or split unevenly (gross errors within the 250 nm tolerance)",
-                    b.rmse_over_crlb, b.rmse_nm
+                    "RMSE/CRLB = {:.2} ({:.1} nm); per fit against its CRLB given its true neighbours: rms {:.2}, {:.2} without the worst 1 %, {:.1} % of the fits more than 4 × their bound off (close pairs fitted as one, clusters shared unevenly)",
+                    b.rmse_over_crlb,
+                    b.rmse_nm,
+                    r.multi_pulls.rms,
+                    r.multi_pulls.rms_trimmed_1pct,
+                    100.0 * r.multi_pulls.gross_share
                 ),
                 informational: true,
             });
