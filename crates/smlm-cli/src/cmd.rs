@@ -831,7 +831,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     };
     // Edge fits need the PSF's width: from the partial run, --edge-sigma,
     // or measured on every 4th of the first 256 frames (live: once they are in).
-    let edge_applies = cfg.background == smlm_pipeline::BackgroundMode::Constant && cfg.psf3d.is_none();
+    let edge_applies = cfg.fixes_edge_sigma();
     let edge: Option<Option<f64>> = match (&resumed, a.edge_sigma) {
         (Some(c), _) => Some(c.edge_sigma_px()),
         (None, _) if !edge_applies => Some(None),

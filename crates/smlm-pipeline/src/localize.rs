@@ -198,6 +198,14 @@ impl LocalizeConfig {
         self.psf_sigma_nm / self.pixel_size_nm
     }
 
+    /// Whether candidates near the frame edge are fitted with σ fixed at the
+    /// movie's measured PSF width ([`edge_sigma_px`]): a 2-D Gaussian on a
+    /// constant background (a 3-D PSF fits its own model there; a temporal
+    /// or plane background keeps σ free).
+    pub fn fixes_edge_sigma(&self) -> bool {
+        self.background == BackgroundMode::Constant && self.psf3d.is_none()
+    }
+
     /// The default fit ROI half size (px) for a PSF of σ `sigma_px`: ⌈3σ⌉
     /// (at least 2), which holds > 99 % of the spot's photons. 5 (11×11) at
     /// the paper's 70 nm pixels; 3 (7×7) at 100 nm, where 11×11 ROIs held
@@ -1627,7 +1635,7 @@ where
     let t0 = std::time::Instant::now();
     // Edge fits need the PSF's width: measured first, on a few frames, for
     // the constant-background model (the others keep σ free at the edges).
-    let edge_sigma = if cfg.background == BackgroundMode::Constant && cfg.psf3d.is_none() {
+    let edge_sigma = if cfg.fixes_edge_sigma() {
         match edge_sigma {
             Some(given) => given,
             None => edge_sigma_px(source, cam, cfg)?,
