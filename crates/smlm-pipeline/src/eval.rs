@@ -159,28 +159,12 @@ pub fn truth_crlb(
     roi_half: usize,
 ) -> Vec<(f64, f64)> {
     let mut m = Gauss2d::new(psf_sigma_px);
-    let (w, h) = (cam.width, cam.height);
-    let mut rn = Vec::new();
-    let mut zero = Vec::new();
+    let (mut rn, mut zero) = (Vec::new(), Vec::new());
     truth
         .iter()
         .map(|t| {
-            let x = t.x_nm / pixel_size_nm;
-            let y = t.y_nm / pixel_size_nm;
-            let (c, r) = ((x.floor() as usize).min(w - 1), (y.floor() as usize).min(h - 1));
-            let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, w, h);
-            rn.clear();
-            for rr in r0..r1 {
-                rn.extend_from_slice(&cam.var_e2[rr * w + c0..rr * w + c1]);
-            }
-            zero.resize(rn.len(), 0.0);
-            let roi = Roi {
-                width: c1 - c0,
-                height: r1 - r0,
-                data: &zero,
-                weight: &zero,
-                rn_var_e2: &rn,
-            };
+            let (x, y) = (t.x_nm / pixel_size_nm, t.y_nm / pixel_size_nm);
+            let (c0, r0, roi) = noise_roi(cam, x, y, roi_half, &mut rn, &mut zero);
             let th = [x - c0 as f64, y - r0 as f64, t.photons, t.background, psf_sigma_px];
             let v = crlb(&mut m, &roi, &th);
             (
@@ -189,6 +173,39 @@ pub fn truth_crlb(
             )
         })
         .collect()
+}
+
+/// The fit ROI the localizer would use around (x, y) (px) for the Fisher
+/// information: its origin (c0, r0) and an ROI of no data whose read-noise
+/// variances are the sensor's there (held in `rn`; `zero` holds zeros).
+fn noise_roi<'a>(
+    cam: &CameraRoi,
+    x: f64,
+    y: f64,
+    roi_half: usize,
+    rn: &'a mut Vec<f32>,
+    zero: &'a mut Vec<f32>,
+) -> (usize, usize, Roi<'a>) {
+    let (w, h) = (cam.width, cam.height);
+    let (c, r) = (
+        (x.floor().max(0.0) as usize).min(w - 1),
+        (y.floor().max(0.0) as usize).min(h - 1),
+    );
+    let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, w, h);
+    rn.clear();
+    for rr in r0..r1 {
+        rn.extend_from_slice(&cam.var_e2[rr * w + c0..rr * w + c1]);
+    }
+    zero.clear();
+    zero.resize(rn.len(), 0.0);
+    let roi = Roi {
+        width: c1 - c0,
+        height: r1 - r0,
+        data: zero,
+        weight: zero,
+        rn_var_e2: rn,
+    };
+    (c0, r0, roi)
 }
 
 /// CRLB variances (nm²) of x and y for each true emitter given the true
@@ -208,7 +225,6 @@ pub fn scene_crlb(
     psf_sigma_px: f64,
     roi_half: usize,
 ) -> Vec<(f64, f64)> {
-    let (w, h) = (cam.width, cam.height);
     let mut by_frame: HashMap<usize, Vec<usize>> = HashMap::new();
     for (i, t) in truth.iter().enumerate() {
         by_frame.entry(t.frame).or_default().push(i);
@@ -220,23 +236,7 @@ pub fn scene_crlb(
         .enumerate()
         .map(|(i, t)| {
             let (x, y) = (t.x_nm / pixel_size_nm, t.y_nm / pixel_size_nm);
-            let (c, r) = (
-                (x.floor().max(0.0) as usize).min(w - 1),
-                (y.floor().max(0.0) as usize).min(h - 1),
-            );
-            let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, w, h);
-            rn.clear();
-            for rr in r0..r1 {
-                rn.extend_from_slice(&cam.var_e2[rr * w + c0..rr * w + c1]);
-            }
-            zero.resize(rn.len(), 0.0);
-            let roi = Roi {
-                width: c1 - c0,
-                height: r1 - r0,
-                data: &zero,
-                weight: &zero,
-                rn_var_e2: &rn,
-            };
+            let (c0, r0, roi) = noise_roi(cam, x, y, roi_half, &mut rn, &mut zero);
             // Itself first, then its neighbours, nearest first.
             let mut near: Vec<(f64, usize)> = by_frame[&t.frame]
                 .iter()
