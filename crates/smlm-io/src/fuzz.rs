@@ -133,6 +133,70 @@ pub fn tiff(data: &[u8]) -> Result<(), String> {
     })?
 }
 
+/// A TIFF/BigTIFF still being written (`--follow`): the input after its
+/// first two bytes is the file; those bytes say where it is cut (mod its
+/// length). The part before the cut is opened as a growing file and looked
+/// at, the rest appended and looked at twice more, then every frame found
+/// is read.
+pub fn growing_tiff(data: &[u8]) -> Result<(), String> {
+    let (head, body) = data.split_at(data.len().min(2));
+    let cut = match head {
+        [a, b] => u16::from_le_bytes([*a, *b]) as usize % (body.len() + 1),
+        _ => body.len(),
+    };
+    with_file("live.tif", &body[..cut], |path| {
+        let mut src = TiffSource::open_growing(path).map_err(one_line)?;
+        let g0 = src.grow().map_err(one_line)?;
+        let mut f = fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(|e| format!("cannot append to {}: {e}", path.display()))?;
+        f.write_all(&body[cut..])
+            .map_err(|e| format!("cannot append to {}: {e}", path.display()))?;
+        drop(f);
+        let mut last = g0;
+        for _ in 0..2 {
+            let g = src.grow().map_err(one_line)?;
+            // A growing file only gains frames.
+            assert!(g.frames >= last.frames, "a look lost frames: {} then {}", last.frames, g.frames);
+            last = g;
+        }
+        assert_eq!(src.len(), last.frames, "len and the last look differ");
+        read_frames(&mut src)
+    })?
+}
+
+/// A partial run's sidecar (`OUT.partial.toml`): read, written back and
+/// read again (the same checkpoint), then a partial CSV table of no rows
+/// resumed from it, whatever byte and row counts it claims.
+pub fn checkpoint(data: &[u8]) -> Result<(), String> {
+    let dir = scratch_dir()?;
+    let out = dir.join("out.csv");
+    let paths = crate::PartialPaths::of(&out);
+    put(&paths.sidecar, data)?;
+    let r = (|| {
+        let c = crate::Checkpoint::read(&paths.sidecar).map_err(one_line)?;
+        let _ = c.edge_sigma_px();
+        let _ = c.differs(&c.identity);
+        c.write(&paths.sidecar).map_err(one_line)?;
+        let again = crate::Checkpoint::read(&paths.sidecar).map_err(one_line)?;
+        assert_eq!(c, again, "a checkpoint changed on its way through write and read");
+        // A partial table with its header only, as a run starts one.
+        let cols = crate::TableColumns {
+            three_d: false,
+            group_size: false,
+            merged: false,
+        };
+        let mut t = crate::PartialTable::create(&out, cols).map_err(one_line)?;
+        t.flush().map_err(one_line)?;
+        drop(t);
+        crate::PartialTable::resume(&out, cols, &c).map_err(one_line)?;
+        Ok(())
+    })();
+    crate::PartialPaths::remove_all(&out);
+    r
+}
+
 /// Acquisition metadata text: the same bytes as an ImageJ description,
 /// OME-XML and Micro-Manager JSON.
 pub fn ome(data: &[u8]) -> Result<(), String> {
@@ -274,6 +338,8 @@ pub fn target(name: &str) -> Option<Entry> {
         "table_parquet" => table_parquet,
         "psf_file" => psf_file,
         "split_file" => split_file,
+        "growing_tiff" => growing_tiff,
+        "checkpoint" => checkpoint,
         _ => return None,
     })
 }

@@ -107,6 +107,16 @@ fn split_file_corpus() {
 }
 
 #[test]
+fn growing_tiff_corpus() {
+    check("growing_tiff");
+}
+
+#[test]
+fn checkpoint_corpus() {
+    check("checkpoint");
+}
+
+#[test]
 fn unknown_target_is_none() {
     assert!(smlm_io::fuzz::target("no-such-target").is_none());
 }
