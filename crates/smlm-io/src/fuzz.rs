@@ -158,7 +158,12 @@ pub fn growing_tiff(data: &[u8]) -> Result<(), String> {
         for _ in 0..2 {
             let g = src.grow().map_err(one_line)?;
             // A growing file only gains frames.
-            assert!(g.frames >= last.frames, "a look lost frames: {} then {}", last.frames, g.frames);
+            assert!(
+                g.frames >= last.frames,
+                "a look lost frames: {} then {}",
+                last.frames,
+                g.frames
+            );
             last = g;
         }
         assert_eq!(src.len(), last.frames, "len and the last look differ");
