@@ -270,7 +270,7 @@ pub fn scene_crlb(
 /// few emitters with large bounds or large errors move that).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Pulls {
-    /// Pairs with a finite bound.
+    /// Pairs whose z² is defined.
     pub n: usize,
     /// √(mean z²): 1 at the bound.
     pub rms: f64,
@@ -347,11 +347,21 @@ pub struct DensityScore {
 /// `radius_nm` (250 nm in the SMLM challenge).
 pub fn density_score(truth: &[TruthRow], locs: &[Localization], radius_nm: f64) -> DensityScore {
     let (pairs, det) = match_locs(truth, locs, radius_nm);
+    score_matches(truth, locs, &pairs, det)
+}
+
+/// [`DensityScore`] of matches made already ([`match_locs`]).
+pub fn score_matches(
+    truth: &[TruthRow],
+    locs: &[Localization],
+    pairs: &[(usize, usize)],
+    det: DetectionScore,
+) -> DensityScore {
     let tp = det.matched as f64;
     let (fp, fn_) = ((det.locs - det.matched) as f64, (det.truths - det.matched) as f64);
     let jaccard_pct = 100.0 * tp / (tp + fp + fn_).max(1.0);
     let (mut se, mut cr) = (0.0, 0.0);
-    for &(i, j) in &pairs {
+    for &(i, j) in pairs {
         let (t, l) = (&truth[i], &locs[j]);
         se += (l.x_nm - t.x_nm).powi(2) + (l.y_nm - t.y_nm).powi(2);
         cr += l.crlb_x_nm.powi(2) + l.crlb_y_nm.powi(2);

@@ -8,7 +8,7 @@
 
 use crate::figures::{Check, Figure, Plot, Scale, Table};
 use smlm_core::{Localization, MemorySource};
-use smlm_pipeline::eval::{density_score, match_locs, pulls, scene_crlb, DensityScore, Pulls};
+use smlm_pipeline::eval::{match_locs, pulls, scene_crlb, score_matches, DensityScore, Pulls};
 use smlm_pipeline::{LocalizeConfig, MultiEmitter};
 use smlm_plot::{LinePlot, Series, Style};
 use smlm_sim::{CameraSpec, Layout, Psf, Scene, SceneSpec, SimCamera};
@@ -28,9 +28,8 @@ pub struct DensityRow {
     pub emitters: usize,
     pub single: DensityScore,
     pub multi: DensityScore,
-    /// The errors in units of each true emitter's CRLB given its true
-    /// neighbours ([`scene_crlb`]).
-    pub single_pulls: Pulls,
+    /// The multi-emitter fits' errors in units of each true emitter's CRLB
+    /// given its true neighbours ([`scene_crlb`]).
     pub multi_pulls: Pulls,
     /// Each run's localizer summary (candidates, rows written, seconds).
     pub single_run: smlm_pipeline::Summary,
@@ -95,21 +94,17 @@ pub fn run_density(density_um2: f64, frames: usize, seed: u64, threads: usize) -
         };
         let mut locs: Vec<Localization> = Vec::new();
         let s = smlm_pipeline::localize(&mut src, &roi, &cfg, &mut locs, |_, _| {}).map_err(|e| e.to_string())?;
-        let (pairs, _) = match_locs(&truth, &locs, TOLERANCE_NM);
-        Ok((
-            density_score(&truth, &locs, TOLERANCE_NM),
-            pulls(&truth, &locs, &pairs, &bound),
-            s,
-        ))
+        let (pairs, det) = match_locs(&truth, &locs, TOLERANCE_NM);
+        let pulled = multi.is_some().then(|| pulls(&truth, &locs, &pairs, &bound));
+        Ok((score_matches(&truth, &locs, &pairs, det), pulled.unwrap_or_default(), s))
     };
-    let (single, single_pulls, single_run) = run(None)?;
+    let (single, _, single_run) = run(None)?;
     let (multi, multi_pulls, multi_run) = run(Some(MultiEmitter::default()))?;
     Ok(DensityRow {
         density_um2,
         emitters: truth.len(),
         single,
         multi,
-        single_pulls,
         multi_pulls,
         single_run,
         multi_run,
