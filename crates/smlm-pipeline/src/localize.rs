@@ -298,6 +298,9 @@ pub struct FrameWorker<'a> {
     noise: Vec<f32>,
     ring_rows: usize,
     cands: Vec<Candidate>,
+    /// Multi-emitter: the frame less every fit (e⁻) and its peaks.
+    resid: Vec<f32>,
+    peaks: Vec<Candidate>,
     /// The fit ROIs of this frame's candidates, copied out as they are found.
     rois: RoiStore,
     /// Frames whose tables are not complete yet (at most the one just
@@ -332,6 +335,8 @@ impl<'a> FrameWorker<'a> {
             noise: Vec::new(),
             ring_rows: 1,
             cands: Vec::new(),
+            resid: Vec::new(),
+            peaks: Vec::new(),
             rois: RoiStore::default(),
             saved: Vec::new(),
             pending: Default::default(),
@@ -415,17 +420,18 @@ impl<'a> FrameWorker<'a> {
 
     fn feed_raw(&mut self, frame: usize, raw: Raw, bg: Background, done: &mut impl FnMut(usize, Vec<Localization>)) {
         let t1 = std::time::Instant::now();
+        let cam = self.cam;
         // The frame is corrected (eq. 3, 9) a few rows ahead of the DoG into
         // rings of rows, blemish pixels are filled for detection as soon as
         // their neighbours are corrected, and each candidate's fit ROI is
         // copied out (with the blemishes' own values) as soon as it is found.
-        let (mut correct_s, bad) = self.detect_streamed(raw, bg, &self.cam.blemish, &self.cam.blemish_idx);
+        let (mut correct_s, bad) = self.detect_streamed(raw, bg, &cam.blemish, &cam.blemish_idx);
+        let mut own: Option<(Vec<bool>, Vec<usize>)> = None;
         if let (Some(bad), Raw::F32(raw_adu)) = (bad, raw) {
             if bad > 0 {
                 // NaN/Inf pixels of this frame are blemishes for detection too
                 // (rare: detect again, with a mask built for this frame).
-                let mask = self
-                    .cam
+                let mask = cam
                     .blemish
                     .iter()
                     .zip(raw_adu)
@@ -438,12 +444,23 @@ impl<'a> FrameWorker<'a> {
                     .map(|(i, _)| i)
                     .collect::<Vec<usize>>();
                 correct_s += self.detect_streamed(raw, bg, &mask, &idx).0;
+                own = Some((mask, idx));
             }
         }
+        let (blemish, blemish_idx) = match &own {
+            Some((m, i)) => (&m[..], &i[..]),
+            None => (&cam.blemish[..], &cam.blemish_idx[..]),
+        };
+        let ctx = FrameCtx {
+            raw,
+            bg,
+            blemish,
+            blemish_idx,
+        };
         let t2 = std::time::Instant::now();
         match self.cfg.estimator {
-            EstimatorKind::Wls => self.fit_all::<Wls>(frame),
-            EstimatorKind::Mle => self.fit_all::<Mle>(frame),
+            EstimatorKind::Wls => self.fit_all::<Wls>(frame, &ctx),
+            EstimatorKind::Mle => self.fit_all::<Mle>(frame, &ctx),
         }
         let t3 = std::time::Instant::now();
         self.emit(done);
@@ -465,7 +482,12 @@ impl<'a> FrameWorker<'a> {
     ) -> (f64, Option<usize>) {
         let (w, h) = (self.cam.width, self.cam.height);
         // The ring also holds the rows corrected ahead of the filter's need.
-        self.ring_rows = (self.detector.source_ring_rows(self.cfg.roi_half_size) + AHEAD_ROWS).min(h.max(1));
+        // Multi-emitter fits look at the whole frame again (its residual).
+        self.ring_rows = if self.multi.is_some() {
+            h.max(1)
+        } else {
+            (self.detector.source_ring_rows(self.cfg.roi_half_size) + AHEAD_ROWS).min(h.max(1))
+        };
         self.d.resize(self.ring_rows * w, 0.0);
         self.noise.resize(self.ring_rows * w, 0.0);
         self.cands.clear();
@@ -499,7 +521,7 @@ impl<'a> FrameWorker<'a> {
     /// results as one by one), ROIs clipped by the frame edge one by one.
     /// Fits of this frame may stay in the batch; those of earlier frames are
     /// finished before this returns (a frame is at most one frame late).
-    fn fit_all<E: Estimator>(&mut self, frame: usize) {
+    fn fit_all<E: Estimator>(&mut self, frame: usize, ctx: &FrameCtx) {
         let n = self.cands.len();
         debug_assert_eq!(self.rois.meta.len(), n);
         self.pending.push_back(Pending {
@@ -518,9 +540,18 @@ impl<'a> FrameWorker<'a> {
             let link = crate::multi::LINK_SIGMA * mf.sigma_px();
             let gmax = max.min(crate::multi::GROUP_CANDIDATES);
             for g in crate::multi::groups(&self.rois.meta, &self.cands, gmax, link) {
-                let Some((rows, extra)) =
-                    mf.fit_group::<E>(frame, &g, &self.cands, &self.rois, &[], &[], 0.0, &self.cfg.lm, p)
-                else {
+                let Some((rows, extra)) = mf.fit_group::<E>(
+                    frame,
+                    &g,
+                    &self.cands,
+                    &self.rois,
+                    &[],
+                    &[],
+                    0.0,
+                    false,
+                    &self.cfg.lm,
+                    p,
+                ) else {
                     continue;
                 };
                 let f = self.pending.back_mut().expect("this frame is pending");
@@ -576,7 +607,7 @@ impl<'a> FrameWorker<'a> {
         if self.multi.is_some() {
             // This frame's single fits finish now, while its ROIs are here.
             self.fit_until::<E>(None);
-            self.refit_jointly::<E>(frame, joint, &grouped);
+            self.refit_jointly::<E>(frame, joint, &grouped, ctx);
         } else {
             self.fit_until::<E>(Some(frame));
         }
@@ -601,13 +632,16 @@ impl<'a> FrameWorker<'a> {
         frame: usize,
         mut joint: Vec<(Vec<usize>, Vec<Localization>)>,
         grouped: &[bool],
+        ctx: &FrameCtx,
     ) {
         let Some(mf) = self.multi.as_mut() else { return };
         let Some(f) = self.pending.back_mut().filter(|f| f.frame == frame) else {
             return;
         };
         let p = self.cfg.pixel_size_nm;
-        let n = f.locs.len();
+        // The candidates' rows (more come from the frame's residual).
+        let n0 = f.locs.len();
+        let mut n = n0;
         // The single fits refitted, and the rows of the poor ones, kept unless
         // their refit adds an emitter or their neighbours' light matters.
         let mut kept: Vec<(usize, Localization)> = Vec::new();
@@ -637,12 +671,14 @@ impl<'a> FrameWorker<'a> {
                 member[k] = gi;
             }
         }
-        let boxes: Vec<[f64; 4]> = joint
+        let mut boxes: Vec<[f64; 4]> = joint
             .iter()
             .map(|(g, _)| crate::multi::unit_box(&self.rois.meta, g))
             .collect();
+        // Which units hold a candidate found in the frame's residual.
+        let mut born = vec![false; joint.len()];
         let reach = crate::multi::NEIGHBOUR_REACH_SIGMA * mf.sigma_px() + 1.0;
-        let near = |a: usize, b: usize| {
+        let near = |boxes: &[[f64; 4]], a: usize, b: usize| {
             let (u, v) = (boxes[a], boxes[b]);
             u[0] < v[2] + reach && v[0] < u[2] + reach && u[1] < v[3] + reach && v[1] < u[3] + reach
         };
@@ -666,13 +702,15 @@ impl<'a> FrameWorker<'a> {
         // Whether its last fit had neighbours' light that matters in its box.
         let mut lit = vec![false; joint.len()];
         let mut nb = Vec::new();
-        for pass in 0..crate::multi::REFIT_PASSES {
+        let mut pass = 0;
+        loop {
             let mut now = vec![false; joint.len()];
             for gi in 0..joint.len() {
                 if joint[gi].0.is_empty() {
                     continue;
                 }
-                let due = pass == 0 || (0..joint.len()).any(|gj| gj != gi && (changed[gj] || now[gj]) && near(gi, gj));
+                let due = pass == 0
+                    || (0..joint.len()).any(|gj| gj != gi && (changed[gj] || now[gj]) && near(&boxes, gi, gj));
                 if !due {
                     continue;
                 }
@@ -692,6 +730,7 @@ impl<'a> FrameWorker<'a> {
                     &nb,
                     starts,
                     min_chi2[gi],
+                    born[gi],
                     &self.cfg.lm,
                     p,
                 ) else {
@@ -735,37 +774,146 @@ impl<'a> FrameWorker<'a> {
             // light fixed and share it: the weaker goes now (as at the end
             // of the frame, `mark_duplicates`), not as a neighbour any more,
             // and the units of both are fitted again.
-            if pass + 1 < crate::multi::REFIT_PASSES {
-                for (loser, winner) in mark_duplicates(&mut f.locs[..n], p) {
-                    let (u, uw) = (member[loser], member[winner]);
-                    if u != usize::MAX {
+            let mut found = false;
+            if pass + 1 < crate::multi::MAX_REFIT_PASSES {
+                // The candidates' rows, then every unit's added emitters.
+                let mut all: Vec<Localization> = f.locs[..n].to_vec();
+                let mut origin: Vec<(usize, usize)> = Vec::new();
+                for (u, (_, extra)) in joint.iter().enumerate() {
+                    for (q, l) in extra.iter().enumerate() {
+                        all.push(*l);
+                        origin.push((u, q));
+                    }
+                }
+                let pairs = mark_duplicates(&mut all, p);
+                let unit_of = |member: &[usize], i: usize| if i < n { member[i] } else { origin[i - n].0 };
+                let mut gone: Vec<(usize, usize)> = Vec::new();
+                for (loser, winner) in pairs {
+                    let (u, uw) = (unit_of(&member, loser), unit_of(&member, winner));
+                    if (loser >= n || winner >= n) && u == uw {
+                        // Emitters of one joint fit: its own test kept both.
+                        continue;
+                    }
+                    found = true;
+                    if loser >= n {
+                        // An added emitter: it leaves its unit.
+                        gone.push(origin[loser - n]);
+                        now[u] = true;
+                    } else if u != usize::MAX {
                         if joint[u].0.len() == 1 && !joint[u].1.is_empty() {
                             // Its unit's added emitters go with the winner.
-                            if uw == usize::MAX {
-                                f.locs[loser].status = LocStatus::Ok;
+                            if uw == usize::MAX || uw == u {
                                 continue;
                             }
                             let e = std::mem::take(&mut joint[u].1);
                             joint[uw].1.extend(e);
                         }
+                        f.locs[loser].status = LocStatus::Duplicate;
                         joint[u].0.retain(|&c| c != loser);
                         member[loser] = usize::MAX;
                         now[u] = true;
+                    } else {
+                        f.locs[loser].status = LocStatus::Duplicate;
                     }
                     if uw != usize::MAX {
                         now[uw] = true;
                     }
                 }
+                gone.sort_unstable_by(|a, b| b.cmp(a));
+                gone.dedup();
+                for (u, q) in gone {
+                    if q < joint[u].1.len() {
+                        joint[u].1.remove(q);
+                    }
+                }
+            }
+            if pass == 0 {
+                // Emitters no fit holds: a dim spot beside bright ones (whose
+                // DoG response the outer Gaussian took down) or one a unit
+                // lost. The frame less every fit is searched as the frame was
+                // (the same DoG, noise and threshold); a peak 1 px or more
+                // from every fit becomes a candidate of its own unit, which
+                // must pay for itself as an added emitter does.
+                let mut ems: Vec<Neighbour> = (0..n).filter_map(|k| emitter(&f.locs[k])).collect();
+                for (_, extra) in &joint {
+                    ems.extend(extra.iter().filter_map(emitter));
+                }
+                let (w, h) = (self.cam.width, self.cam.height);
+                mf.residual_of(w, h, &self.d, &ems, &mut self.resid);
+                self.peaks.clear();
+                let input = smlm_detect::DetectInput {
+                    width: w,
+                    height: h,
+                    d_e: &self.resid,
+                    noise_e2: &self.noise,
+                    blemish_idx: &[],
+                    blemish: &[],
+                    fill_var_e2: self.cam.median_var_e2,
+                    min_noise_e2: self.cam.min_var_e2 + 1.0,
+                };
+                self.detector.detect(&input, &mut self.peaks);
+                let mut src = Streamed {
+                    cam: self.cam,
+                    bg: ctx.bg,
+                    raw: ctx.raw,
+                    d: &mut self.d,
+                    noise: &mut self.noise,
+                    ring: smlm_detect::Ring::new(self.ring_rows),
+                    corrected: h,
+                    blemish: ctx.blemish,
+                    blemish_idx: ctx.blemish_idx,
+                    next_blemish: self.saved.len(),
+                    saved: &mut self.saved,
+                    rois: &mut self.rois,
+                    roi_half: self.cfg.roi_half_size,
+                    non_finite: 0,
+                    seconds: 0.0,
+                };
+                for c in &self.peaks {
+                    if !ems.iter().all(|e| (c.x_px - e.0).hypot(c.y_px - e.1) >= 1.0) {
+                        continue;
+                    }
+                    let k = self.cands.len();
+                    self.cands.push(*c);
+                    smlm_detect::RowSource::found(&mut src, c);
+                    let row = Localization {
+                        frame,
+                        photons: f64::NAN,
+                        status: LocStatus::Duplicate,
+                        ..Localization::default()
+                    };
+                    f.locs.insert(n, row);
+                    n += 1;
+                    member.push(joint.len());
+                    boxes.push(crate::multi::unit_box(&src.rois.meta, &[k]));
+                    joint.push((vec![k], Vec::new()));
+                    min_chi2.push(0.0);
+                    lit.push(false);
+                    now.push(true);
+                    born.push(true);
+                }
             }
             changed = now;
+            pass += 1;
+            // Past REFIT_PASSES only while duplicates were just resolved:
+            // their winners take the light the losers held.
+            if pass >= crate::multi::MAX_REFIT_PASSES || (pass >= crate::multi::REFIT_PASSES && !found) {
+                break;
+            }
         }
         for (gi, l) in kept {
             // (Refitted with its neighbours' light held fixed, a poor fit
             // whose box holds some is better than the fit that ignored it.)
-            if joint[gi].1.is_empty() && !joint[gi].0.is_empty() && !lit[gi] {
+            if joint[gi].1.is_empty() && joint[gi].0.len() == 1 && !lit[gi] {
                 f.locs[joint[gi].0[0]] = l;
             }
         }
+        // Candidates from the residual whose emitter did not pay go.
+        let mut i = 0;
+        f.locs.retain(|l| {
+            i += 1;
+            i <= n0 || l.status.trusted()
+        });
         for (_, extra) in joint {
             f.locs.extend(extra);
         }
@@ -1247,6 +1395,16 @@ enum Raw<'a> {
 
 /// A known background of the frame: e⁻/px and the variance of its estimate (e⁻²).
 type Background<'a> = Option<(&'a [f32], &'a [f32])>;
+
+/// What a frame's fits may still read of it besides the corrected rows:
+/// the raw frame (for saturation), its known background and its blemishes.
+#[derive(Clone, Copy)]
+struct FrameCtx<'x> {
+    raw: Raw<'x>,
+    bg: Background<'x>,
+    blemish: &'x [bool],
+    blemish_idx: &'x [usize],
+}
 
 /// Rows the streamed source corrects beyond what the filter asks for.
 const AHEAD_ROWS: usize = 12;

@@ -47,10 +47,15 @@ pub const CHI2_3DOF_999: f64 = 16.266;
 /// held fixed (see `refit_groups` in the localizer).
 pub const REFIT_PASSES: usize = 3;
 
+/// The most passes: after [`REFIT_PASSES`], passes go on while the last
+/// one resolved duplicates (their survivors refitted with the light the
+/// losers held).
+pub const MAX_REFIT_PASSES: usize = REFIT_PASSES + 3;
+
 /// How far (px) beyond a group box's sides inside the frame an emitter of
 /// a joint fit may lie (the model allows 1 px).
 /// At 2/µm²: 0.5 px RMSE/CRLB 1.68, 0.8 px 1.52, 1.0 px 1.53 (0 px: 1.75).
-pub const OUTSIDE_BOX_PX: f64 = 0.8;
+pub const OUTSIDE_BOX_PX: f64 = 0.4;
 
 /// The most candidates a group starts with: fewer than `max_emitters`, so
 /// that emitters found in the residual can still be added; the rest of a
@@ -469,16 +474,25 @@ impl MultiFitter {
     /// [`MIN_SEPARATION_SIGMA`]·σ to a brighter emitter (two stacked
     /// emitters share their photons in any ratio: their positions are not
     /// determined, and their CRLB runs to 10⁵ nm); None if there is none.
-    fn bad_emitter(sigma_px: f64, f: &Joint, pb: &PositionBox) -> Option<usize> {
+    fn bad_emitter(sigma_px: f64, covered: &[bool], bx: Bounds, f: &Joint, pb: &PositionBox) -> Option<usize> {
         let at = |j: usize| (f.theta[3 * j], f.theta[3 * j + 1], f.theta[3 * j + 2]);
         let min_d = MIN_SEPARATION_SIGMA * sigma_px;
+        // The box pixel under (x, y) (the nearest one outside the box).
+        let seen = |x: f64, y: f64| {
+            let col = (x.max(0.0) as usize).min(bx.w - 1);
+            let row = (y.max(0.0) as usize).min(bx.h - 1);
+            covered[row * bx.w + col]
+        };
         (0..f.k).find(|&j| {
             let (x, y, n) = at(j);
             let stacked = (0..f.k).any(|i| {
                 let (xi, yi, ni) = at(i);
                 i != j && (ni > n || (ni == n && i < j)) && (x - xi).hypot(y - yi) < min_d
             });
-            stacked || n <= MIN_PHOTONS * (1.0 + 1e-9) || !(x >= pb.x0 && x <= pb.x1 && y >= pb.y0 && y <= pb.y1)
+            stacked
+                || n <= MIN_PHOTONS * (1.0 + 1e-9)
+                || !(x >= pb.x0 && x <= pb.x1 && y >= pb.y0 && y <= pb.y1)
+                || !seen(x, y)
         })
     }
 
@@ -500,7 +514,7 @@ impl MultiFitter {
             }
             let drop = match f.status {
                 FitStatus::Converged | FitStatus::AtBound | FitStatus::LeftRoi => {
-                    Self::bad_emitter(self.sigma_px, &f, &pb)
+                    Self::bad_emitter(self.sigma_px, &self.covered, self.bx, &f, &pb)
                 }
                 _ => (0..f.k).min_by(|&a, &c| ems[a].0 .2.total_cmp(&ems[c].0 .2)),
             };
@@ -691,6 +705,85 @@ impl MultiFitter {
         chi2
     }
 
+    /// The frame's residual: `d` (e⁻, `w`×`h` px) less the expected e⁻ of
+    /// every emitter in `ems` (x, y px in the frame, N e⁻), each rendered
+    /// within [`NEIGHBOUR_REACH_SIGMA`]·σ of its centre, into `out`.
+    pub(crate) fn residual_of(&mut self, w: usize, h: usize, d: &[f32], ems: &[Neighbour], out: &mut Vec<f32>) {
+        out.clear();
+        out.extend_from_slice(&d[..w * h]);
+        let reach = (NEIGHBOUR_REACH_SIGMA * self.sigma_px).ceil() as isize + 1;
+        for &(x, y, n) in ems {
+            if !(x.is_finite() && y.is_finite() && n.is_finite() && n > 0.0) {
+                continue;
+            }
+            let (cx, cy) = (x.floor() as isize, y.floor() as isize);
+            let c0 = (cx - reach).clamp(0, w as isize) as usize;
+            let c1 = (cx + reach + 1).clamp(0, w as isize) as usize;
+            let r0 = (cy - reach).clamp(0, h as isize) as usize;
+            let r1 = (cy + reach + 1).clamp(0, h as isize) as usize;
+            if c1 <= c0 || r1 <= r0 {
+                continue;
+            }
+            let (ww, hh) = (c1 - c0, r1 - r0);
+            self.one.resize(ww * hh, 0.0);
+            render::<4>(
+                self.sigma_px,
+                &[x - c0 as f64, y - r0 as f64, n, 0.0],
+                ww,
+                hh,
+                &mut self.one,
+            );
+            for r in 0..hh {
+                let row = &mut out[(r0 + r) * w + c0..(r0 + r) * w + c1];
+                for (o, v) in row.iter_mut().zip(&self.one[r * ww..(r + 1) * ww]) {
+                    *o -= *v as f32;
+                }
+            }
+        }
+    }
+
+    /// The cost (χ² or deviance) of the current box with no emitter: a
+    /// constant background b alone, at its best value (a golden-section
+    /// search over the data's range).
+    fn background_cost<E: Estimator>(&self) -> f64 {
+        let cost = |b: f64| -> f64 {
+            let mut c = 0.0;
+            for i in 0..self.d.len() {
+                if self.covered[i] {
+                    let px = E::pixel(self.d[i] as f64, b, self.w[i] as f64, self.rn[i] as f64);
+                    c += px.map_or(f64::INFINITY, |p| p.0);
+                }
+            }
+            c
+        };
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for i in 0..self.d.len() {
+            if self.covered[i] {
+                lo = lo.min(self.d[i] as f64);
+                hi = hi.max(self.d[i] as f64);
+            }
+        }
+        if !(lo <= hi) {
+            return f64::INFINITY;
+        }
+        let (mut a, mut b) = (lo.max(1e-3), hi.max(1e-3) + 1.0);
+        let g = (5f64.sqrt() - 1.0) / 2.0;
+        let (mut x1, mut x2) = (b - g * (b - a), a + g * (b - a));
+        let (mut f1, mut f2) = (cost(x1), cost(x2));
+        for _ in 0..60 {
+            if f1 <= f2 {
+                (b, x2, f2) = (x2, x1, f1);
+                x1 = b - g * (b - a);
+                f1 = cost(x1);
+            } else {
+                (a, x1, f1) = (x1, x2, f2);
+                x2 = a + g * (b - a);
+                f2 = cost(x2);
+            }
+        }
+        f1.min(f2)
+    }
+
     /// Fits one group of candidates (indices into `cands`, ROIs in `store`)
     /// jointly (see the module docs), with the light of `neighbours` (fits
     /// outside the group) taken out of its box. Returns the rows of its candidates
@@ -698,7 +791,10 @@ impl MultiFitter {
     /// status 7 duplicate) and the rows of emitters added from the residual
     /// (`starts`: rows of emitters added to it before, fitted from there);
     /// None, without fitting, if the neighbours' light adds less than
-    /// `min_neighbour_chi2` to the box's cost (Σ o²/ε²).
+    /// `min_neighbour_chi2` to the box's cost (Σ o²/ε²). With
+    /// `alone_must_pay` a lone emitter, too, must lower the cost of the
+    /// background alone by `keep_delta_cost` (a candidate from the frame's
+    /// residual rather than the detector).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn fit_group<E: Estimator>(
         &mut self,
@@ -709,6 +805,7 @@ impl MultiFitter {
         neighbours: &[Neighbour],
         starts: &[Localization],
         min_neighbour_chi2: f64,
+        alone_must_pay: bool,
         lm: &LmConfig,
         pixel_size_nm: f64,
     ) -> Option<GroupRows> {
@@ -805,8 +902,9 @@ impl MultiFitter {
             ems.push(((x, y, s[3 * j + 2]), Origin::Added(c)));
         }
         let b0 = s[3 * pos.len()];
-        let sigma = self.sigma_px;
-        let usable = |f: &Joint| f.status == FitStatus::Converged && Self::bad_emitter(sigma, f, &pb).is_none();
+        let (sigma, covered, bx) = (self.sigma_px, self.covered.clone(), self.bx);
+        let usable =
+            |f: &Joint| f.status == FitStatus::Converged && Self::bad_emitter(sigma, &covered, bx, f, &pb).is_none();
         let mut cur = self.fit_clean::<E>(&mut ems, b0, lm, pb);
         Self::update(&mut ems, &cur);
         // Emitters added where the residual has a significant peak.
@@ -869,6 +967,12 @@ impl MultiFitter {
             } else {
                 break;
             }
+        }
+        if alone_must_pay
+            && ems.len() == 1
+            && !(usable(&cur) && self.background_cost::<E>() - cur.cost >= self.cfg.keep_delta_cost)
+        {
+            ems.clear();
         }
         // Rows: one per emitter, from the joint model; left-out candidates duplicates.
         let k = cur.k as u32;
