@@ -24,6 +24,30 @@ pub const fn params(k: usize) -> usize {
     3 * k + 1
 }
 
+/// CRLB variances (px², px², e⁻²) of the first emitter's x, y and N in a
+/// joint model of `k` emitters (1 to [`MAX_EMITTERS`]; θ in `th` as
+/// [`MultiGauss2d`] orders it: 3k emitter parameters, then b) on `roi`:
+/// the bound when the neighbours' positions and photons are unknown too,
+/// larger the closer they are. NaN where the information is singular.
+pub fn first_emitter_crlb(k: usize, sigma_px: f64, roi: &Roi, th: &[f64]) -> [f64; 3] {
+    fn of<const P: usize>(sigma_px: f64, roi: &Roi, th: &[f64]) -> [f64; 3] {
+        let mut m = MultiGauss2d::<P>::new(sigma_px);
+        let t: [f64; P] = std::array::from_fn(|i| th[i]);
+        let v = crate::lm::crlb(&mut m, roi, &t);
+        [v[0], v[1], v[2]]
+    }
+    match k {
+        1 => of::<4>(sigma_px, roi, th),
+        2 => of::<7>(sigma_px, roi, th),
+        3 => of::<10>(sigma_px, roi, th),
+        4 => of::<13>(sigma_px, roi, th),
+        5 => of::<16>(sigma_px, roi, th),
+        6 => of::<19>(sigma_px, roi, th),
+        7 => of::<22>(sigma_px, roi, th),
+        _ => of::<25>(sigma_px, roi, th),
+    }
+}
+
 /// Start values θ (3k + 1 of them, into `out`) for k = `pos.len()` emitters
 /// of width `sigma_px` at `pos` (px, ROI coordinates): the background as the
 /// median of the ROI's border, each emitter's photons from the data above it

@@ -3,8 +3,8 @@
 //! true emitters.
 
 use smlm_core::{CameraRoi, Localization, TruthRow};
-use smlm_fit::multi::MAX_EMITTERS;
-use smlm_fit::{crlb, Gauss2d, MultiGauss2d, Roi};
+use smlm_fit::multi::{first_emitter_crlb, MAX_EMITTERS};
+use smlm_fit::{crlb, Gauss2d, Roi};
 use std::collections::HashMap;
 
 /// Detection counts.
@@ -256,8 +256,11 @@ pub fn scene_crlb(
                 th[3 * k + 2] = u.photons;
             }
             th[3 * near.len()] = t.background;
-            let v = joint_crlb_xy(near.len(), psf_sigma_px, &roi, &th);
-            (v.0 * pixel_size_nm * pixel_size_nm, v.1 * pixel_size_nm * pixel_size_nm)
+            let v = first_emitter_crlb(near.len(), psf_sigma_px, &roi, &th);
+            (
+                v[0] * pixel_size_nm * pixel_size_nm,
+                v[1] * pixel_size_nm * pixel_size_nm,
+            )
         })
         .collect()
 }
@@ -303,27 +306,6 @@ pub fn pulls(truth: &[TruthRow], locs: &[Localization], pairs: &[(usize, usize)]
         rms: mean(&z).sqrt(),
         rms_trimmed_1pct: mean(&z[..keep]).sqrt(),
         gross_share: z.iter().filter(|&&v| v > 16.0).count() as f64 / n as f64,
-    }
-}
-
-/// The CRLB variances (px²) of the first emitter's x and y in a joint
-/// model of `k` emitters (θ as [`MultiGauss2d`] orders it, in `th`).
-fn joint_crlb_xy(k: usize, sigma_px: f64, roi: &Roi, th: &[f64]) -> (f64, f64) {
-    fn of<const P: usize>(sigma_px: f64, roi: &Roi, th: &[f64]) -> (f64, f64) {
-        let mut m = MultiGauss2d::<P>::new(sigma_px);
-        let t: [f64; P] = std::array::from_fn(|i| th[i]);
-        let v = crlb(&mut m, roi, &t);
-        (v[0], v[1])
-    }
-    match k {
-        1 => of::<4>(sigma_px, roi, th),
-        2 => of::<7>(sigma_px, roi, th),
-        3 => of::<10>(sigma_px, roi, th),
-        4 => of::<13>(sigma_px, roi, th),
-        5 => of::<16>(sigma_px, roi, th),
-        6 => of::<19>(sigma_px, roi, th),
-        7 => of::<22>(sigma_px, roi, th),
-        _ => of::<25>(sigma_px, roi, th),
     }
 }
 

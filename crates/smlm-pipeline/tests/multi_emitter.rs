@@ -89,9 +89,7 @@ fn run(src: &mut MemorySource, cam: &SimCamera, cfg: &LocalizeConfig) -> (Vec<Lo
 
 #[test]
 fn high_density_table_single_vs_multi() {
-    println!(
-        "density/µm² | single: J %, RMSE nm, RMSE/CRLB, E | multi: J %, RMSE nm, RMSE/CRLB, E | loc/s single, multi"
-    );
+    println!("density/µm² | single: J %, RMSE nm, RMSE/CRLB, E | multi: J %, RMSE nm, RMSE/CRLB, E | pull rms");
     let mut rows = Vec::new();
     for (density, frames) in [(0.5, 48usize), (1.0, 32), (2.0, 24), (5.0, 16)] {
         let (mut src, truth, cam) = movie(
@@ -105,8 +103,16 @@ fn high_density_table_single_vs_multi() {
         let (one, _) = run(&mut src, &cam, &config(None));
         let (multi, _) = run(&mut src, &cam, &config(Some(MultiEmitter::default())));
         let (a, b) = (score(&truth, &one), score(&truth, &multi));
+        // Each fit against the bound of its true emitter given its true
+        // neighbours: rms 1 at the bound, whatever the neighbours.
+        let roi = cam.measured().for_roi(0, 0, SIDE_PX, SIDE_PX).unwrap();
+        let sigma_px = 230.0 / 2.354_820_045 / PIXEL_NM;
+        let half = LocalizeConfig::auto_roi_half_size(sigma_px);
+        let bound = smlm_pipeline::eval::scene_crlb(&truth, &roi, PIXEL_NM, sigma_px, half);
+        let (pairs, _) = smlm_pipeline::eval::match_locs(&truth, &multi, TOLERANCE_NM);
+        let z = smlm_pipeline::eval::pulls(&truth, &multi, &pairs, &bound);
         println!(
-            "{density:>4} | {:5.1} {:5.1} {:5.2} {:5.1} | {:5.1} {:5.1} {:5.2} {:5.1}",
+            "{density:>4} | {:5.1} {:5.1} {:5.2} {:5.1} | {:5.1} {:5.1} {:5.2} {:5.1} | pull rms {:.3}",
             a.jaccard_pct,
             a.rmse_nm,
             a.rmse_over_crlb,
@@ -115,8 +121,13 @@ fn high_density_table_single_vs_multi() {
             b.rmse_nm,
             b.rmse_over_crlb,
             b.efficiency,
+            z.rms,
         );
         assert!(multi.iter().all(|l| l.status.trusted() && l.group_size >= 1));
+        if density <= 2.0 {
+            // The line: lateral errors within 1.2 × the CRLB.
+            assert!(z.rms <= 1.2, "{density}/µm²: pull rms {}", z.rms);
+        }
         rows.push((density, a, b));
     }
     for (density, a, b) in rows {
@@ -177,4 +188,67 @@ fn isolated_emitters_give_the_single_emitter_fits_bit_for_bit() {
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
     }
     assert!(multi.iter().all(|l| l.group_size == 1 && l.status == LocStatus::Ok));
+}
+
+/// A dim emitter ringed by three bright ones 4.6 px away: the DoG's outer
+/// Gaussian takes in the bright ones' light, so the detector alone often
+/// misses it; the search of the frame less every fit must find it (its
+/// light is in no fit's box otherwise, and the bright ones' units would
+/// fit its tail as a weak emitter at their edge).
+#[test]
+fn a_dim_emitter_among_bright_ones_is_found_in_the_frames_residual() {
+    use rand::{RngExt, SeedableRng};
+    let cam = SimCamera::new(&CameraSpec {
+        width: SIDE_PX,
+        height: SIDE_PX,
+        seed: 90,
+        ..CameraSpec::default()
+    });
+    let sigma_px = 230.0 / 2.354_820_045 / PIXEL_NM;
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(91);
+    let (mut frames, mut dim) = (Vec::new(), Vec::new());
+    let mut model = smlm_fit::MultiGauss2d::<4>::new(sigma_px);
+    let mut one = vec![0.0; SIDE_PX * SIDE_PX];
+    for f in 0..40 {
+        let mut mu = vec![10.0; SIDE_PX * SIDE_PX];
+        for (cx, cy) in [(16.0, 16.0), (48.0, 16.0), (16.0, 48.0), (48.0, 48.0)] {
+            let (x, y) = (cx + rng.random::<f64>(), cy + rng.random::<f64>());
+            dim.push((f, x, y));
+            let turn = rng.random::<f64>() * std::f64::consts::TAU;
+            let mut spots = vec![(x, y, 1200.0)];
+            for k in 0..3 {
+                let a = turn + k as f64 * std::f64::consts::TAU / 3.0;
+                spots.push((x + 4.6 * a.cos(), y + 4.6 * a.sin(), 4500.0));
+            }
+            for (sx, sy, n) in spots {
+                model.render(&[sx, sy, n, 0.0], SIDE_PX, SIDE_PX, &mut one);
+                for (m, o) in mu.iter_mut().zip(&one) {
+                    *m += o;
+                }
+            }
+        }
+        let mut raw = vec![0u16; SIDE_PX * SIDE_PX];
+        cam.expose(&mu, &mut rng, &mut raw);
+        frames.push(raw.iter().map(|&v| v as f32).collect());
+    }
+    let mut src = MemorySource {
+        width: SIDE_PX,
+        height: SIDE_PX,
+        frames,
+    };
+    let found = |locs: &[Localization]| {
+        dim.iter()
+            .filter(|&&(f, x, y)| {
+                locs.iter().any(|l| {
+                    l.frame == f && l.status.trusted() && (l.x_nm - x * PIXEL_NM).hypot(l.y_nm - y * PIXEL_NM) < 100.0
+                })
+            })
+            .count()
+    };
+    let (one_fit, _) = run(&mut src, &cam, &config(None));
+    let (multi, _) = run(&mut src, &cam, &config(Some(MultiEmitter::default())));
+    let (a, b) = (found(&one_fit), found(&multi));
+    println!("dim emitters found: single {a}, multi {b} of {}", dim.len());
+    // Every one of the 160 within 1 px, bar a few.
+    assert!(b as f64 >= 0.97 * dim.len() as f64, "{b} of {}", dim.len());
 }
