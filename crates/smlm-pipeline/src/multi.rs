@@ -16,6 +16,11 @@
 //! light of all other fits held fixed in its box ([`REFIT_PASSES`] passes,
 //! as 3D-DAOSTORM iterates over all peaks): without that, a group cut from
 //! a dense cluster pulls its emitters toward neighbours it does not model.
+//! After the first pass the whole frame less every fit is searched by the
+//! detector again (3D-DAOSTORM's residual loop): a dim spot beside bright
+//! ones, whose DoG response the outer Gaussian took down, or an emitter a
+//! unit lost becomes a candidate of its own unit, kept only if it lowers
+//! the cost of the background alone by the emitter test's threshold.
 //!
 //! Model selection is a likelihood-ratio test: an emitter stays only if
 //! taking it out raises the fit's cost (the weighted χ² for WLS, the
@@ -53,8 +58,11 @@ pub const REFIT_PASSES: usize = 3;
 pub const MAX_REFIT_PASSES: usize = REFIT_PASSES + 3;
 
 /// How far (px) beyond a group box's sides inside the frame an emitter of
-/// a joint fit may lie (the model allows 1 px).
-/// At 2/µm²: 0.5 px RMSE/CRLB 1.68, 0.8 px 1.52, 1.0 px 1.53 (0 px: 1.75).
+/// a joint fit may lie (the model allows 1 px). With the frame's residual
+/// searched too (16 movies of 64×64 px × 24 frames at 2/µm², seeds 42–57,
+/// mean rms pull against each true emitter's bound given its neighbours):
+/// 0.4 px 1.116, 0 px 1.143; on seeds 42–49 only, 0.8 px 1.145 and
+/// −0.5 px (inside the box) 1.360.
 pub const OUTSIDE_BOX_PX: f64 = 0.4;
 
 /// The most candidates a group starts with: fewer than `max_emitters`, so

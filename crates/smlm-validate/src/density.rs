@@ -178,16 +178,20 @@ pub fn fig_multi(scale: Scale, threads: usize) -> Figure {
                 informational: false,
             });
             checks.push(Check {
-                name: "lateral RMSE ≤ 1.2 × the fits' CRLB at 2 emitters/µm²".into(),
-                passed: b.rmse_over_crlb <= 1.2,
+                name: "lateral RMSE ≤ 1.2 × the CRLB at 2 emitters/µm² (each fit against the bound of its true emitter given its true neighbours)".into(),
+                passed: r.multi_pulls.rms <= 1.2,
                 detail: format!(
-                    "RMSE/CRLB = {:.2} ({:.1} nm); per fit against its CRLB given its true neighbours: rms {:.2}, {:.2} without the worst 1 %, {:.1} % of the fits more than 4 × their bound off (close pairs fitted as one, clusters shared unevenly)",
-                    b.rmse_over_crlb,
-                    b.rmse_nm,
+                    "rms {:.2}, {:.2} without the worst 1 %; {:.1} % of the fits more than 4 × their bound off (close pairs fitted as one, clusters shared unevenly)",
                     r.multi_pulls.rms,
                     r.multi_pulls.rms_trimmed_1pct,
                     100.0 * r.multi_pulls.gross_share
                 ),
+                informational: false,
+            });
+            checks.push(Check {
+                name: "RMSE over the rms CRLB the fits report at 2 emitters/µm² (a ratio of sums: a few fits move it; units fitted with their neighbours held fixed report the bound as if those were known)".into(),
+                passed: b.rmse_over_crlb <= 1.2,
+                detail: format!("RMSE/CRLB = {:.2} ({:.1} nm)", b.rmse_over_crlb, b.rmse_nm),
                 informational: true,
             });
         }
