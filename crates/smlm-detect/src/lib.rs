@@ -71,6 +71,31 @@ pub struct DetectInput<'a> {
     pub min_noise_e2: f32,
 }
 
+impl<'a> DetectInput<'a> {
+    /// An image without blemishes (e.g. a fit's residual, e⁻) and its noise
+    /// ε² (e⁻²): `fill_var_e2` for pixels without data, `min_noise_e2` a
+    /// lower bound of ε².
+    pub fn without_blemishes(
+        width: usize,
+        height: usize,
+        d_e: &'a [f32],
+        noise_e2: &'a [f32],
+        fill_var_e2: f32,
+        min_noise_e2: f32,
+    ) -> Self {
+        DetectInput {
+            width,
+            height,
+            d_e,
+            noise_e2,
+            blemish_idx: &[],
+            blemish: &[],
+            fill_var_e2,
+            min_noise_e2,
+        }
+    }
+}
+
 /// A detected candidate, in frame pixel coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Candidate {

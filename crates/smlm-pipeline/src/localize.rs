@@ -841,16 +841,8 @@ impl<'a> FrameWorker<'a> {
                 let (w, h) = (self.cam.width, self.cam.height);
                 mf.residual_of(w, h, &self.d, &ems, &mut self.resid);
                 self.peaks.clear();
-                let input = smlm_detect::DetectInput {
-                    width: w,
-                    height: h,
-                    d_e: &self.resid,
-                    noise_e2: &self.noise,
-                    blemish_idx: &[],
-                    blemish: &[],
-                    fill_var_e2: self.cam.median_var_e2,
-                    min_noise_e2: self.cam.min_var_e2 + 1.0,
-                };
+                let (fill, min) = (self.cam.median_var_e2, self.cam.min_var_e2 + 1.0);
+                let input = smlm_detect::DetectInput::without_blemishes(w, h, &self.resid, &self.noise, fill, min);
                 self.detector.detect(&input, &mut self.peaks);
                 let mut src = Streamed {
                     cam: self.cam,

@@ -572,16 +572,7 @@ impl MultiFitter {
             self.noise.push(e2);
         }
         self.peaks.clear();
-        let input = DetectInput {
-            width: w,
-            height: h,
-            d_e: &self.resid,
-            noise_e2: &self.noise,
-            blemish_idx: &[],
-            blemish: &[],
-            fill_var_e2: fill_e2,
-            min_noise_e2: min_e2,
-        };
+        let input = DetectInput::without_blemishes(w, h, &self.resid, &self.noise, fill_e2, min_e2);
         self.detector.detect(&input, &mut self.peaks);
         let far = |c: &Candidate| (0..f.k).all(|j| (c.x_px - f.theta[3 * j]).hypot(c.y_px - f.theta[3 * j + 1]) >= 1.0);
         self.peaks
