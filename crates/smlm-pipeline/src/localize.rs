@@ -909,6 +909,24 @@ impl<'a> FrameWorker<'a> {
         for (_, extra) in joint {
             f.locs.extend(extra);
         }
+        // Fits within 1 px of each other go now (as they would when the
+        // frame is handed over), so that no bound below counts them twice.
+        mark_duplicates(&mut f.locs, p);
+        let cam = self.cam;
+        let sat = cam.saturation_adu;
+        let rn_at = |i: usize| {
+            let raw: f32 = match ctx.raw {
+                Raw::F32(r) => r[i],
+                Raw::U16(r) => r[i].into(),
+            };
+            if ctx.blemish[i] || !raw.is_finite() || (sat.is_finite() && raw >= sat) {
+                smlm_core::BLEMISH_VARIANCE_E2
+            } else {
+                cam.var_e2[i] + ctx.bg.map_or(0.0, |(bg, _)| bg[i])
+            }
+        };
+        let (w, h, s) = (cam.width, cam.height, mf.sigma_px());
+        crate::multi::joint_bounds(&mut f.locs, w, h, rn_at, ctx.bg.is_some(), s, self.cfg.roi_half_size, p);
     }
 
     /// Steps the batch until no frame but `keep` (None: no frame) has fits

@@ -405,6 +405,100 @@ pub(crate) fn crowded(metas: &[RoiMeta]) -> Vec<bool> {
     out
 }
 
+/// Puts the bound of the emitters around it into the CRLB of every trusted
+/// row of a frame with a trusted neighbour whose centre is within its ROI's
+/// half size + 3σ: a unit fitted with its neighbours' light held fixed
+/// reports the bound as if those were known, too small where their light
+/// overlaps. Each such row gets the joint CRLB of it and those neighbours
+/// (the [`MAX_EMITTERS`] nearest; σ the run's) at the fitted values over the
+/// ROI around it, `rn_at(i)` the σ²_RN (e⁻², 10⁸ where censored) of frame
+/// pixel i (with `bg_in_rn` it holds the known background too, and the
+/// fitted constant is taken as 0 on top of it), as `eval::scene_crlb`
+/// bounds it at the truth, where that is larger than the fit's own; its
+/// uncertainty is scaled by the same factor. Rows without such a neighbour
+/// are left as fitted (isolated emitters keep the single-emitter fit's
+/// numbers).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn joint_bounds(
+    locs: &mut [Localization],
+    width: usize,
+    height: usize,
+    rn_at: impl Fn(usize) -> f32,
+    bg_in_rn: bool,
+    sigma_px: f64,
+    roi_half: usize,
+    pixel_size_nm: f64,
+) {
+    let p = pixel_size_nm;
+    let reach = roi_half as f64 + 3.0 * sigma_px;
+    let ems: Vec<(usize, f64, f64, f64)> = locs
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.status.trusted() && l.photons.is_finite() && l.x_nm.is_finite() && l.y_nm.is_finite())
+        .map(|(i, l)| (i, l.x_nm / p, l.y_nm / p, l.photons))
+        .collect();
+    let (mut rn, mut zero, mut near) = (Vec::new(), Vec::new(), Vec::new());
+    for &(i, x, y, _) in &ems {
+        near.clear();
+        near.extend(
+            ems.iter()
+                .filter(|e| e.0 != i && (e.1 - x).abs() <= reach && (e.2 - y).abs() <= reach)
+                .map(|e| ((e.1 - x).hypot(e.2 - y), e.1, e.2, e.3)),
+        );
+        if near.is_empty() {
+            continue;
+        }
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        near.truncate(MAX_EMITTERS - 1);
+        let (c, r) = (
+            (x.floor().max(0.0) as usize).min(width - 1),
+            (y.floor().max(0.0) as usize).min(height - 1),
+        );
+        let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, width, height);
+        rn.clear();
+        for row in r0..r1 {
+            rn.extend((row * width + c0..row * width + c1).map(&rn_at));
+        }
+        zero.clear();
+        zero.resize(rn.len(), 0.0);
+        let roi = Roi {
+            width: c1 - c0,
+            height: r1 - r0,
+            data: &zero,
+            weight: &zero,
+            rn_var_e2: &rn,
+        };
+        let l = &locs[i];
+        let mut th = [0.0; 3 * MAX_EMITTERS + 1];
+        (th[0], th[1], th[2]) = (x - c0 as f64, y - r0 as f64, l.photons);
+        for (k, e) in near.iter().enumerate() {
+            let j = 3 * (k + 1);
+            (th[j], th[j + 1], th[j + 2]) = (e.1 - c0 as f64, e.2 - r0 as f64, e.3);
+        }
+        let k = near.len() + 1;
+        th[3 * k] = if bg_in_rn { 0.0 } else { l.background.max(0.0) };
+        let v = smlm_fit::multi::first_emitter_crlb(k, sigma_px, &roi, &th);
+        let (cx, cy) = (v[0].sqrt() * p, v[1].sqrt() * p);
+        if !(cx.is_finite() && cy.is_finite()) {
+            continue;
+        }
+        // The fit's own bound assumed the neighbours known (and may have had
+        // σ free); this one, σ known: the bound with both unknown is at
+        // least either, so the larger is kept.
+        let l = &mut locs[i];
+        let raise = |unc: &mut f64, crlb: &mut f64, new: f64| {
+            if !(new <= *crlb) {
+                if *crlb > 0.0 && crlb.is_finite() {
+                    *unc *= new / *crlb;
+                }
+                *crlb = new;
+            }
+        };
+        raise(&mut l.unc_x_nm, &mut l.crlb_x_nm, cx);
+        raise(&mut l.unc_y_nm, &mut l.crlb_y_nm, cy);
+    }
+}
+
 /// A group's rows: its candidates' (by index) and the emitters added to it.
 pub(crate) type GroupRows = (Vec<(usize, Localization)>, Vec<Localization>);
 
@@ -1041,5 +1135,61 @@ impl MultiFitter {
             }
         }
         Some((rows, extra))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(x_px: f64, y_px: f64, photons: f64, crlb_nm: f64) -> Localization {
+        Localization {
+            x_nm: x_px * 100.0,
+            y_nm: y_px * 100.0,
+            photons,
+            background: 10.0,
+            crlb_x_nm: crlb_nm,
+            crlb_y_nm: crlb_nm,
+            unc_x_nm: 2.0 * crlb_nm,
+            unc_y_nm: 2.0 * crlb_nm,
+            status: LocStatus::Ok,
+            ..Localization::default()
+        }
+    }
+
+    #[test]
+    fn a_neighbours_light_raises_the_bound_and_an_isolated_row_keeps_its_own() {
+        let (w, h, s, half) = (40, 40, 1.0, 3);
+        let rn = |_: usize| 2.0f32;
+        // A pair 1.5σ apart whose fits reported tiny bounds, and a far one.
+        let mut locs = vec![
+            row(10.3, 10.4, 2000.0, 0.1),
+            row(11.8, 10.4, 2000.0, 0.1),
+            row(30.5, 30.5, 2000.0, 0.1),
+        ];
+        joint_bounds(&mut locs, w, h, rn, false, s, half, 100.0);
+        // The bound of the first given the second, over the first's ROI.
+        let (c0, r0) = (7.0, 7.0);
+        let (zero, rnv) = (vec![0.0f32; 49], vec![2.0f32; 49]);
+        let roi = Roi {
+            width: 7,
+            height: 7,
+            data: &zero,
+            weight: &zero,
+            rn_var_e2: &rnv,
+        };
+        let th = [10.3 - c0, 10.4 - r0, 2000.0, 11.8 - c0, 10.4 - r0, 2000.0, 10.0];
+        let v = smlm_fit::multi::first_emitter_crlb(2, s, &roi, &th);
+        let want = v[0].sqrt() * 100.0;
+        assert!((locs[0].crlb_x_nm - want).abs() < 1e-9 * want, "{} vs {want}", locs[0].crlb_x_nm);
+        // The uncertainty scaled with it; the pair's bound exceeds one alone.
+        assert!((locs[0].unc_x_nm - 2.0 * want).abs() < 1e-9 * want);
+        let alone = smlm_fit::multi::first_emitter_crlb(1, s, &roi, &[th[0], th[1], 2000.0, 10.0]);
+        assert!(v[0] > alone[0]);
+        assert_eq!(locs[2].crlb_x_nm, 0.1);
+        // A bound the fit reported above the joint one stays.
+        let mut big = vec![row(10.3, 10.4, 2000.0, 1e3), row(11.8, 10.4, 2000.0, 1e3)];
+        joint_bounds(&mut big, w, h, rn, false, s, half, 100.0);
+        assert_eq!(big[0].crlb_x_nm, 1e3);
     }
 }

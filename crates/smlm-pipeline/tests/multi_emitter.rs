@@ -144,10 +144,10 @@ fn high_density_table_single_vs_multi() {
                 a.jaccard_pct
             );
         }
-        if density == 0.5 {
-            // Few unresolvable pairs: the errors are those the joint model
-            // predicts (RMSE over n matches scatters by ~1/√(2n)).
-            assert!(b.rmse_over_crlb <= 1.2, "RMSE/CRLB {}", b.rmse_over_crlb);
+        if density <= 2.0 {
+            // The errors are those the reported bounds predict, the issue's
+            // line as the SMLM challenge scores it (a ratio of sums).
+            assert!(b.rmse_over_crlb <= 1.2, "{density}/µm²: RMSE/CRLB {}", b.rmse_over_crlb);
         }
     }
 }

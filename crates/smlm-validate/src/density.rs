@@ -189,10 +189,10 @@ pub fn fig_multi(scale: Scale, threads: usize) -> Figure {
                 informational: false,
             });
             checks.push(Check {
-                name: "RMSE over the rms CRLB the fits report at 2 emitters/µm² (a ratio of sums: a few fits move it; units fitted with their neighbours held fixed report the bound as if those were known)".into(),
+                name: "lateral RMSE ≤ 1.2 × the rms CRLB the fits report at 2 emitters/µm² (a ratio of sums, as the SMLM challenge scores it)".into(),
                 passed: b.rmse_over_crlb <= 1.2,
                 detail: format!("RMSE/CRLB = {:.2} ({:.1} nm)", b.rmse_over_crlb, b.rmse_nm),
-                informational: true,
+                informational: false,
             });
         }
     }
