@@ -1181,7 +1181,11 @@ mod tests {
         let th = [10.3 - c0, 10.4 - r0, 2000.0, 11.8 - c0, 10.4 - r0, 2000.0, 10.0];
         let v = smlm_fit::multi::first_emitter_crlb(2, s, &roi, &th);
         let want = v[0].sqrt() * 100.0;
-        assert!((locs[0].crlb_x_nm - want).abs() < 1e-9 * want, "{} vs {want}", locs[0].crlb_x_nm);
+        assert!(
+            (locs[0].crlb_x_nm - want).abs() < 1e-9 * want,
+            "{} vs {want}",
+            locs[0].crlb_x_nm
+        );
         // The uncertainty scaled with it; the pair's bound exceeds one alone.
         assert!((locs[0].unc_x_nm - 2.0 * want).abs() < 1e-9 * want);
         let alone = smlm_fit::multi::first_emitter_crlb(1, s, &roi, &[th[0], th[1], 2000.0, 10.0]);
