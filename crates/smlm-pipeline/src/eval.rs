@@ -176,8 +176,7 @@ pub fn truth_crlb(
 }
 
 /// The fit ROI the localizer would use around (x, y) (px) for the Fisher
-/// information: its origin (c0, r0) and an ROI of no data whose read-noise
-/// variances are the sensor's there (held in `rn`; `zero` holds zeros).
+/// information, the sensor's read noise there: see [`crate::multi::noise_roi`].
 fn noise_roi<'a>(
     cam: &CameraRoi,
     x: f64,
@@ -186,26 +185,7 @@ fn noise_roi<'a>(
     rn: &'a mut Vec<f32>,
     zero: &'a mut Vec<f32>,
 ) -> (usize, usize, Roi<'a>) {
-    let (w, h) = (cam.width, cam.height);
-    let (c, r) = (
-        (x.floor().max(0.0) as usize).min(w - 1),
-        (y.floor().max(0.0) as usize).min(h - 1),
-    );
-    let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, w, h);
-    rn.clear();
-    for rr in r0..r1 {
-        rn.extend_from_slice(&cam.var_e2[rr * w + c0..rr * w + c1]);
-    }
-    zero.clear();
-    zero.resize(rn.len(), 0.0);
-    let roi = Roi {
-        width: c1 - c0,
-        height: r1 - r0,
-        data: zero,
-        weight: zero,
-        rn_var_e2: rn,
-    };
-    (c0, r0, roi)
+    crate::multi::noise_roi(cam.width, cam.height, |i| cam.var_e2[i], x, y, roi_half, rn, zero)
 }
 
 /// CRLB variances (nm²) of x and y for each true emitter given the true

@@ -405,6 +405,41 @@ pub(crate) fn crowded(metas: &[RoiMeta]) -> Vec<bool> {
     out
 }
 
+/// The fit ROI around (x, y) (px) of a `width`×`height` frame, for the
+/// Fisher information: its origin (c0, r0) and an ROI of no data whose σ²_RN
+/// (e⁻²) are `rn_at(i)` of frame pixel i (held in `rn`; `zero` holds zeros).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn noise_roi<'a>(
+    width: usize,
+    height: usize,
+    rn_at: impl Fn(usize) -> f32,
+    x: f64,
+    y: f64,
+    roi_half: usize,
+    rn: &'a mut Vec<f32>,
+    zero: &'a mut Vec<f32>,
+) -> (usize, usize, Roi<'a>) {
+    let (c, r) = (
+        (x.floor().max(0.0) as usize).min(width - 1),
+        (y.floor().max(0.0) as usize).min(height - 1),
+    );
+    let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, width, height);
+    rn.clear();
+    for row in r0..r1 {
+        rn.extend((row * width + c0..row * width + c1).map(&rn_at));
+    }
+    zero.clear();
+    zero.resize(rn.len(), 0.0);
+    let roi = Roi {
+        width: c1 - c0,
+        height: r1 - r0,
+        data: zero,
+        weight: zero,
+        rn_var_e2: rn,
+    };
+    (c0, r0, roi)
+}
+
 /// Puts the bound of the emitters around it into the CRLB of every trusted
 /// row of a frame with a trusted neighbour whose centre is within its ROI's
 /// half size + 3σ: a unit fitted with its neighbours' light held fixed
@@ -450,24 +485,7 @@ pub(crate) fn joint_bounds(
         }
         near.sort_by(|a, b| a.0.total_cmp(&b.0));
         near.truncate(MAX_EMITTERS - 1);
-        let (c, r) = (
-            (x.floor().max(0.0) as usize).min(width - 1),
-            (y.floor().max(0.0) as usize).min(height - 1),
-        );
-        let (c0, r0, c1, r1) = smlm_core::clipped_window(c, r, roi_half, width, height);
-        rn.clear();
-        for row in r0..r1 {
-            rn.extend((row * width + c0..row * width + c1).map(&rn_at));
-        }
-        zero.clear();
-        zero.resize(rn.len(), 0.0);
-        let roi = Roi {
-            width: c1 - c0,
-            height: r1 - r0,
-            data: &zero,
-            weight: &zero,
-            rn_var_e2: &rn,
-        };
+        let (c0, r0, roi) = noise_roi(width, height, &rn_at, x, y, roi_half, &mut rn, &mut zero);
         let l = &locs[i];
         let mut th = [0.0; 3 * MAX_EMITTERS + 1];
         (th[0], th[1], th[2]) = (x - c0 as f64, y - r0 as f64, l.photons);
