@@ -8,12 +8,14 @@
 Each chunk along time becomes a table with the movie's own frame numbers;
 the camera maps travel to each worker once (scattered when a
 ``dask.distributed`` client is active, else one shared graph key). The PSF
-width that fits at the frame edges use is measured once, on the same frames
+width (``psf_fwhm='auto'``, the default) and the one fits at the frame edges use are measured once, on the same frames
 a whole-movie run reads, so the result has the same rows as ``smlm
 localize`` on the whole movie (its ``id`` column is renumbered on compute).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 
@@ -54,16 +56,19 @@ def imread(path, chunk_frames=500):
     return da.concatenate(parts, axis=0)
 
 
-def _chunk_table(block, camera, pixel_size, offset, edge, options):
+def _chunk_table(block, camera, pixel_size, offset, width, options):
     """One chunk's table as a pandas DataFrame (frames 1-based, global)."""
     import pandas as pd
 
     block = np.asarray(block)
     kw = dict(options)
+    edge, psf_sigma = width
     if edge is None:
         kw["_edge_sigma_free"] = True
     else:
         kw["_edge_sigma"] = float(edge)
+    if psf_sigma is not None:
+        kw["_psf_sigma_px"] = float(psf_sigma)
     t = _smlm.localize(block, camera, pixel_size, None, _frame_offset=int(offset), **kw)
     return pd.DataFrame(t.to_dict())
 
@@ -112,10 +117,14 @@ def localize(array, camera, pixel_size, compute=False, **options):
     options = dict(options)
     options.setdefault("threads", 1)
     n = array.shape[0]
-    # The PSF width for edge fits, from the frames a whole-movie run reads.
+    # The PSF's width (unless psf_fwhm= gives it) and edge fits' σ, from
+    # the frames a whole-movie run measures them on.
     idx = _smlm._edge_sigma_frames(n)
     sample = np.asarray(array[idx].compute()) if idx else None
-    edge = _smlm._edge_sigma(sample, n, camera, float(pixel_size), **options) if idx else None
+    edge, psf_sigma, warns = _smlm._psf_width(sample, n, camera, float(pixel_size), **options) if idx else (None, None, [])
+    for w in warns:
+        warnings.warn(w, UserWarning, stacklevel=2)
+    width = (edge, psf_sigma)
 
     try:
         from distributed import default_client
@@ -127,7 +136,7 @@ def localize(array, camera, pixel_size, compute=False, **options):
     offsets = np.concatenate([[0], np.cumsum(array.chunks[0])[:-1]])
     blocks = array.to_delayed().ravel()
     part = dask.delayed(_chunk_table, pure=True)
-    parts = [part(b, cam, float(pixel_size), int(o), edge, options) for b, o in zip(blocks, offsets)]
+    parts = [part(b, cam, float(pixel_size), int(o), width, options) for b, o in zip(blocks, offsets)]
     df = dd.from_delayed(parts, meta=_meta(options, float(pixel_size)), verify_meta=False)
     if not compute:
         return df

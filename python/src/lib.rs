@@ -21,7 +21,7 @@ fn _smlm(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(run::simulate, m)?)?;
     m.add_function(wrap_pyfunction!(run::crlb, m)?)?;
     m.add_function(wrap_pyfunction!(run::read_movie, m)?)?;
-    m.add_function(wrap_pyfunction!(run::_edge_sigma, m)?)?;
+    m.add_function(wrap_pyfunction!(run::_psf_width, m)?)?;
     m.add_function(wrap_pyfunction!(run::_edge_sigma_frames, m)?)?;
     m.add_function(wrap_pyfunction!(run::_movie_info, m)?)?;
     m.add_function(wrap_pyfunction!(table::read_table, m)?)?;

@@ -209,7 +209,7 @@ impl Progress {
 /// (an `smlm.Camera` or a camera directory) at `pixel_size` nm, with the
 /// options of `smlm localize` as keywords.
 #[pyfunction]
-#[pyo3(signature = (movie, camera, pixel_size=None, progress=None, _frame_offset=0, _edge_sigma=None, _edge_sigma_free=false, **options))]
+#[pyo3(signature = (movie, camera, pixel_size=None, progress=None, _frame_offset=0, _edge_sigma=None, _edge_sigma_free=false, _psf_sigma_px=None, **options))]
 #[allow(clippy::too_many_arguments)]
 pub fn localize(
     py: Python<'_>,
@@ -220,9 +220,16 @@ pub fn localize(
     _frame_offset: usize,
     _edge_sigma: Option<f64>,
     _edge_sigma_free: bool,
+    _psf_sigma_px: Option<f64>,
     options: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<Table> {
-    let (a, cfg, ps, path) = setup(movie, pixel_size, options)?;
+    let (a, mut cfg, ps, path) = setup(movie, pixel_size, options)?;
+    let rule = width_rule(&a);
+    // A chunk of smlm.dask gets the width measured once for the movie.
+    if let Some(s) = _psf_sigma_px {
+        cfg = smlm_pipeline::psf_width::at_sigma(&cfg, s, rule.roi_given);
+    }
+    let chunk = _edge_sigma.is_some() || _edge_sigma_free;
     let cam = camera_of(camera)?;
     if a.split.is_some() {
         let Some(path) = path else {
@@ -235,11 +242,13 @@ pub fn localize(
     let m = Movie::from_py(movie, Some(&a))?;
     // A TIFF's metadata may give the camera ROI's origin, as for the CLI.
     let file_origin = path.as_deref().and_then(smlm_cli::cmd::file_origin);
-    let edge = if _edge_sigma_free {
+    let edge_given: Option<Option<f64>> = if _edge_sigma_free {
         Some(None)
     } else {
-        a.edge_sigma.or(_edge_sigma).map(Some)
+        _edge_sigma.map(Some)
     };
+    let mut width: Option<smlm_pipeline::ResolvedWidth> = None;
+    let mut noise: Option<smlm_pipeline::NoiseCheck> = None;
     let mut prog = Progress {
         cb: progress,
         total: 0,
@@ -263,6 +272,24 @@ pub fn localize(
             "movie",
         )
         .map_err(|e| format!("{e:#}"))?;
+        // The PSF's width and edge σ as `smlm localize` chooses them.
+        let edge = match edge_given {
+            Some(e) => Some(e),
+            None if cfg.psf3d.is_some() || chunk => None,
+            None => {
+                let r = rule.resolve(&mut &mut *src, &roi, &cfg).map_err(|e| e.to_string())?;
+                cfg = r.cfg.clone();
+                let e = rule.edge(&r, cfg.fixes_edge_sigma());
+                width = Some(r);
+                Some(e)
+            }
+        };
+        // The camera model against the movie's background noise (a chunk:
+        // the whole movie's run checks it, not each piece).
+        if !chunk {
+            noise = smlm_pipeline::noise_ratio(&mut &mut *src, &roi, cfg.psf_sigma_px(), cfg.threshold_snr)
+                .map_err(|e| e.to_string())?;
+        }
         let s = smlm_pipeline::localize_with_edge_sigma(&mut &mut *src, &roi, &cfg, edge, &mut locs, |f, l| {
             prog.tick(f, l, false)
         })
@@ -275,6 +302,21 @@ pub fn localize(
         return Err(e);
     }
     let (s, w, h, n) = run?;
+    let checks = smlm_pipeline::RunChecks::new(&s.chi2_per_dof, noise, cfg.estimator == smlm_fit::EstimatorKind::Mle);
+    let told = width.iter().flat_map(|r| r.warnings.iter().cloned());
+    let told: Vec<String> = if chunk {
+        told.collect()
+    } else {
+        told.chain(checks.warnings()).collect()
+    };
+    for msg in &told {
+        PyErr::warn(
+            py,
+            &py.get_type::<pyo3::exceptions::PyUserWarning>(),
+            &std::ffi::CString::new(msg.as_str()).unwrap_or_default(),
+            1,
+        )?;
+    }
     for l in &mut locs {
         l.frame += _frame_offset;
     }
@@ -286,9 +328,27 @@ pub fn localize(
         ("seconds".to_string(), s.seconds),
         ("loc_per_s".to_string(), s.localizations as f64 / s.seconds.max(1e-9)),
         ("edge_sigma_px".to_string(), s.edge_sigma_px.unwrap_or(f64::NAN)),
+        (
+            "psf_fwhm_nm".to_string(),
+            cfg.psf_sigma_nm * smlm_pipeline::psf_width::FWHM_PER_SIGMA,
+        ),
+        (
+            "psf_fwhm_measured_nm".to_string(),
+            width
+                .as_ref()
+                .and_then(|r| r.measured)
+                .map_or(f64::NAN, |m| m.sigma_px * ps * smlm_pipeline::psf_width::FWHM_PER_SIGMA),
+        ),
+        (
+            "psf_fwhm_measured_on_spots".to_string(),
+            width.as_ref().and_then(|r| r.measured).map_or(0.0, |m| m.spots as f64),
+        ),
     ];
     for st in LocStatus::ALL {
         summary.push((format!("status_{}", st.name()), s.by_status[st.code() as usize] as f64));
+    }
+    if !chunk {
+        summary.extend(checks.figures().into_iter().map(|(k, v)| (k.to_string(), v)));
     }
     Ok(Table {
         locs,
@@ -379,19 +439,20 @@ pub fn _edge_sigma_frames(n: usize) -> Vec<usize> {
     smlm_pipeline::edge_sigma_frames(n).collect()
 }
 
-/// The PSF width (px) for edge fits of a movie of `n_frames` frames, from
-/// its frames `_edge_sigma_frames(n_frames)` (`sample`, in that order), as
-/// a whole-movie run measures it; None when too few fits are trusted.
+/// The PSF's width of a movie of `n_frames` frames, from its frames
+/// `_edge_sigma_frames(n_frames)` (`sample`, in that order), as a
+/// whole-movie run measures it: (σ px of edge fits or None, σ px of the
+/// run's PSF when measured or None, warnings).
 #[pyfunction]
 #[pyo3(signature = (sample, n_frames, camera, pixel_size, **options))]
-pub fn _edge_sigma(
+pub fn _psf_width(
     py: Python<'_>,
     sample: &Bound<'_, PyAny>,
     n_frames: usize,
     camera: &Bound<'_, PyAny>,
     pixel_size: f64,
     options: Option<&Bound<'_, PyDict>>,
-) -> PyResult<Option<f64>> {
+) -> PyResult<(Option<f64>, Option<f64>, Vec<String>)> {
     let (a, cfg, _, _) = setup(sample, Some(pixel_size), options)?;
     let cam = camera_of(camera)?;
     let idx = _edge_sigma_frames(n_frames);
@@ -423,11 +484,26 @@ pub fn _edge_sigma(
             h,
             frames,
         };
-        if cfg.background != smlm_pipeline::BackgroundMode::Constant || cfg.psf3d.is_some() {
-            return Ok(None);
+        if cfg.psf3d.is_some() {
+            return Ok((None, None, Vec::new()));
         }
-        smlm_pipeline::edge_sigma_px(&mut s, &roi, &cfg).map_err(|e| e.to_string())
+        let rule = width_rule(&a);
+        let r = rule.resolve(&mut s, &roi, &cfg).map_err(|e| e.to_string())?;
+        Ok((
+            rule.edge(&r, r.cfg.fixes_edge_sigma()),
+            r.measured_sigma_px(),
+            r.warnings,
+        ))
     })
+}
+
+/// The options that choose a run's PSF width.
+fn width_rule(a: &LocalizeArgs) -> smlm_pipeline::psf_width::WidthRule {
+    smlm_pipeline::psf_width::WidthRule {
+        given_fwhm_nm: a.psf_fwhm.given_nm(),
+        roi_given: a.roi_half_size.is_some(),
+        edge_given: a.edge_sigma,
+    }
 }
 
 /// Simulates an sCMOS movie with `smlm simulate`'s options into the

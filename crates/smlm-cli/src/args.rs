@@ -382,9 +382,10 @@ pub struct SplitCalArgs {
     /// Sensor position of the frames' top-left pixel, column,row.
     #[arg(long, value_name = "X,Y", value_parser = parse_origin)]
     pub roi_origin: Option<(usize, usize)>,
-    /// Expected PSF full width at half maximum (nm).
-    #[arg(long, value_name = "NM", default_value_t = 230.0)]
-    pub psf_fwhm: f64,
+    /// PSF full width at half maximum (nm), or `auto` (the default):
+    /// measured on channel 1's isolated beads, as `localize` does.
+    #[arg(long, value_name = "NM|auto", default_value = "auto", value_parser = parse_fwhm)]
+    pub psf_fwhm: Fwhm,
     /// Bead detection threshold (SNR of the DoG response on the summed frames).
     #[arg(long, default_value_t = 10.0)]
     pub threshold: f64,
@@ -550,9 +551,13 @@ pub struct LocalizeArgs {
     /// jointly; at 2 emitters/µm² the Jaccard index is 0.88 at 3 px, 0.91 at 1).
     #[arg(long, value_name = "PX")]
     pub min_distance: Option<usize>,
-    /// Expected PSF full width at half maximum (nm): detection filter and fit start.
-    #[arg(long, value_name = "NM", default_value_t = 230.0)]
-    pub psf_fwhm: f64,
+    /// PSF full width at half maximum (nm) for the detection filter, the fit
+    /// start and the ROI size, or `auto` (the default): measured on the
+    /// movie's isolated spots in its first frames (edge fits and
+    /// multi-emitter fits take the same width). A given width that disagrees
+    /// with the measured one by more than 15 % is used, with a warning.
+    #[arg(long, value_name = "NM|auto", default_value = "auto", value_parser = parse_fwhm)]
+    pub psf_fwhm: Fwhm,
     /// Estimator: mle (default; unbiased, reported errors within 3–8 % of the
     /// observed scatter from 100 to 10 000 photons on 0–200 e⁻/px) or wls
     /// (the paper's eq. 10).
@@ -874,6 +879,44 @@ fn parse_size(s: &str) -> Result<(usize, usize), String> {
         return Err(format!("frame size must be 1 to 16384 px per side, got {w}x{h}"));
     }
     Ok((w, h))
+}
+
+/// A PSF FWHM: measured on the movie, or given in nm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Fwhm {
+    Auto,
+    Nm(f64),
+}
+
+impl Fwhm {
+    /// The given width (nm), None for `auto`.
+    pub fn given_nm(self) -> Option<f64> {
+        match self {
+            Fwhm::Auto => None,
+            Fwhm::Nm(v) => Some(v),
+        }
+    }
+}
+
+impl std::fmt::Display for Fwhm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Fwhm::Auto => f.write_str("auto"),
+            Fwhm::Nm(v) => write!(f, "{v:?}"),
+        }
+    }
+}
+
+fn parse_fwhm(s: &str) -> Result<Fwhm, String> {
+    if s.trim().eq_ignore_ascii_case("auto") {
+        return Ok(Fwhm::Auto);
+    }
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 1e6 => Ok(Fwhm::Nm(v)),
+        _ => Err(format!(
+            "expected a PSF FWHM in nm (a positive number) or auto, got '{s}'"
+        )),
+    }
 }
 
 fn parse_background(s: &str) -> Result<smlm_pipeline::BackgroundMode, String> {

@@ -351,7 +351,12 @@ fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
             record.display()
         );
     }
-    if record == smlm_io::record::sidecar_path(movie) || same_file(&record, &smlm_io::record::sidecar_path(movie)) {
+    // (Only a record that is there and is not this table's own earlier one.)
+    let movie_record = smlm_io::record::sidecar_path(movie);
+    if (record == movie_record || same_file(&record, &movie_record))
+        && std::fs::symlink_metadata(&record).is_ok()
+        && !smlm_io::record::is_record_of(&record, out)
+    {
         bail!(
             "--out {}: its run record {} would replace the movie's record; choose another name",
             out.display(),
@@ -651,7 +656,12 @@ pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeC
             ((sx * sy).sqrt() * pixel_size_nm, m.max_sigma_px(), m.half_extent_px())
         }
         None => {
-            let s = a.psf_fwhm / 2.354_820_045;
+            // `auto` starts from the paper's width and measures the movie's.
+            let fwhm = a
+                .psf_fwhm
+                .given_nm()
+                .unwrap_or(smlm_pipeline::psf_width::DEFAULT_FWHM_NM);
+            let s = fwhm / smlm_pipeline::psf_width::FWHM_PER_SIGMA;
             (s, s / pixel_size_nm, None)
         }
     };
@@ -829,21 +839,66 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         Some(c) => partial_run::summary_of(c, &paths.sidecar)?,
         None => smlm_pipeline::Summary::default(),
     };
-    // Edge fits need the PSF's width: from the partial run, --edge-sigma,
-    // or measured on every 4th of the first 256 frames (live: once they are in).
+    // The PSF's width (2-D) and the edge fits' σ: from the partial run, or
+    // measured on isolated spots of every 4th of the first 256 frames (a
+    // live run: once they are in), the width unless --psf-fwhm gives it,
+    // edge σ unless --edge-sigma does.
+    // Options that cannot run on this movie fail before any work.
+    if !a.follow {
+        smlm_pipeline::localize::check_movie(&cfg, &roi, w, h, n)?;
+    }
     let edge_applies = cfg.fixes_edge_sigma();
-    let edge: Option<Option<f64>> = match (&resumed, a.edge_sigma) {
-        (Some(c), _) => Some(c.edge_sigma_px()),
-        (None, _) if !edge_applies => Some(None),
-        (None, Some(s)) => Some(Some(s)),
-        (None, None) if a.follow => None,
-        (None, None) => Some(smlm_pipeline::edge_sigma_px(&mut src, &roi, &cfg)?),
+    let rule = smlm_pipeline::psf_width::WidthRule {
+        given_fwhm_nm: a.psf_fwhm.given_nm(),
+        roi_given: a.roi_half_size.is_some(),
+        edge_given: a.edge_sigma,
+    };
+    let mut cfg = cfg;
+    let mut width: Option<smlm_pipeline::ResolvedWidth> = None;
+    let edge: Option<Option<f64>> = match &resumed {
+        Some(c) => {
+            if let Some(s) = c.psf_sigma_px() {
+                cfg = smlm_pipeline::psf_width::at_sigma(&cfg, s, rule.roi_given);
+            }
+            // The record of a resumed run says what the partial run measured.
+            width = partial_run::measurement_of(c).map(|m| smlm_pipeline::ResolvedWidth {
+                cfg: cfg.clone(),
+                measured: Some(m),
+                from_measurement: rule.given_fwhm_nm.is_none(),
+                edge_sigma_px: c.edge_sigma_px(),
+                warnings: Vec::new(),
+                notes: Vec::new(),
+            });
+            Some(c.edge_sigma_px())
+        }
+        None if cfg.psf3d.is_some() => Some(None),
+        None if a.follow => None,
+        None => {
+            let r = rule.resolve(&mut *src, &roi, &cfg)?;
+            report_width(&r);
+            cfg = r.cfg.clone();
+            let e = rule.edge(&r, edge_applies);
+            width = Some(r);
+            Some(e)
+        }
+    };
+    // The camera model against the movie's background noise (a live run:
+    // once its first frames are in).
+    let mut noise = if a.follow {
+        None
+    } else {
+        check_noise(&mut *src, &roi, &cfg)?
     };
     let mut sink = match &resumed {
         Some(c) => PartialTable::resume(&a.out, cols, c)?,
         None => PartialTable::create(&a.out, cols)?,
     };
     let mut ck = Checkpointer::new(paths.sidecar.clone(), identity, edge.flatten(), before);
+    ck.psf_sigma = match (&resumed, &width) {
+        (Some(c), _) => c.psf_sigma_px(),
+        (None, w) => w.as_ref().and_then(|w| w.measured_sigma_px()),
+    };
+    ck.measured = width.as_ref().and_then(|w| w.measured);
     if edge.is_some() {
         ck.save(&mut sink, &before)?;
     }
@@ -870,15 +925,24 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     };
     let run = match live {
         Some(tiff) => {
-            let l = Live {
+            let mut l = Live {
                 tiff,
                 roi: &roi,
-                cfg: &cfg,
+                cfg: cfg.clone(),
+                rule,
+                width: None,
                 edge,
                 edge_applies,
+                noise: None,
                 idle_s: a.idle,
             };
-            partial_run::follow(l, before, &mut sink, &mut ck, show)
+            let r = partial_run::follow(&mut l, before, &mut sink, &mut ck, show);
+            cfg = l.cfg;
+            noise = l.noise.flatten();
+            if l.width.is_some() {
+                width = l.width;
+            }
+            r
         }
         None => {
             let span = smlm_pipeline::Span {
@@ -923,14 +987,19 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         "sCMOS maps"
     };
     let record_path = smlm_io::record::sidecar_path(&a.out);
+    let checks = smlm_pipeline::RunChecks::new(&s.chi2_per_dof, noise, cfg.estimator == EstimatorKind::Mle);
     let mut record = run_record(
         &a,
         &cfg,
+        (
+            width.as_ref(),
+            resumed.as_ref().and_then(|c| c.psf_sigma_px()).is_some(),
+        ),
         (&pixel_size_from, &origin),
         (mode, cam.unusable_px, &maps_hash),
         &roi,
         (w, h, n),
-        &s,
+        (&s, &checks),
     )?;
     if let Some(c) = &resumed {
         record.set("resumed_at_frame", c.frames_done + 1);
@@ -942,7 +1011,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     let dropped = s.localizations - s.converged;
     let done_here = s.frames - before.frames;
     eprintln!(
-        "localized {} candidates in {} frames ({mode}, {}, {} background, {} threads): wrote {} fits{}{}; {:.1} s, {:.0} frames/s, {:.0} loc/s{}; wrote {} and {}",
+        "localized {} candidates in {} frames ({mode}, {}, {} background, {} threads): wrote {} fits{}{}; {}; {:.1} s, {:.0} frames/s, {:.0} loc/s{}; wrote {} and {}",
         s.localizations,
         s.frames,
         cfg.estimator.name(),
@@ -958,6 +1027,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
             (_, false) => format!(", left out {dropped} untrusted ({}; --keep-failed writes them)", s.dropped_by_reason()),
             (_, true) => format!(", {dropped} of them flagged ({})", s.dropped_by_reason()),
         },
+        checks.line(),
         s.seconds,
         done_here as f64 / s.seconds.max(1e-9),
         (s.localizations - before.localizations) as f64 / s.seconds.max(1e-9),
@@ -969,7 +1039,48 @@ fn localize(a: LocalizeArgs) -> Result<()> {
         a.out.display(),
         record_path.display()
     );
+    if let Some(w) = checks.cost_warning() {
+        eprintln!("warning: {w}");
+    }
     Ok(())
+}
+
+/// A run check's figure as a record value: counts as integers.
+pub fn figure(key: &str, v: f64) -> smlm_io::record::Value {
+    if key.ends_with("_pairs") {
+        smlm_io::record::Value::Int(v as u64)
+    } else {
+        smlm_io::record::Value::Num(v)
+    }
+}
+
+/// The background-noise check of a run ([`smlm_pipeline::run_checks`]) on
+/// `src` at `cfg`'s PSF width, its warning (if any) told now.
+pub fn check_noise(
+    src: &mut dyn smlm_core::FrameSource,
+    roi: &smlm_core::CameraRoi,
+    cfg: &LocalizeConfig,
+) -> Result<Option<smlm_pipeline::NoiseCheck>> {
+    let noise = smlm_pipeline::noise_ratio(src, roi, cfg.psf_sigma_px(), cfg.threshold_snr)?;
+    let c = smlm_pipeline::RunChecks {
+        noise,
+        ..Default::default()
+    };
+    if let Some(w) = c.noise_warning() {
+        eprintln!("warning: {w}");
+    }
+    Ok(noise)
+}
+
+/// Tells the PSF width a run uses and where it came from, and any warning about it.
+pub fn report_width(r: &smlm_pipeline::ResolvedWidth) {
+    eprintln!("{}", r.line());
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
+    for n in &r.notes {
+        eprintln!("note: {n}");
+    }
 }
 
 /// Tells how many pixels of the maps were unusable (variance 0, or a
@@ -994,14 +1105,16 @@ fn camera_maps_hash(camera: &Path) -> Result<String> {
 
 /// The run record of a localization (`<table stem>.yaml`); `maps_hash`:
 /// [`camera_maps_hash`] when the maps were read.
+#[allow(clippy::too_many_arguments)]
 fn run_record(
     a: &LocalizeArgs,
     cfg: &LocalizeConfig,
+    (width, measured_before): (Option<&smlm_pipeline::ResolvedWidth>, bool),
     (pixel_size_from, origin): (&str, &Origin),
     (mode, unusable_px, maps_hash): (&str, usize, &str),
     roi: &smlm_core::CameraRoi,
     (w, h, n): (usize, usize, usize),
-    s: &smlm_pipeline::Summary,
+    (s, checks): (&smlm_pipeline::Summary, &smlm_pipeline::RunChecks),
 ) -> Result<smlm_io::Record> {
     use smlm_io::record::{hash_files, Value};
     let by_status = smlm_core::LocStatus::ALL
@@ -1036,10 +1149,33 @@ fn run_record(
                     ("file".into(), f.display().to_string().into()),
                     ("file_hash".into(), hash_files(std::slice::from_ref(f))?.into()),
                 ]),
-                None => Value::Map(vec![
-                    ("model".into(), "gauss2d".into()),
-                    ("fwhm_nm".into(), Value::Num(a.psf_fwhm)),
-                ]),
+                None => {
+                    let mut m = vec![
+                        ("model".into(), "gauss2d".into()),
+                        (
+                            "fwhm_nm".into(),
+                            Value::Num(cfg.psf_sigma_nm * smlm_pipeline::psf_width::FWHM_PER_SIGMA),
+                        ),
+                        (
+                            "fwhm_from".into(),
+                            match (width, measured_before) {
+                                (Some(w), _) => w.source().into(),
+                                (None, true) => "measured (by the partial run resumed)".into(),
+                                (None, false) => "given".into(),
+                            },
+                        ),
+                        ("fwhm_option".into(), a.psf_fwhm.to_string().into()),
+                    ];
+                    if let Some(x) = width.and_then(|w| w.measured) {
+                        m.push((
+                            "measured_fwhm_nm".into(),
+                            Value::Num(x.sigma_px * cfg.pixel_size_nm * smlm_pipeline::psf_width::FWHM_PER_SIGMA),
+                        ));
+                        m.push(("measured_on_spots".into(), Value::Int(x.spots as u64)));
+                        m.push(("measured_in_frames".into(), Value::Int(x.frames as u64)));
+                    }
+                    Value::Map(m)
+                }
             },
         )
         .set("estimator", cfg.estimator.name())
@@ -1076,6 +1212,16 @@ fn run_record(
         .set("candidates", s.localizations)
         .set("localizations_written", s.written)
         .set("fits_by_status", Value::Map(by_status))
+        .set(
+            "checks",
+            Value::Map(
+                checks
+                    .figures()
+                    .into_iter()
+                    .map(|(k, v)| (k.to_string(), figure(k, v)))
+                    .collect(),
+            ),
+        )
         .set("seconds", s.seconds);
     Ok(r)
 }

@@ -55,7 +55,7 @@ pub(super) fn identity(
         ("--uncorrected".into(), a.uncorrected.to_string()),
         ("--roi-origin".into(), format!("{},{}", origin.0, origin.1)),
         ("--pixel-size".into(), format!("{:?}", cfg.pixel_size_nm)),
-        ("--psf-fwhm".into(), format!("{:?}", a.psf_fwhm)),
+        ("--psf-fwhm".into(), a.psf_fwhm.to_string()),
         ("--psf".into(), opt(a.psf.as_ref().map(|p| p.display().to_string()))),
         (
             "the --psf file".into(),
@@ -102,6 +102,17 @@ pub(super) fn frame_hash(src: &mut dyn FrameSource, i: usize) -> Result<String> 
 }
 
 /// The run so far, as its checkpoint says.
+/// The PSF width measurement a partial run made.
+pub(super) fn measurement_of(c: &Checkpoint) -> Option<smlm_pipeline::WidthMeasurement> {
+    c.psf_measurement
+        .map(|(s, spots, frames, rounds)| smlm_pipeline::WidthMeasurement {
+            sigma_px: f64::from_bits(s),
+            spots: spots as usize,
+            frames: frames as usize,
+            rounds: rounds as usize,
+        })
+}
+
 pub(super) fn summary_of(c: &Checkpoint, sidecar: &Path) -> Result<Summary> {
     let mut s = Summary {
         frames: c.frames_done as usize,
@@ -109,6 +120,7 @@ pub(super) fn summary_of(c: &Checkpoint, sidecar: &Path) -> Result<Summary> {
         converged: c.converged as usize,
         written: c.written as usize,
         edge_sigma_px: c.edge_sigma_px(),
+        chi2_per_dof: smlm_core::stats::LogHistogram::from_sparse(&c.chi2_per_dof),
         ..Summary::default()
     };
     if c.by_status.len() != s.by_status.len() {
@@ -133,6 +145,10 @@ pub(super) struct Checkpointer {
     pub identity: Vec<(String, String)>,
     /// σ of the edge fits (None: free; the outer None of a live run: not measured yet).
     pub edge: Option<f64>,
+    /// The PSF σ (px) measured for the run (None: the given width).
+    pub psf_sigma: Option<f64>,
+    /// The PSF width measurement (None: none made, or it failed).
+    pub measured: Option<smlm_pipeline::WidthMeasurement>,
     /// The frames of the last checkpoint written, and when.
     pub saved_frames: usize,
     saved_at: Instant,
@@ -146,6 +162,8 @@ impl Checkpointer {
             sidecar,
             identity,
             edge,
+            psf_sigma: None,
+            measured: None,
             saved_frames: at.frames,
             saved_at: Instant::now(),
             latest: at,
@@ -172,10 +190,15 @@ impl Checkpointer {
             table_bytes,
             rows,
             edge_sigma_bits: self.edge.map(f64::to_bits),
+            psf_sigma_bits: self.psf_sigma.map(f64::to_bits),
+            psf_measurement: self
+                .measured
+                .map(|m| (m.sigma_px.to_bits(), m.spots as u64, m.frames as u64, m.rounds as u64)),
             localizations: s.localizations as u64,
             converged: s.converged as u64,
             written: s.written as u64,
             by_status: s.by_status.iter().map(|&c| c as u64).collect(),
+            chi2_per_dof: s.chi2_per_dof.sparse(),
             identity: self.identity.clone(),
         }
         .write(&self.sidecar)?;
@@ -218,7 +241,12 @@ pub(super) fn open_growing(path: &Path, idle_s: f64) -> Result<TiffSource> {
             Err(e) => {
                 let not_yet = match &e {
                     IoError::Open { err, .. } => err.kind() == std::io::ErrorKind::NotFound,
-                    IoError::Empty { .. } | IoError::NoPages { .. } | IoError::Truncated { .. } => true,
+                    // (A first page begun but not complete reads as corrupt:
+                    // tifffile writes its directory after its pixels.)
+                    IoError::Empty { .. }
+                    | IoError::NoPages { .. }
+                    | IoError::Truncated { .. }
+                    | IoError::Corrupt { .. } => true,
                     IoError::NotTiff { .. } => std::fs::metadata(path).is_ok_and(|m| m.len() < 16),
                     _ => false,
                 };
@@ -271,11 +299,18 @@ fn snapshot(tiff: &TiffSource) -> Result<Box<dyn FrameSource>> {
 pub(super) struct Live<'a> {
     pub tiff: TiffSource,
     pub roi: &'a CameraRoi,
-    pub cfg: &'a LocalizeConfig,
-    /// σ of the edge fits, when known (resumed, or --edge-sigma), and
-    /// whether edge fits take one at all.
+    /// The run's settings; at the measured PSF width once it is known.
+    pub cfg: LocalizeConfig,
+    pub rule: smlm_pipeline::psf_width::WidthRule,
+    /// The width measured on the first frames (None: not yet, or resumed).
+    pub width: Option<smlm_pipeline::ResolvedWidth>,
+    /// σ of the edge fits, when known (resumed), and whether edge fits
+    /// take one at all.
     pub edge: Option<Option<f64>>,
     pub edge_applies: bool,
+    /// The background-noise check (None: not made yet; Some(None): too
+    /// few background pixels for it).
+    pub noise: Option<Option<smlm_pipeline::NoiseCheck>>,
     pub idle_s: f64,
 }
 
@@ -285,7 +320,7 @@ pub(super) struct Live<'a> {
 /// no frame has come in for `idle_s`. Returns the run's summary, the final
 /// frame count and the seconds from the last new frame to the end.
 pub(super) fn follow(
-    mut live: Live<'_>,
+    live: &mut Live<'_>,
     before: Summary,
     sink: &mut PartialTable,
     ck: &mut Checkpointer,
@@ -310,18 +345,35 @@ pub(super) fn follow(
         }
         let finished = g.closed || last_new.elapsed().as_secs_f64() >= live.idle_s;
         if live.edge.is_none() && (known >= smlm_pipeline::EDGE_SIGMA_SPAN || finished) {
-            let sigma = if live.edge_applies {
+            // The PSF's width and edge σ on the frames a run on the
+            // finished file measures them on.
+            let sigma = if live.cfg.psf3d.is_none() {
                 let mut first = Prefix {
                     inner: snapshot(&live.tiff)?,
                     n: smlm_pipeline::EDGE_SIGMA_SPAN,
                 };
-                smlm_pipeline::edge_sigma_px(&mut first, live.roi, live.cfg)?
+                let r = live.rule.resolve(&mut first, live.roi, &live.cfg)?;
+                crate::cmd::report_width(&r);
+                live.cfg = r.cfg.clone();
+                ck.psf_sigma = r.measured_sigma_px();
+                ck.measured = r.measured;
+                let e = live.rule.edge(&r, live.edge_applies);
+                live.width = Some(r);
+                e
             } else {
                 None
             };
             live.edge = Some(sigma);
             ck.edge = sigma;
             ck.save(sink, &s)?;
+        }
+        if live.noise.is_none() && (known >= smlm_pipeline::EDGE_SIGMA_SPAN || finished) {
+            // On the frames a run on the finished file checks.
+            let mut first = Prefix {
+                inner: snapshot(&live.tiff)?,
+                n: smlm_pipeline::EDGE_SIGMA_SPAN,
+            };
+            live.noise = Some(crate::cmd::check_noise(&mut first, live.roi, &live.cfg)?);
         }
         // With a temporal background a frame waits for the frames after it
         // in its window (the last ones: for the end of the movie).
@@ -346,7 +398,7 @@ pub(super) fn follow(
             s = smlm_pipeline::localize_span(
                 &mut view,
                 live.roi,
-                live.cfg,
+                &live.cfg,
                 span,
                 sink,
                 |f, l| progress(f, known, l),
@@ -358,6 +410,9 @@ pub(super) fn follow(
             continue;
         }
         if finished && end <= s.frames {
+            if let Some(e) = live.tiff.unparsable_end() {
+                return Err(e.into());
+            }
             return Ok((s, known, last_new.elapsed().as_secs_f64()));
         }
         std::thread::sleep(FOLLOW_POLL);

@@ -48,9 +48,6 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     if !(pixel_size.is_finite() && pixel_size > 0.0) {
         bail!("--pixel-size must be a positive number of nm, got {pixel_size}");
     }
-    if !(a.psf_fwhm.is_finite() && a.psf_fwhm > 0.0) {
-        bail!("--psf-fwhm must be a positive number of nm, got {}", a.psf_fwhm);
-    }
     if a.out.extension().is_none_or(|e| e != "toml") {
         bail!(
             "--out {} must name a .toml file (the smlm-split format)",
@@ -61,7 +58,8 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     let mut src = open_movie(&a.beads)?;
     let layout = a.split.layout();
     let (sc, mode) = split_camera(&a.camera, &src, a.roi_origin, false, layout)?;
-    let sigma_nm = a.psf_fwhm / 2.354_820_045;
+    // (The width is told once the registration stands.)
+    let (sigma_nm, width) = split_width(&mut src, &sc, pixel_size, a.psf_fwhm, None, a.threshold)?;
     let cfg = SplitConfig {
         pixel_size_nm: pixel_size,
         psf_sigma_nm: sigma_nm,
@@ -76,6 +74,7 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     };
     create_parent(&a.out)?;
     let reg = smlm_pipeline::split::register(&mut src, &sc, &cfg)?;
+    super::report_width(&width);
     let file = SplitFile {
         layout,
         frame_px: (src.width(), src.height()),
@@ -106,6 +105,64 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     outln!("  x1 = {:.6}·x2 + {:.6}·y2 + {:.4}", m.a[0][0], m.a[0][1], m.t[0]);
     outln!("  y1 = {:.6}·x2 + {:.6}·y2 + {:.4}", m.a[1][0], m.a[1][1], m.t[1]);
     Ok(())
+}
+
+/// The PSF σ (nm) of a split view: the given FWHM, or measured on channel
+/// 1's isolated spots (`auto`), as `localize` measures a whole frame, and
+/// the measurement (to tell the user: a given width far from the measured
+/// one is warned about).
+fn split_width(
+    src: &mut smlm_io::TiffSource,
+    sc: &SplitCamera,
+    pixel_size_nm: f64,
+    fwhm: Fwhm,
+    roi_half_size: Option<usize>,
+    threshold_snr: f64,
+) -> Result<(f64, smlm_pipeline::ResolvedWidth)> {
+    use smlm_pipeline::psf_width::{ChannelSource, WidthRule, DEFAULT_FWHM_NM, FWHM_PER_SIGMA};
+    let start = fwhm.given_nm().unwrap_or(DEFAULT_FWHM_NM) / FWHM_PER_SIGMA;
+    let mut one = LocalizeConfig {
+        pixel_size_nm,
+        psf_sigma_nm: start,
+        roi_half_size: roi_half_size.unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(start / pixel_size_nm)),
+        threshold_snr,
+        threads: 1,
+        ..LocalizeConfig::default()
+    };
+    one.validate()?;
+    one.estimator = EstimatorKind::Wls;
+    let rule = WidthRule {
+        given_fwhm_nm: fwhm.given_nm(),
+        roi_given: roi_half_size.is_some(),
+        edge_given: None,
+    };
+    let mut ch1 = ChannelSource::new(src, sc.view, 0);
+    let r = rule.resolve(&mut ch1, &sc.cams[0], &one)?;
+    Ok((r.cfg.psf_sigma_nm, r))
+}
+
+/// The split view's settings from the options, at PSF σ `sigma_nm`.
+fn split_config(a: &LocalizeArgs, pixel_size_nm: f64, sigma_nm: f64) -> Result<SplitConfig> {
+    Ok(SplitConfig {
+        pixel_size_nm,
+        psf_sigma_nm: sigma_nm,
+        roi_half_size: a
+            .roi_half_size
+            .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(sigma_nm / pixel_size_nm)),
+        threshold_snr: a.threshold,
+        min_distance_px: a.min_distance.unwrap_or(3),
+        estimator: match a.estimator {
+            EstimatorArg::Wls => EstimatorKind::Wls,
+            EstimatorArg::Mle => EstimatorKind::Mle,
+        },
+        lm: LmConfig {
+            max_iter: a.max_iterations,
+            ..LmConfig::default()
+        },
+        dyes: a.dyes.clone(),
+        keep_failed: a.keep_failed,
+        threads: super::threads(a.threads)?,
+    })
 }
 
 pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
@@ -146,29 +203,36 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
             reg.frame_px.1
         );
     }
-    let sigma_nm = a.psf_fwhm / 2.354_820_045;
-    let cfg = SplitConfig {
-        pixel_size_nm,
-        psf_sigma_nm: sigma_nm,
-        roi_half_size: a
-            .roi_half_size
-            .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(sigma_nm / pixel_size_nm)),
-        threshold_snr: a.threshold,
-        min_distance_px: a.min_distance.unwrap_or(3),
-        estimator: match a.estimator {
-            EstimatorArg::Wls => EstimatorKind::Wls,
-            EstimatorArg::Mle => EstimatorKind::Mle,
-        },
-        lm: LmConfig {
-            max_iter: a.max_iterations,
-            ..LmConfig::default()
-        },
-        dyes: a.dyes.clone(),
-        keep_failed: a.keep_failed,
-        threads: super::threads(a.threads)?,
-    };
-    cfg.validate()?;
     let (sc, mode) = split_camera(&a.camera, &src, a.roi_origin, a.uncorrected, layout)?;
+    // The options checked before the width is measured (at the given or
+    // default width), then again at the width the run uses.
+    let mut sigma_nm = a
+        .psf_fwhm
+        .given_nm()
+        .unwrap_or(smlm_pipeline::psf_width::DEFAULT_FWHM_NM)
+        / smlm_pipeline::psf_width::FWHM_PER_SIGMA;
+    split_config(&a, pixel_size_nm, sigma_nm)?.validate()?;
+    let width;
+    (sigma_nm, width) = split_width(&mut src, &sc, pixel_size_nm, a.psf_fwhm, a.roi_half_size, a.threshold)?;
+    super::report_width(&width);
+    let noise = {
+        use smlm_pipeline::psf_width::ChannelSource;
+        let mut one = |k: usize| {
+            let mut ch = ChannelSource::new(&mut src, sc.view, k);
+            smlm_pipeline::noise_ratio(&mut ch, &sc.cams[k], sigma_nm / pixel_size_nm, a.threshold)
+        };
+        let (n1, n2) = (one(0)?, one(1)?);
+        smlm_pipeline::NoiseCheck::pooled(n1, n2)
+    };
+    let early = smlm_pipeline::RunChecks {
+        noise,
+        ..Default::default()
+    };
+    if let Some(w) = early.noise_warning() {
+        eprintln!("warning: {w}");
+    }
+    let cfg = split_config(&a, pixel_size_nm, sigma_nm)?;
+    cfg.validate()?;
     create_parent(&a.out)?;
     let n = src.len();
     let pb = bar(n, "frames");
@@ -187,6 +251,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
     )?;
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
+    let checks = smlm_pipeline::RunChecks::new(&s.chi2_per_dof, noise, cfg.estimator == EstimatorKind::Mle);
     smlm_io::write_split_csv(&a.out, &rows)?;
     let png = smlm_validate::split_plots::write(&a.out, &rows, &cfg.dyes)?;
     let record_path = smlm_io::record::sidecar_path(&a.out);
@@ -209,6 +274,16 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         .set("localizations", s.localizations)
         .set("written", s.written)
         .set("edge_skipped", s.edge_skipped)
+        .set(
+            "checks",
+            smlm_io::record::Value::Map(
+                checks
+                    .figures()
+                    .into_iter()
+                    .map(|(k, v)| (k.to_string(), super::figure(k, v)))
+                    .collect(),
+            ),
+        )
         .set("seconds", secs);
     for (k, c) in s.by_dye.iter().enumerate() {
         rec.set(&format!("dye_{k}"), *c);
@@ -227,7 +302,7 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         format!("; {}, unassigned {}", parts.join(", "), s.by_dye[0])
     };
     eprintln!(
-        "localized {} candidates in {} frames ({}, {mode}, {}, joint two-channel fits, {} threads): wrote {}{dyes}; {} near a channel edge not fitted; {:.1} s, {:.0} loc/s; wrote {}, {} and {}",
+        "localized {} candidates in {} frames ({}, {mode}, {}, joint two-channel fits, {} threads): wrote {}{dyes}; {} near a channel edge not fitted; {}; {:.1} s, {:.0} loc/s; wrote {}, {} and {}",
         s.localizations,
         s.frames,
         layout.name(),
@@ -235,12 +310,16 @@ pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
         cfg.threads,
         s.written,
         s.edge_skipped,
+        checks.line(),
         secs,
         s.localizations as f64 / secs.max(1e-9),
         a.out.display(),
         png.display(),
         record_path.display()
     );
+    if let Some(w) = checks.cost_warning() {
+        eprintln!("warning: {w}");
+    }
     Ok(())
 }
 

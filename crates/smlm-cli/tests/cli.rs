@@ -326,7 +326,8 @@ fn inputs_that_would_silently_go_wrong_get_an_error_or_a_warning() {
         said.contains("warning:") && said.contains("offset-subtracted"),
         "{said}"
     );
-    let said = ok(&with(&["--pixel-size", "70"]));
+    // (A width given: three spots are too few to measure one.)
+    let said = ok(&with(&["--pixel-size", "70", "--psf-fwhm", "230"]));
     assert!(!said.contains("warning:"), "{said}");
 
     // An ImageJ hyperstack: refused without --channel; one channel with it.

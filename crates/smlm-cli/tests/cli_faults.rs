@@ -29,9 +29,16 @@ fn ok(args: &[&str]) -> String {
 }
 
 /// A clean failure: non-zero exit (not a signal), exactly one stderr line
-/// `error: …` containing each of `expect` (case-insensitive).
+/// `error: …` containing each of `expect` (case-insensitive), after at
+/// most the run's PSF width line.
 fn one_error(o: &Output, expect: &[&str]) -> String {
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    let all = String::from_utf8_lossy(&o.stderr).into_owned();
+    // (A run that failed while it ran has told its PSF width before.)
+    let err: String = all
+        .lines()
+        .filter(|l| !l.starts_with("PSF FWHM "))
+        .map(|l| format!("{l}\n"))
+        .collect();
     assert_eq!(o.status.signal(), None, "killed by a signal: {err}");
     assert!(!o.status.success(), "should fail: {err}");
     assert_eq!(err.lines().count(), 1, "not one line: {err}");

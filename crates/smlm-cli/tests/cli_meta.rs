@@ -197,11 +197,23 @@ fn a_micromanager_roi_gives_the_roi_origin() {
         "70",
         "--roi-origin",
         "8,4",
+        "--psf-fwhm",
+        "230",
         "--out",
         p(&reference),
     ]);
+    // (A width given: 48 spots in 12 small frames are too few to measure one.)
     let out = t.path().join("meta.csv");
-    let said = ok(&["localize", p(&roi), "--camera", p(&cam), "--out", p(&out)]);
+    let said = ok(&[
+        "localize",
+        p(&roi),
+        "--camera",
+        p(&cam),
+        "--psf-fwhm",
+        "230",
+        "--out",
+        p(&out),
+    ]);
     assert!(!said.contains("warning"), "{said}");
     assert_eq!(
         std::fs::read_to_string(&out).unwrap(),

@@ -70,3 +70,119 @@ mod tests {
         }
     }
 }
+
+/// A fixed-size histogram of ln(v) for positive values, for the median of
+/// a stream too long to hold (e.g. the reduced χ² of every fit of a run):
+/// [`LogHistogram::BINS`] bins over [1/100, 100], the median interpolated
+/// within its bin (error well below 1 %). Values outside the range count in
+/// the end bins. Copy and mergeable, so per-thread and checkpointed copies add up.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LogHistogram {
+    pub counts: [u64; LogHistogram::BINS],
+}
+
+impl Default for LogHistogram {
+    fn default() -> Self {
+        LogHistogram {
+            counts: [0; LogHistogram::BINS],
+        }
+    }
+}
+
+impl LogHistogram {
+    pub const BINS: usize = 400;
+    const LN_LO: f64 = -4.605_170_185_988_091; // ln(1/100)
+    const LN_HI: f64 = 4.605_170_185_988_091;
+
+    fn bin_width() -> f64 {
+        (Self::LN_HI - Self::LN_LO) / Self::BINS as f64
+    }
+
+    /// Counts `v` (ignored unless finite and > 0).
+    pub fn add(&mut self, v: f64) {
+        if !(v > 0.0 && v.is_finite()) {
+            return;
+        }
+        let b = ((v.ln() - Self::LN_LO) / Self::bin_width()).floor();
+        let b = b.clamp(0.0, (Self::BINS - 1) as f64) as usize;
+        self.counts[b] += 1;
+    }
+
+    pub fn merge(&mut self, o: &LogHistogram) {
+        for (a, b) in self.counts.iter_mut().zip(&o.counts) {
+            *a += b;
+        }
+    }
+
+    pub fn len(&self) -> u64 {
+        self.counts.iter().sum()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The median, interpolated within its bin (None if empty).
+    pub fn median(&self) -> Option<f64> {
+        let n = self.len();
+        if n == 0 {
+            return None;
+        }
+        let half = n as f64 / 2.0;
+        let mut below = 0.0;
+        for (i, &c) in self.counts.iter().enumerate() {
+            let c = c as f64;
+            if below + c >= half && c > 0.0 {
+                let t = (half - below) / c;
+                return Some((Self::LN_LO + (i as f64 + t) * Self::bin_width()).exp());
+            }
+            below += c;
+        }
+        None
+    }
+
+    /// The counts as (bin, count) pairs of the non-empty bins (a checkpoint's form).
+    pub fn sparse(&self) -> Vec<(u16, u64)> {
+        self.counts
+            .iter()
+            .enumerate()
+            .filter(|(_, &c)| c > 0)
+            .map(|(i, &c)| (i as u16, c))
+            .collect()
+    }
+
+    /// The inverse of [`sparse`](Self::sparse); bins out of range are ignored.
+    pub fn from_sparse(pairs: &[(u16, u64)]) -> Self {
+        let mut h = LogHistogram::default();
+        for &(i, c) in pairs {
+            if let Some(slot) = h.counts.get_mut(i as usize) {
+                *slot += c;
+            }
+        }
+        h
+    }
+}
+
+#[cfg(test)]
+mod log_histogram_tests {
+    use super::LogHistogram;
+
+    #[test]
+    fn median_within_a_fraction_of_a_bin() {
+        // Values 0.5, 0.5·1.001, …: the exact median is known.
+        let mut h = LogHistogram::default();
+        let v: Vec<f64> = (0..10_001).map(|i| 0.5 * 1.0001f64.powi(i)).collect();
+        for &x in &v {
+            h.add(x);
+        }
+        let exact = v[5000];
+        let m = h.median().unwrap();
+        assert!((m / exact - 1.0).abs() < 0.005, "{m} vs {exact}");
+        assert_eq!(h.len(), 10_001);
+        assert_eq!(LogHistogram::from_sparse(&h.sparse()), h);
+        h.add(f64::NAN);
+        h.add(-1.0);
+        assert_eq!(h.len(), 10_001);
+        assert_eq!(LogHistogram::default().median(), None);
+    }
+}

@@ -77,12 +77,24 @@ pub struct Checkpoint {
     /// The σ (px) edge fits were given, as `f64::to_bits` (exact), or
     /// None: σ free there.
     pub edge_sigma_bits: Option<u64>,
+    /// The PSF σ (px) the run detects and fits at when it was measured on
+    /// the movie (`--psf-fwhm auto`), as `f64::to_bits`; None: the given width.
+    #[serde(default)]
+    pub psf_sigma_bits: Option<u64>,
+    /// The PSF width measurement of the run, for its record: σ (px, as
+    /// `f64::to_bits`), isolated spots, frames, rounds (None: not measured).
+    #[serde(default)]
+    pub psf_measurement: Option<(u64, u64, u64, u64)>,
     /// The run's counts so far: candidates fitted, trusted fits, rows
     /// written, fits by status code.
     pub localizations: u64,
     pub converged: u64,
     pub written: u64,
     pub by_status: Vec<u64>,
+    /// The histogram of the trusted fits' reduced cost so far, as
+    /// (bin, count) of its non-empty bins (`smlm_core::stats::LogHistogram`).
+    #[serde(default)]
+    pub chi2_per_dof: Vec<(u16, u64)>,
     /// What a resumed run must match: option (or input) and value.
     pub identity: Vec<(String, String)>,
 }
@@ -126,6 +138,11 @@ impl Checkpoint {
     /// The σ edge fits were given.
     pub fn edge_sigma_px(&self) -> Option<f64> {
         self.edge_sigma_bits.map(f64::from_bits)
+    }
+
+    /// The PSF σ (px) measured for the run, if it was.
+    pub fn psf_sigma_px(&self) -> Option<f64> {
+        self.psf_sigma_bits.map(f64::from_bits)
     }
 
     /// The first entry of `identity` whose value differs from `other`'s
@@ -517,10 +534,13 @@ mod tests {
             table_bytes: 10,
             rows: 1,
             edge_sigma_bits: Some(1.3f64.to_bits()),
+            psf_sigma_bits: Some(1.4f64.to_bits()),
+            psf_measurement: Some((1.4f64.to_bits(), 300, 19, 2)),
             localizations: 1,
             converged: 1,
             written: 1,
             by_status: vec![1, 0],
+            chi2_per_dof: vec![(200, 1)],
             identity: id(&[("--threshold", "5"), ("movie", "a.tif")]),
         };
         assert_eq!(c.differs(&id(&[("--threshold", "5"), ("movie", "a.tif")])), None);

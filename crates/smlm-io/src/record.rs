@@ -180,6 +180,22 @@ pub fn read_pixel_size(path: &Path) -> Result<Option<f64>, IoError> {
     Ok(None)
 }
 
+/// Whether the record at `path` is a localization run's record of the
+/// table `table` (its top-level `table:` names a file of that name), so a
+/// new run on that table may replace it. A record that cannot be read is not.
+pub fn is_record_of(path: &Path, table: &Path) -> bool {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return false;
+    };
+    let Some(name) = table.file_name() else {
+        return false;
+    };
+    text.lines()
+        .filter_map(|l| l.strip_prefix("table:"))
+        .map(|v| v.trim().trim_matches('"').replace("\\\"", "\"").replace("\\\\", "\\"))
+        .any(|v| Path::new(&v).file_name() == Some(name))
+}
+
 /// A 64-bit FNV-1a hash (hex) of the files that exist among `paths`, in
 /// order, each with its name: it changes when any map changes.
 pub fn hash_files(paths: &[PathBuf]) -> Result<String, IoError> {

@@ -156,6 +156,11 @@ pub struct TiffSource {
     /// A file still being written ([`TiffSource::open_growing`]): where its
     /// directory walk stopped.
     growing: Option<Growing>,
+    /// Why the page at the growing end did not parse at the last look (a
+    /// page its writer had begun, e.g. through a buffered writer's flushes,
+    /// reads as corrupt until it is complete): an error only if it stays so
+    /// once the file has stopped growing ([`unparsable_end`](Self::unparsable_end)).
+    growing_corrupt: Option<String>,
 }
 
 /// Where the walk of a growing file stopped, to go on from there.
@@ -384,7 +389,19 @@ impl TiffSource {
         };
         let mut s = Scratch::default();
         let mut new = Vec::new();
-        walk_growing(&mut walker, &mut s, &mut g, self.pages.len(), len, format, &mut new).map_err(conv)?;
+        let mut corrupt = None;
+        walk_growing(
+            &mut walker,
+            &mut s,
+            &mut g,
+            self.pages.len(),
+            len,
+            format,
+            &mut new,
+            &mut corrupt,
+        )
+        .map_err(conv)?;
+        self.growing_corrupt = corrupt;
         if !new.is_empty() {
             // (Copied only while a snapshot still holds the old table.)
             std::sync::Arc::make_mut(&mut self.pages).extend(new);
@@ -393,6 +410,16 @@ impl TiffSource {
         Ok(Growth {
             frames: self.pages.len(),
             closed: g.closed,
+        })
+    }
+
+    /// The error of the page at the growing end, if it did not parse at the
+    /// last [`grow`](Self::grow): a page being written, unless the file has
+    /// stopped growing — then the caller reports this.
+    pub fn unparsable_end(&self) -> Option<IoError> {
+        self.growing_corrupt.as_ref().map(|detail| IoError::Corrupt {
+            path: self.path.clone(),
+            detail: format!("{detail} (the page at the end of the file stayed so after it stopped growing)"),
         })
     }
 
@@ -428,6 +455,7 @@ impl TiffSource {
         let mut ifd_index = 0usize;
         let mut ifd0_at = 0u64;
         let mut grow_state = None;
+        let mut growing_corrupt = None;
         if growing {
             // Page 0 must be complete; the pages after it are taken as far
             // as the file holds them.
@@ -450,7 +478,7 @@ impl TiffSource {
                 zero_then_grew: false,
                 closed: false,
             };
-            walk_growing(&mut walker, &mut s, &mut g, 1, len, f, &mut pages).map_err(conv)?;
+            walk_growing(&mut walker, &mut s, &mut g, 1, len, f, &mut pages, &mut growing_corrupt).map_err(conv)?;
             if pages.iter().any(|pg| matches!(pg.data, PageData::Coded { .. })) {
                 return Err(IoError::Unsupported {
                     path: p(),
@@ -562,6 +590,7 @@ impl TiffSource {
             raw,
             coded,
             growing: grow_state,
+            growing_corrupt,
         })
     }
 
@@ -819,6 +848,7 @@ impl FrameSource for TiffSource {
             coded,
             // A fork reads the pages of now; the source itself grows.
             growing: None,
+            growing_corrupt: None,
         }))
     }
     fn width(&self) -> usize {
@@ -1277,7 +1307,11 @@ fn parse_err(path: &Path, e: ParseError) -> IoError {
 /// appending its complete pages (`have` before them) to `pages`; stops,
 /// with `g` where the next look begins, at the first directory or pixels
 /// not all in the file yet, or at the end of the chain (`g.closed` if the
-/// writer is one that links ahead: see [`Growing`]).
+/// writer is one that links ahead: see [`Growing`]). A directory at the
+/// end that does not parse is taken as one its writer has begun (a
+/// buffered writer flushes a directory in pieces): the walk stops there
+/// too, with why in `corrupt`.
+#[allow(clippy::too_many_arguments)]
 fn walk_growing(
     w: &mut Walker<'_>,
     s: &mut Scratch,
@@ -1286,8 +1320,10 @@ fn walk_growing(
     len: u64,
     format: Format,
     pages: &mut Vec<Page>,
+    corrupt: &mut Option<String>,
 ) -> Result<(), ParseError> {
     let first = pages.len();
+    *corrupt = None;
     loop {
         let field = w.next_field_at;
         let ahead = |g: &mut Growing| {
@@ -1305,11 +1341,27 @@ fn walk_growing(
         if std::mem::take(&mut g.zero_seen) {
             g.zero_then_grew = true;
         }
+        // Not written yet (or not all): look again later.
+        let mut unfinished = |g: &mut Growing, e: ParseError| match e {
+            ParseError::Truncated(_) => {
+                ahead(g);
+                Ok(())
+            }
+            ParseError::Corrupt(detail) => {
+                ahead(g);
+                *corrupt = Some(detail);
+                Ok(())
+            }
+            e => Err(e),
+        };
         if next <= g.last_ifd_at {
-            return Err(ParseError::Corrupt(format!(
-                "directory {} at byte {next} lies before the one before it (byte {}): not a file being appended to",
-                g.index, g.last_ifd_at
-            )));
+            return unfinished(
+                g,
+                ParseError::Corrupt(format!(
+                    "directory {} at byte {next} lies before the one before it (byte {}): not a file being appended to",
+                    g.index, g.last_ifd_at
+                )),
+            );
         }
         if next >= len {
             ahead(g);
@@ -1318,31 +1370,26 @@ fn walk_growing(
         let at = match w.next_ifd(&mut s.ifd) {
             Ok(Some(at)) => at,
             Ok(None) => return Ok(()),
-            Err(ParseError::Truncated(_)) => {
-                ahead(g);
-                return Ok(());
-            }
-            Err(e) => return Err(e),
+            Err(e) => return unfinished(g, e),
         };
         let k = have + pages.len() - first;
         match parse_page(w, s, k, len) {
             Ok(Some((f, data))) => {
                 if f != format {
-                    return Err(ParseError::Corrupt(format!(
-                        "page {k} is {} but page 0 is {}",
-                        format_name(f.width, f.height, f.sample),
-                        format_name(format.width, format.height, format.sample)
-                    )));
+                    return unfinished(
+                        g,
+                        ParseError::Corrupt(format!(
+                            "page {k} is {} but page 0 is {}",
+                            format_name(f.width, f.height, f.sample),
+                            format_name(format.width, format.height, format.sample)
+                        )),
+                    );
                 }
                 pages.push(Page { ifd: g.index, data });
             }
             Ok(None) => {} // a thumbnail
             // Its pixels (or a tag's values) are not all written yet.
-            Err(ParseError::Truncated(_)) => {
-                ahead(g);
-                return Ok(());
-            }
-            Err(e) => return Err(e),
+            Err(e) => return unfinished(g, e),
         }
         g.index += 1;
         g.last_ifd_at = at;

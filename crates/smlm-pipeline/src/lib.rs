@@ -6,6 +6,8 @@
 //! - [`calibrate`]: dark and flat series to camera maps (paper §2).
 //! - [`multi`]: joint fits of overlapping spots (`--multi-emitter`).
 //! - [`eval`]: matching to ground truth, precision, bias and CRLB.
+//! - [`psf_width`]: the PSF width measured on isolated spots (`--psf-fwhm auto`).
+//! - [`run_checks`]: the camera model checked on every run (χ²/dof, background noise).
 //! - [`demo`]: the paper's read-noise and hot-pixel cases on simulated data.
 
 // `!(a > b)` comparisons deliberately reject NaN.
@@ -19,6 +21,8 @@ pub mod localize;
 pub mod multi;
 pub mod psf3d;
 pub mod psf_calibrate;
+pub mod psf_width;
+pub mod run_checks;
 pub mod split;
 
 pub use localize::{
@@ -26,3 +30,5 @@ pub use localize::{
     LocalizeConfig, PipelineError, Span, StageTimes, Summary, EDGE_SIGMA_FRAMES, EDGE_SIGMA_SPAN,
 };
 pub use multi::MultiEmitter;
+pub use psf_width::{resolve_psf_width, ResolvedWidth, WidthMeasurement};
+pub use run_checks::{noise_ratio, NoiseCheck, RunChecks};

@@ -272,6 +272,9 @@ pub struct Summary {
     /// σ (px) that fits within [`EDGE_PX`] of the frame edge were given
     /// (None: σ was free there).
     pub edge_sigma_px: Option<f64>,
+    /// Reduced cost (χ²/dof for WLS, deviance/dof for the MLE) of the
+    /// trusted fits: ~1 where the camera model and the PSF describe the data.
+    pub chi2_per_dof: smlm_core::stats::LogHistogram,
     /// Wall-clock seconds.
     pub seconds: f64,
     pub stages: StageTimes,
@@ -1742,6 +1745,39 @@ pub struct Span {
     pub edge_sigma: Option<Option<f64>>,
 }
 
+/// Whether `cfg` can run on a movie of `n` frames of `w`×`h` px with the
+/// camera region `cam` (checked before any work, e.g. before the PSF width
+/// is measured, so that a bad option is one error and nothing else).
+pub fn check_movie(cfg: &LocalizeConfig, cam: &CameraRoi, w: usize, h: usize, n: usize) -> Result<(), PipelineError> {
+    if cam.width != w || cam.height != h {
+        return Err(PipelineError::Config(format!(
+            "camera region is {}×{} px but the movie is {w}×{h} px",
+            cam.width, cam.height
+        )));
+    }
+    if let BackgroundMode::Temporal { half_window } = cfg.background {
+        let window = 2 * half_window + 1;
+        if n < window {
+            return Err(PipelineError::Config(format!(
+                "a temporal background over ±{half_window} frames needs at least {window} frames, but the movie has {n}: choose temporal:F with 2F + 1 ≤ {n}, or another background"
+            )));
+        }
+        // Each worker holds its window's frames and their sorted values.
+        let bytes = 2.0 * window as f64 * (w * h) as f64 * 4.0 * cfg.threads.max(1) as f64;
+        if let Some(avail) = available_memory_bytes() {
+            if bytes > 0.8 * avail {
+                return Err(PipelineError::Config(format!(
+                    "a temporal background over ±{half_window} frames of {w}×{h} px needs {:.1} GB with {} threads but {:.1} GB are available: use a smaller window or fewer --threads",
+                    bytes / 1e9,
+                    cfg.threads,
+                    avail / 1e9
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Localizes frames `span.before.frames..span.end` of `source` (rows carry
 /// the source's own frame numbers) into `sink`, in frame order;
 /// `after_frame(sink, summary)` is called after each frame's rows are in
@@ -1774,32 +1810,7 @@ where
         )));
     }
     let edge_sigma = span.edge_sigma;
-    if cam.width != w || cam.height != h {
-        return Err(PipelineError::Config(format!(
-            "camera region is {}×{} px but the movie is {w}×{h} px",
-            cam.width, cam.height
-        )));
-    }
-    if let BackgroundMode::Temporal { half_window } = cfg.background {
-        let window = 2 * half_window + 1;
-        if n < window {
-            return Err(PipelineError::Config(format!(
-                "a temporal background over ±{half_window} frames needs at least {window} frames, but the movie has {n}: choose temporal:F with 2F + 1 ≤ {n}, or another background"
-            )));
-        }
-        // Each worker holds its window's frames and their sorted values.
-        let bytes = 2.0 * window as f64 * (w * h) as f64 * 4.0 * cfg.threads.max(1) as f64;
-        if let Some(avail) = available_memory_bytes() {
-            if bytes > 0.8 * avail {
-                return Err(PipelineError::Config(format!(
-                    "a temporal background over ±{half_window} frames of {w}×{h} px needs {:.1} GB with {} threads but {:.1} GB are available: use a smaller window or fewer --threads",
-                    bytes / 1e9,
-                    cfg.threads,
-                    avail / 1e9
-                )));
-            }
-        }
-    }
+    check_movie(cfg, cam, w, h, n)?;
     let t0 = std::time::Instant::now();
     // Edge fits need the PSF's width: measured first, on a few frames, for
     // the constant-background model (the others keep σ free at the edges).
@@ -1939,6 +1950,9 @@ where
                     summary.by_status[l.status.code() as usize] += 1;
                     let trusted = l.status.trusted();
                     summary.converged += trusted as usize;
+                    if trusted && l.dof > 0 {
+                        summary.chi2_per_dof.add(l.chi2 / l.dof as f64);
+                    }
                     if !(trusted || cfg.keep_failed) {
                         continue;
                     }

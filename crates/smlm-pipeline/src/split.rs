@@ -449,6 +449,8 @@ pub struct SplitSummary {
     pub by_status: [usize; LocStatus::ALL.len()],
     /// Written localizations by dye (index 0: unassigned).
     pub by_dye: Vec<usize>,
+    /// Reduced cost of the trusted joint fits (as [`crate::Summary::chi2_per_dof`]).
+    pub chi2_per_dof: smlm_core::stats::LogHistogram,
 }
 
 /// Scratch for one joint fit: the stacked ROI.
@@ -466,6 +468,7 @@ struct FrameOut {
     localizations: usize,
     edge_skipped: usize,
     by_status: [usize; LocStatus::ALL.len()],
+    chi2_per_dof: smlm_core::stats::LogHistogram,
 }
 
 /// A worker's buffers: the frame, both channels, the detector, the joint fit.
@@ -559,6 +562,9 @@ impl<'a> Worker<'a> {
             s.dye = assign_dye(&cfg.dyes, s.ratio, s.ratio_err);
             out.localizations += 1;
             out.by_status[s.loc.status.code() as usize] += 1;
+            if s.loc.status.trusted() && s.loc.dof > 0 {
+                out.chi2_per_dof.add(s.loc.chi2 / s.loc.dof as f64);
+            }
             if s.loc.status.trusted() || cfg.keep_failed {
                 out.rows.push(s);
             }
@@ -654,6 +660,7 @@ pub fn localize_split<S: FrameSource>(
                 for (a, b) in sum.by_status.iter_mut().zip(out.by_status) {
                     *a += b;
                 }
+                sum.chi2_per_dof.merge(&out.chi2_per_dof);
                 sum.frames += 1;
                 want += 1;
                 progress(want, total);
