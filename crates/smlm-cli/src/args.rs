@@ -495,6 +495,15 @@ pub enum EstimatorArg {
     Mle,
 }
 
+impl From<EstimatorArg> for smlm_fit::EstimatorKind {
+    fn from(a: EstimatorArg) -> Self {
+        match a {
+            EstimatorArg::Wls => smlm_fit::EstimatorKind::Wls,
+            EstimatorArg::Mle => smlm_fit::EstimatorKind::Mle,
+        }
+    }
+}
+
 #[derive(Debug, Args)]
 #[command(allow_negative_numbers = true)]
 pub struct LocalizeArgs {

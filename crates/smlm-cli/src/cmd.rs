@@ -674,10 +674,7 @@ pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeC
         }),
         threshold_snr: a.threshold,
         min_distance_px: a.min_distance.unwrap_or(if a.multi_emitter { 1 } else { 3 }),
-        estimator: match a.estimator {
-            EstimatorArg::Wls => EstimatorKind::Wls,
-            EstimatorArg::Mle => EstimatorKind::Mle,
-        },
+        estimator: a.estimator.into(),
         lm: LmConfig {
             max_iter: a.max_iterations,
             ..LmConfig::default()

@@ -151,10 +151,7 @@ fn split_config(a: &LocalizeArgs, pixel_size_nm: f64, sigma_nm: f64) -> Result<S
             .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(sigma_nm / pixel_size_nm)),
         threshold_snr: a.threshold,
         min_distance_px: a.min_distance.unwrap_or(3),
-        estimator: match a.estimator {
-            EstimatorArg::Wls => EstimatorKind::Wls,
-            EstimatorArg::Mle => EstimatorKind::Mle,
-        },
+        estimator: a.estimator.into(),
         lm: LmConfig {
             max_iter: a.max_iterations,
             ..LmConfig::default()

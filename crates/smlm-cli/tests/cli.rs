@@ -4,7 +4,7 @@ use std::path::Path;
 use std::process::Command;
 
 mod common;
-use common::{fails, ok, p, smlm};
+use common::{fails, ok, p, simulate, smlm};
 
 /// A seeded uniform generator for the tables the tests make.
 struct Xorshift(u64);
@@ -53,12 +53,6 @@ fn localize_sim(sim: &Path, out: &Path, extra: &[&str]) -> String {
     let mut args = vec!["localize", p(&movie), "--camera", p(&camera), "--out", p(out)];
     args.extend_from_slice(extra);
     ok(&args)
-}
-
-fn simulate(dir: &Path, extra: &[&str]) {
-    let mut args = vec!["simulate", "--out", p(dir)];
-    args.extend_from_slice(extra);
-    ok(&args);
 }
 
 #[test]

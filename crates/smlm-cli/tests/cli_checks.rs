@@ -4,14 +4,8 @@
 
 mod common;
 
-use common::{fails, ok, p};
+use common::{fails, ok, p, simulate};
 use std::path::Path;
-
-fn simulate(dir: &Path, extra: &[&str]) {
-    let mut args = vec!["simulate", "--out", p(dir)];
-    args.extend_from_slice(extra);
-    ok(&args);
-}
 
 /// The first number after `key:` in a run record (YAML).
 fn record_num(yaml: &Path, key: &str) -> f64 {

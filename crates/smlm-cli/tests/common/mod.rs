@@ -46,3 +46,10 @@ pub fn fails(args: &[&str], expect: &str) -> String {
 pub fn p(path: &Path) -> &str {
     path.to_str().unwrap()
 }
+
+/// `smlm simulate --out DIR [extra]`, asserting success.
+pub fn simulate(dir: &Path, extra: &[&str]) {
+    let mut args = vec!["simulate", "--out", p(dir)];
+    args.extend_from_slice(extra);
+    ok(&args);
+}
