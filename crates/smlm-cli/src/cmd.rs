@@ -686,6 +686,8 @@ pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeC
         multi: a.multi_emitter.then_some(smlm_pipeline::MultiEmitter {
             max_emitters: a.max_emitters,
             keep_delta_cost: a.emitter_threshold,
+            // Set once the width is resolved (psf_width::confirm_width).
+            test_width_error: false,
         }),
     };
     cfg.validate()?;
@@ -857,6 +859,7 @@ fn localize(a: LocalizeArgs) -> Result<()> {
             if let Some(s) = c.psf_sigma_px() {
                 cfg = smlm_pipeline::psf_width::at_sigma(&cfg, s, rule.roi_given);
             }
+            smlm_pipeline::psf_width::confirm_width(&mut cfg, partial_run::measurement_of(c));
             // The record of a resumed run says what the partial run measured.
             width = partial_run::measurement_of(c).map(|m| smlm_pipeline::ResolvedWidth {
                 cfg: cfg.clone(),

@@ -12,6 +12,8 @@
 //! - [`fisher`]/[`crlb`]: Cramér–Rao bounds under Poisson + per-pixel read noise.
 //! - [`Spline3d`]: the 3-D PSF of a bead calibration as an interpolating cubic
 //!   spline ([`SplinePsf`] of a [`PsfVolume`]; Babcock & Zhuang 2017, Li et al. 2018).
+//! - [`MultiGauss2d`]: k overlapping emitters of one known width;
+//!   [`MultiGauss2dSigma`]: the same with the width free (to measure it).
 //! - [`TwoColor`]: one emitter in the two channels of a split view
 //!   (ratiometric multi-colour), over the channels' ROIs stacked.
 
@@ -30,6 +32,7 @@ pub mod linalg;
 pub mod lm;
 pub mod model;
 pub mod multi;
+pub mod multi_sigma;
 pub mod spline;
 pub mod two_color;
 
@@ -43,5 +46,6 @@ pub use gauss2d_plane::Gauss2dPlane;
 pub use lm::{crlb, fisher, fit, fit_within, FitOutput, FitStatus, LmConfig, PositionBox};
 pub use model::{NormalEq, PsfModel, Roi};
 pub use multi::MultiGauss2d;
+pub use multi_sigma::MultiGauss2dSigma;
 pub use spline::{PsfVolume, Spline3d, SplineLanes, SplinePsf};
 pub use two_color::TwoColor;

@@ -15,6 +15,7 @@
 
 pub mod background;
 pub mod calibrate;
+pub mod crowded_width;
 pub mod demo;
 pub mod eval;
 pub mod localize;

@@ -43,7 +43,9 @@ use smlm_core::{LocStatus, Localization};
 use smlm_detect::{Candidate, DetectConfig, DetectInput, Detector};
 use smlm_fit::gauss2d::{MAX_SIDE, MIN_PHOTONS};
 use smlm_fit::multi::{start_values, MAX_EMITTERS};
-use smlm_fit::{fit_within, Estimator, FitOutput, FitStatus, LmConfig, MultiGauss2d, PositionBox, Roi};
+use smlm_fit::{
+    fit_within, Estimator, FitOutput, FitStatus, LmConfig, MultiGauss2d, MultiGauss2dSigma, PositionBox, Roi,
+};
 
 /// The χ² distribution's 99.9 % quantile at 3 degrees of freedom.
 pub const CHI2_3DOF_999: f64 = 16.266;
@@ -120,6 +122,15 @@ pub struct MultiEmitter {
     /// An emitter is kept only if removing it raises the cost (χ² or
     /// deviance) by at least this much (see the module docs).
     pub keep_delta_cost: f64,
+    /// An added emitter must also lower the cost by `keep_delta_cost` below
+    /// that of the emitters it joins with their width free: set where the
+    /// run's σ is not confirmed by the movie's measured width
+    /// ([`crate::psf_width::confirm_width`]), as a PSF wider than σ looks
+    /// like a ring of extra emitters (pairs 4 px apart at σ 16 % narrow: 1.10
+    /// rows per emitter with the test, 2.6 without). Off where σ is the
+    /// measured one: at the right width it merges some close pairs (RMSE
+    /// +10 % at 2/µm²).
+    pub test_width_error: bool,
 }
 
 impl Default for MultiEmitter {
@@ -127,6 +138,7 @@ impl Default for MultiEmitter {
         MultiEmitter {
             max_emitters: 8,
             keep_delta_cost: CHI2_3DOF_999,
+            test_width_error: false,
         }
     }
 }
@@ -241,6 +253,24 @@ fn joint_fit<E: Estimator, const P: usize>(
     j.var[..P].copy_from_slice(&o.var);
     j.crlb[..P].copy_from_slice(&o.crlb_var);
     j
+}
+
+/// The cost of the k = (P − 2)/3 emitters at `start` (3k values, then b)
+/// fitted with their width free from `sigma`, None if that fit fails.
+fn free_width_cost<E: Estimator, const P: usize>(
+    sigma: f64,
+    roi: &Roi,
+    start: &[f64],
+    lm: &LmConfig,
+    b: PositionBox,
+) -> Option<f64> {
+    let mut m = MultiGauss2dSigma::<P>::new(sigma);
+    let mut s = [0.0; P];
+    s[..P - 2].copy_from_slice(&start[..P - 2]);
+    s[P - 2] = sigma;
+    s[P - 1] = start[P - 2];
+    let o: FitOutput<P> = fit_within::<_, E, P>(&mut m, roi, s, lm, b);
+    matches!(o.status, FitStatus::Converged | FitStatus::AtBound).then_some(o.cost)
 }
 
 fn render<const P: usize>(sigma: f64, theta: &[f64], w: usize, h: usize, out: &mut [f64]) {
@@ -587,6 +617,32 @@ impl MultiFitter {
         }
         s[3 * k] = b;
         with_p!(k, P => joint_fit::<E, P>(self.sigma_px, &roi, &s, lm, pb))
+    }
+
+    /// The cost of `ems` (at most [`MAX_EMITTERS`] − 1) with their width
+    /// free: what an added emitter must beat as well as the fixed-width
+    /// fit, so that it explains light and not a width error (a PSF wider
+    /// than the run's σ looks like a ring of extra emitters). None if that
+    /// fit fails (the fixed-width test alone then decides).
+    fn free_width_cost<E: Estimator>(&self, ems: &Emitters, b: f64, lm: &LmConfig, pb: PositionBox) -> Option<f64> {
+        let roi = self.roi();
+        let k = ems.len();
+        let mut s = [0.0; 3 * MAX_EMITTERS + 1];
+        for (j, &((x, y, n), _)) in ems.iter().enumerate() {
+            (s[3 * j], s[3 * j + 1], s[3 * j + 2]) = (x, y, n);
+        }
+        s[3 * k] = b;
+        let sg = self.sigma_px;
+        match k {
+            1 => free_width_cost::<E, 5>(sg, &roi, &s, lm, pb),
+            2 => free_width_cost::<E, 8>(sg, &roi, &s, lm, pb),
+            3 => free_width_cost::<E, 11>(sg, &roi, &s, lm, pb),
+            4 => free_width_cost::<E, 14>(sg, &roi, &s, lm, pb),
+            5 => free_width_cost::<E, 17>(sg, &roi, &s, lm, pb),
+            6 => free_width_cost::<E, 20>(sg, &roi, &s, lm, pb),
+            7 => free_width_cost::<E, 23>(sg, &roi, &s, lm, pb),
+            _ => None,
+        }
     }
 
     /// The emitter of `f` that makes it untrustworthy: photons at their
@@ -1018,6 +1074,16 @@ impl MultiFitter {
             |f: &Joint| f.status == FitStatus::Converged && Self::bad_emitter(sigma, &covered, bx, f, &pb).is_none();
         let mut cur = self.fit_clean::<E>(&mut ems, b0, lm, pb);
         Self::update(&mut ems, &cur);
+        let thr = self.cfg.keep_delta_cost;
+        // Where the run's σ is not confirmed, an added emitter must lower
+        // the cost by `thr` below the current emitters' with their width
+        // free, too.
+        let beats_free_width = |me: &Self, ems: &Emitters, cur: &Joint, cost: f64| {
+            !me.cfg.test_width_error
+                || me
+                    .free_width_cost::<E>(ems, cur.theta[3 * cur.k], lm, pb)
+                    .is_none_or(|free| free - cost >= thr)
+        };
         // Emitters added where the residual has a significant peak.
         while usable(&cur) && ems.len() < self.cfg.max_emitters {
             let Some(peak) = self.residual_peak(&cur) else { break };
@@ -1027,7 +1093,7 @@ impl MultiFitter {
             let mut trial = ems.clone();
             trial.push(((peak.x_px, peak.y_px, n0), Origin::Added(peak)));
             let f = self.fit::<E>(&trial, cur.theta[3 * cur.k], lm, pb);
-            if usable(&f) && cur.cost - f.cost >= self.cfg.keep_delta_cost {
+            if usable(&f) && cur.cost - f.cost >= thr && beats_free_width(self, &ems, &cur, f.cost) {
                 Self::update(&mut trial, &f);
                 (ems, cur) = (trial, f);
             } else {
@@ -1056,7 +1122,7 @@ impl MultiFitter {
                 };
                 trial.push((b2, Origin::Added(c)));
                 let f = self.fit::<E>(&trial, cur.theta[3 * cur.k], lm, pb);
-                if usable(&f) && cur.cost - f.cost >= self.cfg.keep_delta_cost {
+                if usable(&f) && cur.cost - f.cost >= thr && beats_free_width(self, &ems, &cur, f.cost) {
                     Self::update(&mut trial, &f);
                     (ems, cur) = (trial, f);
                     continue 'split;

@@ -11,6 +11,7 @@
 
 use smlm_core::{CameraRoi, FrameSource, LocStatus, Localization};
 
+use crate::crowded_width::{joint_sigmas, CorrectedFrame, Windows};
 use crate::localize::{edge_sigma_frames, edge_sigma_px, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError};
 
 /// At least this many isolated spots make a measurement (fewer: the given
@@ -142,6 +143,8 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
         ..cfg.clone()
     };
     let mut buf = vec![0.0f32; w * h];
+    let (mut de, mut ne) = (vec![0.0f32; w * h], vec![0.0f32; w * h]);
+    let mut scratch = Windows::default();
     let mut locs = Vec::new();
     let mut widths = Vec::new();
     for round in 1..=MAX_ROUNDS {
@@ -159,7 +162,18 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
             worker.process(i, &buf, &mut locs);
             frames += 1;
             let p = c.pixel_size_nm;
-            sigmas.extend(isolated(&locs, &c, w, h).map(|l| l.sigma_nm / p));
+            let alone: Vec<&Localization> = isolated(&locs, &c, w, h).collect();
+            sigmas.extend(alone.iter().map(|l| l.sigma_nm / p));
+            cam.correct_and_noise(&buf, &mut de, &mut ne);
+            let frame = CorrectedFrame {
+                width: w,
+                height: h,
+                data_e: &de,
+                noise_e2: &ne,
+                cam,
+            };
+            let is_alone = |l: &Localization| alone.iter().any(|q| std::ptr::eq(*q, l));
+            sigmas.extend(joint_sigmas(&locs, is_alone, &frame, &c, &mut scratch));
         }
         let s0 = c.psf_sigma_px();
         let (s, spots) = if sigmas.is_empty() {
@@ -401,6 +415,8 @@ pub fn resolve_psf_width<S: FrameSource + ?Sized>(
             cfg.clone()
         }
     };
+    let mut cfg_out = cfg_out;
+    confirm_width(&mut cfg_out, measured);
     let edge = match measured {
         _ if !cfg_out.fixes_edge_sigma() => None,
         Some(m) => Some(m.sigma_px),
@@ -414,6 +430,20 @@ pub fn resolve_psf_width<S: FrameSource + ?Sized>(
         warnings,
         notes,
     })
+}
+
+/// A width within this (relative) of the measured one is confirmed by it.
+pub const CONFIRMED: f64 = 0.03;
+
+/// Tells `cfg`'s multi-emitter fits whether its σ is confirmed by the
+/// movie's measured width (`measured`; None: not measured): where it is
+/// not, added emitters must also beat a fit with the width free
+/// ([`crate::MultiEmitter::test_width_error`]).
+pub fn confirm_width(cfg: &mut LocalizeConfig, measured: Option<WidthMeasurement>) {
+    let s = cfg.psf_sigma_px();
+    if let Some(m) = cfg.multi.as_mut() {
+        m.test_width_error = !measured.is_some_and(|w| (s - w.sigma_px).abs() <= CONFIRMED * w.sigma_px);
+    }
 }
 
 /// One channel of a split-view movie as a movie of its own (the width of a

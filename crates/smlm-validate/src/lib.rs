@@ -17,6 +17,7 @@ pub mod figures;
 pub mod psf_plots;
 pub mod report;
 pub mod split_plots;
+pub mod width_movies;
 
 pub use experiment::{run_condition, Condition, Correction, Outcome, TruePsf};
 pub use figures::{run_all, Check, Figure, Scale};
