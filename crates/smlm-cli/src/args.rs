@@ -421,9 +421,10 @@ pub struct PsfCalArgs {
     /// Calibrate only this z range (nm), LOW:HIGH; default: all that every bead covers.
     #[arg(long, value_name = "LO:HI", value_parser = parse_range, allow_hyphen_values = true)]
     pub z_range: Option<(f64, f64)>,
-    /// Half side of the spline's window (px): (2·N+1)² pixels.
-    #[arg(long, value_name = "N", default_value_t = 8)]
-    pub half: usize,
+    /// Half side of the spline's window (px): (2·N+1)² pixels; default 8,
+    /// shrunk (with a note) when no bead's window fits the stack at 8.
+    #[arg(long, value_name = "N")]
+    pub half: Option<usize>,
     /// Smoothing of the spline along z: the width (nm) of a Whittaker
     /// smoother (third differences; 0: none).
     #[arg(long, value_name = "NM", default_value_t = 40.0)]
@@ -719,6 +720,13 @@ pub struct SimulateArgs {
     /// Photons per bead per plane (e⁻).
     #[arg(long, default_value_t = 10000.0)]
     pub bead_photons: f64,
+    /// This many of the isolated beads (the last placed) are dim: they get
+    /// --dim-fraction of --bead-photons (beads differ in brightness).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub dim_beads: usize,
+    /// The dim beads' photons as a fraction of --bead-photons.
+    #[arg(long, value_name = "F", default_value_t = 0.05)]
+    pub dim_fraction: f64,
     /// Numerical aperture of the scalar PSF (oil immersion, n = 1.518).
     #[arg(long, default_value_t = 1.47)]
     pub na: f64,

@@ -215,7 +215,8 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         z_step_nm: a.z_step,
         z_first_nm: a.z0,
         z_range_nm: a.z_range,
-        half_px: a.half,
+        half_px: a.half.unwrap_or(BeadCalibConfig::default().half_px),
+        half_auto: a.half.is_none(),
         z_smooth_nm: a.z_smooth,
     };
     let pb = bar(src.len(), "planes");
@@ -227,6 +228,12 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         pb.set_position(i as u64);
     })?;
     pb.finish_and_clear();
+    for n in &cal.notes {
+        eprintln!("note: {n}");
+    }
+    for w in &cal.warnings {
+        eprintln!("warning: {w}");
+    }
     use smlm_io::psf_file::{Astigmatic, AxisCurve, CalibrationInfo, PsfFile, SplineSamples};
     let axis = |c: smlm_fit::DefocusCurve| AxisCurve {
         sigma0_px: c.sigma0_px,
@@ -264,8 +271,16 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
             source: Some(a.beads.display().to_string()),
         }),
         notes: Some(format!(
-            "smlm calibrate psf: z of the first frame {:.1} nm, z increasing with frame order",
-            cal.z_first_nm
+            "smlm calibrate psf: z of the first frame {:.1} nm, z increasing with frame order; spline window {}×{} px{}{}",
+            cal.z_first_nm,
+            sp.nx,
+            sp.ny,
+            if cal.leave_one_out.is_empty() {
+                "; one bead: not cross-checked".to_string()
+            } else {
+                format!("; leave-one-bead-out z RMSE/CRLB (nm): {}", loo_list(&cal))
+            },
+            cal.notes.iter().map(|n| format!("; {n}")).collect::<String>()
         )),
     };
     smlm_io::write_psf(&a.out, &psf)?;
@@ -303,6 +318,21 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
         100.0 * cal.spline_residual_rms
     );
     let worst = |v: &[f64]| v.iter().fold(0.0f64, |m, b| m.max(b.abs()));
+    for l in &cal.leave_one_out {
+        let b = &cal.beads[l.bead];
+        outln!(
+            "bead at ({:.1}, {:.1}) px, {:.0} photons (SNR {:.0}), under the others' spline: z RMSE {:.1} nm, CRLB {:.1} nm ({:.2}×) over {} planes, its height off by {:.1} nm",
+            b.x_px,
+            b.y_px,
+            b.photons,
+            b.snr,
+            l.z_rmse_nm,
+            l.z_crlb_nm,
+            l.z_rmse_nm / l.z_crlb_nm,
+            l.planes,
+            l.z_offset_nm
+        );
+    }
     outln!(
         "refitted to the beads' planes (MLE): z error astigmatic {:.1} nm rms (bias up to {:.0} nm), spline {:.1} nm rms (bias up to {:.0} nm)",
         cal.z_errors.astig_rms_nm,
@@ -321,6 +351,15 @@ fn calibrate_psf(a: PsfCalArgs) -> Result<()> {
             .join(", ")
     );
     Ok(())
+}
+
+/// "12.3/10.1, 9.8/9.5": each bead's leave-one-out z RMSE / CRLB (nm).
+fn loo_list(cal: &smlm_pipeline::psf_calibrate::BeadCalibration) -> String {
+    cal.leave_one_out
+        .iter()
+        .map(|l| format!("{:.1}/{:.1}", l.z_rmse_nm, l.z_crlb_nm))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Whether two paths name one existing file.
@@ -649,11 +688,11 @@ pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeC
         Some(f) => Some(psf3d_model(f, pixel_size_nm, a.model)?),
         None => None,
     };
-    let (psf_sigma_nm, widest_px, roi_cap) = match &psf3d {
+    let (psf_sigma_nm, widest_px) = match &psf3d {
         Some(m) => {
             let (z0, z1) = m.z_range_nm();
             let (sx, sy) = m.widths_px(0.5 * (z0 + z1));
-            ((sx * sy).sqrt() * pixel_size_nm, m.max_sigma_px(), m.half_extent_px())
+            ((sx * sy).sqrt() * pixel_size_nm, m.max_sigma_px())
         }
         None => {
             // `auto` starts from the paper's width and measures the movie's.
@@ -662,15 +701,15 @@ pub fn localize_config(a: &LocalizeArgs, pixel_size_nm: f64) -> Result<LocalizeC
                 .given_nm()
                 .unwrap_or(smlm_pipeline::psf_width::DEFAULT_FWHM_NM);
             let s = fwhm / smlm_pipeline::psf_width::FWHM_PER_SIGMA;
-            (s, s / pixel_size_nm, None)
+            (s, s / pixel_size_nm)
         }
     };
     let cfg = LocalizeConfig {
         pixel_size_nm,
         psf_sigma_nm,
-        roi_half_size: a.roi_half_size.unwrap_or_else(|| {
-            let auto = LocalizeConfig::auto_roi_half_size(widest_px);
-            roi_cap.map_or(auto, |c| auto.min(c))
+        roi_half_size: a.roi_half_size.unwrap_or_else(|| match &psf3d {
+            Some(m) => LocalizeConfig::auto_roi_half_size_3d(m).0,
+            None => LocalizeConfig::auto_roi_half_size(widest_px),
         }),
         threshold_snr: a.threshold,
         min_distance_px: a.min_distance.unwrap_or(if a.multi_emitter { 1 } else { 3 }),
@@ -1182,6 +1221,14 @@ fn run_record(
             Value::Map(vec![
                 ("threshold_snr".into(), Value::Num(cfg.threshold_snr)),
                 ("roi_half_size_px".into(), Value::Int(cfg.roi_half_size as u64)),
+                (
+                    "roi_from".into(),
+                    match (a.roi_half_size, &cfg.psf3d) {
+                        (Some(_), _) => "given (--roi-half-size)".into(),
+                        (None, Some(m)) => LocalizeConfig::auto_roi_half_size_3d(m).1.into(),
+                        (None, None) => "3σ of the PSF width".into(),
+                    },
+                ),
                 ("min_distance_px".into(), Value::Int(cfg.min_distance_px as u64)),
                 ("max_iterations".into(), Value::Int(u64::from(cfg.lm.max_iter))),
                 ("threads".into(), Value::Int(cfg.threads as u64)),
@@ -1297,6 +1344,8 @@ fn write_bead_stack(a: &SimulateArgs, sensor: &smlm_sim::SimCamera) -> Result<us
         n_beads: a.beads,
         n_pairs: a.bead_pairs,
         photons: a.bead_photons,
+        dim_beads: a.dim_beads,
+        dim_fraction: a.dim_fraction,
         background_e: a.background.0,
         z_start_nm: lo,
         z_step_nm: a.bead_z_step,
@@ -1321,14 +1370,15 @@ fn write_bead_stack(a: &SimulateArgs, sensor: &smlm_sim::SimCamera) -> Result<us
     }
     wr.finish()?;
     pb.finish_and_clear();
-    let mut csv = String::from("\"x [nm]\",\"y [nm]\",\"z_offset [nm]\",paired\n");
-    for b in &stack.beads {
+    let mut csv = String::from("\"x [nm]\",\"y [nm]\",\"z_offset [nm]\",paired,\"photons [e-]\"\n");
+    for (i, b) in stack.beads.iter().enumerate() {
         csv += &format!(
-            "{},{},{},{}\n",
+            "{},{},{},{},{}\n",
             b.x_px * a.pixel_size,
             b.y_px * a.pixel_size,
             b.z_offset_nm,
-            u8::from(b.is_paired())
+            u8::from(b.is_paired()),
+            stack.photons_of(i)
         );
     }
     let mut f = smlm_io::AtomicFile::create(&a.out.join("beads.csv"))?;

@@ -214,6 +214,37 @@ impl LocalizeConfig {
         let max = smlm_fit::gauss2d::MAX_SIDE / 2 - 1;
         ((3.0 * sigma_px).ceil() as usize).clamp(2, max)
     }
+
+    /// The default fit ROI half size (px) of a 3-D PSF and what set it (the
+    /// run record's `roi_from`): the least of
+    /// - *light*: ⌈3σ⌉ of its widest spot over the calibrated z range;
+    /// - *crowding*: the in-focus spot's 2-D window ([`Self::auto_roi_half_size`]
+    ///   of its narrowest width) + 1 px. A window that holds a defocused
+    ///   spot's every photon is 49×49 px for a spot 8 px wide; at 30
+    ///   emitters per 256² px frame it holds neighbours, and the background
+    ///   of its many pixels outweighs the faint wings it gains (on
+    ///   docs/calibrate-psf.md's example half sizes 5–7 gave the best x, y,
+    ///   z and recall, 24 the worst, at a tenth of the speed);
+    /// - *spline extent*: the spline's half extent − 3 px: a defocused
+    ///   emitter sits up to ~2 px from its candidate pixel, and ROI pixels
+    ///   beyond the spline's extent are modelled dark (a ROI as wide as the
+    ///   spline made z 1.7–1.9× its CRLB on a 10⁴-photon bead, 1.1× at 3
+    ///   px less).
+    pub fn auto_roi_half_size_3d(psf: &Psf3d) -> (usize, &'static str) {
+        let light = Self::auto_roi_half_size(psf.max_sigma_px());
+        let crowding = Self::auto_roi_half_size(psf.narrowest_sigma_px()) + 1;
+        let extent = psf.half_extent_px().map(|e| e.saturating_sub(3).max(2));
+        let mut best = (light, "light: 3σ of the widest spot over the calibrated z range");
+        if crowding < best.0 {
+            best = (crowding, "crowding: the in-focus spot's 2-D window + 1 px");
+        }
+        if let Some(e) = extent {
+            if e < best.0 {
+                best = (e, "the spline's extent less 3 px");
+            }
+        }
+        best
+    }
 }
 
 /// CPU seconds per stage, summed over threads.

@@ -56,6 +56,20 @@ impl Psf3d {
             .fold(0.0, f64::max)
     }
 
+    /// The narrowest spot's width (px) over the range: the least geometric
+    /// mean √(σx·σy), scanned in 5 nm steps (the in-focus spot's width).
+    pub fn narrowest_sigma_px(&self) -> f64 {
+        let (z0, z1) = self.z_range_nm();
+        let steps = ((z1 - z0) / 5.0).ceil().max(1.0) as usize;
+        (0..=steps)
+            .map(|k| (z0 + k as f64 * 5.0).min(z1))
+            .map(|z| {
+                let (a, b) = self.widths_px(z);
+                (a * b).sqrt()
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// The spline's lateral half-extent (px): ROIs beyond it see only 0.
     pub fn half_extent_px(&self) -> Option<usize> {
         match self {

@@ -38,6 +38,10 @@ pub struct BeadCalibConfig {
     pub z_range_nm: Option<(f64, f64)>,
     /// Half side of the spline's window (px): it is (2·half + 1)² pixels.
     pub half_px: usize,
+    /// `half_px` is a default, not the user's choice: it shrinks (to 3 px at
+    /// least) when no bead's window fits the stack at it (a crop around one
+    /// bead), with a note saying so.
+    pub half_auto: bool,
     /// Smoothing of the spline along z: the width (nm) of a Whittaker
     /// smoother (0: none); the beads' photon noise in each plane would
     /// otherwise make z jitter.
@@ -51,6 +55,7 @@ impl Default for BeadCalibConfig {
             z_first_nm: None,
             z_range_nm: None,
             half_px: 8,
+            half_auto: true,
             z_smooth_nm: 40.0,
         }
     }
@@ -101,13 +106,38 @@ pub struct Bead {
     pub photons: f64,
     /// Background (e⁻/px) around it.
     pub background_e: f64,
+    /// Its signal-to-noise ratio near focus: photons / √(Σ ε²) over its
+    /// window (ε² the eq. 9 noise, e⁻²). The beads are averaged with
+    /// weights SNR² (inverse variance), so a dim bead is used, not cut.
+    pub snr: f64,
     pub rejected: Option<Rejection>,
+}
+
+/// One used bead localized (MLE, its planes in the calibrated range) with
+/// the spline made from the *other* beads: an honest check of the
+/// calibration, which a bead's own spline cannot give.
+#[derive(Debug, Clone, Copy)]
+pub struct LeaveOneOut {
+    /// Index into [`BeadCalibration::beads`].
+    pub bead: usize,
+    /// Planes fitted.
+    pub planes: usize,
+    /// z RMSE (nm) against the planes' z, the bead's mean error taken out:
+    /// the check cannot know a bead's own height better than its planes
+    /// say (its mean error is in `z_offset_nm`).
+    pub z_rmse_nm: f64,
+    /// The mean z error (nm): how far the calibration put its height.
+    pub z_offset_nm: f64,
+    /// RMS of the fits' z CRLB (nm): what its photons allow.
+    pub z_crlb_nm: f64,
 }
 
 /// A bead plane's widths at the bead's own z (for the curves' plot).
 #[derive(Debug, Clone, Copy)]
 pub struct WidthPoint {
     pub bead: usize,
+    /// The bead's weight in the curves' fit (its SNR²).
+    pub weight: f64,
     pub z_nm: f64,
     pub sigma_x_px: f64,
     pub sigma_y_px: f64,
@@ -142,6 +172,14 @@ pub struct BeadCalibration {
     pub spline_residual_rms: f64,
     /// Each model refitted to the beads' planes: z error against z.
     pub z_errors: ModelZErrors,
+    /// The spline's half side (px) used: `half_px`, or smaller to fit the stack.
+    pub half_px: usize,
+    /// With ≥ 2 beads used: each localized with the others' spline.
+    pub leave_one_out: Vec<LeaveOneOut>,
+    /// What the user should know (e.g. the window shrunk to fit).
+    pub notes: Vec<String>,
+    /// What limits the calibration (e.g. one bead: no cross-check).
+    pub warnings: Vec<String>,
 }
 
 /// The z errors (nm) of both models refitted (MLE) to the planes of the
@@ -157,6 +195,11 @@ pub struct ModelZErrors {
     /// RMS error over all planes (nm).
     pub astig_rms_nm: f64,
     pub spline_rms_nm: f64,
+    /// The z precision the beads' photons support under the spline: the
+    /// RMS of the fits' z CRLB over all planes, and over the planes within
+    /// half a step of z = 0 (nm).
+    pub spline_crlb_rms_nm: f64,
+    pub spline_crlb_focus_nm: f64,
 }
 
 impl BeadCalibration {
@@ -227,12 +270,31 @@ pub fn calibrate_beads<S: FrameSource>(
         progress("reading", k + 1, nf);
     }
     let stack = Stack { w, h, nf, d, e2 };
-    let big = cfg.half_px + 2;
-    let side = 2 * big + 1;
-    let mut beads = find_beads(&stack, big);
+    let mut notes = Vec::new();
+    let mut warnings = Vec::new();
+    let mut hs = cfg.half_px;
+    let mut beads = find_beads(&stack, hs + 2);
     if beads.is_empty() {
         return Err(bad("no beads found in the stack".into()));
     }
+    // A crop around one bead (the layout spline tools ship) may be too
+    // small for the default window: the largest window that fits a bead.
+    if cfg.half_auto && beads.iter().all(|b| b.rejected == Some(Rejection::Edge)) {
+        if let Some((h2, b2)) = (3..hs)
+            .rev()
+            .map(|h2| (h2, find_beads(&stack, h2 + 2)))
+            .find(|(_, b2)| b2.iter().any(|b| b.rejected.is_none()))
+        {
+            notes.push(format!(
+                "--half shrunk from {hs} to {h2} px: a {s}×{s} px window (+ 2 px for the fits) is the largest that fits around a bead of this {w}×{h} px stack; give --half to choose",
+                s = 2 * h2 + 1
+            ));
+            hs = h2;
+            beads = b2;
+        }
+    }
+    let big = hs + 2;
+    let side = 2 * big + 1;
     // Per bead, per plane: the elliptical Gaussian.
     let total = beads.iter().filter(|b| b.rejected.is_none()).count() * nf;
     let mut done = 0;
@@ -336,27 +398,55 @@ pub fn calibrate_beads<S: FrameSource>(
             })
             .collect();
         b.photons = median(sums);
-    }
-    // Aggregates and specks: brightness far from the median bead's.
-    let used = |beads: &[Bead]| -> Vec<usize> { (0..beads.len()).filter(|&i| beads[i].rejected.is_none()).collect() };
-    let typical = median(used(&beads).iter().map(|&i| beads[i].photons).collect());
-    for &i in &used(&beads) {
-        let r = beads[i].photons / typical;
-        if !(0.5..=1.6).contains(&r) {
-            beads[i].rejected = Some(Rejection::Brightness);
+        // Noise of the window's sum near focus: Σ ε² (e⁻²).
+        let var: Vec<f64> = (0..nf)
+            .filter(|&k| near_focus(k, 3.0))
+            .map(|k| {
+                let mut v = 0.0;
+                for r in 0..side {
+                    for c in 0..side {
+                        v += stack.var(k, c0 + c, r0 + r);
+                    }
+                }
+                v
+            })
+            .collect();
+        b.snr = b.photons / median(var).max(1e-12).sqrt();
+        if !(b.snr.is_finite() && b.snr > 0.0) {
+            b.rejected = Some(Rejection::FewPlanes);
         }
     }
-    if used(&beads).len() < 2 {
+    // Aggregates and close pairs: much brighter than the median bead (a
+    // pair looks like one bead twice as bright). Dim beads stay: a bead's
+    // weight is its SNR², so a dim one adds what its photons carry; a speck
+    // unlike a bead is left out by its shape below.
+    let used = |beads: &[Bead]| -> Vec<usize> { (0..beads.len()).filter(|&i| beads[i].rejected.is_none()).collect() };
+    if used(&beads).len() >= 3 {
+        let typical = median(used(&beads).iter().map(|&i| beads[i].photons).collect());
+        for &i in &used(&beads) {
+            if beads[i].photons > 1.6 * typical {
+                beads[i].rejected = Some(Rejection::Brightness);
+            }
+        }
+    }
+    if used(&beads).is_empty() {
         return Err(bad(format!(
-            "too few usable beads: {} found, {} usable ({}) — a calibration needs at least 2",
+            "no usable beads: {} found, 0 usable ({})",
             beads.len(),
-            used(&beads).len(),
             summary_of_rejections(&beads)
         )));
     }
+    // Weights SNR², relative to the brightest bead's (1).
+    let top_snr = used(&beads).iter().map(|&i| beads[i].snr).fold(0.0, f64::max);
+    let weight: Vec<f64> = beads.iter().map(|b| (b.snr / top_snr).powi(2)).collect();
+    let wmean = |beads: &[Bead], f: &dyn Fn(usize) -> f64| -> f64 {
+        let ids = used(beads);
+        let sw: f64 = ids.iter().map(|&i| weight[i]).sum();
+        ids.iter().map(|&i| weight[i] * f(i)).sum::<f64>() / sw
+    };
     // z: bead i's plane k is at z_first + k·step − its own offset.
     let step = cfg.z_step_nm;
-    let mean_focus = mean(used(&beads).iter().map(|&i| focus_frame[i] * step));
+    let mean_focus = wmean(&beads, &|i| focus_frame[i] * step);
     for &i in &used(&beads) {
         beads[i].z_offset_nm = focus_frame[i] * step - mean_focus;
     }
@@ -371,6 +461,7 @@ pub fn calibrate_beads<S: FrameSource>(
                 if let Some(t) = f {
                     v.push(WidthPoint {
                         bead: i,
+                        weight: weight[i],
                         z_nm: z_first + k as f64 * step - beads[i].z_offset_nm,
                         sigma_x_px: t[4],
                         sigma_y_px: t[5],
@@ -387,12 +478,14 @@ pub fn calibrate_beads<S: FrameSource>(
     };
     for _ in 0..2 {
         let wp = widths_of(&beads, z_first);
-        let cx = fit_curve(wp.iter().map(|p| (p.z_nm, p.sigma_x_px)).collect()).ok_or_else(|| no_curve("σx"))?;
-        let cy = fit_curve(wp.iter().map(|p| (p.z_nm, p.sigma_y_px)).collect()).ok_or_else(|| no_curve("σy"))?;
+        let cx =
+            fit_curve(wp.iter().map(|p| (p.z_nm, p.sigma_x_px, p.weight)).collect()).ok_or_else(|| no_curve("σx"))?;
+        let cy =
+            fit_curve(wp.iter().map(|p| (p.z_nm, p.sigma_y_px, p.weight)).collect()).ok_or_else(|| no_curve("σy"))?;
         for i in used(&beads) {
             beads[i].z_offset_nm = refine_offset(&fits[i], &cx, &cy, z_first, step, beads[i].z_offset_nm);
         }
-        let m = mean(used(&beads).iter().map(|&i| beads[i].z_offset_nm));
+        let m = wmean(&beads, &|i| beads[i].z_offset_nm);
         for i in used(&beads) {
             beads[i].z_offset_nm -= m;
         }
@@ -410,7 +503,6 @@ pub fn calibrate_beads<S: FrameSource>(
         )));
     }
     let planes: Vec<f64> = (0..nz).map(|k| lo + k as f64 * step).collect();
-    let hs = cfg.half_px;
     let mut per_bead: Vec<Option<Vec<f64>>> = vec![None; beads.len()];
     for &i in &used(&beads) {
         per_bead[i] = Some(resample_bead(&stack, &beads[i], big, hs, &planes, z_first, step));
@@ -419,13 +511,29 @@ pub fn calibrate_beads<S: FrameSource>(
     let mut avg = Vec::new();
     for round in 0..2 {
         let ids = used(&beads);
-        avg = average(ids.iter().map(|&i| per_bead[i].as_ref().unwrap()));
+        avg = average(ids.iter().map(|&i| (per_bead[i].as_ref().unwrap(), weight[i])));
         let peak = avg.iter().copied().fold(0.0, f64::max).max(1e-300);
-        let res: Vec<f64> = ids
+        let raw_res: Vec<f64> = ids
             .iter()
             .map(|&i| rms_diff(per_bead[i].as_ref().unwrap(), &avg) / peak)
             .collect();
-        spline_rms = (res.iter().map(|r| r * r).sum::<f64>() / res.len() as f64).sqrt();
+        spline_rms = (raw_res.iter().map(|r| r * r).sum::<f64>() / raw_res.len() as f64).sqrt();
+        // Each bead's residual against what it should be: the beads'
+        // common (systematic) part, the median of r² − noise², plus its own
+        // photon noise (a sample's is at most √(Σε²/n)/N of one photon;
+        // resampling only smooths it) — a dim bead is not "unlike" the
+        // others for being noisy.
+        let npix = (side * side) as f64;
+        let noise2: Vec<f64> = ids
+            .iter()
+            .map(|&i| (1.0 / (beads[i].snr * npix.sqrt() * peak)).powi(2))
+            .collect();
+        let sys2 = median(raw_res.iter().zip(&noise2).map(|(r, n)| (r * r - n).max(0.0)).collect());
+        let res: Vec<f64> = raw_res
+            .iter()
+            .zip(&noise2)
+            .map(|(r, n)| r / (sys2 + n).max(1e-300).sqrt())
+            .collect();
         if round == 1 || ids.len() < 3 {
             break;
         }
@@ -443,26 +551,33 @@ pub fn calibrate_beads<S: FrameSource>(
         }
     }
     let side_s = 2 * hs + 1;
-    smooth_z(&mut avg, side_s * side_s, nz, cfg.z_smooth_nm / step);
-    let spline = PsfSamples {
-        nx: side_s,
-        ny: side_s,
-        nz,
-        z0_nm: lo,
-        z_step_nm: step,
-        data: avg.iter().map(|&v| v as f32).collect(),
+    let samples = |mut v: Vec<f64>| -> PsfSamples {
+        smooth_z(&mut v, side_s * side_s, nz, cfg.z_smooth_nm / step);
+        PsfSamples {
+            nx: side_s,
+            ny: side_s,
+            nz,
+            z0_nm: lo,
+            z_step_nm: step,
+            data: v.iter().map(|&v| v as f32).collect(),
+        }
     };
+    let spline = samples(avg);
     // The curves from the beads used, over the calibrated range.
     let widths = widths_of(&beads, z_first);
     let (zr0, zr1) = (lo, lo + (nz - 1) as f64 * step);
     let inside: Vec<&WidthPoint> = widths.iter().filter(|p| p.z_nm >= zr0 && p.z_nm <= zr1).collect();
-    let cx = fit_curve(inside.iter().map(|p| (p.z_nm, p.sigma_x_px)).collect()).ok_or_else(|| no_curve("σx"))?;
-    let cy = fit_curve(inside.iter().map(|p| (p.z_nm, p.sigma_y_px)).collect()).ok_or_else(|| no_curve("σy"))?;
-    let mut ss = 0.0;
+    let cx =
+        fit_curve(inside.iter().map(|p| (p.z_nm, p.sigma_x_px, p.weight)).collect()).ok_or_else(|| no_curve("σx"))?;
+    let cy =
+        fit_curve(inside.iter().map(|p| (p.z_nm, p.sigma_y_px, p.weight)).collect()).ok_or_else(|| no_curve("σy"))?;
+    // (Weighted as the fit: a dim bead's noisy widths do not dominate it.)
+    let (mut ss, mut sw) = (0.0, 0.0);
     for p in &inside {
-        ss += (p.sigma_x_px - cx.sigma(p.z_nm).0).powi(2) + (p.sigma_y_px - cy.sigma(p.z_nm).0).powi(2);
+        ss += p.weight * ((p.sigma_x_px - cx.sigma(p.z_nm).0).powi(2) + (p.sigma_y_px - cy.sigma(p.z_nm).0).powi(2));
+        sw += 2.0 * p.weight;
     }
-    let curve_rms = (ss / (2 * inside.len()).max(1) as f64).sqrt() * pixel_nm;
+    let curve_rms = (ss / sw.max(1e-300)).sqrt() * pixel_nm;
     let astig = AstigCalibration {
         x: cx,
         y: cy,
@@ -470,8 +585,35 @@ pub fn calibrate_beads<S: FrameSource>(
     };
     // Each model localizing the beads it was made from: z against each
     // plane's z — the astigmatic Gaussian's systematic error on this PSF.
-    let z_errors = bead_z_errors(&stack, cam, &beads, hs, z_first, step, &astig, &spline)?;
+    let z_errors = bead_z_errors(&stack, cam, &beads, hs, z_first, step, &astig, &spline, &weight)?;
+    // Each bead under the others' spline (the same weights and smoothing).
+    let ids = used(&beads);
+    let mut leave_one_out = Vec::new();
+    if ids.len() >= 2 {
+        for &i in &ids {
+            let others = average(
+                ids.iter()
+                    .filter(|&&j| j != i)
+                    .map(|&j| (per_bead[j].as_ref().unwrap(), weight[j])),
+            );
+            let loo = localize_bead(&stack, cam, &beads[i], hs, z_first, step, &samples(others))?;
+            leave_one_out.push(LeaveOneOut { bead: i, ..loo });
+        }
+    } else {
+        warnings.push(format!(
+            "one bead used: the calibration cannot be cross-checked against another bead (its z error below is on the bead it was made from); its {:.0} photons support a z precision (CRLB, spline) of {:.1} nm at z = 0 and {:.1} nm rms over {:.0} to {:.0} nm",
+            beads[ids[0]].photons,
+            z_errors.spline_crlb_focus_nm,
+            z_errors.spline_crlb_rms_nm,
+            zr0,
+            zr1
+        ));
+    }
     Ok(BeadCalibration {
+        half_px: hs,
+        leave_one_out,
+        notes,
+        warnings,
         astig,
         spline,
         z_errors,
@@ -484,7 +626,9 @@ pub fn calibrate_beads<S: FrameSource>(
 }
 
 /// Refits every plane of every used bead (its (2·hs + 1)² window) with
-/// both models by MLE and compares z with the plane's z, in bins of 50 nm.
+/// both models by MLE and compares z with the plane's z, in bins of 50 nm,
+/// each bead weighted as in the calibration (SNR²: a dim bead's large
+/// errors are its photons', not the models').
 #[allow(clippy::too_many_arguments)]
 fn bead_z_errors(
     s: &Stack,
@@ -495,6 +639,7 @@ fn bead_z_errors(
     step: f64,
     astig: &AstigCalibration,
     spline: &PsfSamples,
+    weight: &[f64],
 ) -> Result<ModelZErrors, PipelineError> {
     use smlm_fit::{Astig3d, Mle, PsfVolume, Spline3d};
     let vol = PsfVolume {
@@ -510,8 +655,9 @@ fn bead_z_errors(
     let (z0, z1) = astig.z_range_nm;
     let bin = 50.0;
     let nb = ((z1 - z0) / bin).ceil().max(1.0) as usize;
-    let (mut sa, mut ss_, mut na) = (vec![0.0; nb], vec![0.0; nb], vec![0usize; nb]);
-    let (mut qa, mut qs, mut n) = (0.0, 0.0, 0usize);
+    let (mut sa, mut ss_, mut na) = (vec![0.0; nb], vec![0.0; nb], vec![0.0; nb]);
+    let (mut qa, mut qs, mut n) = (0.0, 0.0, 0.0);
+    let (mut qc, mut qf, mut nfoc) = (0.0, 0.0, 0.0);
     let side = 2 * hs + 1;
     let (mut d, mut wt, mut rn) = (
         vec![0.0f32; side * side],
@@ -519,7 +665,7 @@ fn bead_z_errors(
         vec![0.0f32; side * side],
     );
     let lm = LmConfig::default();
-    for b in beads.iter().filter(|b| b.rejected.is_none()) {
+    for (b, &wb) in beads.iter().zip(weight).filter(|(b, _)| b.rejected.is_none()) {
         let (c0, r0) = (b.x_px.floor() as usize - hs, b.y_px.floor() as usize - hs);
         let (x, y) = (b.x_px - c0 as f64, b.y_px - r0 as f64);
         for k in 0..s.nf {
@@ -543,22 +689,96 @@ fn bead_z_errors(
             }
             let (ea, es) = (oa.theta[4] - z, os.theta[4] - z);
             let i = (((z - z0) / bin) as usize).min(nb - 1);
-            sa[i] += ea;
-            ss_[i] += es;
-            na[i] += 1;
-            qa += ea * ea;
-            qs += es * es;
-            n += 1;
+            sa[i] += wb * ea;
+            ss_[i] += wb * es;
+            na[i] += wb;
+            qa += wb * ea * ea;
+            qs += wb * es * es;
+            qc += wb * os.crlb_var[4];
+            if z.abs() <= 0.5 * step + 1e-9 {
+                qf += wb * os.crlb_var[4];
+                nfoc += wb;
+            }
+            n += wb;
         }
     }
-    let keep: Vec<usize> = (0..nb).filter(|&i| na[i] > 0).collect();
-    let nf = n.max(1) as f64;
+    let keep: Vec<usize> = (0..nb).filter(|&i| na[i] > 0.0).collect();
+    let nf = n.max(1e-300);
     Ok(ModelZErrors {
         z_nm: keep.iter().map(|&i| z0 + (i as f64 + 0.5) * bin).collect(),
-        astig_bias_nm: keep.iter().map(|&i| sa[i] / na[i] as f64).collect(),
-        spline_bias_nm: keep.iter().map(|&i| ss_[i] / na[i] as f64).collect(),
+        astig_bias_nm: keep.iter().map(|&i| sa[i] / na[i]).collect(),
+        spline_bias_nm: keep.iter().map(|&i| ss_[i] / na[i]).collect(),
         astig_rms_nm: (qa / nf).sqrt(),
         spline_rms_nm: (qs / nf).sqrt(),
+        spline_crlb_rms_nm: (qc / nf).sqrt(),
+        spline_crlb_focus_nm: if nfoc > 0.0 { (qf / nfoc).sqrt() } else { f64::NAN },
+    })
+}
+
+/// Localizes bead `b`'s planes in the spline's z range with `spline`
+/// (MLE, its (2·hs + 1)² window): z RMSE and RMS z CRLB (nm).
+#[allow(clippy::too_many_arguments)]
+fn localize_bead(
+    s: &Stack,
+    cam: &CameraRoi,
+    b: &Bead,
+    hs: usize,
+    z_first: f64,
+    step: f64,
+    spline: &PsfSamples,
+) -> Result<LeaveOneOut, PipelineError> {
+    use smlm_fit::{Mle, PsfVolume, Spline3d};
+    let vol = PsfVolume {
+        nx: spline.nx,
+        ny: spline.ny,
+        nz: spline.nz,
+        z0_nm: spline.z0_nm,
+        z_step_nm: spline.z_step_nm,
+        data: spline.data.clone(),
+    };
+    let mut sp = Spline3d::from_volume(&vol).map_err(PipelineError::Config)?;
+    let (z0, z1) = (spline.z0_nm, spline.z0_nm + (spline.nz - 1) as f64 * spline.z_step_nm);
+    let side = 2 * hs + 1;
+    let (mut d, mut wt, mut rn) = (
+        vec![0.0f32; side * side],
+        vec![0.0f32; side * side],
+        vec![0.0f32; side * side],
+    );
+    let lm = LmConfig::default();
+    let (c0, r0) = (b.x_px.floor() as usize - hs, b.y_px.floor() as usize - hs);
+    let (x, y) = (b.x_px - c0 as f64, b.y_px - r0 as f64);
+    let (mut q, mut sum, mut qc, mut n) = (0.0, 0.0, 0.0, 0usize);
+    for k in 0..s.nf {
+        let z = z_first + k as f64 * step - b.z_offset_nm;
+        if z < z0 || z > z1 {
+            continue;
+        }
+        s.window(k, c0, r0, side, cam, &mut d, &mut wt, &mut rn);
+        let roi = Roi {
+            width: side,
+            height: side,
+            data: &d,
+            weight: &wt,
+            rn_var_e2: &rn,
+        };
+        let st = sp.start(&roi, x, y);
+        let o = fit::<_, Mle, 5>(&mut sp, &roi, st, &lm);
+        if !o.converged() || !o.crlb_var[4].is_finite() {
+            continue;
+        }
+        q += (o.theta[4] - z).powi(2);
+        sum += o.theta[4] - z;
+        qc += o.crlb_var[4];
+        n += 1;
+    }
+    let nn = n.max(1) as f64;
+    let bias = sum / nn;
+    Ok(LeaveOneOut {
+        bead: 0,
+        planes: n,
+        z_rmse_nm: (q / nn - bias * bias).max(0.0).sqrt(),
+        z_offset_nm: bias,
+        z_crlb_nm: (qc / nn).sqrt(),
     })
 }
 
@@ -625,6 +845,11 @@ impl Stack {
     fn at(&self, k: usize, col: usize, row: usize) -> f64 {
         self.d[k * self.w * self.h + row * self.w + col] as f64
     }
+
+    /// The noise ε² (e⁻²) of a pixel of plane k.
+    fn var(&self, k: usize, col: usize, row: usize) -> f64 {
+        self.e2[k * self.w * self.h + row * self.w + col] as f64
+    }
 }
 
 /// Candidate beads: maxima of the smoothed mean image well above its
@@ -644,8 +869,9 @@ fn find_beads(s: &Stack, big: usize) -> Vec<Bead> {
     let med = smlm_core::stats::median_f32(&sm) as f64;
     let mad = 1.4826
         * smlm_core::stats::median_f32(&sm.iter().map(|&v| (v as f64 - med).abs() as f32).collect::<Vec<_>>()) as f64;
-    let top = sm.iter().copied().fold(f32::MIN, f32::max) as f64;
-    let thr = med + (10.0 * mad).max(0.1 * (top - med));
+    // Any maximum 10 noise levels above the background is a candidate: a
+    // dim bead far from the others is one (weighted by its SNR later).
+    let thr = med + 10.0 * mad;
     let r = 3isize;
     let mut found = Vec::new();
     for y in 0..h {
@@ -675,6 +901,19 @@ fn find_beads(s: &Stack, big: usize) -> Vec<Bead> {
         }
     }
     let reach = (2 * big) as f64;
+    // Within a bead's reach, a maximum below 10 % of its height is the
+    // bead's own image (rings, defocused lobes), not a neighbour.
+    let height = |&(x, y): &(usize, usize)| sm[y * w + x] as f64 - med;
+    let found: Vec<(usize, usize)> = found
+        .iter()
+        .filter(|&&(x, y)| {
+            !found.iter().any(|&(u, v)| {
+                ((u as f64 - x as f64).powi(2) + (v as f64 - y as f64).powi(2)).sqrt() < reach
+                    && height(&(x, y)) < 0.1 * height(&(u, v))
+            })
+        })
+        .copied()
+        .collect();
     found
         .iter()
         .map(|&(x, y)| {
@@ -688,6 +927,7 @@ fn find_beads(s: &Stack, big: usize) -> Vec<Bead> {
                 z_offset_nm: 0.0,
                 photons: f64::NAN,
                 background_e: f64::NAN,
+                snr: f64::NAN,
                 rejected: if edge {
                     Some(Rejection::Edge)
                 } else if near {
@@ -958,19 +1198,20 @@ pub(crate) fn bspline_at(c: &[f64], t: f64) -> f64 {
     (0..4).map(|a| w[a] * c[mirror(i - 1 + a as isize)]).sum()
 }
 
-fn average<'a>(stacks: impl Iterator<Item = &'a Vec<f64>>) -> Vec<f64> {
+/// The weighted mean of the beads' stacks (weights: the beads' SNR²).
+fn average<'a>(stacks: impl Iterator<Item = (&'a Vec<f64>, f64)>) -> Vec<f64> {
     let mut acc: Vec<f64> = Vec::new();
-    let mut n = 0;
-    for s in stacks {
+    let mut sw = 0.0;
+    for (s, wt) in stacks {
         if acc.is_empty() {
             acc = vec![0.0; s.len()];
         }
         for (a, v) in acc.iter_mut().zip(s) {
-            *a += v;
+            *a += wt * v;
         }
-        n += 1;
+        sw += wt;
     }
-    acc.iter_mut().for_each(|a| *a /= n.max(1) as f64);
+    acc.iter_mut().for_each(|a| *a /= sw.max(1e-300));
     acc
 }
 
@@ -1056,20 +1297,21 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-fn mean(v: impl Iterator<Item = f64>) -> f64 {
-    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
-    s / n.max(1) as f64
-}
-
-/// One axis's defocus curve through (z (nm), σ (px)) points, by
-/// Levenberg–Marquardt on [σ₀, c, d, A, B] from a start at the narrowest
-/// point; `None` if it does not converge to a usable curve.
+/// One axis's defocus curve through (z (nm), σ (px), weight) points, by
+/// weighted Levenberg–Marquardt on [σ₀, c, d, A, B] from a start at the
+/// narrowest point; `None` if it does not converge to a usable curve.
 #[allow(clippy::needless_range_loop)]
-fn fit_curve(pts: Vec<(f64, f64)>) -> Option<DefocusCurve> {
+fn fit_curve(pts: Vec<(f64, f64, f64)>) -> Option<DefocusCurve> {
     if pts.len() < 6 {
         return None;
     }
-    let &(zmin, smin) = pts.iter().min_by(|a, b| a.1.total_cmp(&b.1))?;
+    // The start from the narrowest point of the well-weighted beads (a dim
+    // bead's noisy widths hold spuriously narrow ones).
+    let wmax = pts.iter().map(|p| p.2).fold(0.0, f64::max);
+    let &(zmin, smin, _) = pts
+        .iter()
+        .filter(|p| p.2 >= 0.25 * wmax)
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
     // Depth: where σ reaches √2·σ₀ on average, from the spread of the points.
     let span = pts.iter().map(|p| (p.0 - zmin).abs()).fold(0.0, f64::max).max(1.0);
     let mut th = [smin, zmin, 0.5 * span, 0.0, 0.0];
@@ -1080,19 +1322,23 @@ fn fit_curve(pts: Vec<(f64, f64)>) -> Option<DefocusCurve> {
         a: t[3],
         b: t[4],
     };
-    let cost = |t: &[f64; 5]| pts.iter().map(|&(z, s)| (s - curve(t).sigma(z).0).powi(2)).sum::<f64>();
+    let cost = |t: &[f64; 5]| {
+        pts.iter()
+            .map(|&(z, s, wt)| wt * (s - curve(t).sigma(z).0).powi(2))
+            .sum::<f64>()
+    };
     let mut lambda = 1e-3;
     let mut c = cost(&th);
     for _ in 0..200 {
         let mut a = [[0.0; 5]; 5];
         let mut g = [0.0; 5];
-        for &(z, s) in &pts {
+        for &(z, s, wt) in &pts {
             let j = curve_jacobian(&th, z);
             let r = s - curve(&th).sigma(z).0;
             for p in 0..5 {
-                g[p] += r * j[p];
+                g[p] += wt * r * j[p];
                 for q in 0..5 {
-                    a[p][q] += j[p] * j[q];
+                    a[p][q] += wt * j[p] * j[q];
                 }
             }
         }
@@ -1193,7 +1439,7 @@ mod tests {
         };
         let pts: Vec<(f64, f64)> = (0..61)
             .map(|k| -600.0 + 20.0 * k as f64)
-            .map(|z| (z, truth.sigma(z).0))
+            .map(|z| (z, truth.sigma(z).0, 1.0))
             .collect();
         let c = fit_curve(pts).unwrap();
         for z in [-600.0, -300.0, 0.0, 250.0, 600.0] {

@@ -39,6 +39,11 @@ pub struct BeadStackSpec {
     /// it and its light beyond is dropped (≈ 5 % in focus at 41 px, the
     /// faint wings of the aplanatic pupil's diffraction).
     pub photons: f64,
+    /// The last `dim_beads` isolated beads get `dim_fraction`·`photons`:
+    /// beads of one sample differ in brightness (size, dye load), and a
+    /// calibration must use a dim one by its SNR, not cut it.
+    pub dim_beads: usize,
+    pub dim_fraction: f64,
     /// Background (e⁻ per pixel per frame), uniform.
     pub background_e: f64,
     /// Stage defocus of the first frame (nm) and its step per frame (nm).
@@ -70,6 +75,8 @@ impl Default for BeadStackSpec {
             n_pairs: 2,
             pair_distance_px: (2.0, 3.0),
             photons: 10_000.0,
+            dim_beads: 0,
+            dim_fraction: 1.0,
             background_e: 20.0,
             z_start_nm: -1000.0,
             z_step_nm: 20.0,
@@ -131,6 +138,7 @@ impl BeadStack {
             ("z start (nm)", s.z_start_nm),
             ("z step (nm)", s.z_step_nm),
             ("photons", s.photons),
+            ("dim fraction", s.dim_fraction),
             ("background (e⁻)", s.background_e),
             ("axial jitter (nm)", s.axial_jitter_nm),
             ("margin (px)", s.margin_px),
@@ -142,6 +150,12 @@ impl BeadStack {
         }
         if s.n_beads + s.n_pairs == 0 {
             return Err("a bead stack needs at least one bead".into());
+        }
+        if s.dim_beads > s.n_beads || s.dim_fraction < 0.0 {
+            return Err(format!(
+                "{} dim beads of {} isolated ones, at {} of the photons: at most all, at a fraction ≥ 0",
+                s.dim_beads, s.n_beads, s.dim_fraction
+            ));
         }
         if s.photons < 0.0 || s.background_e < 0.0 || s.axial_jitter_nm < 0.0 || s.margin_px < 0.0 {
             return Err("photons, background, axial jitter and margin must be ≥ 0".into());
@@ -250,6 +264,17 @@ impl BeadStack {
         self.spec.z_start_nm + k as f64 * self.spec.z_step_nm
     }
 
+    /// Bead `i`'s photons per frame (e⁻): `photons`, or `dim_fraction` of
+    /// it for the last `dim_beads` beads.
+    pub fn photons_of(&self, i: usize) -> f64 {
+        let s = &self.spec;
+        if i + s.dim_beads >= self.beads.len() {
+            s.photons * s.dim_fraction
+        } else {
+            s.photons
+        }
+    }
+
     /// Bead `i`'s defocus in frame k (nm).
     pub fn defocus_nm(&self, i: usize, k: usize) -> f64 {
         self.frame_z_nm(k) + self.beads[i].z_offset_nm
@@ -310,7 +335,7 @@ impl BeadStack {
                 b.x_px - c0 as f64,
                 b.y_px - r0 as f64,
                 self.defocus_nm(i, k),
-                s.photons,
+                self.photons_of(i),
                 ww,
                 hh,
                 &mut win,
