@@ -150,7 +150,7 @@ fn a_one_bead_crop_calibrates_and_localizes_another_bead_at_the_crlb() {
         // also give a duplicate candidate).
         let Some(l) = locs
             .iter()
-            .filter(|l| l.frame as usize == k && (l.x_nm - bx).hypot(l.y_nm - by) < 150.0)
+            .filter(|l| l.frame == k && (l.x_nm - bx).hypot(l.y_nm - by) < 150.0)
             .min_by(|u, v| {
                 (u.x_nm - bx)
                     .hypot(u.y_nm - by)

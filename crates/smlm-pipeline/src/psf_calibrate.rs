@@ -1437,7 +1437,7 @@ mod tests {
             a: 0.08,
             b: 0.03,
         };
-        let pts: Vec<(f64, f64)> = (0..61)
+        let pts: Vec<(f64, f64, f64)> = (0..61)
             .map(|k| -600.0 + 20.0 * k as f64)
             .map(|z| (z, truth.sigma(z).0, 1.0))
             .collect();
