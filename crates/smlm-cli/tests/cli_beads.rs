@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{ok, p, simulate};
+use common::{fails, ok, p, simulate};
 use std::path::Path;
 
 /// Copies the region `x0, y0, w, h` of every frame of `movie` into a new
@@ -117,6 +117,30 @@ fn a_one_bead_crop_calibrates_and_localizes_another_bead_at_the_crlb() {
     // 17×17 window (+ 2 px for the fits) does not fit it.
     let (said, off) = calibrate(1, "off");
     assert!(said.contains("note: --half shrunk from 8 to 7 px"), "{said}");
+    // Given, --half is kept: that crop is refused in one line that says why.
+    let origin = format!("{},{}", (x / 100.0) as usize - 9, (y / 100.0) as usize - 10);
+    let (stack, out) = (t.path().join("off.tif"), t.path().join("given.toml"));
+    fails(
+        &[
+            "calibrate",
+            "psf",
+            p(&stack),
+            "--z-step",
+            "10",
+            "--pixel-size",
+            "100",
+            "--camera",
+            p(&a.join("camera")),
+            "--roi-origin",
+            &origin,
+            "--half",
+            "8",
+            "--out",
+            p(&out),
+        ],
+        "--half 8 is too large for this 21×21 px stack",
+    );
+    assert!(!out.exists());
     assert_eq!(smlm_io::read_psf(&off).unwrap().spline.unwrap().nx, 15);
     // Centred, the default window fits.
     let (said, psf) = calibrate(0, "centred");

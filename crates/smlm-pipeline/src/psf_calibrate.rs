@@ -430,8 +430,13 @@ pub fn calibrate_beads<S: FrameSource>(
         }
     }
     if used(&beads).is_empty() {
+        let hint = if !cfg.half_auto && beads.iter().all(|b| b.rejected == Some(Rejection::Edge)) {
+            format!("; --half {hs} is too large for this {w}×{h} px stack: try a smaller one")
+        } else {
+            String::new()
+        };
         return Err(bad(format!(
-            "no usable beads: {} found, 0 usable ({})",
+            "no usable beads: {} found, 0 usable ({}){hint}",
             beads.len(),
             summary_of_rejections(&beads)
         )));
