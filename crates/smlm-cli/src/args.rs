@@ -553,7 +553,9 @@ pub struct LocalizeArgs {
     #[arg(long, default_value_t = 5.0)]
     pub threshold: f64,
     /// Fit ROI half size (px): ROIs are (2·N+1)² pixels; default ⌈3σ⌉ of the
-    /// PSF (5 at 70 nm pixels and FWHM 230 nm, 3 at 100 nm).
+    /// PSF (5 at 70 nm pixels and FWHM 230 nm, 3 at 100 nm); with --psf the
+    /// least of 3σ of its widest spot, its in-focus window + 1 px and the
+    /// spline's half extent − 3 px (the record's roi_from says which).
     #[arg(long)]
     pub roi_half_size: Option<usize>,
     /// Minimum distance between candidates (px); default 3, or 1 with
