@@ -117,6 +117,29 @@ fn a_one_bead_crop_calibrates_and_localizes_another_bead_at_the_crlb() {
     // 17×17 window (+ 2 px for the fits) does not fit it.
     let (said, off) = calibrate(1, "off");
     assert!(said.contains("note: --half shrunk from 8 to 7 px"), "{said}");
+    // A 13×13 crop that the bead fills is still found (the noise from the
+    // camera model, not the image's spread) and shrinks the window to 9×9.
+    let tight = t.path().join("tight.tif");
+    let (c0, r0) = ((x / 100.0) as usize - 6, (y / 100.0) as usize - 6);
+    crop(&a.join("beads.tif"), &tight, (c0, r0, 13, 13));
+    let origin = format!("{c0},{r0}");
+    let out = t.path().join("tight.toml");
+    let said = ok(&[
+        "calibrate",
+        "psf",
+        p(&tight),
+        "--z-step",
+        "10",
+        "--pixel-size",
+        "100",
+        "--camera",
+        p(&a.join("camera")),
+        "--roi-origin",
+        &origin,
+        "--out",
+        p(&out),
+    ]);
+    assert!(said.contains("note: --half shrunk from 8 to 4 px"), "{said}");
     // Given, --half is kept: that crop is refused in one line that says why.
     let origin = format!("{},{}", (x / 100.0) as usize - 9, (y / 100.0) as usize - 10);
     let (stack, out) = (t.path().join("off.tif"), t.path().join("given.toml"));

@@ -3,7 +3,10 @@
 //! camera maps (eq. 3) and weighted by their noise (eq. 9).
 //!
 //! 1. Beads are found on the stack's mean image (smoothed), away from the
-//!    frame edge and from each other.
+//!    frame edge and from each other; one is enough (a crop around it, the
+//!    window shrunk to fit unless given). Each bead's SNR near focus gives
+//!    its weight, SNR², in every average and fit below: a dim bead is used
+//!    for what its photons carry, not cut.
 //! 2. Every plane of every bead is fitted with the elliptical Gaussian
 //!    ([`Gauss2dElliptic`], WLS): σₓ and σ_y against frame.
 //! 3. Each bead's focus, the plane where σₓ = σ_y, aligns the beads in z
@@ -20,6 +23,9 @@
 //!    an aggregate) are left out and the average made again; a Whittaker
 //!    smoother along z (about 40 nm wide). Each sample is then the fraction of an
 //!    emitter's photons in that pixel.
+//! 6. With two beads or more, each is localized with the spline of the
+//!    others (leave one out): its z RMSE beside its CRLB; with one, a
+//!    warning and the z CRLB its photons support.
 
 use smlm_core::{CameraRoi, FrameSource};
 use smlm_fit::{fit, AstigCalibration, DefocusCurve, FitStatus, Gauss2dElliptic, LmConfig, PsfModel, Roi, Wls};
@@ -902,6 +908,25 @@ fn find_beads(s: &Stack, big: usize) -> Vec<Bead> {
             }
             if is_max {
                 found.push((x, y));
+            }
+        }
+    }
+    if found.is_empty() && w.max(h) <= 64 {
+        // A crop (≤ 64 px) that one bead fills: the image's spread is the bead's own,
+        // not noise. Then the noise of the smoothed mean image from the
+        // eq. 9 variances (the Gaussian's noise gain 1/(4πσ²) in variance),
+        // above the image's least value: the brightest pixel, if clear of it.
+        let mut var = vec![0.0f32; n];
+        for k in 0..s.nf {
+            for (v, &e) in var.iter_mut().zip(&s.e2[k * n..(k + 1) * n]) {
+                *v += e / (s.nf * s.nf) as f32;
+            }
+        }
+        let sd = (smlm_core::stats::median_f32(&var) as f64 / (4.0 * std::f64::consts::PI * 1.5 * 1.5)).sqrt();
+        let low = sm.iter().copied().fold(f32::MAX, f32::min) as f64;
+        if let Some((i, &v)) = sm.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) {
+            if v as f64 > low + 10.0 * sd {
+                found.push((i % w, i / w));
             }
         }
     }
