@@ -565,7 +565,7 @@ pub struct LocalizeArgs {
     pub min_distance: Option<usize>,
     /// PSF full width at half maximum (nm) for the detection filter, the fit
     /// start and the ROI size, or `auto` (the default): measured on the
-    /// movie's isolated spots in its first frames (edge fits and
+    /// spots of the movie's first frames, isolated or fitted with their neighbours (edge fits and
     /// multi-emitter fits take the same width). A given width that disagrees
     /// with the measured one by more than 15 % is used, with a warning.
     #[arg(long, value_name = "NM|auto", default_value = "auto", value_parser = parse_fwhm)]

@@ -241,7 +241,7 @@ fn the_psf_width_is_measured_by_default() {
     let (text, recall, rec) = run("auto.csv", &[]);
     let fwhm = record_num(&rec, "measured_fwhm_nm");
     assert!((fwhm / 430.0 - 1.0).abs() < 0.03, "measured {fwhm} nm: {text}");
-    assert!(text.contains("PSF FWHM") && text.contains("isolated spots"), "{text}");
+    assert!(text.contains("PSF FWHM") && text.contains("spots in"), "{text}");
     assert!(record_num(&rec, "fwhm_nm") == fwhm, "the run uses what it measured");
     let (_, right, _) = run("given.csv", &["--psf-fwhm", "430"]);
     assert!(recall >= 0.99 * right, "recall {recall} vs {right} at the true width");

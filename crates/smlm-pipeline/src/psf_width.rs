@@ -85,7 +85,7 @@ impl ResolvedWidth {
         let mut l = format!("PSF FWHM {:.0} nm, {}", self.fwhm_nm(), self.source());
         if let (Some(m), false) = (self.measured, self.from_measurement) {
             l += &format!(
-                " (measured {:.0} nm on {} isolated spots)",
+                " (measured {:.0} nm on {} spots)",
                 m.sigma_px * self.cfg.pixel_size_nm * FWHM_PER_SIGMA,
                 m.spots
             );
@@ -96,7 +96,7 @@ impl ResolvedWidth {
     /// Where the width came from, for the run record and the summary line.
     pub fn source(&self) -> String {
         match (&self.measured, self.from_measurement) {
-            (Some(m), true) => format!("measured on {} isolated spots in {} frames", m.spots, m.frames),
+            (Some(m), true) => format!("measured on {} spots in {} frames", m.spots, m.frames),
             (_, false) => "given".into(),
             (None, true) => "the default (not measured)".into(),
         }
@@ -191,7 +191,7 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
         }
         if spots < MIN_ISOLATED_SPOTS {
             return Ok(Err(if widths.is_empty() {
-                format!("too few isolated spots ({spots} in {frames} frames, fewer than {MIN_ISOLATED_SPOTS})")
+                format!("too few spots ({spots} in {frames} frames, fewer than {MIN_ISOLATED_SPOTS}; isolated, or fitted with their neighbours)")
             } else {
                 unsettled(&widths, c.pixel_size_nm, spots)
             }));
@@ -217,7 +217,7 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
 fn unsettled(widths: &[f64], p: f64, spots: usize) -> String {
     if let ([w], true) = (widths, spots < MIN_ISOLATED_SPOTS) {
         return format!(
-            "too few isolated spots ({spots} at the {:.0} nm a first round found, fewer than {MIN_ISOLATED_SPOTS})",
+            "too few spots ({spots} at the {:.0} nm a first round found, fewer than {MIN_ISOLATED_SPOTS})",
             w * p * FWHM_PER_SIGMA
         );
     }
@@ -226,10 +226,10 @@ fn unsettled(widths: &[f64], p: f64, spots: usize) -> String {
         .map(|s| format!("{:.0}", s * p * FWHM_PER_SIGMA))
         .collect();
     format!(
-        "the width measured on isolated spots did not settle ({} nm, round by round{}): the frames look too crowded for it",
+        "the width measured on the spots did not settle ({} nm, round by round{}): the frames look too crowded for it",
         list.join(" → "),
         if spots < MIN_ISOLATED_SPOTS {
-            format!(", then {spots} isolated spots")
+            format!(", then {spots} spots")
         } else {
             String::new()
         }
@@ -393,7 +393,7 @@ pub fn resolve_psf_width<S: FrameSource + ?Sized>(
         (Ok(m), Some(g)) => {
             if (fwhm(m.sigma_px) - g).abs() > DISAGREES * g {
                 warnings.push(format!(
-                    "--psf-fwhm {g} nm disagrees with the PSF FWHM measured on the movie, {:.0} nm ({} isolated spots in {} frames): using the given {g} nm; `--psf-fwhm auto` (the default) uses the measured width",
+                    "--psf-fwhm {g} nm disagrees with the PSF FWHM measured on the movie, {:.0} nm ({} spots in {} frames): using the given {g} nm; `--psf-fwhm auto` (the default) uses the measured width",
                     fwhm(m.sigma_px),
                     m.spots,
                     m.frames
