@@ -162,6 +162,21 @@ pub struct PsfSamples {
     pub data: Vec<f32>,
 }
 
+impl PsfSamples {
+    /// The samples as the fitter's interpolated PSF.
+    fn spline3d(&self) -> Result<smlm_fit::Spline3d, PipelineError> {
+        let vol = smlm_fit::PsfVolume {
+            nx: self.nx,
+            ny: self.ny,
+            nz: self.nz,
+            z0_nm: self.z0_nm,
+            z_step_nm: self.z_step_nm,
+            data: self.data.clone(),
+        };
+        smlm_fit::Spline3d::from_volume(&vol).map_err(PipelineError::Config)
+    }
+}
+
 /// What a calibration found.
 #[derive(Debug, Clone)]
 pub struct BeadCalibration {
@@ -652,16 +667,8 @@ fn bead_z_errors(
     spline: &PsfSamples,
     weight: &[f64],
 ) -> Result<ModelZErrors, PipelineError> {
-    use smlm_fit::{Astig3d, Mle, PsfVolume, Spline3d};
-    let vol = PsfVolume {
-        nx: spline.nx,
-        ny: spline.ny,
-        nz: spline.nz,
-        z0_nm: spline.z0_nm,
-        z_step_nm: spline.z_step_nm,
-        data: spline.data.clone(),
-    };
-    let mut sp = Spline3d::from_volume(&vol).map_err(PipelineError::Config)?;
+    use smlm_fit::{Astig3d, Mle};
+    let mut sp = spline.spline3d()?;
     let mut am = Astig3d::from_calibration(astig);
     let (z0, z1) = astig.z_range_nm;
     let bin = 50.0;
@@ -669,34 +676,14 @@ fn bead_z_errors(
     let (mut sa, mut ss_, mut na) = (vec![0.0; nb], vec![0.0; nb], vec![0.0; nb]);
     let (mut qa, mut qs, mut n) = (0.0, 0.0, 0.0);
     let (mut qc, mut qf, mut nfoc) = (0.0, 0.0, 0.0);
-    let side = 2 * hs + 1;
-    let (mut d, mut wt, mut rn) = (
-        vec![0.0f32; side * side],
-        vec![0.0f32; side * side],
-        vec![0.0f32; side * side],
-    );
     let lm = LmConfig::default();
     for (b, &wb) in beads.iter().zip(weight).filter(|(b, _)| b.rejected.is_none()) {
-        let (c0, r0) = (b.x_px.floor() as usize - hs, b.y_px.floor() as usize - hs);
-        let (x, y) = (b.x_px - c0 as f64, b.y_px - r0 as f64);
-        for k in 0..s.nf {
-            let z = z_first + k as f64 * step - b.z_offset_nm;
-            if z < z0 || z > z1 {
-                continue;
-            }
-            s.window(k, c0, r0, side, cam, &mut d, &mut wt, &mut rn);
-            let roi = Roi {
-                width: side,
-                height: side,
-                data: &d,
-                weight: &wt,
-                rn_var_e2: &rn,
-            };
-            let (sa0, ss0) = (am.start(&roi, x, y), sp.start(&roi, x, y));
-            let oa = fit::<_, Mle, 5>(&mut am, &roi, sa0, &lm);
-            let os = fit::<_, Mle, 5>(&mut sp, &roi, ss0, &lm);
+        s.bead_planes(cam, b, hs, (z_first, step), (z0, z1), |z, roi, (x, y)| {
+            let (sa0, ss0) = (am.start(roi, x, y), sp.start(roi, x, y));
+            let oa = fit::<_, Mle, 5>(&mut am, roi, sa0, &lm);
+            let os = fit::<_, Mle, 5>(&mut sp, roi, ss0, &lm);
             if !(oa.converged() && os.converged()) {
-                continue;
+                return;
             }
             let (ea, es) = (oa.theta[4] - z, os.theta[4] - z);
             let i = (((z - z0) / bin) as usize).min(nb - 1);
@@ -711,7 +698,7 @@ fn bead_z_errors(
                 nfoc += wb;
             }
             n += wb;
-        }
+        });
     }
     let keep: Vec<usize> = (0..nb).filter(|&i| na[i] > 0.0).collect();
     let nf = n.max(1e-300);
@@ -738,50 +725,22 @@ fn localize_bead(
     step: f64,
     spline: &PsfSamples,
 ) -> Result<LeaveOneOut, PipelineError> {
-    use smlm_fit::{Mle, PsfVolume, Spline3d};
-    let vol = PsfVolume {
-        nx: spline.nx,
-        ny: spline.ny,
-        nz: spline.nz,
-        z0_nm: spline.z0_nm,
-        z_step_nm: spline.z_step_nm,
-        data: spline.data.clone(),
-    };
-    let mut sp = Spline3d::from_volume(&vol).map_err(PipelineError::Config)?;
+    use smlm_fit::Mle;
+    let mut sp = spline.spline3d()?;
     let (z0, z1) = (spline.z0_nm, spline.z0_nm + (spline.nz - 1) as f64 * spline.z_step_nm);
-    let side = 2 * hs + 1;
-    let (mut d, mut wt, mut rn) = (
-        vec![0.0f32; side * side],
-        vec![0.0f32; side * side],
-        vec![0.0f32; side * side],
-    );
     let lm = LmConfig::default();
-    let (c0, r0) = (b.x_px.floor() as usize - hs, b.y_px.floor() as usize - hs);
-    let (x, y) = (b.x_px - c0 as f64, b.y_px - r0 as f64);
     let (mut q, mut sum, mut qc, mut n) = (0.0, 0.0, 0.0, 0usize);
-    for k in 0..s.nf {
-        let z = z_first + k as f64 * step - b.z_offset_nm;
-        if z < z0 || z > z1 {
-            continue;
-        }
-        s.window(k, c0, r0, side, cam, &mut d, &mut wt, &mut rn);
-        let roi = Roi {
-            width: side,
-            height: side,
-            data: &d,
-            weight: &wt,
-            rn_var_e2: &rn,
-        };
-        let st = sp.start(&roi, x, y);
-        let o = fit::<_, Mle, 5>(&mut sp, &roi, st, &lm);
+    s.bead_planes(cam, b, hs, (z_first, step), (z0, z1), |z, roi, (x, y)| {
+        let st = sp.start(roi, x, y);
+        let o = fit::<_, Mle, 5>(&mut sp, roi, st, &lm);
         if !o.converged() || !o.crlb_var[4].is_finite() {
-            continue;
+            return;
         }
         q += (o.theta[4] - z).powi(2);
         sum += o.theta[4] - z;
         qc += o.crlb_var[4];
         n += 1;
-    }
+    });
     let nn = n.max(1) as f64;
     let bias = sum / nn;
     Ok(LeaveOneOut {
@@ -850,6 +809,43 @@ impl Stack {
                 wt[r * side + c] = 1.0 / self.e2[k * n + i];
                 rn[r * side + c] = cam.var_e2[i];
             }
+        }
+    }
+
+    /// Calls `f(z, roi, (x, y))` for each plane of bead `b` whose z (nm
+    /// from the bead's focus; plane k at `z_first + k·step`) lies in
+    /// [z0, z1]: its (2·hs + 1)² window, the bead at (x, y) px in it.
+    fn bead_planes(
+        &self,
+        cam: &CameraRoi,
+        b: &Bead,
+        hs: usize,
+        (z_first, step): (f64, f64),
+        (z0, z1): (f64, f64),
+        mut f: impl FnMut(f64, &Roi, (f64, f64)),
+    ) {
+        let side = 2 * hs + 1;
+        let (mut d, mut wt, mut rn) = (
+            vec![0.0f32; side * side],
+            vec![0.0f32; side * side],
+            vec![0.0f32; side * side],
+        );
+        let (c0, r0) = (b.x_px.floor() as usize - hs, b.y_px.floor() as usize - hs);
+        let xy = (b.x_px - c0 as f64, b.y_px - r0 as f64);
+        for k in 0..self.nf {
+            let z = z_first + k as f64 * step - b.z_offset_nm;
+            if z < z0 || z > z1 {
+                continue;
+            }
+            self.window(k, c0, r0, side, cam, &mut d, &mut wt, &mut rn);
+            let roi = Roi {
+                width: side,
+                height: side,
+                data: &d,
+                weight: &wt,
+                rn_var_e2: &rn,
+            };
+            f(z, &roi, xy);
         }
     }
 
