@@ -26,6 +26,28 @@ pub fn percentile_f32(v: &[f32], p: f64) -> f32 {
     v_lo * (1.0 - t) + v_hi * t
 }
 
+/// Median of `v` by selection (the upper middle of an even count; NaN if
+/// empty), reordering `v`.
+pub fn median_in_place(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let k = v.len() / 2;
+    *v.select_nth_unstable_by(k, f64::total_cmp).1
+}
+
+/// The reduced χ² above which a fit fits worse than its peers `red`: the
+/// median plus 3 robust standard deviations (1.4826 MAD), the MAD at least
+/// 5 % of the median (peers that agree too well leave room for noise).
+/// NaN if `red` is empty.
+pub fn poor_fit_cut(red: &[f64]) -> f64 {
+    let mut v = red.to_vec();
+    let med = median_in_place(&mut v);
+    v.iter_mut().for_each(|r| *r = (*r - med).abs());
+    let mad = median_in_place(&mut v);
+    med + 3.0 * 1.4826 * mad.max(0.05 * med)
+}
+
 /// Mean and sample standard deviation.
 pub fn mean_sd(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
@@ -165,7 +187,19 @@ impl LogHistogram {
 
 #[cfg(test)]
 mod log_histogram_tests {
-    use super::LogHistogram;
+    use super::{median_in_place, poor_fit_cut, LogHistogram};
+
+    #[test]
+    fn poor_fit_cut_is_median_plus_three_robust_sd() {
+        // Median 1.0, MAD 0.1: cut 1 + 3·1.4826·0.1.
+        let red = [0.9, 1.0, 1.1, 0.95, 1.05, 1.0, 0.8, 1.2, 5.0];
+        let mad = median_in_place(&mut red.map(|r| (r - 1.0f64).abs()));
+        assert!((mad - 0.1).abs() < 1e-12);
+        assert!((poor_fit_cut(&red) - (1.0 + 3.0 * 1.4826 * 0.1)).abs() < 1e-12);
+        // Peers that agree exactly: the MAD floor of 5 % of the median.
+        assert!((poor_fit_cut(&[2.0; 5]) - (2.0 + 3.0 * 1.4826 * 0.1)).abs() < 1e-12);
+        assert!(poor_fit_cut(&[]).is_nan() && median_in_place(&mut []).is_nan());
+    }
 
     #[test]
     fn median_within_a_fraction_of_a_bin() {

@@ -46,6 +46,6 @@ pub use gauss2d_plane::Gauss2dPlane;
 pub use lm::{crlb, fisher, fit, fit_within, FitOutput, FitStatus, LmConfig, PositionBox};
 pub use model::{NormalEq, PsfModel, Roi};
 pub use multi::MultiGauss2d;
-pub use multi_sigma::MultiGauss2dSigma;
+pub use multi_sigma::{fit_free_width, FreeWidthFit, MultiGauss2dSigma};
 pub use spline::{PsfVolume, Spline3d, SplineLanes, SplinePsf};
 pub use two_color::TwoColor;

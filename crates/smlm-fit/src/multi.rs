@@ -71,6 +71,26 @@ pub fn start_values(roi: &Roi, sigma_px: f64, pos: &[(f64, f64)], out: &mut [f64
     }
 }
 
+/// Clamps emitters (x, y, N per emitter in `t`) as [`crate::Gauss2d`]
+/// does: positions within a pixel beyond the ROI, photons ≥ [`MIN_PHOTONS`].
+pub(crate) fn constrain_emitters(t: &mut [f64], roi: &Roi) {
+    let (w, h) = (roi.width as f64, roi.height as f64);
+    for e in t.chunks_exact_mut(3) {
+        e[0] = e[0].clamp(-1.0, w + 1.0);
+        e[1] = e[1].clamp(-1.0, h + 1.0);
+        e[2] = e[2].max(MIN_PHOTONS);
+    }
+}
+
+/// Whether any emitter (x, y, N per emitter in `t`) of a `w`×`h` ROI has its
+/// photons at their floor or its position on its clamp.
+pub(crate) fn emitter_at_bound(t: &[f64], w: usize, h: usize) -> bool {
+    let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
+    let clamped = |v: f64, n: usize| near(v, -1.0) || near(v, n as f64 + 1.0);
+    t.chunks_exact(3)
+        .any(|e| e[2] <= MIN_PHOTONS * (1.0 + 1e-9) || clamped(e[0], w) || clamped(e[1], h))
+}
+
 /// k = (P − 1)/3 integrated Gaussians of width `sigma_px` on one background.
 #[derive(Debug, Clone)]
 pub struct MultiGauss2d<const P: usize> {
@@ -144,21 +164,13 @@ impl<const P: usize> PsfModel<P> for MultiGauss2d<P> {
     /// As [`crate::Gauss2d`]: positions within a pixel beyond the ROI,
     /// photons ≥ [`MIN_PHOTONS`], b ≥ 0.
     fn constrain(&self, t: &mut [f64; P], roi: &Roi) {
-        let (w, h) = (roi.width as f64, roi.height as f64);
-        for j in 0..Self::K {
-            t[3 * j] = t[3 * j].clamp(-1.0, w + 1.0);
-            t[3 * j + 1] = t[3 * j + 1].clamp(-1.0, h + 1.0);
-            t[3 * j + 2] = t[3 * j + 2].max(MIN_PHOTONS);
-        }
+        constrain_emitters(&mut t[..3 * Self::K], roi);
         t[P - 1] = t[P - 1].max(0.0);
     }
 
     /// Any emitter's photons at their floor or its position on its clamp.
     fn at_bound(&self, t: &[f64; P], w: usize, h: usize) -> bool {
-        let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
-        let clamped = |v: f64, n: usize| near(v, -1.0) || near(v, n as f64 + 1.0);
-        (0..Self::K)
-            .any(|j| t[3 * j + 2] <= MIN_PHOTONS * (1.0 + 1e-9) || clamped(t[3 * j], w) || clamped(t[3 * j + 1], h))
+        emitter_at_bound(&t[..3 * Self::K], w, h)
     }
 
     /// The normal equations with each emitter's Jacobian confined to its

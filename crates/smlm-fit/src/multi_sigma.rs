@@ -11,9 +11,11 @@
 //! width. As a measurement over many fits, that trade only widens the
 //! spread above the peak that the estimator takes.
 
-use crate::gauss2d::{sigma_range_px, Axes, Width, MIN_PHOTONS};
+use crate::gauss2d::{sigma_range_px, Axes, Width};
+use crate::lm::{fit_within, FitStatus, LmConfig, PositionBox};
 use crate::model::{PsfModel, Roi};
-use crate::multi::{start_values, MAX_EMITTERS};
+use crate::multi::{constrain_emitters, emitter_at_bound, start_values, MAX_EMITTERS};
+use crate::Estimator;
 
 /// Parameters of `k` emitters with a shared free σ: 3k + 2.
 pub const fn params(k: usize) -> usize {
@@ -93,12 +95,7 @@ impl<const P: usize> PsfModel<P> for MultiGauss2dSigma<P> {
 
     /// As [`crate::MultiGauss2d`], σ within the single Gaussian's range.
     fn constrain(&self, t: &mut [f64; P], roi: &Roi) {
-        let (w, h) = (roi.width as f64, roi.height as f64);
-        for j in 0..Self::K {
-            t[3 * j] = t[3 * j].clamp(-1.0, w + 1.0);
-            t[3 * j + 1] = t[3 * j + 1].clamp(-1.0, h + 1.0);
-            t[3 * j + 2] = t[3 * j + 2].max(MIN_PHOTONS);
-        }
+        constrain_emitters(&mut t[..3 * Self::K], roi);
         let (s0, s1) = sigma_range_px(roi.width, roi.height);
         t[Self::SIGMA] = t[Self::SIGMA].clamp(s0, s1);
         t[P - 1] = t[P - 1].max(0.0);
@@ -108,12 +105,8 @@ impl<const P: usize> PsfModel<P> for MultiGauss2dSigma<P> {
     /// floor or its position on its clamp.
     fn at_bound(&self, t: &[f64; P], w: usize, h: usize) -> bool {
         let near = |v: f64, b: f64| (v - b).abs() <= 1e-6 * b.abs().max(1.0);
-        let clamped = |v: f64, n: usize| near(v, -1.0) || near(v, n as f64 + 1.0);
         let (s0, s1) = sigma_range_px(w, h);
-        near(t[Self::SIGMA], s0)
-            || near(t[Self::SIGMA], s1)
-            || (0..Self::K)
-                .any(|j| t[3 * j + 2] <= MIN_PHOTONS * (1.0 + 1e-9) || clamped(t[3 * j], w) || clamped(t[3 * j + 1], h))
+        near(t[Self::SIGMA], s0) || near(t[Self::SIGMA], s1) || emitter_at_bound(&t[..3 * Self::K], w, h)
     }
 
     fn eval<F: FnMut(usize, f64, &[f64; P])>(&mut self, t: &[f64; P], w: usize, h: usize, mut visit: F) {
@@ -143,6 +136,64 @@ impl<const P: usize> PsfModel<P> for MultiGauss2dSigma<P> {
             }
         }
     }
+}
+
+/// A fit of emitters with their width free ([`fit_free_width`]).
+#[derive(Debug, Clone, Copy)]
+pub struct FreeWidthFit {
+    /// The fitted σ (px).
+    pub sigma_px: f64,
+    /// Final cost (χ² for WLS, deviance for MLE) and degrees of freedom.
+    pub cost: f64,
+    pub dof: usize,
+    pub status: FitStatus,
+}
+
+/// Fits k = (`start.len()` − 1)/3 emitters (x, y, N each, then b, as
+/// [`crate::MultiGauss2d`] orders them) with one free width from
+/// `sigma0_px`, the first emitter's position to converge in `bounds`;
+/// None unless 1 ≤ k ≤ [`MAX_EMITTERS`] and `start` holds 3k + 1 values.
+pub fn fit_free_width<E: Estimator>(
+    roi: &Roi,
+    start: &[f64],
+    sigma0_px: f64,
+    lm: &LmConfig,
+    bounds: PositionBox,
+) -> Option<FreeWidthFit> {
+    fn one<E: Estimator, const P: usize>(
+        roi: &Roi,
+        start: &[f64],
+        sigma0_px: f64,
+        lm: &LmConfig,
+        bounds: PositionBox,
+    ) -> FreeWidthFit {
+        let mut m = MultiGauss2dSigma::<P>::new(sigma0_px);
+        let mut s = [0.0; P];
+        s[..P - 2].copy_from_slice(&start[..P - 2]);
+        s[P - 2] = sigma0_px;
+        s[P - 1] = start[P - 2];
+        let o = fit_within::<_, E, P>(&mut m, roi, s, lm, bounds);
+        FreeWidthFit {
+            sigma_px: o.theta[P - 2],
+            cost: o.cost,
+            dof: o.dof,
+            status: o.status,
+        }
+    }
+    if start.len() % 3 != 1 {
+        return None;
+    }
+    Some(match start.len() / 3 {
+        1 => one::<E, 5>(roi, start, sigma0_px, lm, bounds),
+        2 => one::<E, 8>(roi, start, sigma0_px, lm, bounds),
+        3 => one::<E, 11>(roi, start, sigma0_px, lm, bounds),
+        4 => one::<E, 14>(roi, start, sigma0_px, lm, bounds),
+        5 => one::<E, 17>(roi, start, sigma0_px, lm, bounds),
+        6 => one::<E, 20>(roi, start, sigma0_px, lm, bounds),
+        7 => one::<E, 23>(roi, start, sigma0_px, lm, bounds),
+        8 => one::<E, 26>(roi, start, sigma0_px, lm, bounds),
+        _ => return None,
+    })
 }
 
 #[cfg(test)]
@@ -215,6 +266,16 @@ mod tests {
         let out = fit::<_, Wls, 8>(&mut m, &roi, start, &LmConfig::default());
         assert!(out.converged(), "{:?}", out.status);
         assert!((out.theta[6] - s).abs() < 1e-3, "σ {}", out.theta[6]);
+        // The same through fit_free_width, from MultiGauss2d's θ layout.
+        let mut t = [0.0; 7];
+        crate::multi::start_values(&roi, 1.6, &[(6.0, 7.0), (9.5, 7.5)], &mut t);
+        let f = fit_free_width::<Wls>(&roi, &t, 1.6, &LmConfig::default(), PositionBox::roi(w, h)).unwrap();
+        assert!(
+            f.status == FitStatus::Converged && (f.sigma_px - s).abs() < 1e-3,
+            "{f:?}"
+        );
+        assert_eq!(f.dof, w * h - 8);
+        assert!(fit_free_width::<Wls>(&roi, &t[..6], 1.6, &LmConfig::default(), PositionBox::roi(w, h)).is_none());
         let mut one = Gauss2d::new(1.6);
         let st = one.start(&roi, 7.7, 7.3);
         let single = fit::<_, Wls, 5>(&mut one, &roi, st, &LmConfig::default());

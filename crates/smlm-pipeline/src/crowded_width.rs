@@ -9,7 +9,8 @@
 //! their mean, as it does for isolated spots.
 
 use smlm_core::{CameraRoi, LocStatus, Localization};
-use smlm_fit::{fit_within, FitStatus, LmConfig, MultiGauss2dSigma, PositionBox, Roi, Wls};
+use smlm_fit::multi::start_values;
+use smlm_fit::{fit_free_width, FitStatus, LmConfig, PositionBox, Roi, Wls};
 
 use crate::localize::LocalizeConfig;
 
@@ -95,11 +96,8 @@ pub fn joint_sigmas(
     if fits.is_empty() {
         return Vec::new();
     }
-    let mut red: Vec<f64> = fits.iter().map(|f| f.1).collect();
-    let med = median(&mut red);
-    let mut dev: Vec<f64> = fits.iter().map(|f| (f.1 - med).abs()).collect();
-    let mad = median(&mut dev);
-    let cut = med + 3.0 * 1.4826 * mad.max(0.05 * med);
+    let red: Vec<f64> = fits.iter().map(|f| f.1).collect();
+    let cut = smlm_core::stats::poor_fit_cut(&red);
     fits.into_iter().filter(|f| f.1 <= cut).map(|f| f.0).collect()
 }
 
@@ -129,33 +127,16 @@ fn window<'a>(f: &CorrectedFrame, x0: usize, y0: usize, side: usize, s: &'a mut 
 /// which must converge inside the window's centre pixel ± 1 px), None if it
 /// does not converge there or a parameter ends on its bound.
 fn fit_window(roi: &Roi, pos: &[(f64, f64)], s0: f64) -> Option<(f64, f64)> {
-    fn one<const P: usize>(roi: &Roi, pos: &[(f64, f64)], s0: f64) -> Option<(f64, f64)> {
-        let mut m = MultiGauss2dSigma::<P>::new(s0);
-        let start = m.start_at(roi, pos);
-        let c = (roi.width / 2) as f64;
-        let bounds = PositionBox {
-            x0: c - 1.0,
-            x1: c + 2.0,
-            y0: c - 1.0,
-            y1: c + 2.0,
-        };
-        let out = fit_within::<_, Wls, P>(&mut m, roi, start, &LmConfig::default(), bounds);
-        (out.status == FitStatus::Converged && out.dof > 0)
-            .then(|| (out.theta[MultiGauss2dSigma::<P>::SIGMA], out.cost / out.dof as f64))
-    }
-    match pos.len() {
-        1 => one::<5>(roi, pos, s0),
-        2 => one::<8>(roi, pos, s0),
-        3 => one::<11>(roi, pos, s0),
-        4 => one::<14>(roi, pos, s0),
-        5 => one::<17>(roi, pos, s0),
-        6 => one::<20>(roi, pos, s0),
-        7 => one::<23>(roi, pos, s0),
-        _ => one::<26>(roi, pos, s0),
-    }
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    let m = v.len() / 2;
-    *v.select_nth_unstable_by(m, |a, b| a.total_cmp(b)).1
+    let mut start = [0.0; 3 * smlm_fit::multi::MAX_EMITTERS + 1];
+    let start = &mut start[..3 * pos.len() + 1];
+    start_values(roi, s0, pos, start);
+    let c = (roi.width / 2) as f64;
+    let bounds = PositionBox {
+        x0: c - 1.0,
+        x1: c + 2.0,
+        y0: c - 1.0,
+        y1: c + 2.0,
+    };
+    let f = fit_free_width::<Wls>(roi, start, s0, &LmConfig::default(), bounds)?;
+    (f.status == FitStatus::Converged && f.dof > 0).then(|| (f.sigma_px, f.cost / f.dof as f64))
 }

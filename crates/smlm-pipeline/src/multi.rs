@@ -43,9 +43,7 @@ use smlm_core::{LocStatus, Localization};
 use smlm_detect::{Candidate, DetectConfig, DetectInput, Detector};
 use smlm_fit::gauss2d::{MAX_SIDE, MIN_PHOTONS};
 use smlm_fit::multi::{start_values, MAX_EMITTERS};
-use smlm_fit::{
-    fit_within, Estimator, FitOutput, FitStatus, LmConfig, MultiGauss2d, MultiGauss2dSigma, PositionBox, Roi,
-};
+use smlm_fit::{fit_within, Estimator, FitOutput, FitStatus, LmConfig, MultiGauss2d, PositionBox, Roi};
 
 /// The χ² distribution's 99.9 % quantile at 3 degrees of freedom.
 pub const CHI2_3DOF_999: f64 = 16.266;
@@ -253,24 +251,6 @@ fn joint_fit<E: Estimator, const P: usize>(
     j.var[..P].copy_from_slice(&o.var);
     j.crlb[..P].copy_from_slice(&o.crlb_var);
     j
-}
-
-/// The cost of the k = (P − 2)/3 emitters at `start` (3k values, then b)
-/// fitted with their width free from `sigma`, None if that fit fails.
-fn free_width_cost<E: Estimator, const P: usize>(
-    sigma: f64,
-    roi: &Roi,
-    start: &[f64],
-    lm: &LmConfig,
-    b: PositionBox,
-) -> Option<f64> {
-    let mut m = MultiGauss2dSigma::<P>::new(sigma);
-    let mut s = [0.0; P];
-    s[..P - 2].copy_from_slice(&start[..P - 2]);
-    s[P - 2] = sigma;
-    s[P - 1] = start[P - 2];
-    let o: FitOutput<P> = fit_within::<_, E, P>(&mut m, roi, s, lm, b);
-    matches!(o.status, FitStatus::Converged | FitStatus::AtBound).then_some(o.cost)
 }
 
 fn render<const P: usize>(sigma: f64, theta: &[f64], w: usize, h: usize, out: &mut [f64]) {
@@ -608,41 +588,31 @@ impl MultiFitter {
         }
     }
 
-    fn fit<E: Estimator>(&self, ems: &Emitters, b: f64, lm: &LmConfig, pb: PositionBox) -> Joint {
-        let roi = self.roi();
-        let k = ems.len();
+    /// θ of `ems` on background `b`: x, y, N per emitter, then b (3k + 1 used).
+    fn theta_of(ems: &Emitters, b: f64) -> [f64; 3 * MAX_EMITTERS + 1] {
         let mut s = [0.0; 3 * MAX_EMITTERS + 1];
         for (j, &((x, y, n), _)) in ems.iter().enumerate() {
             (s[3 * j], s[3 * j + 1], s[3 * j + 2]) = (x, y, n);
         }
-        s[3 * k] = b;
-        with_p!(k, P => joint_fit::<E, P>(self.sigma_px, &roi, &s, lm, pb))
+        s[3 * ems.len()] = b;
+        s
     }
 
-    /// The cost of `ems` (at most [`MAX_EMITTERS`] − 1) with their width
-    /// free: what an added emitter must beat as well as the fixed-width
-    /// fit, so that it explains light and not a width error (a PSF wider
-    /// than the run's σ looks like a ring of extra emitters). None if that
-    /// fit fails (the fixed-width test alone then decides).
+    fn fit<E: Estimator>(&self, ems: &Emitters, b: f64, lm: &LmConfig, pb: PositionBox) -> Joint {
+        let s = Self::theta_of(ems, b);
+        with_p!(ems.len(), P => joint_fit::<E, P>(self.sigma_px, &self.roi(), &s, lm, pb))
+    }
+
+    /// The cost of `ems` with their width free: what an added emitter must
+    /// beat as well as the fixed-width fit, so that it explains light and
+    /// not a width error (a PSF wider than the run's σ looks like a ring of
+    /// extra emitters). None if that fit fails (the fixed-width test alone
+    /// then decides).
     fn free_width_cost<E: Estimator>(&self, ems: &Emitters, b: f64, lm: &LmConfig, pb: PositionBox) -> Option<f64> {
-        let roi = self.roi();
-        let k = ems.len();
-        let mut s = [0.0; 3 * MAX_EMITTERS + 1];
-        for (j, &((x, y, n), _)) in ems.iter().enumerate() {
-            (s[3 * j], s[3 * j + 1], s[3 * j + 2]) = (x, y, n);
-        }
-        s[3 * k] = b;
-        let sg = self.sigma_px;
-        match k {
-            1 => free_width_cost::<E, 5>(sg, &roi, &s, lm, pb),
-            2 => free_width_cost::<E, 8>(sg, &roi, &s, lm, pb),
-            3 => free_width_cost::<E, 11>(sg, &roi, &s, lm, pb),
-            4 => free_width_cost::<E, 14>(sg, &roi, &s, lm, pb),
-            5 => free_width_cost::<E, 17>(sg, &roi, &s, lm, pb),
-            6 => free_width_cost::<E, 20>(sg, &roi, &s, lm, pb),
-            7 => free_width_cost::<E, 23>(sg, &roi, &s, lm, pb),
-            _ => None,
-        }
+        let s = Self::theta_of(ems, b);
+        smlm_fit::fit_free_width::<E>(&self.roi(), &s[..3 * ems.len() + 1], self.sigma_px, lm, pb)
+            .filter(|f| matches!(f.status, FitStatus::Converged | FitStatus::AtBound))
+            .map(|f| f.cost)
     }
 
     /// The emitter of `f` that makes it untrustworthy: photons at their

@@ -270,15 +270,8 @@ fn isolated<'a>(
                 == 1
         })
         .collect();
-    let mut red: Vec<f64> = lonely.iter().map(|l| l.chi2 / l.dof as f64).collect();
-    let (med, mad) = if red.is_empty() {
-        (0.0, 0.0)
-    } else {
-        let m = median(&mut red);
-        let mut dev: Vec<f64> = red.iter().map(|r| (r - m).abs()).collect();
-        (m, median(&mut dev))
-    };
-    let cut = med + 3.0 * 1.4826 * mad.max(0.05 * med);
+    let red: Vec<f64> = lonely.iter().map(|l| l.chi2 / l.dof as f64).collect();
+    let cut = smlm_core::stats::poor_fit_cut(&red);
     lonely.into_iter().filter(move |l| l.chi2 / l.dof as f64 <= cut)
 }
 
@@ -331,11 +324,6 @@ fn peak_of(v: &mut [f64]) -> (f64, usize) {
         m = next;
     }
     (m, n)
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    let m = v.len() / 2;
-    *v.select_nth_unstable_by(m, |a, b| a.total_cmp(b)).1
 }
 
 /// How a run chooses its PSF width: the options that bear on it.

@@ -22,6 +22,7 @@
 //!
 //! The result is zero at the table's first frame, as RCC's.
 
+use smlm_core::stats::median_in_place;
 use smlm_core::Localization;
 
 use crate::drift::Drift;
@@ -297,7 +298,7 @@ pub fn estimate_fiducials(locs: &[Localization], spec: &FiducialSpec) -> Result<
         for (f, m) in med.iter_mut().enumerate() {
             let mut xs: Vec<f64> = own.iter().map(|o| o[f].0).collect();
             let mut ys: Vec<f64> = own.iter().map(|o| o[f].1).collect();
-            *m = (median(&mut xs), median(&mut ys));
+            *m = (median_in_place(&mut xs), median_in_place(&mut ys));
         }
         for k in 0..n_fid {
             let ss: f64 = (0..frames)
@@ -309,7 +310,7 @@ pub fn estimate_fiducials(locs: &[Localization], spec: &FiducialSpec) -> Result<
     }
     if n_fid >= 3 {
         let mut d = departure.clone();
-        let typical = median(&mut d);
+        let typical = median_in_place(&mut d);
         for k in 0..n_fid {
             used[k] = departure[k] <= (3.0 * typical).max(6.0 * noise[k]);
         }
@@ -405,15 +406,7 @@ fn jitter_nm(s: &[(usize, f64, f64)]) -> f64 {
         return f64::NAN;
     }
     // MAD of a difference of two N(0, σ²): 0.6745·√2·σ.
-    median(&mut d) / (0.674_5 * std::f64::consts::SQRT_2)
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let k = v.len() / 2;
-    *v.select_nth_unstable_by(k, f64::total_cmp).1
+    median_in_place(&mut d) / (0.674_5 * std::f64::consts::SQRT_2)
 }
 
 /// Per frame (Σw·dx, Σw·dy, Σw) → the drift of every frame: a weighted
