@@ -1,11 +1,13 @@
 //! The PSF's width measured on the movie itself (`--psf-fwhm auto`): a real
 //! PSF is never the one a user types, and a detection filter or fit start
 //! far from it loses spots (detection at half the width finds ~30 % of
-//! them). The width is the median σ of free-σ fits of **isolated** spots —
-//! trusted fits of full ROIs with no other candidate near enough for its
-//! light to reach the ROI, and a χ² like their peers' — in the frames
-//! [`edge_sigma_frames`] names (so a `--follow` run measures on the same
-//! frames as a run on the finished file). Detection and the fits are run
+//! them). The width is the peak of the σ of free-σ fits of **isolated**
+//! spots — trusted fits of full ROIs with no other candidate near enough for
+//! its light to reach the ROI, and a χ² like their peers' — and of spots
+//! with neighbours fitted together with them, σ shared
+//! ([`crate::crowded_width`]), in the frames [`edge_sigma_frames`] names
+//! (so a `--follow` run measures on the same frames as a run on the
+//! finished file). Detection and the fits are run
 //! again at the width found until it no longer moves: a filter of the wrong
 //! width finds and fits other spots than one of the right width.
 
@@ -14,13 +16,13 @@ use smlm_core::{CameraRoi, FrameSource, LocStatus, Localization};
 use crate::crowded_width::{joint_sigmas, CorrectedFrame, Windows};
 use crate::localize::{edge_sigma_frames, edge_sigma_px, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError};
 
-/// At least this many isolated spots make a measurement (fewer: the given
+/// At least this many spots make a measurement (fewer: the given
 /// or the default width is used, with a warning).
-pub const MIN_ISOLATED_SPOTS: usize = 20;
-/// A first round with fewer spots than [`MIN_ISOLATED_SPOTS`] but at least
+pub const MIN_SPOTS: usize = 20;
+/// A first round with fewer spots than [`MIN_SPOTS`] but at least
 /// this many moves the width for a second round (no measurement yet).
 const MIN_TO_MOVE: usize = 5;
-/// A round stops reading frames once this many isolated spots are in: the
+/// A round stops reading frames once this many spots are in: the
 /// median σ then scatters by ~0.5 % (σ of one fit ~6 % at 1 000 photons).
 const ENOUGH_SPOTS: usize = 300;
 /// The width has settled when a round moves it by less than this (relative).
@@ -37,9 +39,9 @@ pub const FWHM_PER_SIGMA: f64 = 2.354_820_045;
 /// The PSF's width measured on a movie.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WidthMeasurement {
-    /// Median σ (px) of the isolated spots' fits.
+    /// The peak σ (px) of the spots' fits ([`peak_of`]).
     pub sigma_px: f64,
-    /// How many isolated spots it is the median of.
+    /// How many spots' σ the peak rests on.
     pub spots: usize,
     /// How many frames those were found in (the last round's).
     pub frames: usize,
@@ -52,12 +54,12 @@ pub struct WidthMeasurement {
 pub struct ResolvedWidth {
     /// The run's settings at that width (ROI half size too, where it is not given).
     pub cfg: LocalizeConfig,
-    /// The measurement (None: too few isolated spots, or not measured).
+    /// The measurement (None: too few spots, or not measured).
     pub measured: Option<WidthMeasurement>,
     /// Whether the run uses the measured width (`auto`), else the given one.
     pub from_measurement: bool,
     /// σ (px) of fits of spots the frame edge cuts: the measured width, else
-    /// (too few isolated spots) the median σ of every trusted full-ROI fit
+    /// (too few spots) the median σ of every trusted full-ROI fit
     /// ([`edge_sigma_px`]); None: edge fits keep σ free (too few of those,
     /// or a model that fits its own width there).
     pub edge_sigma_px: Option<f64>,
@@ -121,7 +123,7 @@ pub fn at_sigma(cfg: &LocalizeConfig, sigma_px: f64, roi_given: bool) -> Localiz
 /// width. 2-D Gaussian fits on a constant background, one emitter per ROI,
 /// whatever the run's own model (a 3-D PSF's width comes from its file).
 /// `Ok(Err(why))`: no width could be measured, and why (for the warning):
-/// too few isolated spots, or a width that would not settle (in frames so
+/// too few spots, or a width that would not settle (in frames so
 /// crowded that most spots that look isolated are two emitters, each
 /// round's wider filter merges more of them).
 pub fn measure_psf_width<S: FrameSource + ?Sized>(
@@ -184,14 +186,14 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
         // Too few to measure on, but enough to move a first guess far off
         // the PSF (a narrow filter finds few of its wide spots): try again
         // at their width.
-        if round == 1 && (MIN_TO_MOVE..MIN_ISOLATED_SPOTS).contains(&spots) {
+        if round == 1 && (MIN_TO_MOVE..MIN_SPOTS).contains(&spots) {
             widths.push(s);
             c = at_sigma(&c, s, roi_given);
             continue;
         }
-        if spots < MIN_ISOLATED_SPOTS {
+        if spots < MIN_SPOTS {
             return Ok(Err(if widths.is_empty() {
-                format!("too few spots ({spots} in {frames} frames, fewer than {MIN_ISOLATED_SPOTS}; isolated, or fitted with their neighbours)")
+                format!("too few spots ({spots} in {frames} frames, fewer than {MIN_SPOTS}; isolated, or fitted with their neighbours)")
             } else {
                 unsettled(&widths, c.pixel_size_nm, spots)
             }));
@@ -215,9 +217,9 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
 
 /// Why a measurement whose rounds gave `widths` (σ px) is not a width.
 fn unsettled(widths: &[f64], p: f64, spots: usize) -> String {
-    if let ([w], true) = (widths, spots < MIN_ISOLATED_SPOTS) {
+    if let ([w], true) = (widths, spots < MIN_SPOTS) {
         return format!(
-            "too few spots ({spots} at the {:.0} nm a first round found, fewer than {MIN_ISOLATED_SPOTS})",
+            "too few spots ({spots} at the {:.0} nm a first round found, fewer than {MIN_SPOTS})",
             w * p * FWHM_PER_SIGMA
         );
     }
@@ -228,7 +230,7 @@ fn unsettled(widths: &[f64], p: f64, spots: usize) -> String {
     format!(
         "the width measured on the spots did not settle ({} nm, round by round{}): the frames look too crowded for it",
         list.join(" → "),
-        if spots < MIN_ISOLATED_SPOTS {
+        if spots < MIN_SPOTS {
             format!(", then {spots} spots")
         } else {
             String::new()
@@ -281,7 +283,7 @@ fn isolated<'a>(
 /// emitters fitted as one (20–60 % at 1–2 σ apart).
 const PEAK_WINDOW: f64 = 0.12;
 
-/// The width as the peak of the isolated spots' σ (px) and how many spots
+/// The width as the peak of the spots' σ (px) and how many spots
 /// it rests on. In crowded frames many spots that look isolated are two
 /// emitters closer than 2σ (one maximum, one candidate; their fit is wide
 /// and fits as well as a single's): the median drifts up with them (+28 %
