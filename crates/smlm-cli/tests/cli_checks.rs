@@ -106,6 +106,42 @@ fn run_checks_flag_maps_that_overstate_the_noise_2d_and_3d() {
     check_pair(t3.path(), &sim, &["--psf", p(&psf)], 10.0);
 }
 
+/// A background that changes from frame to frame (uniform 10–100 e⁻, drawn
+/// per frame: a flickering source) is the sample's, not the camera's noise:
+/// matched maps still give a noise ratio of 1 (its standard error on ~10⁵
+/// pixel-pairs is < 1 %; was 14.9 with the pairs' level change counted as
+/// noise) and no warning.
+#[test]
+fn a_background_that_changes_between_frames_is_not_camera_noise() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("s");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "96x96",
+            "--frames",
+            "70",
+            "--background",
+            "10:100",
+            "--seed",
+            "24",
+        ],
+    );
+    let out = t.path().join("l.csv");
+    let text = ok(&[
+        "localize",
+        p(&sim.join("movie.tif")),
+        "--camera",
+        p(&sim.join("camera")),
+        "--out",
+        p(&out),
+    ]);
+    let noise = record_num(&out.with_extension("yaml"), "background_noise_ratio");
+    assert!((noise - 1.0).abs() < 0.05, "noise ratio {noise}: {text}");
+    assert!(warnings(&text).is_empty(), "{text}");
+}
+
 #[test]
 fn run_checks_of_a_split_view() {
     let t = tempfile::tempdir().unwrap();

@@ -6,8 +6,8 @@
 //!   describe the spots;
 //! - the ratio of the observed temporal variance of background-only pixels
 //!   to the model's σ²_RN + d (e⁻²), from differences of consecutive frames
-//!   (slow changes of the background cancel): ~1 when the maps are this
-//!   camera's.
+//!   less their mean difference (slow changes of the background and its
+//!   frame-to-frame level cancel): ~1 when the maps are this camera's.
 
 use smlm_core::stats::LogHistogram;
 use smlm_core::{CameraRoi, FrameSource};
@@ -33,7 +33,7 @@ const MIN_SAMPLES: u64 = 1000;
 /// The observed background noise against the camera model's.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NoiseCheck {
-    /// Σ ½(d₁ − d₂)² / Σ (σ²_RN + max(½(d₁ + d₂), 0)) over background pixels
+    /// Σ ½(d₁ − d₂ − Δ)² (Δ: the pair's mean difference) / Σ (σ²_RN + max(½(d₁ + d₂), 0)) over background pixels
     /// of consecutive frames (both e⁻²).
     pub ratio: f64,
     /// Pixel-pairs summed.
@@ -128,13 +128,27 @@ pub fn noise_ratio<S: FrameSource + ?Sized>(
         }
         pairs += 1;
         let sat = cam.saturation_adu;
-        for p in 0..np {
+        let background = |p: usize| {
             let (r1, r2) = (raw[0][p], raw[1][p]);
-            if busy[p] || cam.blemish[p] || !(r1.is_finite() && r2.is_finite()) || r1 >= sat || r2 >= sat {
-                continue;
-            }
+            !(busy[p] || cam.blemish[p] || !(r1.is_finite() && r2.is_finite()) || r1 >= sat || r2 >= sat)
+        };
+        // The background's own change between the two frames (a light
+        // source that flickers, bleaching) is not the camera's noise: the
+        // differences' mean is taken out (1 degree of freedom of thousands
+        // of pixels). Not a trend in the level: the level of one pixel is
+        // itself noisy, and its noise differs between frames of different
+        // backgrounds, so a fitted trend takes noise out with it (0.89 on a
+        // movie of uniform backgrounds 10–100 e⁻ from frame to frame).
+        let (mut n0, mut sv) = (0.0f64, 0.0);
+        for p in (0..np).filter(|&p| background(p)) {
+            n0 += 1.0;
+            sv += (d[0][p] - d[1][p]) as f64;
+        }
+        let shift = sv / n0.max(1.0);
+        for p in (0..np).filter(|&p| background(p)) {
             let (a, b) = (d[0][p] as f64, d[1][p] as f64);
-            obs[p] += 0.5 * (a - b) * (a - b);
+            let r = a - b - shift;
+            obs[p] += 0.5 * r * r;
             pred[p] += cam.var_e2[p] as f64 + (0.5 * (a + b)).max(0.0);
             cnt[p] += 1;
         }
@@ -217,7 +231,7 @@ impl RunChecks {
             n.samples,
             n.pairs,
             if n.ratio > 1.0 {
-                " (an EMCCD's gain register doubles the variance; a background that flickers frame to frame adds to it)"
+                " (an EMCCD's gain register doubles the variance)"
             } else {
                 ""
             }
