@@ -14,7 +14,13 @@ RMSE) and timed against a 2-D run of the same movie (docs/calibrate-psf.md,
 Matching: per frame, localizations and true emitters one to one, nearest
 pairs first, within --radius nm laterally (default 200). loc/s is the best
 of --repeats runs, each right after a 2-D run (the ratio is to that run).
-Needs numpy.
+
+A second table compares each model's default with every other half size
+on the same emitters: recall's difference with its paired standard error
+(√(found by one only) / emitters), and the x/y/z RMSE on the emitters both
+runs found, whose difference's standard error is bootstrapped over frames
+(--boot resamples). A half size that a run's RMSE differs from by 2 SE or
+more is a real difference; less is the movie's noise. Needs numpy.
 """
 
 from __future__ import annotations
@@ -83,12 +89,14 @@ def main() -> None:
     ap.add_argument("--halves", default="4,5,6,7,8,10,12", help="half sizes (px) to compare with the default")
     ap.add_argument("--radius", type=float, default=200.0, help="matching radius (nm)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--boot", type=int, default=500, help="bootstrap resamples of the frames")
     a = ap.parse_args()
     psf = a.psf or a.sim / "psf.toml"
     truth = read_table(a.sim / "truth.csv", ["frame", "x [nm]", "y [nm]", "z [nm]"])
     print(f"{len(truth)} true emitters; matched within {a.radius:.0f} nm", file=sys.stderr)
     print("| model | half size | recall | RMSE x, y, z (nm) | loc/s ÷ 2-D run's |")
     print("|---|---|---|---|---|")
+    found: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for model in ["astig", "spline"]:
@@ -112,6 +120,45 @@ def main() -> None:
                     half = f"{m.group(1) if m else '?'} (default)"
                 print(f"| {model} | {half} | {len(pairs) / len(truth):.4f} | "
                       f"{rmse[0]:.2f}, {rmse[1]:.2f}, {rmse[2]:.2f} | {max(ratios):.2f} |", flush=True)
+                found[(model, half.split(" ")[0], half.endswith("(default)"))] = {
+                    i: (l[k, 1:4] - t[k, 1:4]) for k, (i, _) in enumerate(pairs)}
+    paired_table(truth, found, a.boot)
+
+
+def paired_table(truth: np.ndarray, found: dict, boot: int) -> None:
+    """Each model's default against its other half sizes on the same emitters."""
+    rng = np.random.default_rng(1)
+    frames = truth[:, 0].astype(int)
+    nf = frames.max() + 1
+    print("\n| model | default vs half size | recall, default − other (SE) | RMSE x, y, z on both runs' emitters, default − other, nm (SE) |")
+    print("|---|---|---|---|")
+    for (model, dh, is_def), a in found.items():
+        if not is_def:
+            continue
+        for (m2, h2, d2), b in found.items():
+            if m2 != model or d2:
+                continue
+            only_a, only_b = len(a.keys() - b.keys()), len(b.keys() - a.keys())
+            d_rec = (only_a - only_b) / len(truth)
+            se_rec = np.sqrt(only_a + only_b) / len(truth)
+            both = np.array(sorted(a.keys() & b.keys()))
+            ea = np.array([a[i] for i in both]) ** 2
+            eb = np.array([b[i] for i in both]) ** 2
+            fr = frames[both]
+            # Per-frame sums, so that a resample of frames is a weighted sum.
+            sa = np.zeros((nf, 3))
+            sb = np.zeros((nf, 3))
+            cnt = np.bincount(fr, minlength=nf).astype(float)
+            for k in range(3):
+                sa[:, k] = np.bincount(fr, ea[:, k], minlength=nf)
+                sb[:, k] = np.bincount(fr, eb[:, k], minlength=nf)
+            diff = np.sqrt(sa.sum(0) / cnt.sum()) - np.sqrt(sb.sum(0) / cnt.sum())
+            w = rng.multinomial(nf, np.full(nf, 1.0 / nf), size=boot).astype(float)
+            n = w @ cnt
+            reps = np.sqrt((w @ sa) / n[:, None]) - np.sqrt((w @ sb) / n[:, None])
+            se = reps.std(axis=0, ddof=1)
+            cells = ", ".join(f"{d:+.2f} ({e:.2f})" for d, e in zip(diff, se))
+            print(f"| {model} | {dh} vs {h2} | {d_rec:+.4f} ({se_rec:.4f}) | {cells} |", flush=True)
 
 
 if __name__ == "__main__":

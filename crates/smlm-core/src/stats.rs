@@ -48,6 +48,37 @@ pub fn poor_fit_cut(red: &[f64]) -> f64 {
     med + 3.0 * 1.4826 * mad.max(0.05 * med)
 }
 
+/// The χ² scale κ of fits the model describes, from their reduced χ²
+/// `red` and degrees of freedom `dof`: such a fit has χ²/dof ≈ κ(1 +
+/// √(2/dof)·Z), Z standard normal, κ the camera model's variance scale (1
+/// when the model is right). κ is read off the best-fitting
+/// [`NOISE_SCALE_QUANTILE`] of the fits, whose Z is −1.28 (fits with
+/// unmodelled light only fit worse). NaN if `red` is empty.
+pub fn noise_scale(red: &[f64], dof: &[usize]) -> f64 {
+    let mut k: Vec<f64> = red
+        .iter()
+        .zip(dof)
+        .map(|(&r, &d)| r / (1.0 - NOISE_SCALE_Z * (2.0 / d.max(1) as f64).sqrt()).max(0.1))
+        .collect();
+    if k.is_empty() {
+        return f64::NAN;
+    }
+    let at = ((k.len() as f64 * NOISE_SCALE_QUANTILE) as usize).min(k.len() - 1);
+    *k.select_nth_unstable_by(at, f64::total_cmp).1
+}
+
+/// The share of the best-fitting fits [`noise_scale`] reads κ from.
+pub const NOISE_SCALE_QUANTILE: f64 = 0.10;
+/// The standard normal's [`NOISE_SCALE_QUANTILE`] quantile, negated.
+const NOISE_SCALE_Z: f64 = 1.2816;
+
+/// Whether a fit with reduced χ² `red` on `dof` degrees of freedom fits as
+/// well as noise allows at χ² scale `kappa` ([`noise_scale`]): no more
+/// than 2 standard deviations (√(2/dof)) above it.
+pub fn fits_to_noise(red: f64, dof: usize, kappa: f64) -> bool {
+    red <= kappa * (1.0 + 2.0 * (2.0 / dof.max(1) as f64).sqrt())
+}
+
 /// Mean and sample standard deviation.
 pub fn mean_sd(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
@@ -187,7 +218,25 @@ impl LogHistogram {
 
 #[cfg(test)]
 mod log_histogram_tests {
-    use super::{median_in_place, poor_fit_cut, LogHistogram};
+    use super::{fits_to_noise, median_in_place, noise_scale, poor_fit_cut, LogHistogram};
+
+    #[test]
+    fn noise_scale_is_read_off_the_best_fitting_tenth() {
+        // 700 fits at χ²/dof = κ(1 + √(2/dof)·z), z evenly over ±2, κ = 1.7,
+        // and 300 twice as bad: the 100th best is the good ones' 100th, at
+        // z = −2 + 4·100/699, and κ is that over 1 − 1.2816·√(2/dof).
+        let (kappa, dof) = (1.7, 200usize);
+        let sd = (2.0 / dof as f64).sqrt();
+        let z = |i: usize| -2.0 + 4.0 * i as f64 / 699.0;
+        let mut red: Vec<f64> = (0..700).map(|i| kappa * (1.0 + sd * z(i))).collect();
+        red.extend((0..300).map(|i| 2.0 * kappa * (1.0 + sd * z(i))));
+        let k = noise_scale(&red, &vec![dof; red.len()]);
+        let expect = kappa * (1.0 + sd * z(100)) / (1.0 - 1.2816 * sd);
+        assert!((k / expect - 1.0).abs() < 1e-12, "{k} vs {expect}");
+        // The cut: 2 SD above κ.
+        assert!(fits_to_noise(k * (1.0 + 1.99 * sd), dof, k) && !fits_to_noise(k * (1.0 + 2.01 * sd), dof, k));
+        assert!(noise_scale(&[], &[]).is_nan());
+    }
 
     #[test]
     fn poor_fit_cut_is_median_plus_three_robust_sd() {

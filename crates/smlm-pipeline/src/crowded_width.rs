@@ -34,6 +34,15 @@ pub struct CorrectedFrame<'a> {
     pub cam: &'a CameraRoi,
 }
 
+/// One spot's width fit: σ (px), reduced χ² and its degrees of freedom
+/// (what [`smlm_core::stats::noise_scale`] reads).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WidthSample {
+    pub sigma_px: f64,
+    pub red_chi2: f64,
+    pub dof: usize,
+}
+
 /// Scratch for the windows of one measurement (allocated once).
 #[derive(Default)]
 pub struct Windows {
@@ -53,7 +62,7 @@ pub fn joint_sigmas(
     frame: &CorrectedFrame,
     c: &LocalizeConfig,
     scratch: &mut Windows,
-) -> Vec<f64> {
+) -> Vec<WidthSample> {
     let p = c.pixel_size_nm;
     let s0 = c.psf_sigma_px();
     let half = c.roi_half_size as isize;
@@ -64,7 +73,7 @@ pub fn joint_sigmas(
         .map(|l| (l.x_nm / p, l.y_nm / p))
         .collect();
     let reach = half as f64 + 0.5 + NEIGHBOUR_REACH_SIGMA * s0;
-    let mut fits: Vec<(f64, f64)> = Vec::new();
+    let mut fits: Vec<WidthSample> = Vec::new();
     for l in locs.iter().filter(|l| l.status == LocStatus::Ok) {
         let (x, y) = (l.x_nm / p, l.y_nm / p);
         let (cx, cy) = (x.floor() as isize, y.floor() as isize);
@@ -96,9 +105,10 @@ pub fn joint_sigmas(
     if fits.is_empty() {
         return Vec::new();
     }
-    let red: Vec<f64> = fits.iter().map(|f| f.1).collect();
+    let red: Vec<f64> = fits.iter().map(|f| f.red_chi2).collect();
     let cut = smlm_core::stats::poor_fit_cut(&red);
-    fits.into_iter().filter(|f| f.1 <= cut).map(|f| f.0).collect()
+    fits.retain(|f| f.red_chi2 <= cut);
+    fits
 }
 
 /// The window's corrected data, weights 1/ε² and read-noise variance.
@@ -123,10 +133,10 @@ fn window<'a>(f: &CorrectedFrame, x0: usize, y0: usize, side: usize, s: &'a mut 
     }
 }
 
-/// σ (px) and reduced χ² of one window's joint fit (the spot at `pos[0]`,
+/// The width sample of one window's joint fit (the spot at `pos[0]`,
 /// which must converge inside the window's centre pixel ± 1 px), None if it
 /// does not converge there or a parameter ends on its bound.
-fn fit_window(roi: &Roi, pos: &[(f64, f64)], s0: f64) -> Option<(f64, f64)> {
+fn fit_window(roi: &Roi, pos: &[(f64, f64)], s0: f64) -> Option<WidthSample> {
     let mut start = [0.0; 3 * smlm_fit::multi::MAX_EMITTERS + 1];
     let start = &mut start[..3 * pos.len() + 1];
     start_values(roi, s0, pos, start);
@@ -138,5 +148,9 @@ fn fit_window(roi: &Roi, pos: &[(f64, f64)], s0: f64) -> Option<(f64, f64)> {
         y1: c + 2.0,
     };
     let f = fit_free_width::<Wls>(roi, start, s0, &LmConfig::default(), bounds)?;
-    (f.status == FitStatus::Converged && f.dof > 0).then(|| (f.sigma_px, f.cost / f.dof as f64))
+    (f.status == FitStatus::Converged && f.dof > 0).then(|| WidthSample {
+        sigma_px: f.sigma_px,
+        red_chi2: f.cost / f.dof as f64,
+        dof: f.dof,
+    })
 }

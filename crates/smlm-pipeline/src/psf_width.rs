@@ -5,7 +5,8 @@
 //! spots — trusted fits of full ROIs with no other candidate near enough for
 //! its light to reach the ROI, and a χ² like their peers' — and of spots
 //! with neighbours fitted together with them, σ shared
-//! ([`crate::crowded_width`]), in the frames [`edge_sigma_frames`] names
+//! ([`crate::crowded_width`]) — of those whose χ² is as low as noise
+//! allows ([`noise_limited`]) — in the frames [`edge_sigma_frames`] names
 //! (so a `--follow` run measures on the same frames as a run on the
 //! finished file). Detection and the fits are run
 //! again at the width found until it no longer moves: a filter of the wrong
@@ -13,7 +14,7 @@
 
 use smlm_core::{CameraRoi, FrameSource, LocStatus, Localization};
 
-use crate::crowded_width::{joint_sigmas, CorrectedFrame, Windows};
+use crate::crowded_width::{joint_sigmas, CorrectedFrame, WidthSample, Windows};
 use crate::localize::{edge_sigma_frames, edge_sigma_px, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError};
 
 /// At least this many spots make a measurement (fewer: the given
@@ -151,6 +152,7 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
     let mut widths = Vec::new();
     for round in 1..=MAX_ROUNDS {
         let mut worker = FrameWorker::new(cam, c.clone());
+        let mut samples: Vec<WidthSample> = Vec::new();
         let mut sigmas: Vec<f64> = Vec::new();
         let mut frames = 0;
         for i in edge_sigma_frames(n) {
@@ -165,7 +167,11 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
             frames += 1;
             let p = c.pixel_size_nm;
             let alone: Vec<&Localization> = isolated(&locs, &c, w, h).collect();
-            sigmas.extend(alone.iter().map(|l| l.sigma_nm / p));
+            samples.extend(alone.iter().map(|l| WidthSample {
+                sigma_px: l.sigma_nm / p,
+                red_chi2: l.chi2 / l.dof as f64,
+                dof: l.dof,
+            }));
             cam.correct_and_noise(&buf, &mut de, &mut ne);
             let frame = CorrectedFrame {
                 width: w,
@@ -175,7 +181,8 @@ pub fn measure_psf_width<S: FrameSource + ?Sized>(
                 cam,
             };
             let is_alone = |l: &Localization| alone.iter().any(|q| std::ptr::eq(*q, l));
-            sigmas.extend(joint_sigmas(&locs, is_alone, &frame, &c, &mut scratch));
+            samples.extend(joint_sigmas(&locs, is_alone, &frame, &c, &mut scratch));
+            sigmas = noise_limited(&samples);
         }
         let s0 = c.psf_sigma_px();
         let (s, spots) = if sigmas.is_empty() {
@@ -238,7 +245,25 @@ fn unsettled(widths: &[f64], p: f64, spots: usize) -> String {
     )
 }
 
-/// σ (px) of the fits in one frame's rows that are isolated: trusted, with
+/// σ (px) of the spots whose fits fit as well as noise allows
+/// ([`smlm_core::stats::fits_to_noise`] at the scale κ the best-fitting
+/// tenth gives). Light the fit does not model — a neighbour never detected,
+/// two emitters under one spot — raises χ² and the fitted width together,
+/// and in crowded frames it is in most spots (docs/localize.md, "The PSF
+/// width"); the per-frame cut of [`isolated`] and [`joint_sigmas`], relative
+/// to the frame's median, lets it through where the median itself is raised.
+fn noise_limited(samples: &[WidthSample]) -> Vec<f64> {
+    let red: Vec<f64> = samples.iter().map(|s| s.red_chi2).collect();
+    let dof: Vec<usize> = samples.iter().map(|s| s.dof).collect();
+    let kappa = smlm_core::stats::noise_scale(&red, &dof);
+    samples
+        .iter()
+        .filter(|s| smlm_core::stats::fits_to_noise(s.red_chi2, s.dof, kappa))
+        .map(|s| s.sigma_px)
+        .collect()
+}
+
+/// The fits in one frame's rows that are isolated: trusted, with
 /// their ROI inside the frame, no other candidate within (ROI half size
 /// plus 3σ + 1 px: its light would reach the ROI), and a reduced χ² within
 /// 3 robust deviations of the frame's isolated fits' median (two emitters

@@ -6,8 +6,10 @@
 //! localized twice, as `smlm localize` does: at the width measured from the
 //! paper's default (230 nm), and at the true width; recall is matched at 250 nm.
 //!
-//! `cargo run --release -p smlm-validate --example psf_width_study [-- CELLS]`
-//! prints one CSV row per cell (CELLS: a subset, e.g. `1/um2:600,isolated`).
+//! `cargo run --release -p smlm-validate --example psf_width_study [-- CELLS]
+//! [--background E] [--width-only]` prints one CSV row per cell (CELLS: a
+//! subset, e.g. `1/um2:600,isolated`; E: the background in e⁻/px, default
+//! 20; `--width-only`: the measurement alone, no localization runs).
 
 use smlm_core::Localization;
 use smlm_pipeline::eval::match_locs;
@@ -15,10 +17,32 @@ use smlm_pipeline::psf_width::{resolve_psf_width, DEFAULT_FWHM_NM, FWHM_PER_SIGM
 use smlm_pipeline::LocalizeConfig;
 use smlm_validate::width_movies::{random_movie, RandomMovie};
 
+/// What one cell is run with besides its layout, width and pixel size.
+struct Options {
+    background_e: f64,
+    width_only: bool,
+}
+
 fn main() {
-    let only: Option<Vec<String>> = std::env::args()
-        .nth(1)
-        .map(|s| s.split(',').map(str::to_owned).collect());
+    let mut only: Option<Vec<String>> = None;
+    let mut o = Options {
+        background_e: 20.0,
+        width_only: false,
+    };
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--width-only" => o.width_only = true,
+            "--background" => match args.next().and_then(|v| v.parse().ok()) {
+                Some(b) => o.background_e = b,
+                None => {
+                    eprintln!("error: --background needs a number (e⁻/px)");
+                    std::process::exit(2);
+                }
+            },
+            _ => only = Some(a.split(',').map(str::to_owned).collect()),
+        }
+    }
     println!("layout,fwhm_nm,pixel_nm,emitters,measured_fwhm_nm,error_pct,spots,rounds,recall_auto,recall_true,recall_ratio,note");
     for layout in ["isolated", "1/um2"] {
         for fwhm in [200.0, 300.0, 430.0, 600.0] {
@@ -30,7 +54,7 @@ fn main() {
                 {
                     continue;
                 }
-                match cell(layout, fwhm, pixel) {
+                match cell(layout, fwhm, pixel, &o) {
                     Ok(row) => println!("{row}"),
                     Err(e) => println!("{layout},{fwhm},{pixel},,,,,,,,,error: {e}"),
                 }
@@ -39,7 +63,7 @@ fn main() {
     }
 }
 
-fn cell(layout: &str, fwhm: f64, pixel: f64) -> Result<String, String> {
+fn cell(layout: &str, fwhm: f64, pixel: f64, o: &Options) -> Result<String, String> {
     let dense = layout != "isolated";
     let mut m = random_movie(&RandomMovie {
         side_px: (12_000.0 / pixel).round() as usize,
@@ -52,7 +76,7 @@ fn cell(layout: &str, fwhm: f64, pixel: f64) -> Result<String, String> {
         fwhm_nm: fwhm,
         density_um2: dense.then_some(1.0),
         photons: (1000.0, 3000.0),
-        background: (20.0, 20.0),
+        background: (o.background_e, o.background_e),
         seed: (fwhm as u64) * 1000 + pixel as u64,
     })?;
     let base = |fwhm_nm: f64| {
@@ -73,13 +97,16 @@ fn cell(layout: &str, fwhm: f64, pixel: f64) -> Result<String, String> {
             .map_err(|e| e.to_string())?;
         Ok(match_locs(truth, &locs, 250.0).1.recall())
     };
-    let auto = run(r.cfg.clone(), r.edge_sigma_px)?;
-    let true_cfg = base(fwhm);
-    let true_sigma = true_cfg.psf_sigma_px();
-    let given = run(true_cfg, Some(true_sigma))?;
     let (mf, spots, rounds) = match r.measured {
         Some(w) => (w.sigma_px * pixel * FWHM_PER_SIGMA, w.spots, w.rounds),
         None => (f64::NAN, 0, 0),
+    };
+    let (auto, given) = if o.width_only {
+        (f64::NAN, f64::NAN)
+    } else {
+        let true_cfg = base(fwhm);
+        let true_sigma = true_cfg.psf_sigma_px();
+        (run(r.cfg.clone(), r.edge_sigma_px)?, run(true_cfg, Some(true_sigma))?)
     };
     Ok(format!(
         "{layout},{fwhm},{pixel},{},{mf:.1},{:.2},{spots},{rounds},{auto:.4},{given:.4},{:.4},{}",

@@ -73,32 +73,48 @@ fn pairs_4_px_apart_measure_the_width_and_are_not_split() {
     assert!(rows <= 1.25, "{rows} rows per emitter at a width 16 % narrow");
 }
 
-/// A 600 nm PSF at 1 emitter/µm² (100 nm pixels): no spot is isolated by
-/// the 2.5-FWHM reach of its light (before: "too few isolated spots", and
-/// the default 230 nm). Joint fits measure it within 3 %.
-#[test]
-fn a_wide_psf_in_crowded_frames_is_measured() {
+/// The FWHM (nm) `auto` measures on a 12 µm square movie of a 600 nm PSF at
+/// 1 emitter/µm², 64 frames, 1 000–3 000 photons on `background_e` e⁻/px.
+fn wide_psf_measured(pixel_size_nm: f64, background_e: f64, seed: u64) -> f64 {
     let mut m = random_movie(&RandomMovie {
-        side_px: 120,
+        side_px: (12_000.0 / pixel_size_nm).round() as usize,
         frames: 64,
-        pixel_size_nm: 100.0,
+        pixel_size_nm,
         fwhm_nm: 600.0,
         density_um2: Some(1.0),
         photons: (1000.0, 3000.0),
-        background: (20.0, 20.0),
-        seed: 600_100,
+        background: (background_e, background_e),
+        seed,
     })
     .unwrap();
-    let s0 = DEFAULT_FWHM_NM / FWHM_PER_SIGMA / 100.0;
+    let s0 = DEFAULT_FWHM_NM / FWHM_PER_SIGMA / pixel_size_nm;
     let cfg = LocalizeConfig {
-        pixel_size_nm: 100.0,
-        psf_sigma_nm: s0 * 100.0,
+        pixel_size_nm,
+        psf_sigma_nm: s0 * pixel_size_nm,
         roi_half_size: LocalizeConfig::auto_roi_half_size(s0),
         threads: 2,
         ..LocalizeConfig::default()
     };
     let r = resolve_psf_width(&mut m.source, &m.cam, &cfg, None, false).unwrap();
     assert!(r.warnings.is_empty(), "{:?}", r.warnings);
-    let fwhm = r.fwhm_nm();
+    r.fwhm_nm()
+}
+
+/// A 600 nm PSF at 1 emitter/µm² (100 nm pixels): no spot is isolated by
+/// the 2.5-FWHM reach of its light (before: "too few isolated spots", and
+/// the default 230 nm). Joint fits measure it within 3 %.
+#[test]
+fn a_wide_psf_in_crowded_frames_is_measured() {
+    let fwhm = wide_psf_measured(100.0, 20.0, 600_100);
+    assert!((fwhm / 600.0 - 1.0).abs() < 0.03, "FWHM {fwhm:.0} nm");
+}
+
+/// The same PSF on 160 nm pixels over 5 e⁻/px: most spots carry light
+/// their fits do not model (median χ²/dof ~3), which widens them; only the
+/// fits whose χ² is as low as noise allows measure the width (within 3 %;
+/// all fits' peak: +5.8 %).
+#[test]
+fn fits_with_unmodelled_light_do_not_measure_the_width() {
+    let fwhm = wide_psf_measured(160.0, 5.0, 17);
     assert!((fwhm / 600.0 - 1.0).abs() < 0.03, "FWHM {fwhm:.0} nm");
 }
