@@ -51,7 +51,7 @@ impl Movie {
             let (sat, float) = (tiff.sample_max_adu(), tiff.is_float());
             // (`args.movie` is this path: localize passes it as the movie.)
             let src: Box<dyn FrameSource> = match args {
-                Some(a) => smlm_cli::cmd::select_pages(tiff, a).map_err(from_anyhow)?,
+                Some(a) => smlm_run::movie::select_pages(tiff, &a.spec()).map_err(from_anyhow)?,
                 None => Box::new(tiff),
             };
             return Ok(Movie::Tiff(src, sat, float));

@@ -160,14 +160,18 @@ fn setup(
     }
     let ps = match (a.pixel_size, &path) {
         (Some(p), _) => p,
-        (None, Some(_)) => smlm_cli::cmd::pixel_size(&a).map_err(from_anyhow)?.0,
+        (None, Some(_)) => {
+            smlm_run::movie::pixel_size(&a.spec(), &mut smlm_run::Stderr)
+                .map_err(from_anyhow)?
+                .0
+        }
         (None, None) => {
             return Err(value(
                 "pixel_size (nm) is required for a movie given as an array or frames",
             ))
         }
     };
-    let cfg = smlm_cli::cmd::localize_config(&a, ps).map_err(from_anyhow)?;
+    let cfg = smlm_run::config::localize_config(&a.spec(), ps).map_err(from_anyhow)?;
     Ok((a, cfg, ps, path))
 }
 
@@ -241,7 +245,7 @@ pub fn localize(
     }
     let m = Movie::from_py(movie, Some(&a))?;
     // A TIFF's metadata may give the camera ROI's origin, as for the CLI.
-    let file_origin = path.as_deref().and_then(smlm_cli::cmd::file_origin);
+    let file_origin = path.as_deref().and_then(smlm_run::movie::file_origin);
     let edge_given: Option<Option<f64>> = if _edge_sigma_free {
         Some(None)
     } else {
@@ -262,7 +266,7 @@ pub fn localize(
             return Err("the movie has no frames".into());
         }
         prog.total = n;
-        let (_, roi, _) = smlm_cli::cmd::camera_roi(
+        let (_, roi, _) = smlm_run::camera::camera_roi(
             cam.cam.clone(),
             &cam.meta,
             (w, h),
@@ -270,6 +274,7 @@ pub fn localize(
             a.uncorrected,
             sat,
             "movie",
+            &mut smlm_run::Stderr,
         )
         .map_err(|e| format!("{e:#}"))?;
         // The PSF's width and edge σ as `smlm localize` chooses them.
@@ -367,8 +372,9 @@ pub fn localize(
     })
 }
 
-/// A split view runs the CLI's own path: camera saved to a temporary
-/// directory, table written to a temporary Parquet file and read back.
+/// A split view runs as the CLI runs it ([`smlm_run::localize`]): camera
+/// saved to a temporary directory, table written to a temporary file and
+/// read back.
 fn localize_split_via_cli(py: Python<'_>, mut a: LocalizeArgs, cam: &Camera, movie: PathBuf) -> PyResult<Table> {
     let dir = tempdir()?;
     let camdir = dir.join("camera");
@@ -378,11 +384,8 @@ fn localize_split_via_cli(py: Python<'_>, mut a: LocalizeArgs, cam: &Camera, mov
     a.camera = camdir;
     a.out = dir.join("table.csv");
     let out = a.out.clone();
-    let r = py.detach(|| {
-        smlm_cli::cmd::run(Cli {
-            cmd: Command::Localize(a),
-        })
-    });
+    let spec = a.spec();
+    let r = py.detach(|| smlm_run::localize(&spec, "smlm.localize (Python)", &mut smlm_run::Stderr));
     let t = r.map_err(from_anyhow).and_then(|_| crate::table::read_table(py, out));
     let _ = std::fs::remove_dir_all(&dir);
     t
@@ -468,7 +471,7 @@ pub fn _psf_width(
             src.read(j, &mut f).map_err(|e| e.to_string())?;
             frames.push((i, f));
         }
-        let (_, roi, _) = smlm_cli::cmd::camera_roi(
+        let (_, roi, _) = smlm_run::camera::camera_roi(
             cam.cam.clone(),
             &cam.meta,
             (w, h),
@@ -476,6 +479,7 @@ pub fn _psf_width(
             a.uncorrected,
             sat,
             "movie",
+            &mut smlm_run::Stderr,
         )
         .map_err(|e| format!("{e:#}"))?;
         let mut s = Sampled {

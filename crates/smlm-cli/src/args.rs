@@ -442,12 +442,18 @@ pub enum ModelArg {
     Spline,
 }
 
+impl From<ModelArg> for smlm_run::Model3d {
+    fn from(m: ModelArg) -> Self {
+        match m {
+            ModelArg::Astig => smlm_run::Model3d::Astig,
+            ModelArg::Spline => smlm_run::Model3d::Spline,
+        }
+    }
+}
+
 impl ModelArg {
     pub fn file_name(self) -> &'static str {
-        match self {
-            ModelArg::Astig => "astigmatic",
-            ModelArg::Spline => "spline",
-        }
+        smlm_run::Model3d::from(self).file_name()
     }
 }
 
@@ -643,6 +649,43 @@ pub struct LocalizeArgs {
     /// edge_sigma_px of another run's record, to repeat it exactly).
     #[arg(long, value_name = "PX", conflicts_with = "split")]
     pub edge_sigma: Option<f64>,
+}
+
+impl LocalizeArgs {
+    /// The run these options ask for.
+    pub fn spec(&self) -> smlm_run::RunSpec {
+        smlm_run::RunSpec {
+            movie: self.movie.clone(),
+            camera: self.camera.clone(),
+            pixel_size: self.pixel_size,
+            out: self.out.clone(),
+            roi_origin: self.roi_origin,
+            psf: self.psf.clone(),
+            model: self.model.map(Into::into),
+            channel: self.channel,
+            slice: self.slice,
+            uncorrected: self.uncorrected,
+            threshold: self.threshold,
+            roi_half_size: self.roi_half_size,
+            min_distance: self.min_distance,
+            psf_fwhm: self.psf_fwhm,
+            estimator: self.estimator.into(),
+            background: self.background,
+            keep_failed: self.keep_failed,
+            max_iterations: self.max_iterations,
+            threads: self.threads,
+            split: self.split.map(SplitArg::layout),
+            registration: self.registration.clone(),
+            dyes: self.dyes.clone(),
+            multi_emitter: self.multi_emitter,
+            max_emitters: self.max_emitters,
+            emitter_threshold: self.emitter_threshold,
+            resume: self.resume,
+            follow: self.follow,
+            idle: self.idle,
+            edge_sigma: self.edge_sigma,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -900,31 +943,7 @@ fn parse_size(s: &str) -> Result<(usize, usize), String> {
     Ok((w, h))
 }
 
-/// A PSF FWHM: measured on the movie, or given in nm.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Fwhm {
-    Auto,
-    Nm(f64),
-}
-
-impl Fwhm {
-    /// The given width (nm), None for `auto`.
-    pub fn given_nm(self) -> Option<f64> {
-        match self {
-            Fwhm::Auto => None,
-            Fwhm::Nm(v) => Some(v),
-        }
-    }
-}
-
-impl std::fmt::Display for Fwhm {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Fwhm::Auto => f.write_str("auto"),
-            Fwhm::Nm(v) => write!(f, "{v:?}"),
-        }
-    }
-}
+pub use smlm_run::Fwhm;
 
 fn parse_fwhm(s: &str) -> Result<Fwhm, String> {
     if s.trim().eq_ignore_ascii_case("auto") {

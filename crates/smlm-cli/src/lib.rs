@@ -1,14 +1,17 @@
 //! The `smlm` command as a library: its arguments ([`args`]) and one
-//! function per subcommand ([`cmd`]). The binary (`main.rs`) parses and
-//! runs them; the Python package (`python/`, crate `smlm-py`) builds the
-//! same argument structs from keyword arguments, so both take the same
-//! options, with the same checks and messages.
+//! function per subcommand ([`cmd`]); `localize` is a [`smlm_run::RunSpec`]
+//! built from its arguments and run by the run layer, its messages and
+//! progress on the terminal ([`terminal`]). The binary (`main.rs`) parses
+//! and runs them; the Python package (`python/`, crate `smlm-py`) parses
+//! keyword arguments with the same structs, so both take the same options,
+//! with the same checks and messages.
 
 // `!(a > b)` comparisons deliberately reject NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod args;
 pub mod cmd;
+pub mod terminal;
 
 /// Joins a multi-line message into one line.
 pub fn one_line(s: &str) -> String {

@@ -1,50 +1,20 @@
 //! The split-view (ratiometric multi-colour) subcommands: `calibrate split`,
 //! `localize --split`, `simulate --split`.
 
-use super::{
-    bar, camera_region, check_output, command_line, create_parent, file_origin, movie_pixel_size, open_movie,
-    pixel_size,
-};
+use super::{bar, check_output, command_line, create_parent, movie_pixel_size, open_movie};
 use crate::args::*;
 use anyhow::{bail, Context, Result};
-use smlm_core::{Affine, FrameSource, SplitLayout};
+use smlm_core::{Affine, FrameSource};
 use smlm_fit::{EstimatorKind, LmConfig};
 use smlm_io::{SplitFile, StackWriter};
-use smlm_pipeline::split::{SplitCamera, SplitConfig};
+use smlm_pipeline::split::SplitConfig;
 use smlm_pipeline::LocalizeConfig;
+use smlm_run::split::{split_camera, split_width};
+use smlm_run::Stderr;
 use std::io::Write as _;
 
-/// The split cameras of a movie (maps per channel; medians with `uncorrected`).
-fn split_camera(
-    camera: &std::path::Path,
-    src: &smlm_io::TiffSource,
-    origin: Option<(usize, usize)>,
-    uncorrected: bool,
-    layout: SplitLayout,
-) -> Result<(SplitCamera, &'static str)> {
-    let (w, h) = (src.width(), src.height());
-    let file = file_origin(src.path());
-    let (cam, roi, origin) = camera_region(
-        camera,
-        (w, h),
-        (origin, file),
-        uncorrected,
-        src.sample_max_adu(),
-        "movie",
-    )?;
-    let sc = SplitCamera::new(&cam, origin.px, layout, (w, h), roi.saturation_adu)?;
-    let mode = if uncorrected {
-        "uncorrected"
-    } else if cam.uniform {
-        "uniform camera"
-    } else {
-        "sCMOS maps"
-    };
-    Ok((sc, mode))
-}
-
 pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
-    let pixel_size = movie_pixel_size(a.pixel_size, &a.beads, "bead movie")?.0;
+    let pixel_size = movie_pixel_size(a.pixel_size, &a.beads, "bead movie", &mut Stderr)?.0;
     if !(pixel_size.is_finite() && pixel_size > 0.0) {
         bail!("--pixel-size must be a positive number of nm, got {pixel_size}");
     }
@@ -57,7 +27,7 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     check_output(&a.out, &a.beads, &a.camera)?;
     let mut src = open_movie(&a.beads)?;
     let layout = a.split.layout();
-    let (sc, mode) = split_camera(&a.camera, &src, a.roi_origin, false, layout)?;
+    let (sc, mode) = split_camera(&a.camera, &src, a.roi_origin, false, layout, &mut Stderr)?;
     // (The width is told once the registration stands.)
     let (sigma_nm, width) = split_width(&mut src, &sc, pixel_size, a.psf_fwhm, None, a.threshold)?;
     let cfg = SplitConfig {
@@ -74,7 +44,7 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     };
     create_parent(&a.out)?;
     let reg = smlm_pipeline::split::register(&mut src, &sc, &cfg)?;
-    super::report_width(&width);
+    smlm_run::checks::report_width(&width, &mut Stderr);
     let file = SplitFile {
         layout,
         frame_px: (src.width(), src.height()),
@@ -104,219 +74,6 @@ pub(super) fn calibrate_split(a: SplitCalArgs) -> Result<()> {
     );
     outln!("  x1 = {:.6}·x2 + {:.6}·y2 + {:.4}", m.a[0][0], m.a[0][1], m.t[0]);
     outln!("  y1 = {:.6}·x2 + {:.6}·y2 + {:.4}", m.a[1][0], m.a[1][1], m.t[1]);
-    Ok(())
-}
-
-/// The PSF σ (nm) of a split view: the given FWHM, or measured on channel
-/// 1's isolated spots (`auto`), as `localize` measures a whole frame, and
-/// the measurement (to tell the user: a given width far from the measured
-/// one is warned about).
-fn split_width(
-    src: &mut smlm_io::TiffSource,
-    sc: &SplitCamera,
-    pixel_size_nm: f64,
-    fwhm: Fwhm,
-    roi_half_size: Option<usize>,
-    threshold_snr: f64,
-) -> Result<(f64, smlm_pipeline::ResolvedWidth)> {
-    use smlm_pipeline::psf_width::{ChannelSource, WidthRule, DEFAULT_FWHM_NM, FWHM_PER_SIGMA};
-    let start = fwhm.given_nm().unwrap_or(DEFAULT_FWHM_NM) / FWHM_PER_SIGMA;
-    let mut one = LocalizeConfig {
-        pixel_size_nm,
-        psf_sigma_nm: start,
-        roi_half_size: roi_half_size.unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(start / pixel_size_nm)),
-        threshold_snr,
-        threads: 1,
-        ..LocalizeConfig::default()
-    };
-    one.validate()?;
-    one.estimator = EstimatorKind::Wls;
-    let rule = WidthRule {
-        given_fwhm_nm: fwhm.given_nm(),
-        roi_given: roi_half_size.is_some(),
-        edge_given: None,
-    };
-    let mut ch1 = ChannelSource::new(src, sc.view, 0);
-    let r = rule.resolve(&mut ch1, &sc.cams[0], &one)?;
-    Ok((r.cfg.psf_sigma_nm, r))
-}
-
-/// The split view's settings from the options, at PSF σ `sigma_nm`.
-fn split_config(a: &LocalizeArgs, pixel_size_nm: f64, sigma_nm: f64) -> Result<SplitConfig> {
-    Ok(SplitConfig {
-        pixel_size_nm,
-        psf_sigma_nm: sigma_nm,
-        roi_half_size: a
-            .roi_half_size
-            .unwrap_or_else(|| LocalizeConfig::auto_roi_half_size(sigma_nm / pixel_size_nm)),
-        threshold_snr: a.threshold,
-        min_distance_px: a.min_distance.unwrap_or(3),
-        estimator: a.estimator.into(),
-        lm: LmConfig {
-            max_iter: a.max_iterations,
-            ..LmConfig::default()
-        },
-        dyes: a.dyes.clone(),
-        keep_failed: a.keep_failed,
-        threads: super::threads(a.threads)?,
-    })
-}
-
-pub(super) fn localize_split(a: LocalizeArgs) -> Result<()> {
-    let (Some(split), Some(reg_path)) = (a.split, a.registration.as_ref()) else {
-        bail!("--split needs --registration FILE (from `smlm calibrate split`)");
-    };
-    if a.channel.is_some() || a.slice.is_some() {
-        bail!("--split reads the movie as it is; --channel/--slice are not supported with it");
-    }
-    check_output(&a.out, &a.movie, &a.camera)?;
-    let (pixel_size_nm, pixel_size_from) = pixel_size(&a)?;
-    let reg = smlm_io::read_split(reg_path)?;
-    let layout = split.layout();
-    if reg.layout != layout {
-        bail!(
-            "{} registers a {} split, but --split is {}",
-            reg_path.display(),
-            reg.layout.name(),
-            layout.name()
-        );
-    }
-    if (reg.pixel_size_nm - pixel_size_nm).abs() > 1e-6 * pixel_size_nm {
-        bail!(
-            "{} was measured at {} nm pixels, the movie has {} nm",
-            reg_path.display(),
-            reg.pixel_size_nm,
-            pixel_size_nm
-        );
-    }
-    let mut src = open_movie(&a.movie)?;
-    if (src.width(), src.height()) != reg.frame_px {
-        bail!(
-            "the movie is {}×{} px but {} was measured on {}×{} px frames",
-            src.width(),
-            src.height(),
-            reg_path.display(),
-            reg.frame_px.0,
-            reg.frame_px.1
-        );
-    }
-    let (sc, mode) = split_camera(&a.camera, &src, a.roi_origin, a.uncorrected, layout)?;
-    // The options checked before the width is measured (at the given or
-    // default width), then again at the width the run uses.
-    let mut sigma_nm = a
-        .psf_fwhm
-        .given_nm()
-        .unwrap_or(smlm_pipeline::psf_width::DEFAULT_FWHM_NM)
-        / smlm_pipeline::psf_width::FWHM_PER_SIGMA;
-    split_config(&a, pixel_size_nm, sigma_nm)?.validate()?;
-    let width;
-    (sigma_nm, width) = split_width(&mut src, &sc, pixel_size_nm, a.psf_fwhm, a.roi_half_size, a.threshold)?;
-    super::report_width(&width);
-    let noise = {
-        use smlm_pipeline::psf_width::ChannelSource;
-        let mut one = |k: usize| {
-            let mut ch = ChannelSource::new(&mut src, sc.view, k);
-            smlm_pipeline::noise_ratio(&mut ch, &sc.cams[k], sigma_nm / pixel_size_nm, a.threshold)
-        };
-        let (n1, n2) = (one(0)?, one(1)?);
-        smlm_pipeline::NoiseCheck::pooled(n1, n2)
-    };
-    let early = smlm_pipeline::RunChecks {
-        noise,
-        ..Default::default()
-    };
-    if let Some(w) = early.noise_warning() {
-        eprintln!("warning: {w}");
-    }
-    let cfg = split_config(&a, pixel_size_nm, sigma_nm)?;
-    cfg.validate()?;
-    create_parent(&a.out)?;
-    let n = src.len();
-    let pb = bar(n, "frames");
-    let t0 = std::time::Instant::now();
-    let mut rows = Vec::new();
-    let s = smlm_pipeline::split::localize_split(
-        &mut src,
-        &sc,
-        &reg.to_ch1,
-        &cfg,
-        |l| {
-            rows.push(*l);
-            Ok(())
-        },
-        |f, _| pb.set_position(f as u64),
-    )?;
-    pb.finish_and_clear();
-    let secs = t0.elapsed().as_secs_f64();
-    let checks = smlm_pipeline::RunChecks::new(&s.chi2_per_dof, noise, cfg.estimator == EstimatorKind::Mle);
-    smlm_io::write_split_csv(&a.out, &rows)?;
-    let png = smlm_validate::split_plots::write(&a.out, &rows, &cfg.dyes)?;
-    let record_path = smlm_io::record::sidecar_path(&a.out);
-    let mut rec = smlm_io::Record::new();
-    rec.set("smlm", env!("CARGO_PKG_VERSION"))
-        .set("command", command_line())
-        .set("movie", a.movie.display().to_string())
-        .set("registration", reg_path.display().to_string())
-        .set("split", layout.name())
-        .set("Pixelsize", pixel_size_nm)
-        .set("pixel_size_from", pixel_size_from.as_str())
-        .set("mode", mode)
-        .set("estimator", cfg.estimator.name())
-        .set("threads", cfg.threads)
-        .set(
-            "dyes",
-            cfg.dyes.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(","),
-        )
-        .set("Frames", s.frames)
-        .set("localizations", s.localizations)
-        .set("written", s.written)
-        .set("edge_skipped", s.edge_skipped)
-        .set(
-            "checks",
-            smlm_io::record::Value::Map(
-                checks
-                    .figures()
-                    .into_iter()
-                    .map(|(k, v)| (k.to_string(), super::figure(k, v)))
-                    .collect(),
-            ),
-        )
-        .set("seconds", secs);
-    for (k, c) in s.by_dye.iter().enumerate() {
-        rec.set(&format!("dye_{k}"), *c);
-    }
-    rec.write(&record_path)?;
-    let dyes = if cfg.dyes.is_empty() {
-        String::new()
-    } else {
-        let parts: Vec<String> = s
-            .by_dye
-            .iter()
-            .enumerate()
-            .skip(1)
-            .map(|(k, c)| format!("dye {k} ({}): {c}", cfg.dyes[k - 1]))
-            .collect();
-        format!("; {}, unassigned {}", parts.join(", "), s.by_dye[0])
-    };
-    eprintln!(
-        "localized {} candidates in {} frames ({}, {mode}, {}, joint two-channel fits, {} threads): wrote {}{dyes}; {} near a channel edge not fitted; {}; {:.1} s, {:.0} loc/s; wrote {}, {} and {}",
-        s.localizations,
-        s.frames,
-        layout.name(),
-        cfg.estimator.name(),
-        cfg.threads,
-        s.written,
-        s.edge_skipped,
-        checks.line(),
-        secs,
-        s.localizations as f64 / secs.max(1e-9),
-        a.out.display(),
-        png.display(),
-        record_path.display()
-    );
-    if let Some(w) = checks.cost_warning() {
-        eprintln!("warning: {w}");
-    }
     Ok(())
 }
 

@@ -3,7 +3,7 @@
 //! frames, `--resume`, and `--follow` (a movie still being written,
 //! localized piece by piece as its frames come in).
 
-use crate::args::LocalizeArgs;
+use crate::{Events, RunSpec};
 use anyhow::{bail, Result};
 use smlm_core::{CameraRoi, FrameError, FrameSource};
 use smlm_io::{Checkpoint, PartialPaths, PartialTable, TiffSource};
@@ -24,8 +24,8 @@ const FOLLOW_MIN_WAIT_S: f64 = 0.1;
 /// What a resumed run must match, as (what, value): the movie (its path
 /// and first frame), the camera maps and region, and every option that
 /// changes the table (not --threads: the table does not depend on it).
-pub(super) fn identity(
-    a: &LocalizeArgs,
+pub fn identity(
+    a: &RunSpec,
     cfg: &LocalizeConfig,
     roi: &CameraRoi,
     origin: (usize, usize),
@@ -91,7 +91,7 @@ pub(super) fn identity(
 }
 
 /// A 64-bit FNV-1a hash (hex) of frame `i`'s values: tells one movie from another.
-pub(super) fn frame_hash(src: &mut dyn FrameSource, i: usize) -> Result<String> {
+pub fn frame_hash(src: &mut dyn FrameSource, i: usize) -> Result<String> {
     let mut f = vec![0.0f32; src.width() * src.height()];
     src.read(i, &mut f)?;
     let mut h = smlm_io::record::Fnv1a::new();
@@ -103,7 +103,7 @@ pub(super) fn frame_hash(src: &mut dyn FrameSource, i: usize) -> Result<String> 
 
 /// The run so far, as its checkpoint says.
 /// The PSF width measurement a partial run made.
-pub(super) fn measurement_of(c: &Checkpoint) -> Option<smlm_pipeline::WidthMeasurement> {
+pub fn measurement_of(c: &Checkpoint) -> Option<smlm_pipeline::WidthMeasurement> {
     c.psf_measurement
         .map(|(s, spots, frames, rounds)| smlm_pipeline::WidthMeasurement {
             sigma_px: f64::from_bits(s),
@@ -113,7 +113,7 @@ pub(super) fn measurement_of(c: &Checkpoint) -> Option<smlm_pipeline::WidthMeasu
         })
 }
 
-pub(super) fn summary_of(c: &Checkpoint, sidecar: &Path) -> Result<Summary> {
+pub fn summary_of(c: &Checkpoint, sidecar: &Path) -> Result<Summary> {
     let mut s = Summary {
         frames: c.frames_done as usize,
         localizations: c.localizations as usize,
@@ -140,7 +140,7 @@ pub(super) fn summary_of(c: &Checkpoint, sidecar: &Path) -> Result<Summary> {
 /// Writes checkpoints: the partial table flushed and synced, then the
 /// sidecar rewritten atomically, at most every [`CHECKPOINT_FRAMES`]
 /// frames or [`CHECKPOINT_SECONDS`].
-pub(super) struct Checkpointer {
+pub struct Checkpointer {
     pub sidecar: std::path::PathBuf,
     pub identity: Vec<(String, String)>,
     /// σ of the edge fits (None: free; the outer None of a live run: not measured yet).
@@ -211,7 +211,7 @@ impl Checkpointer {
 /// The message of a run that stopped (`e`) with frames complete: the
 /// partial table is kept at the last complete frame, and the user is told
 /// how to go on; with none complete, the partial files are removed.
-pub(super) fn stopped(e: anyhow::Error, ck: &mut Checkpointer, sink: &mut PartialTable, out: &Path) -> anyhow::Error {
+pub fn stopped(e: anyhow::Error, ck: &mut Checkpointer, sink: &mut PartialTable, out: &Path) -> anyhow::Error {
     let latest = ck.latest;
     let kept = if ck.save(sink, &latest).is_ok() {
         latest.frames
@@ -232,7 +232,7 @@ pub(super) fn stopped(e: anyhow::Error, ck: &mut Checkpointer, sink: &mut Partia
 
 /// Opens a movie still being written, waiting up to `idle_s` seconds for
 /// it to exist and hold a complete first page.
-pub(super) fn open_growing(path: &Path, idle_s: f64) -> Result<TiffSource> {
+pub fn open_growing(path: &Path, idle_s: f64) -> Result<TiffSource> {
     use smlm_io::IoError;
     let t0 = Instant::now();
     loop {
@@ -296,7 +296,7 @@ fn snapshot(tiff: &TiffSource) -> Result<Box<dyn FrameSource>> {
 }
 
 /// The state of a `--follow` run handed to [`follow`].
-pub(super) struct Live<'a> {
+pub struct Live<'a> {
     pub tiff: TiffSource,
     pub roi: &'a CameraRoi,
     /// The run's settings; at the measured PSF width once it is known.
@@ -319,12 +319,12 @@ pub(super) struct Live<'a> {
 /// so far), checkpointing after each, until the writer closes the file or
 /// no frame has come in for `idle_s`. Returns the run's summary, the final
 /// frame count and the seconds from the last new frame to the end.
-pub(super) fn follow(
+pub fn follow(
     live: &mut Live<'_>,
     before: Summary,
     sink: &mut PartialTable,
     ck: &mut Checkpointer,
-    mut progress: impl FnMut(usize, usize, usize),
+    ev: &mut dyn Events,
 ) -> Result<(Summary, usize, f64)> {
     let mut s = before;
     let mut known = live.tiff.len();
@@ -353,7 +353,7 @@ pub(super) fn follow(
                     n: smlm_pipeline::EDGE_SIGMA_SPAN,
                 };
                 let r = live.rule.resolve(&mut first, live.roi, &live.cfg)?;
-                crate::cmd::report_width(&r);
+                crate::checks::report_width(&r, ev);
                 live.cfg = r.cfg.clone();
                 ck.psf_sigma = r.measured_sigma_px();
                 ck.measured = r.measured;
@@ -373,7 +373,7 @@ pub(super) fn follow(
                 inner: snapshot(&live.tiff)?,
                 n: smlm_pipeline::EDGE_SIGMA_SPAN,
             };
-            live.noise = Some(crate::cmd::check_noise(&mut first, live.roi, &live.cfg)?);
+            live.noise = Some(crate::checks::check_noise(&mut first, live.roi, &live.cfg, ev)?);
         }
         // With a temporal background a frame waits for the frames after it
         // in its window (the last ones: for the end of the movie).
@@ -401,7 +401,7 @@ pub(super) fn follow(
                 &live.cfg,
                 span,
                 sink,
-                |f, l| progress(f, known, l),
+                |f, l| ev.frames(f, known, l),
                 |k, x| ck.on_frame(k, x),
             )?;
             // Rows of this piece flushed: readable in the partial table.

@@ -1,0 +1,54 @@
+//! A run's messages on stderr and its progress as a bar (drawn only when
+//! stderr is a terminal): the CLI's [`smlm_run::Events`].
+
+use indicatif::ProgressBar;
+
+/// Prints a run's messages and draws its progress.
+#[derive(Default)]
+pub struct Terminal {
+    bar: Option<ProgressBar>,
+    /// Frames already done when the run began (a resumed run's rate counts the rest).
+    from: usize,
+}
+
+impl Terminal {
+    fn print(&self, line: &str) {
+        match &self.bar {
+            Some(pb) => pb.suspend(|| eprintln!("{line}")),
+            None => eprintln!("{line}"),
+        }
+    }
+}
+
+impl smlm_run::Events for Terminal {
+    fn warning(&mut self, msg: &str) {
+        self.print(&format!("warning: {msg}"));
+    }
+    fn note(&mut self, msg: &str) {
+        self.print(&format!("note: {msg}"));
+    }
+    fn say(&mut self, line: &str) {
+        self.print(line);
+    }
+    fn begin(&mut self, total: usize, from: usize) {
+        self.bar = Some(crate::cmd::bar(total, "frames"));
+        self.from = from;
+    }
+    fn frames(&mut self, done: usize, total: usize, localizations: usize) {
+        let Some(pb) = &self.bar else { return };
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+        if done.is_multiple_of(16) {
+            let secs = pb.elapsed().as_secs_f64().max(1e-9);
+            pb.set_message(format!(
+                "· {localizations} localizations · {:.0} frames/s",
+                done.saturating_sub(self.from) as f64 / secs
+            ));
+        }
+    }
+    fn end(&mut self) {
+        if let Some(pb) = self.bar.take() {
+            pb.finish_and_clear();
+        }
+    }
+}

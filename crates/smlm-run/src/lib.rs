@@ -1,0 +1,34 @@
+//! The run layer: one localization run, described by a [`RunSpec`], from
+//! its files to its table and run record ([`localize`]), telling an
+//! [`Events`] receiver what it does. The CLI and the Python package build
+//! a spec and call this; neither orchestrates a run itself.
+//!
+//! | module | job |
+//! |---|---|
+//! | [`spec`] | the run's options, typed |
+//! | [`events`] | warnings, notes, lines and progress, to the caller |
+//! | [`movie`] | the movie: opened, pixel size, sensor origin, hyperstack pages |
+//! | [`camera`] | the camera maps for the movie's region, their hash |
+//! | [`outputs`] | output paths checked before any work |
+//! | [`config`] | the pipeline's settings; a PSF file's 3-D model |
+//! | [`checks`] | the camera-noise check and the PSF width, told |
+//! | [`partial`] | checkpoints, `--resume`, `--follow` |
+//! | [`record`] | the run record |
+//! | [`localize`](mod@localize) | a whole run |
+//! | [`split`] | a split-view run |
+
+pub mod camera;
+pub mod checks;
+pub mod config;
+pub mod events;
+pub mod localize;
+pub mod movie;
+pub mod outputs;
+pub mod partial;
+pub mod record;
+pub mod spec;
+pub mod split;
+
+pub use events::{Events, Stderr};
+pub use localize::localize;
+pub use spec::{Fwhm, Model3d, RunSpec};
