@@ -13,7 +13,8 @@ temporal background, astigmatic and spline 3-D, multi-emitter, split view,
 a run stopped by SIGINT and resumed, `--follow` on the finished file,
 HDF5 and Parquet tables (where the build has them), the Python and Dask
 paths (with --python, a Python where `import smlm` works), and `validate
---quick`'s CSVs. Each run's directory is its own working directory, so the
+--quick`'s CSVs; then `smlm rerun` (and `smlm.rerun`) of every table from
+its record, each of which must give that table byte for byte. Each run's directory is its own working directory, so the
 records hold the same relative paths in both. ~2 minutes on 2 cores.
 `compare` exits 1 on any difference and prints each, and the two builds'
 times per run and in total (run each build twice, or alternately, when
@@ -90,6 +91,33 @@ df.to_csv("py_dask.csv", index=False, float_format="%.17g")
         sys.exit(f"error: the Python runs: {p.stderr.strip().splitlines()[-1:]}")
 
 
+def reruns(smlm: str, py: str | None, d: Path, times: dict) -> None:
+    """`smlm rerun` (and `smlm.rerun` with a Python) of every table's record
+    into rerun/ (rerun_py/): each must give its table byte for byte."""
+    tables = [p for p in sorted(d.iterdir()) if p.suffix in (".csv", ".hdf5", ".parquet")
+              and p.with_suffix(".yaml").exists() and "\nrun:\n" in p.with_suffix(".yaml").read_text()]
+    (d / "rerun").mkdir(exist_ok=True)
+    bad = []
+    for t in tables:
+        sh(smlm, d, ["rerun", t.with_suffix(".yaml").name, "--out", f"rerun/{t.name}"], times, "rerun")
+        if (d / "rerun" / t.name).read_bytes() != t.read_bytes():
+            bad.append(f"rerun/{t.name}")
+    if py:
+        (d / "rerun_py").mkdir(exist_ok=True)
+        code = "import smlm, sys\nfor n in sys.argv[1:]:\n    smlm.rerun(n.rsplit('.', 1)[0] + '.yaml', out='rerun_py/' + n)\n"
+        env = dict(os.environ, SMLM_BIN=str(Path(smlm).resolve()))
+        t0 = time.perf_counter()
+        p = subprocess.run([str(Path(py).absolute()) if os.sep in py else py, "-c", code, *[t.name for t in tables]],
+                           cwd=d, capture_output=True, text=True, env=env)
+        times["rerun_python"] = time.perf_counter() - t0
+        if p.returncode != 0:
+            sys.exit(f"error: smlm.rerun: {p.stderr.strip().splitlines()[-1:]}")
+        bad += [f"rerun_py/{t.name}" for t in tables if (d / "rerun_py" / t.name).read_bytes() != t.read_bytes()]
+    if bad:
+        sys.exit(f"error: rerun gave another table: {', '.join(bad)}")
+    print(f"rerun: {len(tables)} tables reproduced byte for byte" + (" (CLI and Python)" if py else ""), file=sys.stderr)
+
+
 def run(a: argparse.Namespace) -> None:
     smlm = str(Path(a.smlm).resolve())
     d = Path(a.out)
@@ -139,6 +167,8 @@ def run(a: argparse.Namespace) -> None:
     s("validate", "validate", "--quick", "--threads", "2", "--out", "validate")
     if a.python:
         python_runs(a.python, smlm, d, times)
+    if not a.no_rerun:
+        reruns(smlm, a.python, d, times)
     (d / "times.json").write_text(json.dumps(times, indent=1))
     print(f"{len(times)} runs in {sum(times.values()):.1f} s; outputs in {d}", file=sys.stderr)
 
@@ -148,7 +178,7 @@ def outputs(d: Path) -> list[Path]:
     keep = []
     for p in sorted(d.rglob("*")):
         rel = p.relative_to(d)
-        if not p.is_file() or rel.parts[0] in ("sim2d", "long", "dense", "pupil", "split") and p.suffix != ".toml":
+        if not p.is_file() or rel.parts[0] in ("sim2d", "long", "dense", "pupil", "split", "rerun", "rerun_py") and p.suffix != ".toml":
             continue
         if rel.name == "times.json" or p.suffix in (".png",):
             continue
@@ -173,7 +203,11 @@ def compare(a: argparse.Namespace) -> None:
         pa, pb = da / rel, db / rel
         if rel.suffix == ".yaml" and rel.parts[0] != "validate":
             la, lb = record_lines(pa), record_lines(pb)
-            if la != lb:
+            if la != lb and la == lb[:len(la)]:
+                keys = [x.split(":")[0] for x in lb[len(la):] if not x.startswith(" ")]
+                print(f"record differs: {rel}: the second adds {', '.join(keys)} at its end")
+                bad += 1
+            elif la != lb:
                 diff = [f"  - {x}\n  + {y}" for x, y in zip(la, lb) if x != y][:5]
                 print(f"record differs: {rel}\n" + "\n".join(diff) + (
                     f"\n  ({len(la)} vs {len(lb)} lines)" if len(la) != len(lb) else ""))
@@ -202,6 +236,7 @@ def main() -> None:
     r.add_argument("--out", required=True)
     r.add_argument("--parquet", action="store_true", help="the build has the parquet feature")
     r.add_argument("--python", help="a Python where `import smlm` works (the Python and Dask runs)")
+    r.add_argument("--no-rerun", action="store_true", help="skip `smlm rerun` of each table (a build without it)")
     c = sub.add_parser("compare", help="compare two run directories")
     c.add_argument("a")
     c.add_argument("b")

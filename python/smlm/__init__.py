@@ -16,7 +16,7 @@ runs the same on a Dask array, chunk by chunk, on any Dask cluster.
 """
 
 from ._errors import SmlmError, SmlmFileNotFoundError, SmlmValueError
-from ._smlm import Camera, Table, __version__, crlb, read_movie, read_table, simulate
+from ._smlm import Camera, Table, __version__, crlb, read_movie, read_table, rerun, simulate
 from ._smlm import localize as _localize
 
 __all__ = [
@@ -27,6 +27,7 @@ __all__ = [
     "SmlmFileNotFoundError",
     "localize",
     "read_table",
+    "rerun",
     "read_movie",
     "simulate",
     "crlb",

@@ -11,6 +11,7 @@ from ._smlm import (
     crlb as crlb,
     read_movie as read_movie,
     read_table as read_table,
+    rerun as rerun,
     simulate as simulate,
 )
 

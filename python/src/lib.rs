@@ -18,6 +18,7 @@ fn _smlm(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<camera::Camera>()?;
     m.add_class::<table::Table>()?;
     m.add_function(wrap_pyfunction!(run::localize, m)?)?;
+    m.add_function(wrap_pyfunction!(run::rerun, m)?)?;
     m.add_function(wrap_pyfunction!(run::simulate, m)?)?;
     m.add_function(wrap_pyfunction!(run::crlb, m)?)?;
     m.add_function(wrap_pyfunction!(run::read_movie, m)?)?;

@@ -655,3 +655,18 @@ pub fn _movie_info(path: PathBuf) -> PyResult<(usize, usize, usize, &'static str
     };
     Ok((src.len(), src.height(), src.width(), dtype))
 }
+
+/// Runs a localization again from its run record (the .yaml beside its
+/// table), as `smlm rerun` does: the same table, written at `out` (None:
+/// where the record says) with its record; returns it. Refused if the
+/// movie, camera maps, PSF file or registration changed since.
+#[pyfunction]
+#[pyo3(signature = (record, out=None))]
+pub fn rerun(py: Python<'_>, record: PathBuf, out: Option<PathBuf>) -> PyResult<Table> {
+    let spec = smlm_run::rerun::spec_of(&record, out.as_deref()).map_err(from_anyhow)?;
+    let table = spec.out.clone();
+    let command = format!("smlm.rerun({:?}) (Python)", record.display().to_string());
+    py.detach(|| smlm_run::localize(&spec, &command, &mut smlm_run::Stderr))
+        .map_err(from_anyhow)?;
+    crate::table::read_table(py, table)
+}

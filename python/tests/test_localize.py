@@ -2,6 +2,7 @@
 layout), from frames, from a TIFF path; camera maps; tables; progress."""
 
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,3 +128,22 @@ def test_crlb_matches_the_cli(cli):
     out = cli("crlb", "--photons", 2000, "--background", 10, "--pixel-size", 100, "--read-noise", 1.5).stdout
     line = next(l for l in out.splitlines() if "x, y:" in l)
     assert abs(float(line.split()[2]) - d["x [nm]"]) < 1e-3
+
+
+def test_rerun_gives_the_cli_table_byte_for_byte(sim, cli, tmp_path):
+    """smlm.rerun replays a CLI run from its record (smlm rerun's library
+    call): the same bytes, and the table returned; a changed camera is refused."""
+    out = tmp_path / "cli.csv"
+    cli("localize", sim["movie"], "--camera", sim["camera"], "--out", out, "--estimator", "wls", "--threshold", 4)
+    t = smlm.rerun(out.with_suffix(".yaml"), out=tmp_path / "again.csv")
+    assert (tmp_path / "again.csv").read_bytes() == out.read_bytes()
+    assert len(t) > 0 and len(t) == len(smlm.read_table(out))
+    cam = tmp_path / "cam"
+    cam.mkdir()
+    for f in Path(sim["camera"]).iterdir():
+        (cam / f.name).write_bytes(f.read_bytes())
+    out2 = tmp_path / "other.csv"
+    cli("localize", sim["movie"], "--camera", cam, "--out", out2)
+    (cam / "camera.toml").write_text((cam / "camera.toml").read_text().replace("gain = ", "gain = 1"))
+    with pytest.raises(smlm.SmlmError, match="the camera maps changed since the run"):
+        smlm.rerun(out2.with_suffix(".yaml"))

@@ -25,6 +25,10 @@ pub enum Command {
     Calibrate(Calibrate),
     /// Localize single molecules in a movie (TIFF/BigTIFF) and write a CSV table.
     Localize(LocalizeArgs),
+    /// Run a localization again from its run record (<table>.yaml): the same
+    /// table, byte for byte; refused if the movie, camera maps, PSF file or
+    /// registration changed since.
+    Rerun(RerunArgs),
     /// Simulate an sCMOS movie with ground truth and its camera directory.
     Simulate(SimulateArgs),
     /// Cramér–Rao bound of an integrated Gaussian under Poisson + read noise.
@@ -651,6 +655,15 @@ pub struct LocalizeArgs {
     pub edge_sigma: Option<f64>,
 }
 
+#[derive(Debug, Args)]
+pub struct RerunArgs {
+    /// The run record of a localization (the .yaml beside its table).
+    pub record: PathBuf,
+    /// Write the table here instead of where the record says (its record beside it).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
 impl LocalizeArgs {
     /// The run these options ask for.
     pub fn spec(&self) -> smlm_run::RunSpec {
@@ -958,17 +971,7 @@ fn parse_fwhm(s: &str) -> Result<Fwhm, String> {
 }
 
 fn parse_background(s: &str) -> Result<smlm_pipeline::BackgroundMode, String> {
-    use smlm_pipeline::BackgroundMode as B;
-    match s.split_once(':') {
-        None if s == "constant" => Ok(B::Constant),
-        None if s == "plane" => Ok(B::Plane),
-        None if s == "temporal" => Ok(B::Temporal { half_window: 10 }),
-        Some(("temporal", n)) => match n.trim().parse::<usize>() {
-            Ok(k) if (1..=1000).contains(&k) => Ok(B::Temporal { half_window: k }),
-            _ => Err(format!("temporal:FRAMES takes 1 to 1000 frames, got '{n}'")),
-        },
-        _ => Err(format!("expected constant, plane or temporal[:FRAMES], got '{s}'")),
-    }
+    smlm_run::spec::parse_background(s)
 }
 
 fn parse_region(s: &str) -> Result<[f64; 4], String> {

@@ -44,6 +44,12 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Localize(a) => {
             smlm_run::localize(&a.spec(), &command_line(), &mut crate::terminal::Terminal::default())
         }
+        Command::Rerun(a) => smlm_run::rerun(
+            &a.record,
+            a.out.as_deref(),
+            &command_line(),
+            &mut crate::terminal::Terminal::default(),
+        ),
         Command::Simulate(a) => simulate(a),
         Command::Crlb(a) => crlb(a),
         Command::Render(a) => render(a),

@@ -86,7 +86,11 @@ fn main() -> ExitCode {
     // poll the flag and the error path removes temporary output files.
     if matches!(
         cli.cmd,
-        args::Command::Localize(_) | args::Command::Calibrate(_) | args::Command::Simulate(_) | args::Command::Bench(_)
+        args::Command::Localize(_)
+            | args::Command::Rerun(_)
+            | args::Command::Calibrate(_)
+            | args::Command::Simulate(_)
+            | args::Command::Bench(_)
     ) {
         install_stop_handler();
     }

@@ -77,6 +77,40 @@ impl Record {
         out
     }
 
+    /// The value at `key` (a top-level key), if any.
+    pub fn get(&self, key: &str) -> Option<&Value> {
+        self.entries.iter().find(|(k, _)| k == key).map(|(_, v)| v)
+    }
+
+    /// Reads a record that [`Record::write`] wrote (this YAML subset: block
+    /// mappings indented by 2, double-quoted strings with these escapes,
+    /// integers, floats, booleans, `.nan`/`.inf`, `{}`).
+    pub fn read(path: &Path) -> Result<Record, IoError> {
+        let text = std::fs::read_to_string(path).map_err(|err| IoError::Read {
+            path: path.to_path_buf(),
+            err,
+        })?;
+        Record::parse(&text).map_err(|detail| IoError::BadInput {
+            path: path.to_path_buf(),
+            detail,
+        })
+    }
+
+    /// [`Record::read`] on text; Err: the line that does not parse, and why.
+    pub fn parse(text: &str) -> Result<Record, String> {
+        let lines: Vec<(usize, &str)> = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
+            .collect();
+        let mut at = 0;
+        let entries = parse_map(&lines, &mut at, 0)?;
+        if at < lines.len() {
+            return Err(format!("line {}: unexpected indentation", lines[at].0 + 1));
+        }
+        Ok(Record { entries })
+    }
+
     /// Writes the record to `path` atomically.
     pub fn write(&self, path: &Path) -> Result<(), IoError> {
         let mut f = AtomicFile::create(path)?;
@@ -103,6 +137,93 @@ fn write_map(out: &mut String, entries: &[(String, Value)], indent: usize) {
             }
         }
     }
+}
+
+/// The entries of the mapping at `indent` from `lines[*at]` on.
+fn parse_map(lines: &[(usize, &str)], at: &mut usize, indent: usize) -> Result<Vec<(String, Value)>, String> {
+    let mut out = Vec::new();
+    while let Some(&(no, line)) = lines.get(*at) {
+        let ind = line.len() - line.trim_start_matches(' ').len();
+        if ind < indent {
+            break;
+        }
+        if ind > indent {
+            return Err(format!("line {}: unexpected indentation", no + 1));
+        }
+        let body = &line[ind..];
+        let (k, rest) = split_key(body).ok_or_else(|| format!("line {}: expected `key: value`", no + 1))?;
+        *at += 1;
+        let rest = rest.trim();
+        let v = if rest.is_empty() {
+            Value::Map(parse_map(lines, at, indent + 2)?)
+        } else if rest == "{}" {
+            Value::Map(Vec::new())
+        } else {
+            parse_scalar(rest).map_err(|e| format!("line {}: {e}", no + 1))?
+        };
+        out.push((k, v));
+    }
+    Ok(out)
+}
+
+/// A line's key (plain or quoted) and the text after its colon.
+fn split_key(body: &str) -> Option<(String, &str)> {
+    if body.starts_with('"') {
+        let (k, used) = unquote(body).ok()?;
+        return body[used..].strip_prefix(':').map(|r| (k, r));
+    }
+    let (k, r) = body.split_once(':')?;
+    Some((k.to_string(), r))
+}
+
+fn parse_scalar(s: &str) -> Result<Value, String> {
+    if s.starts_with('"') {
+        let (v, used) = unquote(s)?;
+        if !s[used..].trim().is_empty() {
+            return Err(format!("text after a quoted string: {s}"));
+        }
+        return Ok(Value::Str(v));
+    }
+    match s {
+        "true" => return Ok(Value::Bool(true)),
+        "false" => return Ok(Value::Bool(false)),
+        ".nan" => return Ok(Value::Num(f64::NAN)),
+        ".inf" => return Ok(Value::Num(f64::INFINITY)),
+        "-.inf" => return Ok(Value::Num(f64::NEG_INFINITY)),
+        _ => {}
+    }
+    if let Ok(i) = s.parse::<u64>() {
+        return Ok(Value::Int(i));
+    }
+    s.parse::<f64>()
+        .map(Value::Num)
+        .map_err(|_| format!("not a string, number or boolean: {s}"))
+}
+
+/// The string a [`quote`]d text at the start of `s` holds, and the bytes it takes.
+fn unquote(s: &str) -> Result<(String, usize), String> {
+    let mut out = String::new();
+    let mut it = s.char_indices().skip(1);
+    while let Some((i, c)) = it.next() {
+        match c {
+            '"' => return Ok((out, i + 1)),
+            '\\' => match it.next().map(|(_, c)| c) {
+                Some('"') => out.push('"'),
+                Some('\\') => out.push('\\'),
+                Some('n') => out.push('\n'),
+                Some('t') => out.push('\t'),
+                Some('r') => out.push('\r'),
+                Some('x') => {
+                    let h: String = (0..2).filter_map(|_| it.next().map(|(_, c)| c)).collect();
+                    let v = u32::from_str_radix(&h, 16).map_err(|_| format!("bad escape \\x{h}"))?;
+                    out.push(char::from_u32(v).ok_or("bad escape")?);
+                }
+                other => return Err(format!("bad escape in a string: \\{}", other.unwrap_or(' '))),
+            },
+            c => out.push(c),
+        }
+    }
+    Err("a string without its closing quote".into())
 }
 
 /// A plain key where it is safe (letters, digits, `_`, `-`, `.`), else quoted.
@@ -241,6 +362,34 @@ impl Default for Fnv1a {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_written_record_reads_back_as_it_was() {
+        let mut r = Record::new();
+        r.set("s", "a \"quoted\" \\ back\nslash\t\u{1}é")
+            .set("n", 0.1 + 0.2)
+            .set("big", 1e300)
+            .set("i", u64::MAX)
+            .set("b", true)
+            .set("inf", f64::NEG_INFINITY)
+            .set(
+                "m",
+                Value::Map(vec![
+                    ("x".into(), Value::Map(vec![("deep".into(), Value::Int(1))])),
+                    ("key with space".into(), Value::Str(String::new())),
+                    ("e".into(), Value::Map(vec![])),
+                ]),
+            )
+            .set("after", 2usize);
+        let back = Record::parse(&r.to_yaml()).unwrap();
+        assert_eq!(back, r);
+        // NaN is not equal to itself: checked apart.
+        let nan = Record::parse("x: .nan\n").unwrap();
+        assert!(matches!(nan.get("x"), Some(Value::Num(v)) if v.is_nan()));
+        for bad in ["x: \"open\n", "  x: 1\n", "x 1\n", "x: [1]\n", "x: \"a\" b\n"] {
+            assert!(Record::parse(bad).is_err(), "{bad:?}");
+        }
+    }
 
     #[test]
     fn yaml_quotes_strings_and_nests_maps() {

@@ -14,6 +14,8 @@
 //! | [`checks`] | the camera-noise check and the PSF width, told |
 //! | [`partial`] | checkpoints, `--resume`, `--follow` |
 //! | [`record`] | the run record |
+//! | [`inputs`] | what a run read, fingerprinted for its record |
+//! | [`rerun`] | a run replayed from its record |
 //! | [`localize`](mod@localize) | a whole run |
 //! | [`split`] | a split-view run |
 
@@ -21,14 +23,17 @@ pub mod camera;
 pub mod checks;
 pub mod config;
 pub mod events;
+pub mod inputs;
 pub mod localize;
 pub mod movie;
 pub mod outputs;
 pub mod partial;
 pub mod record;
+pub mod rerun;
 pub mod spec;
 pub mod split;
 
 pub use events::{Events, Stderr};
 pub use localize::localize;
+pub use rerun::rerun;
 pub use spec::{Fwhm, Model3d, RunSpec};

@@ -321,6 +321,9 @@ pub fn localize(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result<()> {
     if a.follow {
         record.set("live_end_s_after_last_frame_seen", lag_s);
     }
+    record
+        .set("run", a.absolute().to_value())
+        .set("inputs", crate::inputs::fingerprint(a)?);
     record.write(&record_path)?;
     let dropped = s.localizations - s.converged;
     let done_here = s.frames - before.frames;

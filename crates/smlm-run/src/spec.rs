@@ -153,3 +153,294 @@ impl std::fmt::Display for Fwhm {
         }
     }
 }
+
+/// A background model from its name: `constant`, `plane`, or
+/// `temporal[:FRAMES]` (±FRAMES frames, default 10).
+pub fn parse_background(s: &str) -> Result<BackgroundMode, String> {
+    use BackgroundMode as B;
+    match s.split_once(':') {
+        None if s == "constant" => Ok(B::Constant),
+        None if s == "plane" => Ok(B::Plane),
+        None if s == "temporal" => Ok(B::Temporal { half_window: 10 }),
+        Some(("temporal", n)) => match n.trim().parse::<usize>() {
+            Ok(k) if (1..=1000).contains(&k) => Ok(B::Temporal { half_window: k }),
+            _ => Err(format!("temporal:FRAMES takes 1 to 1000 frames, got '{n}'")),
+        },
+        _ => Err(format!("expected constant, plane or temporal[:FRAMES], got '{s}'")),
+    }
+}
+
+use smlm_io::record::Value;
+
+impl RunSpec {
+    /// The spec with its paths made absolute (against the working
+    /// directory; links kept), as its record keeps it: a rerun from
+    /// another directory reads the same files.
+    pub fn absolute(&self) -> RunSpec {
+        let abs = |p: &std::path::Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+        RunSpec {
+            movie: abs(&self.movie),
+            camera: abs(&self.camera),
+            out: abs(&self.out),
+            psf: self.psf.as_deref().map(abs),
+            registration: self.registration.as_deref().map(abs),
+            ..self.clone()
+        }
+    }
+
+    /// The spec as a run record's map (`run:`): every option, None ones
+    /// left out; read back by [`RunSpec::from_value`].
+    pub fn to_value(&self) -> Value {
+        let mut m: Vec<(String, Value)> = Vec::new();
+        let mut put = |k: &str, v: Value| m.push((k.to_string(), v));
+        let path = |p: &std::path::Path| Value::Str(p.display().to_string());
+        put("movie", path(&self.movie));
+        put("camera", path(&self.camera));
+        put("out", path(&self.out));
+        if let Some(p) = self.pixel_size {
+            put("pixel_size_nm", Value::Num(p));
+        }
+        if let Some((x, y)) = self.roi_origin {
+            put("roi_origin_px", Value::Str(format!("{x},{y}")));
+        }
+        if let Some(p) = &self.psf {
+            put("psf", path(p));
+        }
+        if let Some(mo) = self.model {
+            put("model", Value::Str(mo.option_name().into()));
+        }
+        if let Some(c) = self.channel {
+            put("channel", Value::Int(c as u64));
+        }
+        if let Some(z) = self.slice {
+            put("slice", Value::Int(z as u64));
+        }
+        put("uncorrected", Value::Bool(self.uncorrected));
+        put("threshold_snr", Value::Num(self.threshold));
+        if let Some(h) = self.roi_half_size {
+            put("roi_half_size_px", Value::Int(h as u64));
+        }
+        if let Some(d) = self.min_distance {
+            put("min_distance_px", Value::Int(d as u64));
+        }
+        put(
+            "psf_fwhm_nm",
+            match self.psf_fwhm {
+                Fwhm::Auto => Value::Str("auto".into()),
+                Fwhm::Nm(v) => Value::Num(v),
+            },
+        );
+        put("estimator", Value::Str(self.estimator.name().into()));
+        put("background", Value::Str(self.background.name()));
+        put("keep_failed", Value::Bool(self.keep_failed));
+        put("max_iterations", Value::Int(u64::from(self.max_iterations)));
+        if let Some(t) = self.threads {
+            put("threads", Value::Int(t as u64));
+        }
+        if let Some(s) = self.split {
+            put("split", Value::Str(s.name().into()));
+        }
+        if let Some(r) = &self.registration {
+            put("registration", path(r));
+        }
+        if !self.dyes.is_empty() {
+            let d: Vec<String> = self.dyes.iter().map(|r| format!("{r:?}")).collect();
+            put("dyes", Value::Str(d.join(",")));
+        }
+        put("multi_emitter", Value::Bool(self.multi_emitter));
+        put("max_emitters", Value::Int(self.max_emitters as u64));
+        put("emitter_threshold", Value::Num(self.emitter_threshold));
+        put("resume", Value::Bool(self.resume));
+        put("follow", Value::Bool(self.follow));
+        put("idle_s", Value::Num(self.idle));
+        if let Some(s) = self.edge_sigma {
+            put("edge_sigma_px", Value::Num(s));
+        }
+        Value::Map(m)
+    }
+
+    /// The spec a run record's `run:` map holds ([`RunSpec::to_value`]).
+    /// Err: what is missing, of the wrong kind or unknown.
+    pub fn from_value(v: &Value) -> Result<RunSpec, String> {
+        let Value::Map(m) = v else {
+            return Err("`run` is not a map".into());
+        };
+        let str_of = |k: &str, v: &Value| match v {
+            Value::Str(s) => Ok(s.clone()),
+            _ => Err(format!("`run.{k}` must be a string")),
+        };
+        let num_of = |k: &str, v: &Value| match v {
+            Value::Num(x) => Ok(*x),
+            Value::Int(i) => Ok(*i as f64),
+            _ => Err(format!("`run.{k}` must be a number")),
+        };
+        let int_of = |k: &str, v: &Value| match v {
+            Value::Int(i) => usize::try_from(*i).map_err(|_| format!("`run.{k}` is too large")),
+            _ => Err(format!("`run.{k}` must be a whole number")),
+        };
+        let bool_of = |k: &str, v: &Value| match v {
+            Value::Bool(b) => Ok(*b),
+            _ => Err(format!("`run.{k}` must be true or false")),
+        };
+        let need = |k: &str| {
+            m.iter()
+                .find(|(key, _)| key == k)
+                .map(|(_, v)| v)
+                .ok_or_else(|| format!("`run.{k}` is missing"))
+        };
+        let mut s = RunSpec::new(
+            str_of("movie", need("movie")?)?,
+            str_of("camera", need("camera")?)?,
+            str_of("out", need("out")?)?,
+        );
+        for (k, v) in m {
+            match k.as_str() {
+                "movie" | "camera" | "out" => {}
+                "pixel_size_nm" => s.pixel_size = Some(num_of(k, v)?),
+                "roi_origin_px" => {
+                    let t = str_of(k, v)?;
+                    let (x, y) = t
+                        .split_once(',')
+                        .and_then(|(x, y)| Some((x.trim().parse().ok()?, y.trim().parse().ok()?)))
+                        .ok_or_else(|| format!("`run.{k}` must be X,Y, got {t}"))?;
+                    s.roi_origin = Some((x, y));
+                }
+                "psf" => s.psf = Some(str_of(k, v)?.into()),
+                "model" => {
+                    let t = str_of(k, v)?;
+                    s.model = Some(
+                        Model3d::parse(&t).ok_or_else(|| format!("`run.model` must be astig or spline, got {t}"))?,
+                    );
+                }
+                "channel" => s.channel = Some(int_of(k, v)?),
+                "slice" => s.slice = Some(int_of(k, v)?),
+                "uncorrected" => s.uncorrected = bool_of(k, v)?,
+                "threshold_snr" => s.threshold = num_of(k, v)?,
+                "roi_half_size_px" => s.roi_half_size = Some(int_of(k, v)?),
+                "min_distance_px" => s.min_distance = Some(int_of(k, v)?),
+                "psf_fwhm_nm" => {
+                    s.psf_fwhm = match v {
+                        Value::Str(t) if t == "auto" => Fwhm::Auto,
+                        v => Fwhm::Nm(num_of(k, v)?),
+                    }
+                }
+                "estimator" => {
+                    s.estimator = match str_of(k, v)?.as_str() {
+                        "mle" => EstimatorKind::Mle,
+                        "wls" => EstimatorKind::Wls,
+                        t => return Err(format!("`run.estimator` must be mle or wls, got {t}")),
+                    }
+                }
+                "background" => {
+                    s.background = parse_background(&str_of(k, v)?).map_err(|e| format!("`run.background`: {e}"))?
+                }
+                "keep_failed" => s.keep_failed = bool_of(k, v)?,
+                "max_iterations" => {
+                    s.max_iterations =
+                        u32::try_from(int_of(k, v)?).map_err(|_| "`run.max_iterations` is too large".to_string())?
+                }
+                "threads" => s.threads = Some(int_of(k, v)?),
+                "split" => {
+                    let t = str_of(k, v)?;
+                    s.split = Some(
+                        SplitLayout::parse(&t)
+                            .ok_or_else(|| format!("`run.split` must be left-right or top-bottom, got {t}"))?,
+                    );
+                }
+                "registration" => s.registration = Some(str_of(k, v)?.into()),
+                "dyes" => {
+                    s.dyes = str_of(k, v)?
+                        .split(',')
+                        .map(|r| r.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .map_err(|_| "`run.dyes` must be numbers separated by commas".to_string())?
+                }
+                "multi_emitter" => s.multi_emitter = bool_of(k, v)?,
+                "max_emitters" => s.max_emitters = int_of(k, v)?,
+                "emitter_threshold" => s.emitter_threshold = num_of(k, v)?,
+                "resume" => s.resume = bool_of(k, v)?,
+                "follow" => s.follow = bool_of(k, v)?,
+                "idle_s" => s.idle = num_of(k, v)?,
+                "edge_sigma_px" => s.edge_sigma = Some(num_of(k, v)?),
+                other => {
+                    return Err(format!(
+                        "`run.{other}` is not an option of this smlm (a record of a newer version?)"
+                    ))
+                }
+            }
+        }
+        Ok(s)
+    }
+}
+
+impl Model3d {
+    /// The `--model` value.
+    pub fn option_name(self) -> &'static str {
+        match self {
+            Model3d::Astig => "astig",
+            Model3d::Spline => "spline",
+        }
+    }
+
+    /// From its `--model` value.
+    pub fn parse(s: &str) -> Option<Model3d> {
+        match s {
+            "astig" => Some(Model3d::Astig),
+            "spline" => Some(Model3d::Spline),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every option, set away from its default, comes back from the
+    /// record's text as it was; so do the defaults (None left out).
+    #[test]
+    fn a_spec_reads_back_from_its_record_text() {
+        let mut s = RunSpec::new("/m/movie.tif", "/m/cam", "/o/locs.hdf5");
+        let d = s.clone();
+        s.pixel_size = Some(108.5);
+        s.roi_origin = Some((64, 3));
+        s.psf = Some("/m/psf.toml".into());
+        s.model = Some(Model3d::Astig);
+        s.channel = Some(2);
+        s.slice = Some(1);
+        s.uncorrected = true;
+        s.threshold = 4.25;
+        s.roi_half_size = Some(6);
+        s.min_distance = Some(1);
+        s.psf_fwhm = Fwhm::Nm(312.5);
+        s.estimator = EstimatorKind::Wls;
+        s.background = BackgroundMode::Temporal { half_window: 7 };
+        s.keep_failed = true;
+        s.max_iterations = 33;
+        s.threads = Some(3);
+        s.split = Some(SplitLayout::TopBottom);
+        s.registration = Some("/m/reg.toml".into());
+        s.dyes = vec![0.3, 0.1 + 0.2];
+        s.multi_emitter = true;
+        s.max_emitters = 4;
+        s.emitter_threshold = 20.5;
+        s.resume = true;
+        s.follow = true;
+        s.idle = 0.5;
+        s.edge_sigma = Some(1.3);
+        for spec in [s, d] {
+            let mut r = smlm_io::Record::new();
+            r.set("run", spec.to_value());
+            let back = smlm_io::Record::parse(&r.to_yaml()).unwrap();
+            assert_eq!(RunSpec::from_value(back.get("run").unwrap()).unwrap(), spec);
+        }
+        // An option this build does not know is refused, by name.
+        let v = Value::Map(vec![
+            ("movie".into(), Value::Str("a".into())),
+            ("camera".into(), Value::Str("b".into())),
+            ("out".into(), Value::Str("c".into())),
+            ("colour".into(), Value::Bool(true)),
+        ]);
+        assert!(RunSpec::from_value(&v).unwrap_err().contains("run.colour"));
+    }
+}

@@ -223,6 +223,8 @@ pub fn localize_split(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result
     for (k, c) in s.by_dye.iter().enumerate() {
         rec.set(&format!("dye_{k}"), *c);
     }
+    rec.set("run", a.absolute().to_value())
+        .set("inputs", crate::inputs::fingerprint(a)?);
     rec.write(&record_path)?;
     let dyes = if cfg.dyes.is_empty() {
         String::new()

@@ -1,0 +1,73 @@
+//! What a run read, fingerprinted for its record (`inputs:`), so that a
+//! rerun can tell whether the movie, the camera maps, the PSF file or the
+//! registration changed since.
+
+use crate::camera::camera_maps_hash;
+use crate::RunSpec;
+use anyhow::Result;
+use smlm_core::FrameSource;
+use smlm_io::record::{hash_files, Fnv1a, Value};
+use std::path::Path;
+
+/// The inputs of `spec` as they are now.
+pub fn fingerprint(spec: &RunSpec) -> Result<Value> {
+    let mut m = vec![
+        (
+            "movie_bytes".to_string(),
+            Value::Int(std::fs::metadata(&spec.movie)?.len()),
+        ),
+        ("movie_pages_hash".to_string(), Value::Str(movie_hash(&spec.movie)?)),
+        (
+            "camera_maps_hash".to_string(),
+            Value::Str(camera_maps_hash(&spec.camera)?),
+        ),
+    ];
+    if let Some(p) = &spec.psf {
+        m.push(("psf_file_hash".into(), Value::Str(hash_files(std::slice::from_ref(p))?)));
+    }
+    if let Some(r) = &spec.registration {
+        m.push((
+            "registration_hash".into(),
+            Value::Str(hash_files(std::slice::from_ref(r))?),
+        ));
+    }
+    Ok(Value::Map(m))
+}
+
+/// A hash of a movie's page count and its first and last pages' values.
+fn movie_hash(path: &Path) -> Result<String> {
+    let mut src = smlm_io::TiffSource::open(path)?;
+    let n = src.len();
+    let mut h = Fnv1a::new();
+    h.eat(&(n as u64).to_le_bytes());
+    let mut f = vec![0.0f32; src.width() * src.height()];
+    for i in [0, n.saturating_sub(1)].into_iter().filter(|&i| i < n) {
+        src.read(i, &mut f)?;
+        for v in &f {
+            h.eat(&v.to_bits().to_le_bytes());
+        }
+    }
+    Ok(h.finish())
+}
+
+/// Which input of a record's `inputs` map differs from `now`'s, told as
+/// a line for the user (None: all the same).
+pub fn changed(recorded: &Value, now: &Value) -> Option<String> {
+    let (Value::Map(a), Value::Map(b)) = (recorded, now) else {
+        return Some("the record's `inputs` are not a map".into());
+    };
+    let what = |k: &str| match k {
+        "movie_bytes" | "movie_pages_hash" => "the movie",
+        "camera_maps_hash" => "the camera maps",
+        "psf_file_hash" => "the PSF file",
+        "registration_hash" => "the registration",
+        _ => "an input",
+    };
+    for (k, v) in a {
+        match b.iter().find(|(kb, _)| kb == k) {
+            Some((_, w)) if w == v => {}
+            _ => return Some(format!("{} changed since the run ({k} differs)", what(k))),
+        }
+    }
+    None
+}
