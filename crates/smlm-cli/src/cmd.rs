@@ -1,8 +1,8 @@
 //! One function per subcommand: open inputs, call the library, write outputs.
 
 use crate::args::*;
+use crate::terminal::bar;
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use smlm_core::calibrate::BlemishRule;
 use smlm_core::{Camera, FrameSource};
 use smlm_fit::{EstimatorKind, Gauss2d, Roi};
@@ -14,7 +14,6 @@ use smlm_run::config::{astig_model, psf3d_model, threads};
 use smlm_run::movie::{file_origin, movie_pixel_size, open_movie};
 use smlm_run::outputs::{check_output, check_table_output, create_parent, same_file};
 use smlm_run::Stderr;
-use std::io::IsTerminal;
 use std::path::Path;
 
 /// `println!` that ends the program quietly when stdout is closed (e.g.
@@ -62,25 +61,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Advise(a) => advise(a),
         Command::Bench(a) => bench(a),
     }
-}
-
-/// A progress bar on stderr, drawn only when stderr is a terminal.
-pub(crate) fn bar(len: usize, what: &str) -> ProgressBar {
-    let pb = ProgressBar::with_draw_target(
-        Some(len as u64),
-        if std::io::stderr().is_terminal() {
-            ProgressDrawTarget::stderr()
-        } else {
-            ProgressDrawTarget::hidden()
-        },
-    );
-    pb.set_style(
-        ProgressStyle::with_template(&format!(
-            "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} {{msg}} eta {{eta}}"
-        ))
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    pb
 }
 
 fn calibrate_dark(a: DarkArgs) -> Result<()> {

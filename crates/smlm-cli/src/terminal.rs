@@ -1,7 +1,8 @@
 //! A run's messages on stderr and its progress as a bar (drawn only when
 //! stderr is a terminal): the CLI's [`smlm_run::Events`].
 
-use indicatif::ProgressBar;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
 
 /// Prints a run's messages and draws its progress.
 #[derive(Default)]
@@ -31,7 +32,7 @@ impl smlm_run::Events for Terminal {
         self.print(line);
     }
     fn begin(&mut self, total: usize, from: usize) {
-        self.bar = Some(crate::cmd::bar(total, "frames"));
+        self.bar = Some(bar(total, "frames"));
         self.from = from;
     }
     fn frames(&mut self, done: usize, total: usize, localizations: usize) {
@@ -51,4 +52,23 @@ impl smlm_run::Events for Terminal {
             pb.finish_and_clear();
         }
     }
+}
+
+/// A progress bar on stderr, drawn only when stderr is a terminal.
+pub fn bar(len: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::with_draw_target(
+        Some(len as u64),
+        if std::io::stderr().is_terminal() {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        },
+    );
+    pb.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} {{msg}} eta {{eta}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb
 }

@@ -5,11 +5,12 @@
 //! and each axis's defocus curve σ(z) = σ₀·√(1 + u² + A·u³ + B·u⁴),
 //! u = (z − c)/d. Parameters [x (px), y (px), N (e⁻), b (e⁻/px), z (nm)].
 
-use crate::batch::{LaneModel, LaneRois, LaneWidths, Lanes, SeparableLanes, LANES};
+use crate::batch::{LaneModel, LaneRois, Lanes, LANES};
 use crate::estimator::Estimator;
 use crate::fastmath;
 use crate::gauss2d::{border_median, on_bound, xyn_at_bound, Axes, Width, INV_SQRT_2PI, MAX_SIDE, MIN_PHOTONS};
 use crate::model::{NormalEq, PsfModel, Roi};
+use crate::separable_lanes::{LaneWidths, SeparableLanes};
 
 /// One axis's width against z: σ(z) = σ₀·√(1 + u² + A·u³ + B·u⁴),
 /// u = (z − c)/d (Huang et al. 2008).
@@ -481,7 +482,7 @@ mod tests {
 
     #[test]
     fn separable_normal_equations_match_the_generic_sums() {
-        use crate::lm::normal_equations_generic;
+        use crate::model::normal_equations_generic;
         let (cx, cy) = curves();
         let mut m = Astig3d::new(cx, cy, (-600.0, 600.0));
         for (w, h) in [(11, 11), (15, 13), (7, 9)] {

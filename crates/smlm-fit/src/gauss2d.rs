@@ -2,7 +2,6 @@
 //! μ(r, c) = N·Eₓ(c)·E_y(r) + b, with Eₓ(c) = ½[erf((c+1−x)/(√2σ)) − erf((c−x)/(√2σ))].
 //! Separable: each evaluation costs 2(w+1) erf and exp, not w·h.
 
-use crate::batch::{LaneModel, LaneRois, LaneWidths, Lanes, SeparableLanes, LANES};
 use crate::fastmath;
 use crate::model::{NormalEq, PsfModel, Roi};
 use crate::Estimator;
@@ -271,7 +270,7 @@ impl Axis {
 /// the row sums of its normal equations with parameters [x, y, N, b, s],
 /// where s is σ ([`Gauss2d`]) or any parameter that sets the axes' widths
 /// through [`Width::a_s`] (the astigmatic model's z). The batched fitter's
-/// lanes ([`crate::batch::SeparableLanes`]) do the same arithmetic.
+/// lanes ([`crate::separable_lanes::SeparableLanes`]) do the same arithmetic.
 #[derive(Debug, Clone)]
 pub(crate) struct Axes {
     pub(crate) ex: Axis,
@@ -596,42 +595,6 @@ pub(crate) fn border_median(roi: &Roi) -> f64 {
     }
 }
 
-/// The batched fit's lanes: the separable arithmetic of
-/// `Axes::normal_equations` across lanes (the fast erf: a batch fits
-/// [`Gauss2d::new`]'s model, bit for bit as its single fit).
-impl LaneModel<5> for Gauss2d {
-    type LaneScratch = SeparableLanes;
-
-    fn lane_scratch(w: usize, h: usize) -> SeparableLanes {
-        SeparableLanes::new(w, h)
-    }
-
-    #[inline(always)]
-    fn lane_begin(&self, s: &mut SeparableLanes, th: &[Lanes; 5], _w: usize, _h: usize) {
-        debug_assert!(!self.exact, "the batched lanes use the fast erf");
-        let wd = LaneWidths::of(&th[4]);
-        s.fill(&th[0], &wd, &th[1], &wd);
-    }
-
-    #[inline(always)]
-    fn lane_row(&self, s: &SeparableLanes, th: &[Lanes; 5], r: usize, mu: &mut [Lanes], jac: &mut [[Lanes; 5]]) {
-        s.row(&th[2], &th[3], r, mu, jac);
-    }
-
-    #[inline(always)]
-    fn lane_normal_equations<E: Estimator, const ANY_FISHER: bool>(
-        &self,
-        s: &mut SeparableLanes,
-        rois: &mut LaneRois<5>,
-        th: &[Lanes; 5],
-        fisher: &[bool; LANES],
-    ) -> [Option<NormalEq<5>>; LANES] {
-        let (w, h) = rois.size();
-        self.lane_begin(s, th, w, h);
-        s.normal_equations::<E, ANY_FISHER>(rois, &th[2], &th[3], fisher)
-    }
-}
-
 impl PsfModel<5> for Gauss2d {
     /// Separable normal equations (`gauss2d::Axes`: the row sums of the separable spot).
     #[inline]
@@ -814,7 +777,7 @@ mod tests {
 
     #[test]
     fn separable_normal_equations_match_the_generic_sums() {
-        use crate::lm::normal_equations_generic;
+        use crate::model::normal_equations_generic;
         type Ne = Option<NormalEq<5>>;
         fn check(fast: Ne, slow: Ne, what: &str) {
             // Entries that cancel to near zero are compared on the scale of

@@ -391,7 +391,7 @@ impl PsfModel<7> for Gauss2dPlane {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::lm::normal_equations_generic;
+    use crate::model::normal_equations_generic;
 
     fn roi_of<'a>(w: usize, h: usize, d: &'a [f32], wt: &'a [f32], rn: &'a [f32]) -> Roi<'a> {
         Roi {

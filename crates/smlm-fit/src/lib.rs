@@ -33,6 +33,7 @@ pub mod lm;
 pub mod model;
 pub mod multi;
 pub mod multi_sigma;
+pub mod separable_lanes;
 pub mod spline;
 pub mod two_color;
 

@@ -62,8 +62,51 @@ pub trait PsfModel<const P: usize> {
     where
         Self: Sized,
     {
-        crate::lm::normal_equations_generic::<Self, E, P>(self, roi, theta)
+        normal_equations_generic::<Self, E, P>(self, roi, theta)
     }
+}
+
+/// Cost, curvature matrix and gradient vector at θ through
+/// [`PsfModel::eval`], for any model; None if invalid.
+#[inline]
+pub fn normal_equations_generic<M, E, const P: usize>(
+    model: &mut M,
+    roi: &Roi,
+    theta: &[f64; P],
+) -> Option<(f64, [[f64; P]; P], [f64; P])>
+where
+    M: PsfModel<P>,
+    E: crate::Estimator,
+{
+    let mut a = [[0.0; P]; P];
+    let mut g = [0.0; P];
+    let mut cost = 0.0;
+    let mut ok = true;
+    let (d, wt, rn) = (roi.data, roi.weight, roi.rn_var_e2);
+    model.eval(theta, roi.width, roi.height, |i, mu, jac| {
+        match E::pixel(d[i] as f64, mu, wt[i] as f64, rn[i] as f64) {
+            Some((c, h, r)) => {
+                cost += c;
+                for p in 0..P {
+                    let hj = h * jac[p];
+                    g[p] += r * jac[p];
+                    for q in 0..=p {
+                        a[p][q] += hj * jac[q];
+                    }
+                }
+            }
+            None => ok = false,
+        }
+    });
+    if !ok || !cost.is_finite() {
+        return None;
+    }
+    for p in 0..P {
+        for q in p + 1..P {
+            a[p][q] = a[q][p];
+        }
+    }
+    Some((cost, a, g))
 }
 
 /// Test helpers shared by the models' unit tests.

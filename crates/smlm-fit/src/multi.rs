@@ -338,7 +338,7 @@ mod tests {
         };
         fn check<E: Estimator>(m: &mut MultiGauss2d<10>, roi: &Roi, t: &[f64; 10]) {
             let (c1, a1, g1) = m.normal_equations::<E>(t, roi).unwrap();
-            let (c2, a2, g2) = crate::lm::normal_equations_generic::<_, E, 10>(m, roi, t).unwrap();
+            let (c2, a2, g2) = crate::model::normal_equations_generic::<_, E, 10>(m, roi, t).unwrap();
             // The windows leave out Jacobian terms below 10⁻⁵ of their peak.
             assert!((c1 - c2).abs() <= 1e-9 * c2.abs().max(1.0), "{c1} {c2}");
             for p in 0..10 {

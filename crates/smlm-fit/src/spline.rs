@@ -1195,7 +1195,8 @@ mod tests {
     use super::*;
     use crate::astig::Astig3d;
     use crate::estimator::{Mle, Wls};
-    use crate::lm::{normal_equations_generic, FisherWeights};
+    use crate::lm::FisherWeights;
+    use crate::model::normal_equations_generic;
     use crate::DefocusCurve;
 
     /// A deterministic uniform in [0, 1) (xorshift64*).

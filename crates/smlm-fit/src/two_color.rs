@@ -302,10 +302,10 @@ mod tests {
             }
         }
         let fast = m.normal_equations::<crate::Wls>(&t, &roi).unwrap();
-        let slow = crate::lm::normal_equations_generic::<_, crate::Wls, 7>(&mut m, &roi, &t).unwrap();
+        let slow = crate::model::normal_equations_generic::<_, crate::Wls, 7>(&mut m, &roi, &t).unwrap();
         same(fast, slow);
         let fast = m.normal_equations::<crate::Mle>(&t, &roi).unwrap();
-        let slow = crate::lm::normal_equations_generic::<_, crate::Mle, 7>(&mut m, &roi, &t).unwrap();
+        let slow = crate::model::normal_equations_generic::<_, crate::Mle, 7>(&mut m, &roi, &t).unwrap();
         same(fast, slow);
     }
 

@@ -6,7 +6,17 @@
 
 use smlm_core::Localization;
 
-use crate::table_format::TableColumns;
+/// The columns of an output table beyond the 2-D ones.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TableColumns {
+    /// z and its errors.
+    pub three_d: bool,
+    /// A `group_size` column (multi-emitter fits). HDF5 tables always have it.
+    pub group_size: bool,
+    /// Merged events (`detections`, `first/last_frame`): rows go in by
+    /// [`crate::TableWriter::push_merged`].
+    pub merged: bool,
+}
 
 /// One output row: the localization and its table-only values.
 pub struct Row<'a> {

@@ -34,6 +34,7 @@ pub mod tiff_write;
 
 pub use atomic::AtomicFile;
 pub use camera_dir::{load_camera, read_camera_toml, write_camera, write_camera_toml, CameraToml};
+pub use columns::TableColumns;
 pub use error::IoError;
 pub use ome::MovieMetadata;
 #[cfg(feature = "parquet")]
@@ -46,6 +47,6 @@ pub use psf_file::{read_psf, write_psf, PsfFile, SplineSamples};
 pub use record::{Record, Value};
 pub use split_file::{read_split, read_split_csv, write_split, write_split_csv, SplitFile};
 pub use table::{read_locs_csv, read_truth_csv, write_truth_csv, CsvLocWriter};
-pub use table_format::{read_table, read_table_meta, write_table, TableColumns, TableFormat, TableWriter};
+pub use table_format::{read_table, read_table_meta, write_table, TableFormat, TableWriter};
 pub use tiff_source::{read_metadata, Hyperstack, TiffSource};
 pub use tiff_write::{read_map, write_map_f32, StackWriter};

@@ -34,9 +34,9 @@ use parquet::file::properties::WriterProperties;
 use parquet::schema::types::ColumnPath;
 use smlm_core::{LocSink, LocStatus, Localization};
 
+use crate::columns::TableColumns;
 use crate::columns::{columns, Get, Row};
 use crate::picasso_hdf5::PicassoMeta;
-use crate::table_format::TableColumns;
 use crate::{AtomicFile, IoError};
 
 /// Rows per row group (and per batch handed to the Parquet writer).

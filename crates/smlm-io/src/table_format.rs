@@ -1,6 +1,7 @@
 //! Localization tables by file extension: `.csv` (ThunderSTORM-style, see
 //! [`crate::table`]) or `.hdf5`/`.h5` (Picasso, see [`crate::picasso_hdf5`]).
 
+use crate::columns::TableColumns;
 use std::path::Path;
 
 use smlm_core::{LocSink, Localization};
@@ -56,18 +57,6 @@ pub fn read_table_meta(path: &Path) -> Result<(Vec<Localization>, Option<Picasso
             path: path.to_path_buf(),
         }),
     }
-}
-
-/// The columns of an output table beyond the 2-D ones.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct TableColumns {
-    /// z and its errors.
-    pub three_d: bool,
-    /// A `group_size` column (multi-emitter fits). HDF5 tables always have it.
-    pub group_size: bool,
-    /// Merged events (`detections`, `first/last_frame`): rows go in by
-    /// [`TableWriter::push_merged`].
-    pub merged: bool,
 }
 
 /// A table output, CSV, Picasso HDF5 or Parquet by the extension of its path.

@@ -23,6 +23,7 @@ pub mod multi;
 pub mod psf3d;
 pub mod psf_calibrate;
 pub mod psf_width;
+mod roi_store;
 pub mod run_checks;
 pub mod split;
 

@@ -38,7 +38,7 @@
 //! `max_emitters` or than MAX_SIDE px is split greedily: the strongest
 //! candidate left and its linked candidates, nearest first.
 
-use crate::localize::{localization, RoiMeta, RoiStore};
+use crate::roi_store::{localization, RoiMeta, RoiStore};
 use smlm_core::{LocStatus, Localization};
 use smlm_detect::{Candidate, DetectConfig, DetectInput, Detector};
 use smlm_fit::gauss2d::{MAX_SIDE, MIN_PHOTONS};

@@ -6,7 +6,7 @@
 //! Methods 2019): Jaccard index with a 250 nm tolerance, lateral RMSE and
 //! efficiency.
 
-use crate::figures::{Check, Figure, Plot, Scale, Table};
+use crate::figure::{Check, Figure, Plot, Scale, Table};
 use smlm_core::{Localization, MemorySource};
 use smlm_pipeline::eval::{match_locs, pulls, scene_crlb, score_matches, DensityScore, Pulls};
 use smlm_pipeline::{LocalizeConfig, MultiEmitter};

@@ -13,6 +13,7 @@ pub mod advise;
 pub mod bench;
 pub mod density;
 pub mod experiment;
+pub mod figure;
 pub mod figures;
 pub mod psf_plots;
 pub mod report;
@@ -20,4 +21,5 @@ pub mod split_plots;
 pub mod width_movies;
 
 pub use experiment::{run_condition, Condition, Correction, Outcome, TruePsf};
-pub use figures::{run_all, Check, Figure, Scale};
+pub use figure::{Check, Figure, Scale};
+pub use figures::run_all;

@@ -1,6 +1,6 @@
 //! Writing a validation run: CSV tables, PNG plots and an index page.
 
-use crate::figures::{Figure, Plot, Table};
+use crate::figure::{Figure, Plot, Table};
 use smlm_io::AtomicFile;
 use std::io::Write;
 use std::path::Path;
