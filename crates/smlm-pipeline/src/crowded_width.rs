@@ -12,7 +12,7 @@ use smlm_core::{CameraRoi, LocStatus, Localization};
 use smlm_fit::multi::start_values;
 use smlm_fit::{fit_free_width, FitStatus, LmConfig, PositionBox, Roi, Wls};
 
-use crate::localize::LocalizeConfig;
+use crate::LocalizeConfig;
 
 /// The most emitters one width fit holds: a spot with more neighbours in
 /// its window is left out (its fit would be slow and its σ the least sure).

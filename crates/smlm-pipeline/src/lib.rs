@@ -15,22 +15,30 @@
 
 pub mod background;
 pub mod calibrate;
+pub mod config;
 pub mod crowded_width;
 pub mod demo;
+pub mod edge_sigma;
+pub mod error;
 pub mod eval;
-pub mod localize;
+pub mod frame_worker;
 pub mod multi;
 pub mod psf3d;
 pub mod psf_calibrate;
 pub mod psf_width;
 mod roi_store;
 pub mod run_checks;
+pub mod run_loop;
 pub mod split;
+mod streamed;
+pub mod summary;
 
-pub use localize::{
-    edge_sigma_frames, edge_sigma_px, localize, localize_span, localize_with_edge_sigma, BackgroundMode, FrameWorker,
-    LocalizeConfig, PipelineError, Span, StageTimes, Summary, EDGE_SIGMA_FRAMES, EDGE_SIGMA_SPAN,
-};
+pub use config::{BackgroundMode, LocalizeConfig};
+pub use edge_sigma::{edge_sigma_frames, edge_sigma_px, EDGE_SIGMA_FRAMES, EDGE_SIGMA_SPAN};
+pub use error::PipelineError;
+pub use frame_worker::FrameWorker;
 pub use multi::MultiEmitter;
 pub use psf_width::{resolve_psf_width, ResolvedWidth, WidthMeasurement};
 pub use run_checks::{noise_ratio, NoiseCheck, RunChecks};
+pub use run_loop::{check_movie, localize, localize_span, localize_with_edge_sigma, Span};
+pub use summary::{StageTimes, Summary};

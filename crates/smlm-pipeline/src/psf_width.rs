@@ -15,7 +15,7 @@
 use smlm_core::{CameraRoi, FrameSource, LocStatus, Localization};
 
 use crate::crowded_width::{joint_sigmas, CorrectedFrame, WidthSample, Windows};
-use crate::localize::{edge_sigma_frames, edge_sigma_px, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError};
+use crate::{edge_sigma_frames, edge_sigma_px, BackgroundMode, FrameWorker, LocalizeConfig, PipelineError};
 
 /// At least this many spots make a measurement (fewer: the given
 /// or the default width is used, with a warning).

@@ -13,7 +13,7 @@ use smlm_core::stats::LogHistogram;
 use smlm_core::{CameraRoi, FrameSource};
 use smlm_detect::{DetectConfig, DetectInput, Detector};
 
-use crate::localize::{edge_sigma_frames, PipelineError};
+use crate::{edge_sigma_frames, PipelineError};
 
 /// Outside this range (either figure) a run gets a warning.
 pub const ACCEPTED: std::ops::RangeInclusive<f64> = 0.8..=1.25;

@@ -37,7 +37,7 @@ use smlm_fit::{
     PsfModel, Roi, TwoColor, Wls,
 };
 
-use crate::localize::PipelineError;
+use crate::PipelineError;
 
 /// The camera terms of both channels.
 #[derive(Debug, Clone)]

@@ -168,7 +168,7 @@ pub fn localize(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result<()> {
     // edge σ unless --edge-sigma does.
     // Options that cannot run on this movie fail before any work.
     if !a.follow {
-        smlm_pipeline::localize::check_movie(&cfg, &roi, w, h, n)?;
+        smlm_pipeline::check_movie(&cfg, &roi, w, h, n)?;
     }
     let edge_applies = cfg.fixes_edge_sigma();
     let rule = smlm_pipeline::psf_width::WidthRule {

@@ -90,7 +90,7 @@ fn report(case: &str, m: &mut WidthMovie) -> Result<(), String> {
         ("16% narrow", narrow_cfg, Some(narrow)),
     ] {
         let mut locs: Vec<Localization> = Vec::new();
-        smlm_pipeline::localize::localize_with_edge_sigma(src, roi, &cfg, Some(edge), &mut locs, |_, _| {})
+        smlm_pipeline::localize_with_edge_sigma(src, roi, &cfg, Some(edge), &mut locs, |_, _| {})
             .map_err(|e| e.to_string())?;
         let s = density_score(truth, &locs, 250.0);
         let near = match_locs(truth, &locs, 100.0).1.recall();

@@ -67,11 +67,7 @@ fn cell(layout: &str, fwhm: f64, pixel: f64, o: &Options) -> Result<String, Stri
     let dense = layout != "isolated";
     let mut m = random_movie(&RandomMovie {
         side_px: (12_000.0 / pixel).round() as usize,
-        frames: if dense {
-            smlm_pipeline::localize::EDGE_SIGMA_FRAMES
-        } else {
-            40
-        },
+        frames: if dense { smlm_pipeline::EDGE_SIGMA_FRAMES } else { 40 },
         pixel_size_nm: pixel,
         fwhm_nm: fwhm,
         density_um2: dense.then_some(1.0),
@@ -93,7 +89,7 @@ fn cell(layout: &str, fwhm: f64, pixel: f64, o: &Options) -> Result<String, Stri
     let r = resolve_psf_width(src, roi, &base(DEFAULT_FWHM_NM), None, false).map_err(|e| e.to_string())?;
     let mut run = |cfg: LocalizeConfig, edge: Option<f64>| -> Result<f64, String> {
         let mut locs: Vec<Localization> = Vec::new();
-        smlm_pipeline::localize::localize_with_edge_sigma(src, roi, &cfg, Some(edge), &mut locs, |_, _| {})
+        smlm_pipeline::localize_with_edge_sigma(src, roi, &cfg, Some(edge), &mut locs, |_, _| {})
             .map_err(|e| e.to_string())?;
         Ok(match_locs(truth, &locs, 250.0).1.recall())
     };

@@ -56,8 +56,7 @@ fn pairs_4_px_apart_measure_the_width_and_are_not_split() {
     .unwrap();
     let mut run = |cfg: &LocalizeConfig, edge: f64| {
         let mut locs: Vec<Localization> = Vec::new();
-        smlm_pipeline::localize::localize_with_edge_sigma(src, roi, cfg, Some(Some(edge)), &mut locs, |_, _| {})
-            .unwrap();
+        smlm_pipeline::localize_with_edge_sigma(src, roi, cfg, Some(Some(edge)), &mut locs, |_, _| {}).unwrap();
         let near = match_locs(truth, &locs, 100.0).1.recall();
         (locs.len() as f64 / truth.len() as f64, near)
     };
