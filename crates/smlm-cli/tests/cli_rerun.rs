@@ -10,20 +10,14 @@ use common::{fails, ok, p, simulate};
 #[test]
 fn a_record_replays_its_run_and_refuses_changed_inputs() {
     let t = tempfile::tempdir().unwrap();
-    let sim = t.path().join("sim");
-    simulate(
-        &sim,
-        &[
-            "--size",
-            "48x48",
-            "--frames",
-            "40",
-            "--on-probability",
-            "0.4",
-            "--seed",
-            "11",
-        ],
-    );
+    // Small movies of the same size, one per seed.
+    let sim_at = |name: &str, seed: &str| {
+        let dir = t.path().join(name);
+        let size = ["--size", "48x48", "--frames", "40", "--on-probability", "0.4"];
+        simulate(&dir, &[&size[..], &["--seed", seed]].concat());
+        dir
+    };
+    let sim = sim_at("sim", "11");
     // Options away from their defaults, with relative paths from the
     // temporary directory (the record keeps them absolute).
     let run = |args: &[&str]| {
@@ -78,20 +72,7 @@ fn a_record_replays_its_run_and_refuses_changed_inputs() {
     );
     std::fs::write(&toml, &text).unwrap();
     // The movie replaced by another of the same size: refused, naming it.
-    let sim2 = t.path().join("sim2");
-    simulate(
-        &sim2,
-        &[
-            "--size",
-            "48x48",
-            "--frames",
-            "40",
-            "--on-probability",
-            "0.4",
-            "--seed",
-            "12",
-        ],
-    );
+    let sim2 = sim_at("sim2", "12");
     std::fs::copy(sim2.join("movie.tif"), sim.join("movie.tif")).unwrap();
     fails(
         &["rerun", p(&record), "--out", p(&third)],

@@ -97,8 +97,12 @@ fn runs_killed_or_stopped_at_several_points_resume_to_the_uninterrupted_table() 
     ok(&args(&movie, &cam, &whole, &[]));
     let expect = std::fs::read(&whole).unwrap();
     let expect_rec = std::fs::read_to_string(whole.with_extension("yaml")).unwrap();
+    // (The `run` map says where each table went and that it was resumed.)
     let counts = |rec: &str| -> Vec<String> {
-        rec.lines()
+        rec.split("\nrun:\n")
+            .next()
+            .unwrap_or(rec)
+            .lines()
             .filter(|l| l.starts_with("  ") || l.starts_with("candidates") || l.starts_with("edge_sigma"))
             .map(str::to_string)
             .collect()

@@ -9,19 +9,20 @@ use smlm_core::FrameSource;
 use smlm_io::record::{hash_files, Fnv1a, Value};
 use std::path::Path;
 
-/// The inputs of `spec` as they are now.
+/// The inputs of `spec` as they are now. A run takes them when it starts
+/// (a file replaced or deleted during the run does not change what it
+/// read); a live run (`spec.follow`) takes its movie's at the end, once it
+/// is complete ([`movie_now`]).
 pub fn fingerprint(spec: &RunSpec) -> Result<Value> {
-    let mut m = vec![
-        (
-            "movie_bytes".to_string(),
-            Value::Int(std::fs::metadata(&spec.movie)?.len()),
-        ),
-        ("movie_pages_hash".to_string(), Value::Str(movie_hash(&spec.movie)?)),
-        (
-            "camera_maps_hash".to_string(),
-            Value::Str(camera_maps_hash(&spec.camera)?),
-        ),
-    ];
+    let mut m = if spec.follow {
+        Vec::new()
+    } else {
+        movie_entries(&spec.movie)?
+    };
+    m.push((
+        "camera_maps_hash".to_string(),
+        Value::Str(camera_maps_hash(&spec.camera)?),
+    ));
     if let Some(p) = &spec.psf {
         m.push(("psf_file_hash".into(), Value::Str(hash_files(std::slice::from_ref(p))?)));
     }
@@ -32,6 +33,25 @@ pub fn fingerprint(spec: &RunSpec) -> Result<Value> {
         ));
     }
     Ok(Value::Map(m))
+}
+
+/// `inputs` with the movie's entries first, as the file is now (a live
+/// run's movie once it is complete); without them if it cannot be read
+/// (a rerun then refuses: the movie is not known).
+pub fn movie_now(inputs: &mut Value, movie: &Path) {
+    let (Value::Map(m), Ok(now)) = (inputs, movie_entries(movie)) else {
+        return;
+    };
+    m.retain(|(k, _)| !k.starts_with("movie_"));
+    m.splice(0..0, now);
+}
+
+/// The movie's size in bytes and [`movie_hash`].
+fn movie_entries(movie: &Path) -> Result<Vec<(String, Value)>> {
+    Ok(vec![
+        ("movie_bytes".to_string(), Value::Int(std::fs::metadata(movie)?.len())),
+        ("movie_pages_hash".to_string(), Value::Str(movie_hash(movie)?)),
+    ])
 }
 
 /// A hash of a movie's page count and its first and last pages' values.
@@ -69,5 +89,7 @@ pub fn changed(recorded: &Value, now: &Value) -> Option<String> {
             _ => return Some(format!("{} changed since the run ({k} differs)", what(k))),
         }
     }
-    None
+    b.iter()
+        .find(|(k, _)| !a.iter().any(|(ka, _)| ka == k))
+        .map(|(k, _)| format!("the record does not say what {} was (no {k})", what(k)))
 }

@@ -79,6 +79,8 @@ pub fn localize(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result<()> {
     // The maps are read once, here: the record names the maps the run used
     // (their hash as read), even if the files are replaced during the run.
     let maps_hash = camera_maps_hash(&a.camera)?;
+    // What the run reads, for its record (a rerun checks against it).
+    let mut inputs = crate::inputs::fingerprint(a)?;
     let (cam, roi, origin) = camera_region(
         &a.camera,
         (w, h),
@@ -321,9 +323,10 @@ pub fn localize(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result<()> {
     if a.follow {
         record.set("live_end_s_after_last_frame_seen", lag_s);
     }
-    record
-        .set("run", a.absolute().to_value())
-        .set("inputs", crate::inputs::fingerprint(a)?);
+    if a.follow {
+        crate::inputs::movie_now(&mut inputs, &a.movie);
+    }
+    record.set("run", a.absolute().to_value()).set("inputs", inputs);
     record.write(&record_path)?;
     let dropped = s.localizations - s.converged;
     let done_here = s.frames - before.frames;

@@ -22,6 +22,8 @@ pub fn spec_of(record: &Path, out: Option<&Path>) -> Result<RunSpec> {
     let Some(recorded) = rec.get("inputs") else {
         bail!("{} has no `inputs` map to check the files against", record.display());
     };
+    // (A live run's record holds its finished movie's fingerprint.)
+    spec.follow = false;
     let now = crate::inputs::fingerprint(&spec)?;
     if let Some(why) = crate::inputs::changed(recorded, &now) {
         bail!("{}: {why}; the table would not be the same", record.display());

@@ -127,6 +127,8 @@ pub fn localize_split(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result
             pixel_size_nm
         );
     }
+    // What the run reads, for its record (a rerun checks against it).
+    let inputs = crate::inputs::fingerprint(a)?;
     let mut src = open_movie(&a.movie)?;
     if (src.width(), src.height()) != reg.frame_px {
         bail!(
@@ -223,8 +225,7 @@ pub fn localize_split(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result
     for (k, c) in s.by_dye.iter().enumerate() {
         rec.set(&format!("dye_{k}"), *c);
     }
-    rec.set("run", a.absolute().to_value())
-        .set("inputs", crate::inputs::fingerprint(a)?);
+    rec.set("run", a.absolute().to_value()).set("inputs", inputs);
     rec.write(&record_path)?;
     let dyes = if cfg.dyes.is_empty() {
         String::new()
