@@ -385,10 +385,43 @@ fn localize_split_via_cli(py: Python<'_>, mut a: LocalizeArgs, cam: &Camera, mov
     a.out = dir.join("table.csv");
     let out = a.out.clone();
     let spec = a.spec();
-    let r = py.detach(|| smlm_run::localize(&spec, "smlm.localize (Python)", &mut smlm_run::Stderr));
+    let mut ev = Collected::default();
+    let r = py.detach(|| smlm_run::localize(&spec, "smlm.localize (Python)", &mut ev));
+    ev.tell(py)?;
     let t = r.map_err(from_anyhow).and_then(|_| crate::table::read_table(py, out));
     let _ = std::fs::remove_dir_all(&dir);
     t
+}
+
+/// A library run's warnings kept for Python (`UserWarning`s once the run
+/// is back under the GIL); its other lines go nowhere, as `smlm.localize`
+/// prints nothing.
+#[derive(Default)]
+struct Collected {
+    warnings: Vec<String>,
+}
+
+impl smlm_run::Events for Collected {
+    fn warning(&mut self, msg: &str) {
+        self.warnings.push(msg.to_string());
+    }
+    fn note(&mut self, _msg: &str) {}
+    fn say(&mut self, _line: &str) {}
+}
+
+impl Collected {
+    /// Raises each warning as a Python `UserWarning`.
+    fn tell(&self, py: Python<'_>) -> PyResult<()> {
+        for msg in &self.warnings {
+            PyErr::warn(
+                py,
+                &py.get_type::<pyo3::exceptions::PyUserWarning>(),
+                &std::ffi::CString::new(msg.as_str()).unwrap_or_default(),
+                1,
+            )?;
+        }
+        Ok(())
+    }
 }
 
 fn tempdir() -> PyResult<PathBuf> {
@@ -666,7 +699,9 @@ pub fn rerun(py: Python<'_>, record: PathBuf, out: Option<PathBuf>) -> PyResult<
     let spec = smlm_run::rerun::spec_of(&record, out.as_deref()).map_err(from_anyhow)?;
     let table = spec.out.clone();
     let command = format!("smlm.rerun({:?}) (Python)", record.display().to_string());
-    py.detach(|| smlm_run::localize(&spec, &command, &mut smlm_run::Stderr))
-        .map_err(from_anyhow)?;
+    let mut ev = Collected::default();
+    let r = py.detach(|| smlm_run::localize(&spec, &command, &mut ev));
+    ev.tell(py)?;
+    r.map_err(from_anyhow)?;
     crate::table::read_table(py, table)
 }

@@ -147,3 +147,20 @@ def test_rerun_gives_the_cli_table_byte_for_byte(sim, cli, tmp_path):
     (cam / "camera.toml").write_text((cam / "camera.toml").read_text().replace("gain = ", "gain = 1"))
     with pytest.raises(smlm.SmlmError, match="the camera maps changed since the run"):
         smlm.rerun(out2.with_suffix(".yaml"))
+
+
+def test_rerun_tells_the_runs_warnings_as_python_warnings(sim, cli, tmp_path):
+    """A rerun's warnings reach Python as UserWarnings, not stderr: here the
+    camera check's, on a camera whose gain is twice the true one."""
+    cam = tmp_path / "cam"
+    cam.mkdir()
+    for f in Path(sim["camera"]).iterdir():
+        (cam / f.name).write_bytes(f.read_bytes())
+    toml = (cam / "camera.toml").read_text()
+    gain = float(toml.split("gain = ")[1].split()[0])
+    (cam / "camera.toml").write_text(toml.replace(f"gain = {toml.split('gain = ')[1].split()[0]}", f"gain = {2 * gain}"))
+    out = tmp_path / "wrong_gain.csv"
+    cli("localize", sim["movie"], "--camera", cam, "--out", out)
+    with pytest.warns(UserWarning, match="as much as the camera model predicts"):
+        t = smlm.rerun(out.with_suffix(".yaml"), out=tmp_path / "again.csv")
+    assert len(t) > 0 and (tmp_path / "again.csv").read_bytes() == out.read_bytes()
