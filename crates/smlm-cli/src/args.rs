@@ -1054,3 +1054,33 @@ pub fn clap_message(e: &clap::Error) -> String {
     let msg = msg.join(" ");
     msg.strip_prefix("error: ").unwrap_or(&msg).to_string()
 }
+
+/// The command line as typed, one string (for the run record).
+pub fn command_line() -> String {
+    std::env::args()
+        .map(|a| {
+            if a.is_empty() || a.contains(|c: char| c.is_whitespace() || c == '"' || c == '\'') {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            } else {
+                a
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Each (option, value, minimum) must be finite, ≥ its minimum and ≤ `max`.
+pub fn check_numbers(items: &[(&str, f64, f64)], max: f64) -> anyhow::Result<()> {
+    for &(name, v, min) in items {
+        if !(v.is_finite() && v >= min && v <= max) {
+            let kind = if min > 0.0 { "positive" } else { "non-negative" };
+            let limit = if max.is_finite() {
+                format!(" up to {max:e}")
+            } else {
+                String::new()
+            };
+            anyhow::bail!("{name} must be a {kind} number{limit}, got {v}");
+        }
+    }
+    Ok(())
+}

@@ -10,8 +10,15 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod args;
+mod calibrate_cmd;
 pub mod cmd;
+mod crlb_cmd;
+mod post_cmd;
+mod simulate_cmd;
+mod soak_cmd;
+mod split_cmd;
 pub mod terminal;
+mod tools_cmd;
 
 /// Joins a multi-line message into one line.
 pub fn one_line(s: &str) -> String {

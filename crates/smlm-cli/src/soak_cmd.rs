@@ -4,6 +4,7 @@
 //! as a slope in DIR/soak.csv and DIR/soak.png.
 
 use crate::args::SoakArgs;
+use crate::terminal::outln;
 use anyhow::{bail, Context, Result};
 use smlm_core::{FrameError, FrameSource};
 use smlm_io::{AtomicFile, CameraToml, CsvLocWriter};
@@ -121,7 +122,7 @@ pub(super) fn soak(a: SoakArgs) -> Result<()> {
     if every == 0 {
         bail!("--every must be at least 1 frame");
     }
-    let threads = super::threads(a.threads)?;
+    let threads = smlm_run::config::threads(a.threads)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create the directory {}", a.out.display()))?;
 
     // A realistic sensor (read-noise tail, hot pixels, a few dead pixels:

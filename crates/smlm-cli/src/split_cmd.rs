@@ -1,14 +1,17 @@
 //! The split-view (ratiometric multi-colour) subcommands: `calibrate split`,
 //! `localize --split`, `simulate --split`.
 
-use super::{bar, check_output, command_line, create_parent, movie_pixel_size, open_movie};
+use crate::args::command_line;
 use crate::args::*;
+use crate::terminal::{bar, outln};
 use anyhow::{bail, Context, Result};
 use smlm_core::{Affine, FrameSource};
 use smlm_fit::{EstimatorKind, LmConfig};
 use smlm_io::{SplitFile, StackWriter};
 use smlm_pipeline::split::SplitConfig;
 use smlm_pipeline::LocalizeConfig;
+use smlm_run::movie::{movie_pixel_size, open_movie};
+use smlm_run::outputs::{check_output, create_parent};
 use smlm_run::split::{split_camera, split_width};
 use smlm_run::Stderr;
 use std::io::Write as _;

@@ -72,3 +72,17 @@ pub fn bar(len: usize, what: &str) -> ProgressBar {
     );
     pb
 }
+
+/// `println!` that ends the program quietly when stdout is closed (e.g.
+/// `smlm … | head`), instead of panicking on the broken pipe.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout(), $($t)*) {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::process::exit(0);
+            }
+        }
+    }};
+}
+pub(crate) use outln;
