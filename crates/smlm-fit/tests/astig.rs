@@ -6,23 +6,10 @@
 // `!(a <= b)` comparisons deliberately catch NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use smlm_fit::{crlb, fit, Astig3d, DefocusCurve, Estimator, LmConfig, Mle, PsfModel, Roi, Wls};
+use smlm_fit::{crlb, fit, Astig3d, Estimator, LmConfig, Mle, PsfModel, Roi, Wls};
 
 mod common;
-use common::Rng;
-
-/// Defocus curves of a cylindrical lens at 70 nm pixels: x in focus 200 nm
-/// below, y 200 nm above the plane where the spot is round.
-fn curves() -> (DefocusCurve, DefocusCurve) {
-    let c = |c_nm| DefocusCurve {
-        sigma0_px: 1.2,
-        c_nm,
-        d_nm: 400.0,
-        a: 0.05,
-        b: 0.02,
-    };
-    (c(-200.0), c(200.0))
-}
+use common::{curves, Rng};
 
 /// Per coordinate (x px, y px, z nm): RMSE over rms CRLB at the truth, mean
 /// error, its standard error; and the fraction of fits that converged.

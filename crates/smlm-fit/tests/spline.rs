@@ -13,24 +13,11 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use smlm_fit::{
-    crlb, fit, Astig3d, DefocusCurve, Estimator, Gauss2d, LmConfig, Mle, PsfModel, PsfVolume, Roi, Spline3d, SplinePsf,
-    Wls,
+    crlb, fit, Astig3d, Estimator, Gauss2d, LmConfig, Mle, PsfModel, PsfVolume, Roi, Spline3d, SplinePsf, Wls,
 };
 
 mod common;
-use common::Rng;
-
-/// Defocus curves of a cylindrical lens at 70 nm pixels (as tests/astig.rs).
-fn curves() -> (DefocusCurve, DefocusCurve) {
-    let c = |c_nm| DefocusCurve {
-        sigma0_px: 1.2,
-        c_nm,
-        d_nm: 400.0,
-        a: 0.05,
-        b: 0.02,
-    };
-    (c(-200.0), c(200.0))
-}
+use common::{curves, Rng};
 
 const Z_RANGE: (f64, f64) = (-600.0, 600.0);
 

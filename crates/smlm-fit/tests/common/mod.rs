@@ -41,3 +41,16 @@ pub fn expose(rng: &mut Rng, mu: &[f64], rn_e: f64, rn_var_e2: &[f32], d: &mut [
         wt[i] = 1.0 / (rn_var_e2[i] + d[i].max(0.0) + 1.0);
     }
 }
+
+/// Defocus curves of a cylindrical lens at 70 nm pixels: x in focus 200 nm
+/// below, y 200 nm above the plane where the spot is round.
+pub fn curves() -> (smlm_fit::DefocusCurve, smlm_fit::DefocusCurve) {
+    let c = |c_nm| smlm_fit::DefocusCurve {
+        sigma0_px: 1.2,
+        c_nm,
+        d_nm: 400.0,
+        a: 0.05,
+        b: 0.02,
+    };
+    (c(-200.0), c(200.0))
+}
