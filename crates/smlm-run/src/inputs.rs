@@ -2,7 +2,6 @@
 //! rerun can tell whether the movie, the camera maps, the PSF file or the
 //! registration changed since.
 
-use crate::camera::camera_maps_hash;
 use crate::RunSpec;
 use anyhow::Result;
 use smlm_core::FrameSource;
@@ -13,16 +12,15 @@ use std::path::Path;
 /// (a file replaced or deleted during the run does not change what it
 /// read); a live run (`spec.follow`) takes its movie's at the end, once it
 /// is complete ([`movie_now`]).
-pub fn fingerprint(spec: &RunSpec) -> Result<Value> {
+///
+/// `maps_hash`: [`crate::camera::camera_maps_hash`] of `spec.camera`, as the run read it.
+pub fn fingerprint(spec: &RunSpec, maps_hash: &str) -> Result<Value> {
     let mut m = if spec.follow {
         Vec::new()
     } else {
         movie_entries(&spec.movie)?
     };
-    m.push((
-        "camera_maps_hash".to_string(),
-        Value::Str(camera_maps_hash(&spec.camera)?),
-    ));
+    m.push(("camera_maps_hash".to_string(), Value::Str(maps_hash.to_string())));
     if let Some(p) = &spec.psf {
         m.push(("psf_file_hash".into(), Value::Str(hash_files(std::slice::from_ref(p))?)));
     }

@@ -80,7 +80,7 @@ pub fn localize(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result<()> {
     // (their hash as read), even if the files are replaced during the run.
     let maps_hash = camera_maps_hash(&a.camera)?;
     // What the run reads, for its record (a rerun checks against it).
-    let mut inputs = crate::inputs::fingerprint(a)?;
+    let mut inputs = crate::inputs::fingerprint(a, &maps_hash)?;
     let (cam, roi, origin) = camera_region(
         &a.camera,
         (w, h),

@@ -24,7 +24,7 @@ pub fn spec_of(record: &Path, out: Option<&Path>) -> Result<RunSpec> {
     };
     // (A live run's record holds its finished movie's fingerprint.)
     spec.follow = false;
-    let now = crate::inputs::fingerprint(&spec)?;
+    let now = crate::inputs::fingerprint(&spec, &crate::camera::camera_maps_hash(&spec.camera)?)?;
     if let Some(why) = crate::inputs::changed(recorded, &now) {
         bail!("{}: {why}; the table would not be the same", record.display());
     }
@@ -32,7 +32,6 @@ pub fn spec_of(record: &Path, out: Option<&Path>) -> Result<RunSpec> {
         spec.out = PathBuf::from(o);
     }
     spec.resume = false;
-    spec.follow = false;
     Ok(spec)
 }
 

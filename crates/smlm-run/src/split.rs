@@ -128,7 +128,7 @@ pub fn localize_split(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result
         );
     }
     // What the run reads, for its record (a rerun checks against it).
-    let inputs = crate::inputs::fingerprint(a)?;
+    let inputs = crate::inputs::fingerprint(a, &crate::camera::camera_maps_hash(&a.camera)?)?;
     let mut src = open_movie(&a.movie)?;
     if (src.width(), src.height()) != reg.frame_px {
         bail!(
