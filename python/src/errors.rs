@@ -15,7 +15,7 @@ pub enum Kind {
 
 /// A Python exception of `kind` with message `msg` (one line).
 pub fn raise(kind: Kind, msg: impl Into<String>) -> PyErr {
-    let msg = smlm_cli::one_line(&msg.into());
+    let msg = smlm_run::events::one_line(&msg.into());
     let class = match kind {
         Kind::Value => "SmlmValueError",
         Kind::NotFound => "SmlmFileNotFoundError",

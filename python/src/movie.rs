@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use numpy::{PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use smlm_cli::args::LocalizeArgs;
 use smlm_core::{FrameSource, MemorySource};
+use smlm_run::RunSpec;
 
 use crate::errors::{from_anyhow, value};
 use crate::source::{gather_frames, type_name, with_array};
@@ -29,7 +29,7 @@ impl Movie {
     /// A numpy array (2-D: one frame; 3-D: frames × rows × columns), a
     /// TIFF path (str or os.PathLike), or an iterable of 2-D frames.
     /// `args` choose a hyperstack's channel and slice.
-    pub fn from_py(obj: &Bound<'_, PyAny>, args: Option<&LocalizeArgs>) -> PyResult<Movie> {
+    pub fn from_py(obj: &Bound<'_, PyAny>, args: Option<&RunSpec>) -> PyResult<Movie> {
         let py = obj.py();
         if let Ok(a) = obj.cast::<PyUntypedArray>() {
             let (nd, dt) = (a.ndim(), a.dtype().str().map(|s| s.to_string()).unwrap_or_default());
@@ -51,7 +51,7 @@ impl Movie {
             let (sat, float) = (tiff.sample_max_adu(), tiff.is_float());
             // (`args.movie` is this path: localize passes it as the movie.)
             let src: Box<dyn FrameSource> = match args {
-                Some(a) => smlm_run::movie::select_pages(tiff, &a.spec()).map_err(from_anyhow)?,
+                Some(a) => smlm_run::movie::select_pages(tiff, a).map_err(from_anyhow)?,
                 None => Box::new(tiff),
             };
             return Ok(Movie::Tiff(src, sat, float));

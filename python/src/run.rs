@@ -1,8 +1,8 @@
 //! `localize`, `simulate`, `crlb`, `read_movie`: keyword options become
-//! the CLI's own argument structs (`threshold=4` is `--threshold 4`), so
-//! Python gets every option of the `smlm` command with the same checks and
-//! messages; the work runs in the same library calls, with the GIL
-//! released.
+//! the run layer's specs by name (`threshold=4` is `smlm localize
+//! --threshold 4`), so Python gets every option of the `smlm` command with
+//! the same parsers and checks; the work runs in the same library calls,
+//! with the GIL released.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -11,10 +11,13 @@ use std::time::{Duration, Instant};
 use numpy::{IntoPyArray, PyArray3};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
-use smlm_cli::args::{Cli, Command, CrlbArgs, LocalizeArgs, SimulateArgs};
 use smlm_core::{FrameError, FrameSource, LocStatus, Localization};
 use smlm_io::{PicassoMeta, TableColumns};
 use smlm_pipeline::LocalizeConfig;
+use smlm_run::crlb::CrlbSpec;
+use smlm_run::options::Opt;
+use smlm_run::simulate::SimSpec;
+use smlm_run::RunSpec;
 
 use crate::camera::Camera;
 use crate::errors::{from_anyhow, from_err, value};
@@ -24,27 +27,19 @@ use crate::table::Table;
 /// How often a progress callback is called, at most.
 const PROGRESS_EVERY: Duration = Duration::from_millis(200);
 
-/// `--name value` arguments from keyword options: `_` becomes `-`, True a
-/// bare flag, False and None leave the option out, a tuple or list is
-/// joined with commas (`roi_origin=(3, 4)` is `--roi-origin 3,4`).
-fn option_args(options: Option<&Bound<'_, PyDict>>, reserved: &[&str]) -> PyResult<Vec<String>> {
+/// Keyword options as named options: True/False a flag, None left out, a
+/// tuple or list joined with commas (`roi_origin=(3, 4)` is `"3,4"`),
+/// anything else as its `str()`.
+fn named_options(options: Option<&Bound<'_, PyDict>>) -> PyResult<Vec<(String, Opt)>> {
     let mut out = Vec::new();
     let Some(options) = options else { return Ok(out) };
     for (k, v) in options.iter() {
         let k: String = k.extract()?;
-        if reserved.contains(&k.as_str()) {
-            return Err(value(format!(
-                "{k}= is not an option here (it is an argument of the function itself)"
-            )));
-        }
-        let flag = format!("--{}", k.replace('_', "-"));
         if v.is_none() {
             continue;
         }
         if let Ok(b) = v.cast::<pyo3::types::PyBool>() {
-            if b.is_true() {
-                out.push(flag);
-            }
+            out.push((k, Opt::Flag(b.is_true())));
             continue;
         }
         let text = if v.is_instance_of::<PyTuple>() || v.is_instance_of::<PyList>() {
@@ -56,46 +51,9 @@ fn option_args(options: Option<&Bound<'_, PyDict>>, reserved: &[&str]) -> PyResu
         } else {
             v.str()?.to_string()
         };
-        out.push(flag);
-        out.push(text);
+        out.push((k, Opt::Text(text)));
     }
     Ok(out)
-}
-
-/// Parses `smlm <argv…>` into the CLI's arguments (an error is one line).
-fn parse(argv: Vec<String>, what: &str) -> PyResult<Command> {
-    let mut full = vec!["smlm".to_string()];
-    full.extend(argv);
-    Cli::try_parse_from_args(full)
-        .map(|c| c.cmd)
-        .map_err(|e| value(format!("{what}: {}", pythonic(&smlm_cli::args::clap_message(&e)))))
-}
-
-/// A clap message in Python's terms: `'--roi-origin <X,Y>'` becomes
-/// `'roi_origin'`, and clap's command-line tips are left out.
-fn pythonic(msg: &str) -> String {
-    let msg = msg.split(" tip: ").next().unwrap_or(msg);
-    let mut out = String::new();
-    let mut rest = msg;
-    while let Some(i) = rest.find("'--") {
-        out.push_str(&rest[..i + 1]);
-        let after = &rest[i + 3..];
-        let end = after.find('\'').unwrap_or(after.len());
-        let name = after[..end].split([' ', '=']).next().unwrap_or("");
-        out.push_str(&name.replace('-', "_"));
-        rest = &after[end..];
-    }
-    out.push_str(rest);
-    out
-}
-
-trait TryParse {
-    fn try_parse_from_args(argv: Vec<String>) -> Result<Cli, clap::Error>;
-}
-impl TryParse for Cli {
-    fn try_parse_from_args(argv: Vec<String>) -> Result<Cli, clap::Error> {
-        <Cli as clap::Parser>::try_parse_from(argv)
-    }
 }
 
 /// A camera argument: an `smlm.Camera` or a camera directory's path.
@@ -129,30 +87,20 @@ fn is_path(obj: &Bound<'_, PyAny>) -> PyResult<Option<PathBuf>> {
     Ok(None)
 }
 
-/// The run's arguments and settings from `localize`'s arguments.
+/// The run's spec and settings from `localize`'s arguments.
 fn setup(
     movie: &Bound<'_, PyAny>,
     pixel_size: Option<f64>,
     options: Option<&Bound<'_, PyDict>>,
-) -> PyResult<(LocalizeArgs, LocalizeConfig, f64, Option<PathBuf>)> {
+) -> PyResult<(RunSpec, LocalizeConfig, f64, Option<PathBuf>)> {
     let path = is_path(movie)?;
-    let movie_arg = path.as_ref().map_or("<array>".to_string(), |p| p.display().to_string());
-    let mut argv = vec![
-        "localize".to_string(),
-        movie_arg,
-        "--camera".into(),
-        "<camera>".into(),
-        "--out".into(),
-        "<table>.csv".into(),
-    ];
+    let movie_arg = path.as_ref().map_or("<array>".into(), |p| p.clone());
+    let mut named = named_options(options)?;
     if let Some(p) = pixel_size {
-        argv.push("--pixel-size".into());
-        argv.push(p.to_string());
+        named.insert(0, ("pixel_size".into(), Opt::Text(p.to_string())));
     }
-    argv.extend(option_args(options, &["movie", "camera", "out", "pixel_size"])?);
-    let Command::Localize(a) = parse(argv, "localize")? else {
-        return Err(value("internal: not a localize command"));
-    };
+    let a = RunSpec::from_options(movie_arg, "<camera>", "<table>.csv", &named)
+        .map_err(|e| value(format!("localize: {e}")))?;
     if a.resume || a.follow {
         return Err(value(
             "resume= and follow= are options of the smlm command, which writes its table to a file; smlm.localize returns the table in memory",
@@ -161,7 +109,7 @@ fn setup(
     let ps = match (a.pixel_size, &path) {
         (Some(p), _) => p,
         (None, Some(_)) => {
-            smlm_run::movie::pixel_size(&a.spec(), &mut smlm_run::Stderr)
+            smlm_run::movie::pixel_size(&a, &mut smlm_run::Stderr)
                 .map_err(from_anyhow)?
                 .0
         }
@@ -171,7 +119,7 @@ fn setup(
             ))
         }
     };
-    let cfg = smlm_run::config::localize_config(&a.spec(), ps).map_err(from_anyhow)?;
+    let cfg = smlm_run::config::localize_config(&a, ps).map_err(from_anyhow)?;
     Ok((a, cfg, ps, path))
 }
 
@@ -241,7 +189,7 @@ pub fn localize(
                 "split-view localization (split=…) needs the movie as a TIFF path",
             ));
         };
-        return localize_split_via_cli(py, a, &cam, path);
+        return localize_split(py, a, &cam, path);
     }
     let m = Movie::from_py(movie, Some(&a))?;
     // A TIFF's metadata may give the camera ROI's origin, as for the CLI.
@@ -372,10 +320,10 @@ pub fn localize(
     })
 }
 
-/// A split view runs as the CLI runs it ([`smlm_run::localize`]): camera
-/// saved to a temporary directory, table written to a temporary file and
-/// read back.
-fn localize_split_via_cli(py: Python<'_>, mut a: LocalizeArgs, cam: &Camera, movie: PathBuf) -> PyResult<Table> {
+/// A split view runs through the run layer ([`smlm_run::localize`]): the
+/// camera saved to a temporary directory, the table written to a temporary
+/// file and read back.
+fn localize_split(py: Python<'_>, mut a: RunSpec, cam: &Camera, movie: PathBuf) -> PyResult<Table> {
     let dir = tempdir()?;
     let camdir = dir.join("camera");
     std::fs::create_dir_all(&camdir).map_err(|e| value(e.to_string()))?;
@@ -384,9 +332,8 @@ fn localize_split_via_cli(py: Python<'_>, mut a: LocalizeArgs, cam: &Camera, mov
     a.camera = camdir;
     a.out = dir.join("table.csv");
     let out = a.out.clone();
-    let spec = a.spec();
     let mut ev = Collected::default();
-    let r = py.detach(|| smlm_run::localize(&spec, "smlm.localize (Python)", &mut ev));
+    let r = py.detach(|| smlm_run::localize(&a, "smlm.localize (Python)", &mut ev));
     ev.tell(py)?;
     let t = r.map_err(from_anyhow).and_then(|_| crate::table::read_table(py, out));
     let _ = std::fs::remove_dir_all(&dir);
@@ -535,7 +482,7 @@ pub fn _psf_width(
 }
 
 /// The options that choose a run's PSF width.
-fn width_rule(a: &LocalizeArgs) -> smlm_pipeline::psf_width::WidthRule {
+fn width_rule(a: &RunSpec) -> smlm_pipeline::psf_width::WidthRule {
     smlm_pipeline::psf_width::WidthRule {
         given_fwhm_nm: a.psf_fwhm.given_nm(),
         roi_given: a.roi_half_size.is_some(),
@@ -552,19 +499,14 @@ pub fn simulate<'py>(
     out: PathBuf,
     options: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let mut argv = vec!["simulate".to_string(), "--out".into(), out.display().to_string()];
-    argv.extend(option_args(options, &["out"])?);
-    let cmd = parse(argv, "simulate")?;
-    let Command::Simulate(a) = cmd else {
-        return Err(value("internal: not a simulate command"));
-    };
-    let _: &SimulateArgs = &a;
-    py.detach(|| {
-        smlm_cli::cmd::run(Cli {
-            cmd: Command::Simulate(a),
-        })
-    })
-    .map_err(from_anyhow)?;
+    let mut spec = SimSpec::new(&out);
+    for (k, v) in named_options(options)? {
+        spec.set(&k, &v).map_err(|e| value(format!("simulate: {e}")))?;
+    }
+    let mut ev = Collected::default();
+    let r = py.detach(|| smlm_run::simulate::simulate(&spec, "smlm.simulate (Python)", &mut ev));
+    ev.tell(py)?;
+    r.map_err(from_anyhow)?;
     let d = PyDict::new(py);
     let pathlib = py.import("pathlib")?.getattr("Path")?;
     for (k, f) in [("movie", "movie.tif"), ("camera", "camera"), ("truth", "truth.csv")] {
@@ -591,26 +533,16 @@ pub fn crlb<'py>(
     pixel_size: f64,
     options: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let mut argv = vec![
-        "crlb".to_string(),
-        "--photons".into(),
-        photons.to_string(),
-        "--background".into(),
-        background.to_string(),
-        "--pixel-size".into(),
-        pixel_size.to_string(),
-    ];
-    argv.extend(option_args(options, &["photons", "background", "pixel_size"])?);
-    let Command::Crlb(a) = parse(argv, "crlb")? else {
-        return Err(value("internal: not a crlb command"));
-    };
-    let a: CrlbArgs = a;
+    let mut a = CrlbSpec::new(photons, background, pixel_size);
+    for (k, v) in named_options(options)? {
+        a.set(&k, &v).map_err(|e| value(format!("crlb: {e}")))?;
+    }
     if a.psf.is_some() {
         return Err(value(
             "crlb: the 3-D bound (psf=…) is `smlm crlb --psf` on the command line",
         ));
     }
-    let v = smlm_cli::cmd::crlb_2d(&a).map_err(from_anyhow)?;
+    let v = a.crlb_2d().map_err(from_anyhow)?;
     let p = a.pixel_size;
     let d = PyDict::new(py);
     d.set_item("x [nm]", v[0].sqrt() * p)?;

@@ -94,3 +94,40 @@ def test_bad_options(cam, movie):
         smlm.crlb(-5, 10, 100)
     with pytest.raises(ValueError):
         smlm.Camera._from_bytes(b"not a camera")
+
+
+def test_options_by_name_follow_the_command_lines_rules(cam, movie, tmp_path):
+    # Keywords become the run layer's specs by name, with the CLI's rules:
+    # an option that needs another, an unknown one, a flag given a value.
+    with pytest.raises(ValueError) as e:
+        smlm.localize(movie, cam, 70, max_emitters=4)
+    assert "'multi_emitter'" in one_line(e)
+    with pytest.raises(ValueError) as e:
+        smlm.localize(movie, cam, 70, uncorrected="yes")
+    assert "'uncorrected'" in one_line(e)
+    with pytest.raises(ValueError) as e:
+        smlm.simulate(tmp_path / "s", no_such_option=1)
+    assert "no_such_option" in one_line(e)
+    with pytest.raises(ValueError) as e:
+        smlm.simulate(tmp_path / "s", size="64by64")
+    assert "'size'" in one_line(e)
+    with pytest.raises(ValueError) as e:
+        smlm.crlb(1000, 10, 100, sigmaa=120)
+    assert "sigmaa" in one_line(e)
+    assert not (tmp_path / "s").exists()
+
+
+def test_simulate_is_the_commands(cli, tmp_path):
+    # smlm.simulate and `smlm simulate` with the same options write the same movie.
+    opts = dict(frames=20, size="48x40", seed=5, photons="500:2000", layout="random", density=6)
+    py = smlm.simulate(tmp_path / "py", **opts)
+    args = []
+    for k, v in opts.items():
+        args += ["--" + k.replace("_", "-"), str(v)]
+    cli("simulate", "--out", tmp_path / "cli", *args)
+    assert py["movie"].read_bytes() == (tmp_path / "cli" / "movie.tif").read_bytes()
+    assert py["truth"].read_bytes() == (tmp_path / "cli" / "truth.csv").read_bytes()
+    # sigma instead of the FWHM: the same bound as the FWHM it implies.
+    a = smlm.crlb(1000, 10, 100, sigma=300 / 2.354820045)
+    b = smlm.crlb(1000, 10, 100, psf_fwhm=300)
+    assert a["x [nm]"] == pytest.approx(b["x [nm]"], rel=1e-9)

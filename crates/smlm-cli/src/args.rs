@@ -922,52 +922,26 @@ pub struct DemoArgs {
     pub seed: u64,
 }
 
-/// "A<sep>B" as two whole numbers; `what` names them in the error ("X,Y").
-fn parse_pair<T: std::str::FromStr>(s: &str, sep: &[char], what: &str) -> Result<(T, T), String> {
-    let (a, b) = s.split_once(sep).ok_or_else(|| format!("expected {what}, got '{s}'"))?;
-    let p = |v: &str| {
-        v.trim()
-            .parse::<T>()
-            .map_err(|_| format!("expected {what} as whole pixel numbers, got '{s}'"))
-    };
-    Ok((p(a)?, p(b)?))
-}
-
 fn parse_shift(s: &str) -> Result<(f64, f64), String> {
-    let bad = || format!("expected DX,DY (px), got '{s}'");
-    let (a, b) = s.split_once(',').ok_or_else(bad)?;
-    let p = |v: &str| v.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(bad);
-    Ok((p(a)?, p(b)?))
+    smlm_run::options::parse_shift(s)
 }
 
 fn parse_origin(s: &str) -> Result<(usize, usize), String> {
-    parse_pair(s, &[','], "X,Y (column,row)")
+    smlm_run::options::parse_origin(s)
 }
 
 fn parse_offset(s: &str) -> Result<(i64, i64), String> {
-    parse_pair(s, &[','], "DX,DY")
+    smlm_run::options::parse_offset(s)
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize), String> {
-    let (w, h) = parse_pair::<usize>(s, &['x', 'X'], "WxH")?;
-    if w == 0 || h == 0 || w > 16384 || h > 16384 {
-        return Err(format!("frame size must be 1 to 16384 px per side, got {w}x{h}"));
-    }
-    Ok((w, h))
+    smlm_run::options::parse_size(s)
 }
 
 pub use smlm_run::Fwhm;
 
 fn parse_fwhm(s: &str) -> Result<Fwhm, String> {
-    if s.trim().eq_ignore_ascii_case("auto") {
-        return Ok(Fwhm::Auto);
-    }
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 && v <= 1e6 => Ok(Fwhm::Nm(v)),
-        _ => Err(format!(
-            "expected a PSF FWHM in nm (a positive number) or auto, got '{s}'"
-        )),
-    }
+    smlm_run::options::parse_fwhm(s)
 }
 
 fn parse_background(s: &str) -> Result<smlm_pipeline::BackgroundMode, String> {
@@ -984,20 +958,7 @@ fn parse_region(s: &str) -> Result<[f64; 4], String> {
 }
 
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
-    let p = |v: &str| {
-        v.trim()
-            .parse::<f64>()
-            .ok()
-            .filter(|x| x.is_finite())
-            .ok_or_else(|| format!("expected a number or LO:HI, got '{s}'"))
-    };
-    match s.split_once(':') {
-        Some((a, b)) => Ok((p(a)?, p(b)?)),
-        None => {
-            let v = p(s)?;
-            Ok((v, v))
-        }
-    }
+    smlm_run::options::parse_range(s)
 }
 
 /// "smlm", "smlm localize" or "smlm calibrate dark": the (sub)command the
@@ -1069,18 +1030,4 @@ pub fn command_line() -> String {
         .join(" ")
 }
 
-/// Each (option, value, minimum) must be finite, ≥ its minimum and ≤ `max`.
-pub fn check_numbers(items: &[(&str, f64, f64)], max: f64) -> anyhow::Result<()> {
-    for &(name, v, min) in items {
-        if !(v.is_finite() && v >= min && v <= max) {
-            let kind = if min > 0.0 { "positive" } else { "non-negative" };
-            let limit = if max.is_finite() {
-                format!(" up to {max:e}")
-            } else {
-                String::new()
-            };
-            anyhow::bail!("{name} must be a {kind} number{limit}, got {v}");
-        }
-    }
-    Ok(())
-}
+pub use smlm_run::options::check_numbers;

@@ -11,9 +11,6 @@ use crate::terminal::Terminal;
 use crate::tools_cmd::{advise, bench, demo, validate};
 use anyhow::Result;
 
-/// The CLI's 2-D CRLB, for the Python package's `smlm.crlb`.
-pub use crate::crlb_cmd::crlb_2d;
-
 /// Runs one parsed command.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {

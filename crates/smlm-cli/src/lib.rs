@@ -20,11 +20,4 @@ mod split_cmd;
 pub mod terminal;
 mod tools_cmd;
 
-/// Joins a multi-line message into one line.
-pub fn one_line(s: &str) -> String {
-    s.lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .collect::<Vec<_>>()
-        .join("; ")
-}
+pub use smlm_run::events::one_line;

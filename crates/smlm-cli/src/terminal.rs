@@ -41,10 +41,13 @@ impl smlm_run::Events for Terminal {
         pb.set_position(done as u64);
         if done.is_multiple_of(16) {
             let secs = pb.elapsed().as_secs_f64().max(1e-9);
-            pb.set_message(format!(
-                "· {localizations} localizations · {:.0} frames/s",
-                done.saturating_sub(self.from) as f64 / secs
-            ));
+            let rate = done.saturating_sub(self.from) as f64 / secs;
+            // (A simulation's progress has no localizations to count.)
+            pb.set_message(if localizations > 0 {
+                format!("· {localizations} localizations · {rate:.0} frames/s")
+            } else {
+                format!("· {rate:.0} frames/s")
+            });
         }
     }
     fn end(&mut self) {

@@ -36,3 +36,13 @@ impl Events for Stderr {
         eprintln!("{line}");
     }
 }
+
+/// Joins a multi-line message into one line (an `error: …` line, a
+/// Python exception's text).
+pub fn one_line(s: &str) -> String {
+    s.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}

@@ -6,10 +6,12 @@
 //! | module | job |
 //! |---|---|
 //! | [`spec`] | the run's options, typed |
+//! | [`options`] | options by name (Python's keywords), their rules |
 //! | [`events`] | warnings, notes, lines and progress, to the caller |
 //! | [`movie`] | the movie: opened, pixel size, sensor origin, hyperstack pages |
 //! | [`camera`] | the camera maps for the movie's region, their hash |
 //! | [`outputs`] | output paths checked before any work |
+//! | [`crlb`] | the Cramér–Rao bound of a PSF model at given photons |
 //! | [`config`] | the pipeline's settings; a PSF file's 3-D model |
 //! | [`checks`] | the camera-noise check and the PSF width, told |
 //! | [`partial`] | checkpoints, `--resume`, `--follow` |
@@ -18,18 +20,26 @@
 //! | [`rerun`] | a run replayed from its record |
 //! | [`localize`](mod@localize) | a whole run |
 //! | [`split`] | a split-view run |
+//! | [`sim_spec`] | what a simulation is asked to make, typed |
+//! | [`simulate`] | an sCMOS movie with its truth and camera (`smlm simulate`) |
+//! | [`simulate_split`] | a split-view simulation |
 
 pub mod camera;
 pub mod checks;
 pub mod config;
+pub mod crlb;
 pub mod events;
 pub mod inputs;
 pub mod localize;
 pub mod movie;
+pub mod options;
 pub mod outputs;
 pub mod partial;
 pub mod record;
 pub mod rerun;
+pub mod sim_spec;
+pub mod simulate;
+pub mod simulate_split;
 pub mod spec;
 pub mod split;
 
