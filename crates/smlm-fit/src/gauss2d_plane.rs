@@ -7,7 +7,7 @@
 //! gradient of 1 e⁻/px per px about 10 e⁻/px moves the emitter by ~13 nm;
 //! at 3 e⁻/px per px the constant fit takes the ramp for a wide spot); the
 //! two slopes absorb the linear part at the cost of two parameters (+4 % in
-//! the CRLB of x on a flat background; `tests/plane.rs`). The slopes are
+//! the CRLB of x on a flat background; `tests/it/plane.rs`). The slopes are
 //! taken about the ROI centre, so Σu = Σv = 0 over the ROI: b stays the mean
 //! background and is nearly uncorrelated with them.
 //!

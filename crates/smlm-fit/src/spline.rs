@@ -32,11 +32,11 @@
 //!
 //! Accuracy: sampled at camera pixels, as Li et al. do, a spot of σ ≥ 1.2 px
 //! is interpolated laterally to 0.3 % rms of its signal (worst pixel 0.6 %
-//! of the peak; tests/spline.rs, an astigmatic PSF); 20 nm planes add
+//! of the peak; tests/it/spline.rs, an astigmatic PSF); 20 nm planes add
 //! < 10⁻⁵ rms in z. Speed: one evaluation of value and Jacobian on an 11×11
 //! ROI is a separable contraction of ~5 400 multiply-adds in 8-lane chunks;
 //! a WLS fit from [`PsfModel::start`] costs 1.1–1.35× a [`crate::Gauss2d`]
-//! fit with AVX-512, ≤ 1.6× on the AVX2 path (tests/spline.rs
+//! fit with AVX-512, ≤ 1.6× on the AVX2 path (tests/it/spline.rs
 //! `timing_against_gauss2d`).
 
 use std::sync::Arc;

@@ -1,5 +1,5 @@
 //! Byte-level entry points of the fuzz targets (`fuzz/` at the repository
-//! root) and of their regression test (`tests/fuzz_corpus.rs`), so that the
+//! root) and of their regression test (`tests/it/fuzz_corpus.rs`), so that the
 //! test replays exactly what the fuzzer ran. Not a public API.
 //!
 //! Each function takes one input, opens it with the crate's own reader and

@@ -1,7 +1,7 @@
 //! The movies of the PSF-width studies (issue 22 §1–2): simulated sCMOS
 //! frames whose PSF the localizer is not told, with their ground truth.
 //! `examples/psf_width_study.rs` and `examples/multi_width_study.rs` run
-//! them at full size; `tests/psf_width.rs` at a small one.
+//! them at full size; `tests/it/psf_width.rs` at a small one.
 
 use rand::{RngExt, SeedableRng};
 use smlm_core::{CameraRoi, MemorySource, TruthRow};

@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::process::Command;
 
-mod common;
+use crate::common;
 use common::{fails, ok, p, simulate, smlm};
 
 /// A seeded uniform generator for the tables the tests make.

@@ -1,7 +1,7 @@
 //! 3-D calibration from the bead stacks users have (issue 22 §6), through
 //! the real binary: a crop around one bead, and a bright bead with a dim one.
 
-mod common;
+use crate::common;
 
 use common::{fails, ok, p, simulate};
 use std::path::Path;

@@ -2,7 +2,7 @@
 //! PSF width (`--psf-fwhm auto`), the camera-model checks (median χ²/dof and
 //! the background noise against the maps), and the table named after its movie.
 
-mod common;
+use crate::common;
 
 use common::{fails, ok, p, simulate};
 use std::path::Path;

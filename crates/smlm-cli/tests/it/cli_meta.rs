@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-mod common;
+use crate::common;
 use common::{fails, ok, p, smlm};
 
 /// Copies the region `x0, y0, w, h` of every frame of `movie` into a new

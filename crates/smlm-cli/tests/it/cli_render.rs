@@ -6,7 +6,7 @@ use std::path::Path;
 
 use smlm_core::{LocSink, Localization};
 
-mod common;
+use crate::common;
 use common::{fails, ok, p};
 
 struct Xs(u64);

@@ -3,7 +3,7 @@
 //! whose movie or camera maps changed since, or that is not a run's, is
 //! refused in one line.
 
-mod common;
+use crate::common;
 
 use common::{fails, ok, p, simulate};
 

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::{fails, ok, p};
 
 fn simulate(dir: &Path, size: &str, frames: usize, seed: u64, spacing_px: u32) {

@@ -8,7 +8,7 @@
 
 use smlm_fit::{crlb, fit, Astig3d, Estimator, LmConfig, Mle, PsfModel, Roi, Wls};
 
-mod common;
+use crate::common;
 use common::{curves, Rng};
 
 /// Per coordinate (x px, y px, z nm): RMSE over rms CRLB at the truth, mean

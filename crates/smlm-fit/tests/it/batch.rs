@@ -10,7 +10,7 @@ use smlm_fit::{
     fit, Astig3d, DefocusCurve, Estimator, FitBatch, FitOutput, Gauss2d, LaneModel, LmConfig, Mle, PsfModel, Roi, Wls,
 };
 
-mod common;
+use crate::common;
 use common::Rng;
 
 /// ROIs: (data, weights, read-noise variance) of w×h pixels, and start points.

@@ -4,7 +4,7 @@
 
 use smlm_fit::{crlb, fit, Estimator, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
 
-mod common;
+use crate::common;
 use common::Rng;
 
 fn run<E: Estimator>(photons: f64, bg: f64, rn_e: f64, n: usize, seed: u64) -> (f64, f64, f64, f64, usize) {

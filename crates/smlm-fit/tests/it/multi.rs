@@ -4,7 +4,7 @@
 
 use smlm_fit::{crlb, fit, Estimator, LmConfig, Mle, MultiGauss2d, Roi, Wls};
 
-mod common;
+use crate::common;
 use common::Rng;
 
 /// Two emitters `sep_px` apart along a random direction, `photons` each, on

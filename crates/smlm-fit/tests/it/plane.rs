@@ -8,7 +8,7 @@
 use smlm_fit::linalg::{cholesky, cholesky_solve};
 use smlm_fit::{crlb, fit, Estimator, FitOutput, Gauss2d, Gauss2dPlane, LmConfig, Mle, PsfModel, Roi, Wls};
 
-mod common;
+use crate::common;
 use common::Rng;
 
 const W: usize = 11;
@@ -335,7 +335,7 @@ fn check_flat<E: Estimator>(seed: u64) {
         p.rmse() / g.crlb()
     );
     assert!(p.ok >= n * 999 / 1000, "converged {}", p.ok);
-    // As the constant model at its own CRLB (tests/fit_stats.rs): within 5 %
+    // As the constant model at its own CRLB (tests/it/fit_stats.rs): within 5 %
     // plus 3 standard errors of the RMSE, unbiased within 3 standard errors.
     let ratio = p.rmse() / p.crlb();
     assert!(ratio < 1.05 + 3.0 * p.rel_se(), "rmse/crlb {ratio}");

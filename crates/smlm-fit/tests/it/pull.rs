@@ -7,7 +7,7 @@
 
 use smlm_fit::{crlb, fit, Estimator, EstimatorKind, Gauss2d, LmConfig, Mle, PsfModel, Roi, Wls};
 
-mod common;
+use crate::common;
 use common::Rng;
 
 /// Observed RMSE of x, rms reported uncertainty, rms CRLB at the truth (px),

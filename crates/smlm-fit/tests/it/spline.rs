@@ -16,7 +16,7 @@ use smlm_fit::{
     crlb, fit, Astig3d, Estimator, Gauss2d, LmConfig, Mle, PsfModel, PsfVolume, Roi, Spline3d, SplinePsf, Wls,
 };
 
-mod common;
+use crate::common;
 use common::{curves, Rng};
 
 const Z_RANGE: (f64, f64) = (-600.0, 600.0);
@@ -230,7 +230,7 @@ fn wls_reaches_the_3d_crlb_over_the_z_range() {
 /// Fit cost against the 2-D Gaussian: both one by one through
 /// `fit::<_, Wls, 5>` on the same 11×11 ROIs (1000 photons, 10 e⁻/px,
 /// spots of the spline at z = 0, where they are round, and over ±400 nm).
-/// `cargo test --release -p smlm-fit --test spline -- --ignored --nocapture`
+/// `cargo test --release -p smlm-fit --test it spline:: -- --ignored --nocapture`
 #[test]
 #[ignore]
 fn timing_against_gauss2d() {

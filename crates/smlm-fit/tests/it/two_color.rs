@@ -5,7 +5,7 @@
 
 use smlm_fit::{crlb, fit, Estimator, LmConfig, Mle, PsfModel, Roi, TwoColor, Wls};
 
-mod common;
+use crate::common;
 use common::Rng;
 
 struct Stats {

@@ -1,5 +1,5 @@
 //! Throughput checks, ignored by default:
-//! `cargo test -p smlm-io --release --test perf -- --ignored --nocapture`.
+//! `cargo test -p smlm-io --release --test it perf:: -- --ignored --nocapture`.
 
 use std::time::Instant;
 

@@ -1,4 +1,4 @@
-mod common;
+use crate::common;
 
 use common::*;
 use smlm_io::{read_map, write_map_f32, IoError, StackWriter, TiffSource};

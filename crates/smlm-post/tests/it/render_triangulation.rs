@@ -224,7 +224,7 @@ fn bad_triangulation_requests_are_one_line_errors() {
 }
 
 /// 10⁶ localizations (10 copies) on two threads: `cargo test --release -p
-/// smlm-post --test render_triangulation -- --ignored --nocapture`, and
+/// smlm-post --test it render_triangulation:: -- --ignored --nocapture`, and
 /// `SMLM_TRI_N=10000000` for 10⁷.
 #[test]
 #[ignore]

@@ -274,7 +274,7 @@ fn impossible_requests_are_errors() {
 }
 
 /// Rendering speed of the default stack (101 frames × 24 beads, 256 ×
-/// 256 px): `cargo test --release -p smlm-sim --test beads -- --ignored
+/// 256 px): `cargo test --release -p smlm-sim --test it beads:: -- --ignored
 /// --nocapture`.
 #[test]
 #[ignore]

@@ -1,0 +1,4 @@
+//! smlm-plot's integration tests, one binary: each module was a
+//! test file of its own (one link instead of one per file).
+
+mod render;

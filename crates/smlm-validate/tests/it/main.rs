@@ -1,0 +1,6 @@
+//! smlm-validate's integration tests, one binary: each module was a
+//! test file of its own (one link instead of one per file).
+
+mod advise;
+mod psf_width;
+mod quick;
