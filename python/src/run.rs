@@ -13,8 +13,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 use smlm_core::{FrameError, FrameSource, LocStatus, Localization};
 use smlm_io::{PicassoMeta, TableColumns};
-use smlm_pipeline::LocalizeConfig;
 use smlm_run::crlb::CrlbSpec;
+use smlm_run::frames::{Held, Part};
 use smlm_run::options::Opt;
 use smlm_run::simulate::SimSpec;
 use smlm_run::RunSpec;
@@ -87,12 +87,13 @@ fn is_path(obj: &Bound<'_, PyAny>) -> PyResult<Option<PathBuf>> {
     Ok(None)
 }
 
-/// The run's spec and settings from `localize`'s arguments.
+/// The run's spec, pixel size (nm) and movie path from `localize`'s
+/// arguments, the options checked.
 fn setup(
     movie: &Bound<'_, PyAny>,
     pixel_size: Option<f64>,
     options: Option<&Bound<'_, PyDict>>,
-) -> PyResult<(RunSpec, LocalizeConfig, f64, Option<PathBuf>)> {
+) -> PyResult<(RunSpec, f64, Option<PathBuf>)> {
     let path = is_path(movie)?;
     let movie_arg = path.as_ref().map_or("<array>".into(), |p| p.clone());
     let mut named = named_options(options)?;
@@ -119,28 +120,41 @@ fn setup(
             ))
         }
     };
-    let cfg = smlm_run::config::localize_config(&a, ps).map_err(from_anyhow)?;
-    Ok((a, cfg, ps, path))
+    // The options' checks, before any frame is read.
+    smlm_run::config::localize_config(&a, ps).map_err(from_anyhow)?;
+    Ok((a, ps, path))
 }
 
-/// Calls Python's progress callback at most every [`PROGRESS_EVERY`] and
-/// turns Ctrl-C (or an exception in the callback) into a stop request.
+/// A run's events for Python: progress to the callback at most every
+/// [`PROGRESS_EVERY`] (Ctrl-C, or an exception in the callback, becomes a
+/// stop request), warnings kept to be raised as `UserWarning`s once the
+/// run is back under the GIL; other lines go nowhere (`smlm.localize`
+/// prints nothing).
 struct Progress {
     cb: Option<Py<PyAny>>,
-    total: usize,
     last: Instant,
     err: Mutex<Option<PyErr>>,
+    warnings: Vec<String>,
 }
 
 impl Progress {
-    fn tick(&mut self, frames: usize, locs: usize, last: bool) {
+    fn new(cb: Option<Py<PyAny>>) -> Self {
+        Progress {
+            cb,
+            last: Instant::now(),
+            err: Mutex::new(None),
+            warnings: Vec::new(),
+        }
+    }
+
+    fn tick(&mut self, frames: usize, total: usize, locs: usize, last: bool) {
         if !last && self.last.elapsed() < PROGRESS_EVERY {
             return;
         }
         self.last = Instant::now();
         Python::attach(|py| {
             let r = py.check_signals().and_then(|_| match &self.cb {
-                Some(cb) => cb.call1(py, (frames, self.total, locs)).map(|_| ()),
+                Some(cb) => cb.call1(py, (frames, total, locs)).map(|_| ()),
                 None => Ok(()),
             });
             if let Err(e) = r {
@@ -151,9 +165,40 @@ impl Progress {
             }
         });
     }
+
+    /// The callback's exception (or Ctrl-C), if the run stopped for it.
     fn take(&self) -> Option<PyErr> {
         self.err.lock().ok().and_then(|mut g| g.take())
     }
+
+    /// Raises each warning as a Python `UserWarning`.
+    fn tell(&self, py: Python<'_>) -> PyResult<()> {
+        warn_all(py, &self.warnings)
+    }
+}
+
+impl smlm_run::Events for Progress {
+    fn warning(&mut self, msg: &str) {
+        self.warnings.push(msg.to_string());
+    }
+    fn note(&mut self, _msg: &str) {}
+    fn say(&mut self, _line: &str) {}
+    fn frames(&mut self, done: usize, total: usize, localizations: usize) {
+        self.tick(done, total, localizations, done == total);
+    }
+}
+
+/// Raises each of `msgs` as a Python `UserWarning`.
+fn warn_all(py: Python<'_>, msgs: &[String]) -> PyResult<()> {
+    for msg in msgs {
+        PyErr::warn(
+            py,
+            &py.get_type::<pyo3::exceptions::PyUserWarning>(),
+            &std::ffi::CString::new(msg.as_str()).unwrap_or_default(),
+            1,
+        )?;
+    }
+    Ok(())
 }
 
 /// Localizes `movie` (numpy array frames × rows × columns of any integer or
@@ -175,13 +220,16 @@ pub fn localize(
     _psf_sigma_px: Option<f64>,
     options: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<Table> {
-    let (a, mut cfg, ps, path) = setup(movie, pixel_size, options)?;
-    let rule = width_rule(&a);
-    // A chunk of smlm.dask gets the width measured once for the movie.
-    if let Some(s) = _psf_sigma_px {
-        cfg = smlm_pipeline::psf_width::at_sigma(&cfg, s, rule.roi_given);
-    }
-    let chunk = _edge_sigma.is_some() || _edge_sigma_free;
+    let (a, ps, path) = setup(movie, pixel_size, options)?;
+    // A chunk of smlm.dask gets the widths measured once for the movie.
+    let part = if _edge_sigma.is_some() || _edge_sigma_free {
+        Part::Chunk {
+            psf_sigma_px: _psf_sigma_px,
+            edge_sigma_px: _edge_sigma.filter(|_| !_edge_sigma_free),
+        }
+    } else {
+        Part::Whole
+    };
     let cam = camera_of(camera)?;
     if a.split.is_some() {
         let Some(path) = path else {
@@ -194,82 +242,25 @@ pub fn localize(
     let m = Movie::from_py(movie, Some(&a))?;
     // A TIFF's metadata may give the camera ROI's origin, as for the CLI.
     let file_origin = path.as_deref().and_then(smlm_run::movie::file_origin);
-    let edge_given: Option<Option<f64>> = if _edge_sigma_free {
-        Some(None)
-    } else {
-        _edge_sigma.map(Some)
-    };
-    let mut width: Option<smlm_pipeline::ResolvedWidth> = None;
-    let mut noise: Option<smlm_pipeline::NoiseCheck> = None;
-    let mut prog = Progress {
-        cb: progress,
-        total: 0,
-        last: Instant::now(),
-        err: Mutex::new(None),
-    };
+    let mut ev = Progress::new(progress);
     let mut locs: Vec<Localization> = Vec::new();
     let run = m.run(py, &mut |src, sat, _float| {
-        let (w, h, n) = (src.width(), src.height(), src.len());
-        if n == 0 {
-            return Err("the movie has no frames".into());
-        }
-        prog.total = n;
-        let (_, roi, _) = smlm_run::camera::camera_roi(
-            cam.cam.clone(),
-            &cam.meta,
-            (w, h),
-            (a.roi_origin, file_origin),
-            a.uncorrected,
-            sat,
-            "movie",
-            &mut smlm_run::Stderr,
-        )
-        .map_err(|e| format!("{e:#}"))?;
-        // The PSF's width and edge σ as `smlm localize` chooses them.
-        let edge = match edge_given {
-            Some(e) => Some(e),
-            None if cfg.psf3d.is_some() || chunk => None,
-            None => {
-                let r = rule.resolve(&mut &mut *src, &roi, &cfg).map_err(|e| e.to_string())?;
-                cfg = r.cfg.clone();
-                let e = rule.edge(&r, cfg.fixes_edge_sigma());
-                width = Some(r);
-                Some(e)
-            }
+        let held = Held {
+            camera: &cam.cam,
+            toml: &cam.meta,
+            saturation_adu: sat,
+            file_origin,
         };
-        // The camera model against the movie's background noise (a chunk:
-        // the whole movie's run checks it, not each piece).
-        if !chunk {
-            noise = smlm_pipeline::noise_ratio(&mut &mut *src, &roi, cfg.psf_sigma_px(), cfg.threshold_snr)
-                .map_err(|e| e.to_string())?;
-        }
-        let s = smlm_pipeline::localize_with_edge_sigma(&mut &mut *src, &roi, &cfg, edge, &mut locs, |f, l| {
-            prog.tick(f, l, false)
-        })
-        .map_err(|e| e.to_string())?;
-        prog.tick(n, s.written, true);
-        Ok((s, w, h, n))
+        smlm_run::frames::localize_frames(&a, src, held, ps, part, &mut locs, &mut ev).map_err(|e| format!("{e:#}"))
     });
-    if let Some(e) = prog.take() {
+    if let Some(e) = ev.take() {
         smlm_core::cancel::reset();
         return Err(e);
     }
-    let (s, w, h, n) = run?;
-    let checks = smlm_pipeline::RunChecks::new(&s.chi2_per_dof, noise, cfg.estimator == smlm_fit::EstimatorKind::Mle);
-    let told = width.iter().flat_map(|r| r.warnings.iter().cloned());
-    let told: Vec<String> = if chunk {
-        told.collect()
-    } else {
-        told.chain(checks.warnings()).collect()
-    };
-    for msg in &told {
-        PyErr::warn(
-            py,
-            &py.get_type::<pyo3::exceptions::PyUserWarning>(),
-            &std::ffi::CString::new(msg.as_str()).unwrap_or_default(),
-            1,
-        )?;
-    }
+    ev.tell(py)?;
+    let r = run?;
+    let (s, cfg) = (&r.summary, &r.cfg);
+    let (w, h, n) = r.size;
     for l in &mut locs {
         l.frame += _frame_offset;
     }
@@ -287,21 +278,24 @@ pub fn localize(
         ),
         (
             "psf_fwhm_measured_nm".to_string(),
-            width
+            r.width
                 .as_ref()
                 .and_then(|r| r.measured)
                 .map_or(f64::NAN, |m| m.sigma_px * ps * smlm_pipeline::psf_width::FWHM_PER_SIGMA),
         ),
         (
             "psf_fwhm_measured_on_spots".to_string(),
-            width.as_ref().and_then(|r| r.measured).map_or(0.0, |m| m.spots as f64),
+            r.width
+                .as_ref()
+                .and_then(|r| r.measured)
+                .map_or(0.0, |m| m.spots as f64),
         ),
     ];
     for st in LocStatus::ALL {
         summary.push((format!("status_{}", st.name()), s.by_status[st.code() as usize] as f64));
     }
-    if !chunk {
-        summary.extend(checks.figures().into_iter().map(|(k, v)| (k.to_string(), v)));
+    if let Some(c) = &r.checks {
+        summary.extend(c.figures().into_iter().map(|(k, v)| (k.to_string(), v)));
     }
     Ok(Table {
         locs,
@@ -332,43 +326,12 @@ fn localize_split(py: Python<'_>, mut a: RunSpec, cam: &Camera, movie: PathBuf) 
     a.camera = camdir;
     a.out = dir.join("table.csv");
     let out = a.out.clone();
-    let mut ev = Collected::default();
+    let mut ev = Progress::new(None);
     let r = py.detach(|| smlm_run::localize(&a, "smlm.localize (Python)", &mut ev));
     ev.tell(py)?;
     let t = r.map_err(from_anyhow).and_then(|_| crate::table::read_table(py, out));
     let _ = std::fs::remove_dir_all(&dir);
     t
-}
-
-/// A library run's warnings kept for Python (`UserWarning`s once the run
-/// is back under the GIL); its other lines go nowhere, as `smlm.localize`
-/// prints nothing.
-#[derive(Default)]
-struct Collected {
-    warnings: Vec<String>,
-}
-
-impl smlm_run::Events for Collected {
-    fn warning(&mut self, msg: &str) {
-        self.warnings.push(msg.to_string());
-    }
-    fn note(&mut self, _msg: &str) {}
-    fn say(&mut self, _line: &str) {}
-}
-
-impl Collected {
-    /// Raises each warning as a Python `UserWarning`.
-    fn tell(&self, py: Python<'_>) -> PyResult<()> {
-        for msg in &self.warnings {
-            PyErr::warn(
-                py,
-                &py.get_type::<pyo3::exceptions::PyUserWarning>(),
-                &std::ffi::CString::new(msg.as_str()).unwrap_or_default(),
-                1,
-            )?;
-        }
-        Ok(())
-    }
 }
 
 fn tempdir() -> PyResult<PathBuf> {
@@ -381,38 +344,6 @@ fn tempdir() -> PyResult<PathBuf> {
     ));
     std::fs::create_dir_all(&d).map_err(|e| value(format!("cannot create {}: {e}", d.display())))?;
     Ok(d)
-}
-
-/// Frames `j·n/k` of a movie of `n` frames (the ones [`edge_sigma_px`]
-/// reads), held in memory.
-///
-/// [`edge_sigma_px`]: smlm_pipeline::edge_sigma_px
-struct Sampled {
-    n: usize,
-    w: usize,
-    h: usize,
-    frames: Vec<(usize, Vec<f32>)>,
-}
-
-impl FrameSource for Sampled {
-    fn len(&self) -> usize {
-        self.n
-    }
-    fn width(&self) -> usize {
-        self.w
-    }
-    fn height(&self) -> usize {
-        self.h
-    }
-    fn read(&mut self, index: usize, out: &mut [f32]) -> Result<(), FrameError> {
-        match self.frames.iter().find(|f| f.0 == index) {
-            Some(f) if f.1.len() == out.len() => {
-                out.copy_from_slice(&f.1);
-                Ok(())
-            }
-            _ => Err(FrameError::OutOfRange { index, len: self.n }),
-        }
-    }
 }
 
 /// The frame indices the PSF width for edge fits is measured on, in a
@@ -436,58 +367,20 @@ pub fn _psf_width(
     pixel_size: f64,
     options: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<(Option<f64>, Option<f64>, Vec<String>)> {
-    let (a, cfg, _, _) = setup(sample, Some(pixel_size), options)?;
+    let (a, _, _) = setup(sample, Some(pixel_size), options)?;
     let cam = camera_of(camera)?;
-    let idx = _edge_sigma_frames(n_frames);
     let m = Movie::from_py(sample, Some(&a))?;
-    m.run(py, &mut |src, sat, _| {
-        let (w, h) = (src.width(), src.height());
-        if src.len() != idx.len() {
-            return Err(format!("the sample has {} frames; expected {}", src.len(), idx.len()));
-        }
-        let mut frames = Vec::new();
-        for (j, &i) in idx.iter().enumerate() {
-            let mut f = vec![0.0f32; w * h];
-            src.read(j, &mut f).map_err(|e| e.to_string())?;
-            frames.push((i, f));
-        }
-        let (_, roi, _) = smlm_run::camera::camera_roi(
-            cam.cam.clone(),
-            &cam.meta,
-            (w, h),
-            (a.roi_origin, None),
-            a.uncorrected,
-            sat,
-            "movie",
-            &mut smlm_run::Stderr,
-        )
-        .map_err(|e| format!("{e:#}"))?;
-        let mut s = Sampled {
-            n: n_frames,
-            w,
-            h,
-            frames,
+    let mut ev = Progress::new(None);
+    let (edge, sigma) = m.run(py, &mut |src, sat, _| {
+        let held = Held {
+            camera: &cam.cam,
+            toml: &cam.meta,
+            saturation_adu: sat,
+            file_origin: None,
         };
-        if cfg.psf3d.is_some() {
-            return Ok((None, None, Vec::new()));
-        }
-        let rule = width_rule(&a);
-        let r = rule.resolve(&mut s, &roi, &cfg).map_err(|e| e.to_string())?;
-        Ok((
-            rule.edge(&r, r.cfg.fixes_edge_sigma()),
-            r.measured_sigma_px(),
-            r.warnings,
-        ))
-    })
-}
-
-/// The options that choose a run's PSF width.
-fn width_rule(a: &RunSpec) -> smlm_pipeline::psf_width::WidthRule {
-    smlm_pipeline::psf_width::WidthRule {
-        given_fwhm_nm: a.psf_fwhm.given_nm(),
-        roi_given: a.roi_half_size.is_some(),
-        edge_given: a.edge_sigma,
-    }
+        smlm_run::frames::measure_width(&a, src, n_frames, held, pixel_size, &mut ev).map_err(|e| format!("{e:#}"))
+    })?;
+    Ok((edge, sigma, ev.warnings))
 }
 
 /// Simulates an sCMOS movie with `smlm simulate`'s options into the
@@ -503,7 +396,7 @@ pub fn simulate<'py>(
     for (k, v) in named_options(options)? {
         spec.set(&k, &v).map_err(|e| value(format!("simulate: {e}")))?;
     }
-    let mut ev = Collected::default();
+    let mut ev = Progress::new(None);
     let r = py.detach(|| smlm_run::simulate::simulate(&spec, "smlm.simulate (Python)", &mut ev));
     ev.tell(py)?;
     r.map_err(from_anyhow)?;
@@ -631,7 +524,7 @@ pub fn rerun(py: Python<'_>, record: PathBuf, out: Option<PathBuf>) -> PyResult<
     let spec = smlm_run::rerun::spec_of(&record, out.as_deref()).map_err(from_anyhow)?;
     let table = spec.out.clone();
     let command = format!("smlm.rerun({:?}) (Python)", record.display().to_string());
-    let mut ev = Collected::default();
+    let mut ev = Progress::new(None);
     let r = py.detach(|| smlm_run::localize(&spec, &command, &mut ev));
     ev.tell(py)?;
     r.map_err(from_anyhow)?;

@@ -8,6 +8,7 @@
 //! | [`spec`] | the run's options, typed |
 //! | [`options`] | options by name (Python's keywords), their rules |
 //! | [`events`] | warnings, notes, lines and progress, to the caller |
+//! | [`frames`] | a run over frames the caller holds, rows handed back (`smlm.localize`) |
 //! | [`movie`] | the movie: opened, pixel size, sensor origin, hyperstack pages |
 //! | [`camera`] | the camera maps for the movie's region, their hash |
 //! | [`outputs`] | output paths checked before any work |
@@ -29,6 +30,7 @@ pub mod checks;
 pub mod config;
 pub mod crlb;
 pub mod events;
+pub mod frames;
 pub mod inputs;
 pub mod localize;
 pub mod movie;

@@ -173,11 +173,7 @@ pub fn localize(a: &RunSpec, command: &str, ev: &mut dyn Events) -> Result<()> {
         smlm_pipeline::check_movie(&cfg, &roi, w, h, n)?;
     }
     let edge_applies = cfg.fixes_edge_sigma();
-    let rule = smlm_pipeline::psf_width::WidthRule {
-        given_fwhm_nm: a.psf_fwhm.given_nm(),
-        roi_given: a.roi_half_size.is_some(),
-        edge_given: a.edge_sigma,
-    };
+    let rule = crate::frames::width_rule(a);
     let mut cfg = cfg;
     let mut width: Option<smlm_pipeline::ResolvedWidth> = None;
     let edge: Option<Option<f64>> = match &resumed {

@@ -21,9 +21,12 @@ const FOLLOW_POLL: Duration = Duration::from_millis(20);
 const FOLLOW_MIN_FRAMES: usize = 8;
 const FOLLOW_MIN_WAIT_S: f64 = 0.1;
 
-/// What a resumed run must match, as (what, value): the movie (its path
-/// and first frame), the camera maps and region, and every option that
-/// changes the table (not --threads: the table does not depend on it).
+/// What a resumed run must match, as (what, value): this build, the movie
+/// (its path and first frame), the camera maps and region, the pixel size
+/// and saturation level the run resolved, the PSF file's contents, and
+/// every option of the spec ([`RunSpec::to_value`], named by its flag)
+/// except those that do not change the table (--threads, --resume,
+/// --follow, --idle; --out is where the partial run is).
 pub fn identity(
     a: &RunSpec,
     cfg: &LocalizeConfig,
@@ -32,31 +35,23 @@ pub fn identity(
     maps_hash: &str,
     first_frame: &str,
 ) -> Result<Vec<(String, String)>> {
-    let opt = |v: Option<String>| v.unwrap_or_else(|| "(default)".into());
+    use smlm_io::record::Value;
+    let canonical = |p: &Path| {
+        std::fs::canonicalize(p)
+            .unwrap_or_else(|_| p.to_path_buf())
+            .display()
+            .to_string()
+    };
     let mut v = vec![
         // Another release may fit differently: its rows are not mixed in.
         ("smlm's version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-        (
-            "the movie".to_string(),
-            std::fs::canonicalize(&a.movie)
-                .unwrap_or_else(|_| a.movie.clone())
-                .display()
-                .to_string(),
-        ),
+        ("the movie".to_string(), canonical(&a.movie)),
         ("the movie's first frame".into(), first_frame.to_string()),
         ("the camera maps".into(), maps_hash.to_string()),
-        (
-            "--camera".into(),
-            std::fs::canonicalize(&a.camera)
-                .unwrap_or_else(|_| a.camera.clone())
-                .display()
-                .to_string(),
-        ),
-        ("--uncorrected".into(), a.uncorrected.to_string()),
+        ("--camera".into(), canonical(&a.camera)),
+        // As resolved: given, or from the movie's metadata or record.
         ("--roi-origin".into(), format!("{},{}", origin.0, origin.1)),
         ("--pixel-size".into(), format!("{:?}", cfg.pixel_size_nm)),
-        ("--psf-fwhm".into(), a.psf_fwhm.to_string()),
-        ("--psf".into(), opt(a.psf.as_ref().map(|p| p.display().to_string()))),
         (
             "the --psf file".into(),
             match &a.psf {
@@ -64,28 +59,35 @@ pub fn identity(
                 None => "(none)".into(),
             },
         ),
-        ("--model".into(), opt(a.model.map(|m| format!("{m:?}")))),
-        ("--channel".into(), opt(a.channel.map(|c| c.to_string()))),
-        ("--slice".into(), opt(a.slice.map(|c| c.to_string()))),
-        ("--threshold".into(), format!("{:?}", cfg.threshold_snr)),
-        ("--roi-half-size".into(), cfg.roi_half_size.to_string()),
-        ("--min-distance".into(), cfg.min_distance_px.to_string()),
-        ("--estimator".into(), cfg.estimator.name().to_string()),
-        ("--background".into(), cfg.background.name()),
-        ("--keep-failed".into(), cfg.keep_failed.to_string()),
-        ("--max-iterations".into(), cfg.lm.max_iter.to_string()),
-        ("--multi-emitter".into(), cfg.multi.is_some().to_string()),
-        (
-            "--max-emitters".into(),
-            opt(cfg.multi.map(|m| m.max_emitters.to_string())),
-        ),
-        (
-            "--emitter-threshold".into(),
-            opt(cfg.multi.map(|m| format!("{:?}", m.keep_delta_cost))),
-        ),
-        ("--edge-sigma".into(), opt(a.edge_sigma.map(|s| format!("{s:?}")))),
         ("the saturation level (ADU)".into(), format!("{:?}", roi.saturation_adu)),
     ];
+    let Value::Map(options) = a.to_value() else {
+        unreachable!("a spec is a map")
+    };
+    const NOT_THE_TABLE: [&str; 9] = [
+        "movie",
+        "camera",
+        "out",
+        "pixel_size_nm",
+        "roi_origin_px",
+        "threads",
+        "resume",
+        "follow",
+        "idle_s",
+    ];
+    for (key, value) in options {
+        if NOT_THE_TABLE.contains(&key.as_str()) {
+            continue;
+        }
+        let text = match value {
+            Value::Str(t) => t,
+            Value::Num(x) => format!("{x:?}"),
+            Value::Int(i) => i.to_string(),
+            Value::Bool(b) => b.to_string(),
+            Value::Map(_) => unreachable!("a spec's options are scalars"),
+        };
+        v.push((crate::spec::flag_of(&key), text));
+    }
     v.shrink_to_fit();
     Ok(v)
 }

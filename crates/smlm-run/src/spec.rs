@@ -373,6 +373,17 @@ impl RunSpec {
     }
 }
 
+/// The command-line flag of a key of [`RunSpec::to_value`]: its unit
+/// suffix left out (`threshold_snr` is `--threshold`, `idle_s` is
+/// `--idle`).
+pub fn flag_of(key: &str) -> String {
+    let name = ["_nm", "_px", "_snr", "_s"]
+        .iter()
+        .find_map(|u| key.strip_suffix(u))
+        .unwrap_or(key);
+    format!("--{}", name.replace('_', "-"))
+}
+
 impl Model3d {
     /// The `--model` value.
     pub fn option_name(self) -> &'static str {
@@ -442,5 +453,22 @@ mod tests {
             ("colour".into(), Value::Bool(true)),
         ]);
         assert!(RunSpec::from_value(&v).unwrap_err().contains("run.colour"));
+        // Every key names its command-line flag.
+        let Value::Map(m) = RunSpec::new("m", "c", "o").to_value() else {
+            panic!()
+        };
+        let flags: Vec<String> = m.iter().map(|(k, _)| flag_of(k)).collect();
+        for f in [
+            "--threshold",
+            "--psf-fwhm",
+            "--idle",
+            "--estimator",
+            "--max-iterations",
+            "--keep-failed",
+        ] {
+            assert!(flags.contains(&f.to_string()), "{f}: {flags:?}");
+        }
+        assert_eq!(flag_of("roi_half_size_px"), "--roi-half-size");
+        assert_eq!(flag_of("edge_sigma_px"), "--edge-sigma");
     }
 }
