@@ -82,7 +82,7 @@ pub enum IoError {
     #[error("{} is not a readable Picasso HDF5 table: {detail}", .path.display())]
     Hdf5 { path: PathBuf, detail: String },
     /// A `.parquet` path in a build without the `parquet` feature.
-    #[error("{}: this build has no Parquet support; rebuild with `cargo build --release --features parquet`", .path.display())]
+    #[error("{}: this build has no Parquet support (built with --no-default-features); rebuild with `cargo build --release`", .path.display())]
     NoParquet { path: PathBuf },
     /// A malformed table row or header.
     #[error("{}, line {line}: {detail}", .path.display())]

@@ -9,7 +9,7 @@
 //! - **2/um2**: 2 emitters/µm² at random (σ 125 nm, 100 nm pixels, 1 000–
 //!   5 000 photons, 20–50 e⁻/px, 64 frames of 128² px): Jaccard (250 nm), RMSE.
 //!
-//! `cargo run --release -p smlm-validate --example multi_width_study [-- pairs|2/um2]`
+//! `cargo run --release -p smlm-validate --features studies --example multi_width_study [-- pairs|2/um2]`
 
 use smlm_core::Localization;
 use smlm_pipeline::eval::{density_score, match_locs};

@@ -6,7 +6,7 @@
 //! localized twice, as `smlm localize` does: at the width measured from the
 //! paper's default (230 nm), and at the true width; recall is matched at 250 nm.
 //!
-//! `cargo run --release -p smlm-validate --example psf_width_study [-- CELLS]
+//! `cargo run --release -p smlm-validate --features studies --example psf_width_study [-- CELLS]
 //! [--background E] [--width-only]` prints one CSV row per cell (CELLS: a
 //! subset, e.g. `1/um2:600,isolated`; E: the background in e⁻/px, default
 //! 20; `--width-only`: the measurement alone, no localization runs).

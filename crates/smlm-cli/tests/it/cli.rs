@@ -2341,6 +2341,6 @@ fn parquet_paths_without_the_feature_say_how_to_rebuild() {
     std::fs::write(&f, b"PAR1").unwrap();
     fails(
         &["render", p(&f), "--out", p(&t.path().join("r.png"))],
-        "rebuild with `cargo build --release --features parquet`",
+        "rebuild with `cargo build --release`",
     );
 }
