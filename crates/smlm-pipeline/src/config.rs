@@ -10,6 +10,20 @@ use smlm_fit::{EstimatorKind, LmConfig};
 /// Largest minimum distance between candidates (px) a run accepts.
 pub const MAX_MIN_DISTANCE_PX: usize = 100;
 
+/// `v` as a message shows it: plain where that is short, else in
+/// exponent form (`{}` of 1e-308 is 310 characters).
+fn short(v: f64) -> String {
+    if v == 0.0 || (1e-4..1e9).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
+/// The most worker threads a run takes: more is a typo (`--threads 40000`
+/// cannot be spawned; each worker holds its own frame buffers).
+pub const MAX_THREADS: usize = 1024;
+
 /// How the background under an emitter is modelled.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BackgroundMode {
@@ -106,7 +120,11 @@ impl LocalizeConfig {
             return bad(format!(
                 "the PSF would be {s:.3} px wide (σ = FWHM/2.355 over the pixel size); expected 0.3–12 px: check --pixel-size and --psf-fwhm{}",
                 if self.pixel_size_nm < 1.0 {
-                    format!(" (both are in nm: a pixel size of {} nm looks like µm, {} nm?)", self.pixel_size_nm, self.pixel_size_nm * 1000.0)
+                    format!(
+                        " (both are in nm: a pixel size of {} nm looks like µm, {} nm?)",
+                        short(self.pixel_size_nm),
+                        short(self.pixel_size_nm * 1000.0)
+                    )
                 } else {
                     String::new()
                 }
@@ -122,8 +140,11 @@ impl LocalizeConfig {
         if !(self.threshold_snr > 0.0) {
             return bad(format!("threshold must be a positive SNR, got {}", self.threshold_snr));
         }
-        if self.threads == 0 {
-            return bad("threads must be at least 1".into());
+        if !(1..=MAX_THREADS).contains(&self.threads) {
+            return bad(format!(
+                "threads must be 1 to {MAX_THREADS} (each worker holds its own frame buffers), got {}",
+                self.threads
+            ));
         }
         if let BackgroundMode::Temporal { half_window } = self.background {
             if !(1..=1000).contains(&half_window) {

@@ -51,7 +51,7 @@ pub fn localize_config(a: &RunSpec, pixel_size_nm: f64) -> Result<LocalizeConfig
             max_iter: a.max_iterations,
             ..LmConfig::default()
         },
-        threads: a.threads.unwrap_or(LocalizeConfig::default().threads),
+        threads: threads(a.threads)?,
         keep_failed: a.keep_failed,
         background: a.background,
         psf3d,
@@ -132,10 +132,12 @@ pub fn astig_model(path: &Path, pixel_size_nm: f64) -> Result<smlm_fit::Astig3d>
     }
 }
 
-/// Worker threads: `t`, else all cores; 0 is refused.
+/// Worker threads: `t`, else all cores; 0 and more than
+/// [`smlm_pipeline::config::MAX_THREADS`] are refused.
 pub fn threads(t: Option<usize>) -> Result<usize> {
+    let max = smlm_pipeline::config::MAX_THREADS;
     match t {
-        Some(0) => bail!("--threads must be at least 1"),
+        Some(n) if n == 0 || n > max => bail!("--threads must be 1 to {max}, got {n}"),
         Some(n) => Ok(n),
         None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
     }

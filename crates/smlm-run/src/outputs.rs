@@ -44,6 +44,32 @@ pub fn check_output(out: &Path, movie: &Path, camera: &Path) -> Result<()> {
             record.display()
         );
     }
+    if let Ok(m) = std::fs::symlink_metadata(&record) {
+        if m.is_dir() {
+            bail!(
+                "--out {}: its run record {} is a directory; choose another name",
+                out.display(),
+                record.display()
+            );
+        }
+        // locs.csv and locs.hdf5 share locs.yaml: a second table of the
+        // same stem would replace the first one's record (and Picasso's
+        // metadata of an .hdf5).
+        if !smlm_io::record::is_record_of(&record, out) {
+            let other = ["csv", "hdf5", "h5", "parquet"]
+                .iter()
+                .map(|e| out.with_extension(e))
+                .find(|t| t != out && t.exists());
+            if let Some(t) = other {
+                bail!(
+                    "--out {}: its run record {} is the record of {}; choose another name (the two tables would share it)",
+                    out.display(),
+                    record.display(),
+                    t.display()
+                );
+            }
+        }
+    }
     for name in smlm_io::camera_dir::FILES {
         if same_file(out, &camera.join(name)) {
             bail!(

@@ -570,6 +570,35 @@ fn bad_input_gives_one_line_errors_and_no_output() {
     let zero = t.path().join("zero.tif");
     std::fs::write(&zero, [0x49, 0x49, 42, 0, 0, 0, 0, 0]).unwrap();
     run(loc(&zero, &camdir, &out), "zero.tif");
+    // Thread counts no machine runs (they aborted, or tried to allocate
+    // 275 GB): refused before any output, so the next plain run starts.
+    for n in ["40000", "4294967296"] {
+        let mut v = loc(&movie, &camdir, &out);
+        v.extend(["--threads".to_string(), n.to_string()]);
+        run(v, "--threads must be 1 to 1024");
+        assert!(!out.exists() && !t.path().join("o.partial.csv").exists());
+    }
+    // A record path that is a directory, and a table beside another table
+    // of its stem (they would share its record): refused before any work.
+    let dir_rec = t.path().join("d.yaml");
+    std::fs::create_dir(&dir_rec).unwrap();
+    run(loc(&movie, &camdir, &t.path().join("d.csv")), "is a directory");
+    assert!(!t.path().join("d.csv").exists());
+    let first = t.path().join("pair.csv");
+    ok(&loc(&movie, &camdir, &first)
+        .iter()
+        .map(|s| s.as_str())
+        .collect::<Vec<_>>());
+    run(loc(&movie, &camdir, &t.path().join("pair.hdf5")), "is the record of");
+    assert!(!t.path().join("pair.hdf5").exists());
+    // A pixel size in the wrong unit by far: a short line that says so.
+    let mut v = loc(&movie, &camdir, &out);
+    v[5] = "1e-308".into();
+    let err = {
+        let r: Vec<&str> = v.iter().map(|s| s.as_str()).collect();
+        fails(&r, "pixel size")
+    };
+    assert!(err.len() < 300, "{} characters: {err}", err.len());
     // Maps of the wrong size.
     let small = t.path().join("small");
     std::fs::create_dir(&small).unwrap();

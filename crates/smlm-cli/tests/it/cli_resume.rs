@@ -173,7 +173,8 @@ fn runs_killed_or_stopped_at_several_points_resume_to_the_uninterrupted_table() 
     assert!(expect_t.len() > 100_000, "the temporal run finds emitters");
     assert_eq!(std::fs::read(&out).unwrap(), expect_t, "temporal background");
     // An HDF5 table too (its partial rows are binary, converted at the end).
-    let h5 = t.path().join("whole.hdf5");
+    // (Its own stem: whole.csv's record is whole.yaml.)
+    let h5 = t.path().join("whole_h5.hdf5");
     ok(&args(&movie, &cam, &h5, &[]));
     let out = t.path().join("k.hdf5");
     stop_after(
