@@ -55,11 +55,26 @@ impl AtomicFile {
             _ => Path::new("."),
         };
         // Renaming over a device, a directory or a pipe would replace it.
+        // (A symbolic link would be replaced by the file, its target left as it was.)
         if let Ok(meta) = std::fs::symlink_metadata(path) {
-            if !meta.file_type().is_file() {
+            let t = meta.file_type();
+            if !t.is_file() {
+                let what = if t.is_symlink() {
+                    match std::fs::read_link(path) {
+                        Ok(to) => format!(
+                            "it is a symbolic link to {}: give that path, or remove the link",
+                            to.display()
+                        ),
+                        Err(_) => "it is a symbolic link: give the path it leads to, or remove the link".into(),
+                    }
+                } else if t.is_dir() {
+                    "it is a directory".into()
+                } else {
+                    "it exists and is not a regular file (a device, pipe or socket)".into()
+                };
                 return Err(IoError::Create {
                     path: path.to_path_buf(),
-                    err: io::Error::new(io::ErrorKind::InvalidInput, "it exists and is not a regular file"),
+                    err: io::Error::new(io::ErrorKind::InvalidInput, what),
                 });
             }
         }

@@ -184,6 +184,17 @@ fn exists(p: &Path) -> bool {
 fn read_optional(dir: &Path, name: &'static str) -> Result<Option<Map>, IoError> {
     let p = dir.join(name);
     if !exists(&p) {
+        // A link that leads nowhere (dangling, or a loop) is a map the
+        // user meant to give, not an absent one.
+        if let Ok(m) = fs::symlink_metadata(&p) {
+            if m.file_type().is_symlink() {
+                let why = fs::metadata(&p).err().map_or_else(String::new, |e| format!(": {e}"));
+                return Err(IoError::BadInput {
+                    path: p.clone(),
+                    detail: format!("a symbolic link that cannot be followed{why}"),
+                });
+            }
+        }
         return Ok(None);
     }
     let (width, height, data) = read_map(&p)?;

@@ -203,6 +203,20 @@ impl SimSpec {
         }
     }
 
+    /// The first lines of a simulated movie's record (`localize` takes
+    /// its pixel size from it): who made it, how, and its size.
+    pub fn movie_record(&self, command: &str) -> smlm_io::Record {
+        let mut rec = smlm_io::Record::new();
+        rec.set("smlm", env!("CARGO_PKG_VERSION"))
+            .set("command", command)
+            .set("simulated", true)
+            .set("Pixelsize", self.pixel_size)
+            .set("Width", self.size.0)
+            .set("Height", self.size.1)
+            .set("Frames", self.frames);
+        rec
+    }
+
     /// Sets the option `name` (its long name with `_`). Err: an unknown
     /// name, or a value it cannot take.
     pub fn set(&mut self, name: &str, v: &Opt) -> Result<(), String> {

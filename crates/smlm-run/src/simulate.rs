@@ -311,42 +311,35 @@ pub fn simulate(a: &SimSpec, command: &str, events: &mut dyn Events) -> Result<V
     events.end();
     smlm_io::write_truth_csv(&a.out.join("truth.csv"), &truth)?;
     // The movie's record: localize takes its pixel size from it.
-    let mut rec = smlm_io::Record::new();
-    rec.set("smlm", env!("CARGO_PKG_VERSION"))
-        .set("command", command)
-        .set("simulated", true)
-        .set("Pixelsize", a.pixel_size)
-        .set("Width", w)
-        .set("Height", h)
-        .set("Frames", a.frames)
-        .set(
-            "psf",
-            match a.psf {
-                SimPsf::Gaussian => format!("gaussian, FWHM {} nm", a.psf_fwhm),
-                SimPsf::Scalar => format!("scalar, NA {}, wavelength {} nm", a.na, a.wavelength),
-                SimPsf::Astigmatic => format!(
-                    "astigmatic, {} (z {}:{} nm)",
-                    a.out.join("psf.toml").display(),
-                    a.z_range.0,
-                    a.z_range.1
-                ),
-                SimPsf::Pupil => format!(
-                    "pupil, NA {}, wavelength {} nm, astigmatism {} nm rms (z {}:{} nm)",
-                    a.na, a.wavelength, a.astigmatism, a.z_range.0, a.z_range.1
-                ),
-                SimPsf::Spline => format!(
-                    "spline, {} (z {}:{} nm)",
-                    a.out.join("psf.toml").display(),
-                    a.z_range.0,
-                    a.z_range.1
-                ),
-            },
-        )
-        .set("photons", format!("{}:{}", a.photons.0, a.photons.1))
-        .set("background_e_per_px", format!("{}:{}", a.background.0, a.background.1))
-        .set("gain_e_per_adu", a.gain)
-        .set("read_noise_median_e", a.read_noise)
-        .set("seed", a.seed);
+    let mut rec = a.movie_record(command);
+    rec.set(
+        "psf",
+        match a.psf {
+            SimPsf::Gaussian => format!("gaussian, FWHM {} nm", a.psf_fwhm),
+            SimPsf::Scalar => format!("scalar, NA {}, wavelength {} nm", a.na, a.wavelength),
+            SimPsf::Astigmatic => format!(
+                "astigmatic, {} (z {}:{} nm)",
+                a.out.join("psf.toml").display(),
+                a.z_range.0,
+                a.z_range.1
+            ),
+            SimPsf::Pupil => format!(
+                "pupil, NA {}, wavelength {} nm, astigmatism {} nm rms (z {}:{} nm)",
+                a.na, a.wavelength, a.astigmatism, a.z_range.0, a.z_range.1
+            ),
+            SimPsf::Spline => format!(
+                "spline, {} (z {}:{} nm)",
+                a.out.join("psf.toml").display(),
+                a.z_range.0,
+                a.z_range.1
+            ),
+        },
+    )
+    .set("photons", format!("{}:{}", a.photons.0, a.photons.1))
+    .set("background_e_per_px", format!("{}:{}", a.background.0, a.background.1))
+    .set("gain_e_per_adu", a.gain)
+    .set("read_noise_median_e", a.read_noise)
+    .set("seed", a.seed);
     // The same record beside the movie and beside its truth table.
     rec.write(&smlm_io::record::sidecar_path(&movie))?;
     rec.write(&smlm_io::record::sidecar_path(&a.out.join("truth.csv")))?;

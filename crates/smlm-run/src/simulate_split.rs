@@ -91,15 +91,8 @@ pub fn simulate_split(
     }
     f.write_all(text.as_bytes()).map_err(|e| f.write_err(e))?;
     f.commit()?;
-    let mut rec = smlm_io::Record::new();
-    rec.set("smlm", env!("CARGO_PKG_VERSION"))
-        .set("command", command)
-        .set("simulated", true)
-        .set("Pixelsize", a.pixel_size)
-        .set("Width", w)
-        .set("Height", h)
-        .set("Frames", a.frames)
-        .set("split", layout.name())
+    let mut rec = a.movie_record(command);
+    rec.set("split", layout.name())
         .set(
             "dyes",
             a.dyes.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(","),

@@ -59,3 +59,24 @@ fn two_writers_of_one_path_do_not_collide() {
     assert_eq!(fs::read_to_string(&p).unwrap(), "b");
     assert_eq!(fs::read_dir(d.path()).unwrap().count(), 1);
 }
+
+/// An output path that is a symbolic link, a directory or a dangling link
+/// is refused with what it is (renaming over a link would replace the link,
+/// not write where it points).
+#[test]
+fn outputs_that_are_links_or_directories_say_what_they_are() {
+    let t = tempfile::tempdir().unwrap();
+    let target = t.path().join("real.csv");
+    std::fs::write(&target, b"x").unwrap();
+    let link = t.path().join("link.csv");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let msg = smlm_io::AtomicFile::create(&link).unwrap_err().to_string();
+    assert!(msg.contains("symbolic link to") && msg.contains("real.csv"), "{msg}");
+    let dangling = t.path().join("dangling.csv");
+    std::os::unix::fs::symlink(t.path().join("nowhere/x.csv"), &dangling).unwrap();
+    let msg = smlm_io::AtomicFile::create(&dangling).unwrap_err().to_string();
+    assert!(msg.contains("symbolic link"), "{msg}");
+    let msg = smlm_io::AtomicFile::create(t.path()).unwrap_err().to_string();
+    assert!(msg.contains("directory") || msg.contains("no file name"), "{msg}");
+    assert_eq!(std::fs::read(&target).unwrap(), b"x");
+}

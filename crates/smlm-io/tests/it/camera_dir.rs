@@ -260,3 +260,17 @@ fn uniform_scalars_with_a_flat_field() {
     assert_eq!(cam.flat[1], 1.1);
     assert!(cam.variance_e2.iter().all(|&v| v == 4.0));
 }
+
+/// A map that is a symbolic link leading nowhere (a loop, or dangling) is
+/// an error naming it, not a missing map.
+#[test]
+fn a_map_link_that_leads_nowhere_is_named() {
+    let t = tmp();
+    toml(t.path(), "gain = 0.5\n");
+    write_map_f32(&t.path().join("variance.tif"), 4, 4, &[2.0; 16]).unwrap();
+    let off = t.path().join("offset.tif");
+    std::os::unix::fs::symlink(&off, &off).unwrap();
+    let msg = load_camera(t.path(), None).unwrap_err().to_string();
+    assert!(msg.contains("offset.tif") && msg.contains("symbolic link"), "{msg}");
+    assert!(!msg.contains("but no offset.tif"), "{msg}");
+}
