@@ -27,6 +27,7 @@ pub fn calibrate_dark(a: DarkArgs) -> Result<()> {
             }
         }
     }
+    series_is_not_a_map(&a.dark, &a.out, "dark series")?;
     let mut src = open_movie(&a.dark)?;
     let (w, h) = (src.width(), src.height());
     let pb = bar(src.len(), "frames");
@@ -83,7 +84,24 @@ pub fn calibrate_dark(a: DarkArgs) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a calibration series that is one of the files the calibration
+/// writes into the camera directory `camera` (it would be replaced by the
+/// map it gives).
+fn series_is_not_a_map(series: &std::path::Path, camera: &std::path::Path, what: &str) -> Result<()> {
+    for name in smlm_io::camera_dir::FILES {
+        if same_file(series, &camera.join(name)) {
+            bail!(
+                "the {what} {} is the camera's {name}: it would be replaced by the map; move the series out of {}",
+                series.display(),
+                camera.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 pub fn calibrate_flat(a: FlatArgs) -> Result<()> {
+    series_is_not_a_map(&a.flat, &a.camera, "flat series")?;
     let mut src = open_movie(&a.flat)?;
     let (w, h) = (src.width(), src.height());
     let (x0, y0) = a.roi_origin;

@@ -2373,3 +2373,43 @@ fn parquet_paths_without_the_feature_say_how_to_rebuild() {
         "rebuild with `cargo build --release`",
     );
 }
+
+/// A calibration series kept in the camera directory under a map's name
+/// is refused, not overwritten by the map it gives (both were replaced).
+#[test]
+fn calibrations_do_not_overwrite_their_own_series() {
+    let t = tempfile::tempdir().unwrap();
+    let sim = t.path().join("sim");
+    simulate(
+        &sim,
+        &[
+            "--size",
+            "32x32",
+            "--frames",
+            "1",
+            "--dark-frames",
+            "20",
+            "--flat-frames",
+            "5",
+            "--seed",
+            "4",
+        ],
+    );
+    let cam = sim.join("camera");
+    let offset = cam.join("offset.tif");
+    std::fs::copy(sim.join("dark.tif"), &offset).unwrap();
+    let before = std::fs::read(&offset).unwrap();
+    fails(
+        &["calibrate", "dark", p(&offset), "--gain", "0.5", "--out", p(&cam)],
+        "is the camera's offset.tif",
+    );
+    assert_eq!(std::fs::read(&offset).unwrap(), before);
+    let flat = cam.join("flatfield.tif");
+    std::fs::copy(sim.join("flat.tif"), &flat).unwrap();
+    let before = std::fs::read(&flat).unwrap();
+    fails(
+        &["calibrate", "flat", p(&flat), "--camera", p(&cam)],
+        "is the camera's flatfield.tif",
+    );
+    assert_eq!(std::fs::read(&flat).unwrap(), before);
+}
