@@ -60,11 +60,7 @@ impl CrlbSpec {
             "sigma" => self.sigma = Some(v.number(n)?),
             "psf" => self.psf = Some(v.text(n)?.into()),
             "z" => self.z = Some(v.number(n)?),
-            "model" => {
-                self.model = Some(v.with(n, |t| {
-                    Model3d::parse(t).ok_or_else(|| "expected astig or spline".into())
-                })?)
-            }
+            "model" => self.model = Some(v.with(n, crate::spec::parse_model)?),
             "read_noise" => self.read_noise = v.number(n)?,
             "roi_half_size" => self.roi_half_size = v.whole(n)?,
             "photons" | "background" | "pixel_size" => {

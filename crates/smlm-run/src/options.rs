@@ -4,9 +4,7 @@
 //! with the value parsers the command line uses too, and its rules of
 //! which options need or exclude which.
 
-use crate::spec::{parse_background, Fwhm, Model3d, RunSpec};
-use smlm_core::SplitLayout;
-use smlm_fit::EstimatorKind;
+use crate::spec::{parse_background, parse_estimator, parse_model, parse_split, Fwhm, RunSpec};
 use std::path::PathBuf;
 use std::str::FromStr;
 
@@ -142,15 +140,6 @@ pub fn parse_fwhm(s: &str) -> Result<Fwhm, String> {
     }
 }
 
-/// An estimator by name: `mle` or `wls`.
-pub fn parse_estimator(s: &str) -> Result<EstimatorKind, String> {
-    match s {
-        "mle" => Ok(EstimatorKind::Mle),
-        "wls" => Ok(EstimatorKind::Wls),
-        _ => Err(format!("expected mle or wls, got '{s}'")),
-    }
-}
-
 /// Each (option, value, minimum) must be finite, ≥ its minimum and ≤ `max`.
 pub fn check_numbers(items: &[(&str, f64, f64)], max: f64) -> anyhow::Result<()> {
     for &(name, v, min) in items {
@@ -241,11 +230,7 @@ impl RunSpec {
             "pixel_size" => self.pixel_size = Some(v.number(n)?),
             "roi_origin" => self.roi_origin = Some(v.with(n, parse_origin)?),
             "psf" => self.psf = Some(v.text(n)?.into()),
-            "model" => {
-                self.model = Some(v.with(n, |t| {
-                    Model3d::parse(t).ok_or_else(|| "expected astig or spline".into())
-                })?)
-            }
+            "model" => self.model = Some(v.with(n, parse_model)?),
             "channel" => self.channel = Some(v.whole(n)?),
             "slice" => self.slice = Some(v.whole(n)?),
             "uncorrected" => self.uncorrected = v.flag(n)?,
@@ -258,11 +243,7 @@ impl RunSpec {
             "keep_failed" => self.keep_failed = v.flag(n)?,
             "max_iterations" => self.max_iterations = v.whole(n)?,
             "threads" => self.threads = Some(v.whole(n)?),
-            "split" => {
-                self.split = Some(v.with(n, |t| {
-                    SplitLayout::parse(t).ok_or_else(|| "expected left-right or top-bottom".into())
-                })?)
-            }
+            "split" => self.split = Some(v.with(n, parse_split)?),
             "registration" => self.registration = Some(v.text(n)?.into()),
             "dyes" => self.dyes = v.numbers(n)?,
             "multi_emitter" => self.multi_emitter = v.flag(n)?,
@@ -285,6 +266,7 @@ impl RunSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use smlm_fit::EstimatorKind;
 
     fn t(s: &str) -> Opt {
         Opt::Text(s.into())

@@ -271,11 +271,7 @@ impl SimSpec {
             "flat_frames" => self.flat_frames = v.whole(n)?,
             "flat_level" => self.flat_level = v.number(n)?,
             "seed" => self.seed = v.whole(n)?,
-            "split" => {
-                self.split = Some(v.with(n, |t| {
-                    SplitLayout::parse(t).ok_or_else(|| "expected left-right or top-bottom".into())
-                })?)
-            }
+            "split" => self.split = Some(v.with(n, crate::spec::parse_split)?),
             "dyes" => self.dyes = v.numbers(n)?,
             "channel_shift" => self.channel_shift = v.with(n, parse_shift)?,
             "channel_rotation" => self.channel_rotation = v.number(n)?,

@@ -170,6 +170,25 @@ pub fn parse_background(s: &str) -> Result<BackgroundMode, String> {
     }
 }
 
+/// A 3-D PSF file's model by its `--model` value: `astig` or `spline`.
+pub fn parse_model(s: &str) -> Result<Model3d, String> {
+    Model3d::parse(s).ok_or_else(|| format!("expected astig or spline, got '{s}'"))
+}
+
+/// An estimator by name: `mle` or `wls`.
+pub fn parse_estimator(s: &str) -> Result<EstimatorKind, String> {
+    match s {
+        "mle" => Ok(EstimatorKind::Mle),
+        "wls" => Ok(EstimatorKind::Wls),
+        _ => Err(format!("expected mle or wls, got '{s}'")),
+    }
+}
+
+/// A split view's layout by name: `left-right` or `top-bottom`.
+pub fn parse_split(s: &str) -> Result<SplitLayout, String> {
+    SplitLayout::parse(s).ok_or_else(|| format!("expected left-right or top-bottom, got '{s}'"))
+}
+
 use smlm_io::record::Value;
 
 impl RunSpec {
@@ -308,9 +327,7 @@ impl RunSpec {
                 "psf" => s.psf = Some(str_of(k, v)?.into()),
                 "model" => {
                     let t = str_of(k, v)?;
-                    s.model = Some(
-                        Model3d::parse(&t).ok_or_else(|| format!("`run.model` must be astig or spline, got {t}"))?,
-                    );
+                    s.model = Some(parse_model(&t).map_err(|e| format!("`run.model`: {e}"))?);
                 }
                 "channel" => s.channel = Some(int_of(k, v)?),
                 "slice" => s.slice = Some(int_of(k, v)?),
@@ -325,11 +342,7 @@ impl RunSpec {
                     }
                 }
                 "estimator" => {
-                    s.estimator = match str_of(k, v)?.as_str() {
-                        "mle" => EstimatorKind::Mle,
-                        "wls" => EstimatorKind::Wls,
-                        t => return Err(format!("`run.estimator` must be mle or wls, got {t}")),
-                    }
+                    s.estimator = parse_estimator(&str_of(k, v)?).map_err(|e| format!("`run.estimator`: {e}"))?
                 }
                 "background" => {
                     s.background = parse_background(&str_of(k, v)?).map_err(|e| format!("`run.background`: {e}"))?
@@ -340,13 +353,7 @@ impl RunSpec {
                         u32::try_from(int_of(k, v)?).map_err(|_| "`run.max_iterations` is too large".to_string())?
                 }
                 "threads" => s.threads = Some(int_of(k, v)?),
-                "split" => {
-                    let t = str_of(k, v)?;
-                    s.split = Some(
-                        SplitLayout::parse(&t)
-                            .ok_or_else(|| format!("`run.split` must be left-right or top-bottom, got {t}"))?,
-                    );
-                }
+                "split" => s.split = Some(parse_split(&str_of(k, v)?).map_err(|e| format!("`run.split`: {e}"))?),
                 "registration" => s.registration = Some(str_of(k, v)?.into()),
                 "dyes" => {
                     s.dyes = str_of(k, v)?
